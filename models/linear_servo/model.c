@@ -1,0 +1,89 @@
+/*
+ * Linear type-one servo G(s) = K exp(-s tau) / (s (T s + 1)), the ground truth for
+ * the tuner's tests: its loop margins can be computed exactly. The lag is integrated
+ * exactly for piecewise-constant input, so the FMU's samples are those of the
+ * zero-order-hold discretisation of G(s). See README.md beside this file.
+ */
+#define MODEL_NAME "linear_servo"
+#define MODEL_DESCRIPTION "Linear type-one servo K exp(-s tau) / (s (T s + 1)) with sensor noise"
+#define MODEL_STOP_TIME 2.0
+
+/* X(name, type, causality, variability, unit, start, min, max, description) */
+#define MODEL_VARIABLES(X)                                                                     \
+    X(time, REAL, INDEPENDENT, CONTINUOUS, "s", 0.0, NAN, NAN, "Simulation time")              \
+    X(command, REAL, INPUT, CONTINUOUS, "V", 0.0, NAN, NAN, "Input")                           \
+    X(load, REAL, INPUT, CONTINUOUS, "V", 0.0, NAN, NAN,                                      \
+      "Input-referred disturbance, added to the command")                                     \
+    X(position, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Measured output")             \
+    X(position_true, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Output without the sensor") \
+    X(rate, REAL, OUTPUT, CONTINUOUS, "m/s", 0.0, NAN, NAN, "Velocity")                       \
+    X(gain, REAL, PARAMETER, FIXED, "m/(V.s)", 0.07, NAN, NAN, "Velocity gain K")             \
+    X(lag, REAL, PARAMETER, FIXED, "s", 0.016, 1e-9, NAN, "Time constant T")                  \
+    X(dead_time, REAL, PARAMETER, FIXED, "s", 0.012, 0.0, NAN,                                \
+      "Dead time tau, rounded to whole sample periods")                                       \
+    X(noise_amplitude, REAL, PARAMETER, FIXED, "m", 0.0, 0.0, NAN,                            \
+      "Amplitude of the uniform, zero-mean sensor noise")                                     \
+    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, NAN, "Seed of the sensor noise")          \
+    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-9, NAN, "Sensor sample period")   \
+    X(p0, REAL, PARAMETER, FIXED, "m", 0.0, NAN, NAN, "Initial position")
+
+#include <stdlib.h>
+
+#include "pilead_model.h"
+#include "sensor.h"
+
+PILEAD_DEFINE_MODEL
+
+typedef struct {
+    double p, w; /* position and velocity */
+    Sensor sensor;
+} State;
+
+Status model_initialize(Instance *inst) {
+    State *s = calloc(1, sizeof *s);
+    if (!s) return ST_FATAL;
+    inst->model = s;
+    s->p = V(p0);
+    s->w = 0.0;
+    if (sensor_init(&s->sensor, V(dead_time), V(sample_period), V(noise_amplitude), 0.0, V(seed),
+                    s->p) != 0)
+        return ST_FATAL;
+    V(position) = s->sensor.output;
+    V(position_true) = s->p;
+    V(rate) = 0.0;
+    return ST_OK;
+}
+
+/* Exact solution of T w' = K u - w, p' = w over h at constant u. */
+static void advance(Instance *inst, State *s, double u, double h) {
+    double w_inf = V(gain) * u;
+    double e = exp(-h / V(lag));
+    s->p += w_inf * h + (s->w - w_inf) * V(lag) * (1.0 - e);
+    s->w = w_inf + (s->w - w_inf) * e;
+}
+
+Status model_do_step(Instance *inst, double t, double h) {
+    State *s = inst->model;
+    double u = V(command) + V(load);
+    double t_end = t + h;
+    /* Advance to each sensor sample instant inside the step, then to its end. */
+    while (t < t_end) {
+        double next = (double)s->sensor.k * s->sensor.period;
+        double t_to = next > t && next < t_end - 1e-9 * s->sensor.period ? next : t_end;
+        advance(inst, s, u, t_to - t);
+        t = t_to;
+        sensor_update(&s->sensor, t, s->p);
+    }
+    V(position) = s->sensor.output;
+    V(position_true) = s->p;
+    V(rate) = s->w;
+    return ST_OK;
+}
+
+void model_free(Instance *inst) {
+    State *s = inst->model;
+    if (!s) return;
+    sensor_free(&s->sensor);
+    free(s);
+    inst->model = NULL;
+}

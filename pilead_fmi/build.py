@@ -1,0 +1,357 @@
+"""Build co-simulation FMUs (FMI 2.0 and 3.0) from the C models in ``models/``.
+
+A model is a folder with ``model.c`` (its equations and its table of variables, see
+``models/common/pilead_model.h``). The builder compiles a small describer against
+the model to read that table, writes each FMI version's ``modelDescription.xml``
+from it, and compiles the model with the shared glue into the FMU's binary. FMUs are
+cached under :func:`cache_root`, keyed by everything that goes into them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fcntl
+import functools
+import hashlib
+import json
+import logging
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+import uuid
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import fmpy
+
+from .errors import InputError
+
+log = logging.getLogger(__name__)
+
+BUILTIN_MODELS = ("vcm_actuator", "linear_servo")
+FMI_VERSIONS = (2, 3)
+
+# Portable, deterministic code: no host-specific instructions, no fused multiply-add
+# (so FMI 2 and FMI 3 binaries, and different hosts, compute the same bits).
+CFLAGS = (
+    "-std=c99",
+    "-O2",
+    "-fPIC",
+    "-ffp-contract=off",
+    "-fno-fast-math",
+    "-fvisibility=hidden",
+    "-Wall",
+    "-D_DEFAULT_SOURCE",
+)
+
+PLATFORM_DIR = {2: fmpy.platform, 3: fmpy.platform_tuple}
+
+
+@dataclasses.dataclass(frozen=True)
+class BuiltFmu:
+    """An FMU file and whether this call compiled it (False: taken from the cache)."""
+
+    model: str
+    fmi_version: int
+    path: Path
+    built: bool
+
+
+def models_root() -> Path:
+    """The folder of the C models: inside the installed package, else the source tree."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "models", here.parent / "models"):
+        if (candidate / "common" / "pilead_model.h").is_file():
+            return candidate
+    raise InputError(f"the C models are missing from {here}: reinstall pilead-fmi")
+
+
+def cache_root() -> Path:
+    """``$PILEAD_FMI_CACHE``, else ``$XDG_CACHE_HOME/pilead-fmi``, else ``~/.cache/pilead-fmi``."""
+    if env := os.environ.get("PILEAD_FMI_CACHE"):
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "pilead-fmi"
+
+
+def compiler() -> list[str]:
+    """The C compiler: ``$CC``, else ``cc``."""
+    cc = shlex.split(os.environ.get("CC", "") or "cc")
+    if not cc or shutil.which(cc[0]) is None:
+        raise InputError("no C compiler found: set CC or install gcc")
+    return cc
+
+
+@functools.cache
+def _compiler_version(cc: tuple[str, ...]) -> str:
+    done = subprocess.run([*cc, "--version"], capture_output=True, text=True)
+    return done.stdout.strip()
+
+
+def compiler_version() -> str:
+    """The first line of the compiler's ``--version``, as recorded with a session."""
+    return _compiler_version(tuple(compiler())).splitlines()[0]
+
+
+def model_dir(model: str | os.PathLike) -> Path:
+    """The source folder of a built-in model name or of a path to a model folder."""
+    path = models_root() / str(model) if str(model) in BUILTIN_MODELS else Path(model)
+    if not (path / "model.c").is_file():
+        known = ", ".join(BUILTIN_MODELS)
+        raise InputError(f"unknown model {model!r}: use one of {known} or a folder with model.c")
+    return path.resolve()
+
+
+def _sources(src: Path, fmi_version: int) -> list[Path]:
+    common = models_root() / "common"
+    glue = common / f"fmi{fmi_version}_glue.c"
+    shared = [common / "fmu_core.c", common / "fmu_core.h", common / "pilead_model.h"]
+    shared += sorted(common.glob("sensor*.h"))
+    return [glue, *shared, *sorted(src.glob("*.c")), *sorted(src.glob("*.h"))]
+
+
+def _headers(fmi_version: int) -> list[Path]:
+    code = Path(fmpy.__file__).parent / "c-code"
+    return sorted(code.glob(f"fmi{fmi_version}*.h"))
+
+
+def _digest(paths: list[Path], *extra: str) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    for e in extra:
+        h.update(e.encode() + b"\0")
+    return h.hexdigest()
+
+
+def model_token(src: Path) -> str:
+    """The GUID (FMI 2) and instantiation token (FMI 3): a hash of the model's own sources."""
+    digest = _digest(sorted(src.glob("*.c")) + sorted(src.glob("*.h")))
+    return "{" + str(uuid.UUID(digest[:32])) + "}"
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _run(cmd: list[str], what: str, cwd: Path) -> str:
+    log.debug("%s", " ".join(cmd))
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd)
+    if done.returncode != 0:
+        logfile = cwd / "build.log"
+        logfile.write_text(done.stdout + done.stderr)
+        first = next((ln for ln in done.stderr.splitlines() if "error" in ln), done.stderr.strip())
+        raise InputError(f"{what} failed: {first[:300]} (full log: {logfile})")
+    return done.stdout
+
+
+def build_fmu(model: str | os.PathLike = "vcm_actuator", fmi_version: int = 2,
+              force: bool = False) -> BuiltFmu:
+    """Build (or take from the cache) the FMI ``fmi_version`` co-simulation FMU of ``model``.
+
+    Parameters
+    ----------
+    model : a built-in model name (``vcm_actuator``, ``linear_servo``) or a model folder.
+    fmi_version : 2 or 3.
+    force : compile even when the cache holds this FMU.
+    """
+    if fmi_version not in FMI_VERSIONS:
+        raise InputError(f"unknown FMI version {fmi_version}: use 2 or 3")
+    src = model_dir(model)
+    name = src.name
+    cc = compiler()
+    sources = _sources(src, fmi_version)
+    key = _digest(sources + _headers(fmi_version) + [Path(__file__)],
+                  _compiler_version(tuple(cc)), " ".join(CFLAGS), str(fmi_version))
+    out = cache_root() / "fmu" / f"{name}-{key[:16]}"
+    fmu = out / f"{name}-fmi{fmi_version}.fmu"
+    if fmu.is_file() and not force:
+        return BuiltFmu(name, fmi_version, fmu, False)
+    with _locked(out / f".fmi{fmi_version}.lock"):
+        if fmu.is_file() and not force:  # another process built it while we waited
+            return BuiltFmu(name, fmi_version, fmu, False)
+        with tempfile.TemporaryDirectory(dir=out, prefix=".build-") as tmp:
+            staged = _build_in(Path(tmp), src, name, fmi_version, cc, sources)
+            os.replace(staged, fmu)
+    log.info("built %s", fmu)
+    return BuiltFmu(name, fmi_version, fmu, True)
+
+
+def _build_in(tmp: Path, src: Path, name: str, fmi_version: int, cc: list[str],
+              sources: list[Path]) -> Path:
+    common = models_root() / "common"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    model_c = [str(p) for p in sorted(src.glob("*.c"))]
+    includes = ["-I", str(common), "-I", str(src), "-I", str(headers)]
+    describer = tmp / "describe"
+    _run([*cc, *CFLAGS, *includes, str(common / "describe.c"), *model_c, "-lm",
+          "-o", str(describer)], f"compiling the variable table of {name}", tmp)
+    info = json.loads(_run([str(describer)], f"reading the variable table of {name}", tmp))
+    _check_table(info, name)
+
+    token = model_token(src)
+    root = tmp / "fmu"
+    binary = root / "binaries" / PLATFORM_DIR[fmi_version] / (name + fmpy.sharedLibraryExtension)
+    binary.parent.mkdir(parents=True)
+    glue = [str(common / "fmu_core.c"), str(common / f"fmi{fmi_version}_glue.c")]
+    _run([*cc, *CFLAGS, "-shared", *includes, f'-DMODEL_TOKEN="{token}"', *glue, *model_c,
+          "-lm", "-o", str(binary)], f"compiling the FMI {fmi_version} binary of {name}", tmp)
+
+    (root / "sources").mkdir()
+    shipped = sources + _headers(fmi_version)
+    for p in shipped:
+        shutil.copy2(p, root / "sources" / p.name)
+    c_files = [p.name for p in sources if p.suffix == ".c"]
+    writer = _model_description_2 if fmi_version == 2 else _model_description_3
+    _write_xml(writer(info, token, c_files), root / "modelDescription.xml")
+    if fmi_version == 3:
+        _write_xml(_build_description(name, token, c_files), root / "sources" / "buildDescription.xml")
+
+    staged = tmp / f"{name}.fmu"
+    with zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as z:
+        for p in sorted(root.rglob("*")):
+            if p.is_file():
+                z.write(p, p.relative_to(root).as_posix())
+    return staged
+
+
+def _check_table(info: dict, name: str) -> None:
+    variables = info["variables"]
+    if not variables or variables[0]["causality"] != "independent":
+        raise InputError(f"model {name}: value reference 0 must be the independent variable time")
+    names = [v["name"] for v in variables]
+    if len(set(names)) != len(names):
+        raise InputError(f"model {name}: variable names must be unique")
+
+
+def _write_xml(root: ET.Element, path: Path) -> None:
+    tree = ET.ElementTree(root)
+    ET.indent(tree)
+    tree.write(path, encoding="UTF-8", xml_declaration=True)
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def _units(info: dict) -> ET.Element:
+    units = ET.Element("UnitDefinitions")
+    for u in sorted({v["unit"] for v in info["variables"] if v["unit"]}):
+        ET.SubElement(units, "Unit", name=u)
+    return units
+
+
+def _has_start(v: dict) -> bool:
+    return v["causality"] in ("parameter", "input")
+
+
+def _attrs(v: dict) -> dict[str, str]:
+    a = {"name": v["name"], "valueReference": str(v["vr"]), "causality": v["causality"],
+         "variability": v["variability"]}
+    if v["description"]:
+        a["description"] = v["description"]
+    if v["causality"] == "parameter":
+        a["initial"] = "exact"
+    elif v["causality"] == "calculatedParameter":
+        a["initial"] = "calculated"
+    return a
+
+
+def _type_attrs(v: dict) -> dict[str, str]:
+    a: dict[str, str] = {}
+    if v["type"] == "real":
+        if v["unit"]:
+            a["unit"] = v["unit"]
+        for bound in ("min", "max"):
+            if v[bound] is not None:
+                a[bound] = _fmt(v[bound])
+    if _has_start(v):
+        a["start"] = _fmt(v["start"]) if v["type"] == "real" else str(bool(v["start"])).lower()
+    return a
+
+
+def _initial_unknowns(info: dict) -> list[dict]:
+    return [v for v in info["variables"] if v["causality"] in ("output", "calculatedParameter")]
+
+
+def _header_attrs(info: dict) -> dict[str, str]:
+    from . import __version__
+
+    return {"modelName": info["name"], "description": info["description"],
+            "generationTool": f"pilead-fmi {__version__}", "variableNamingConvention": "flat"}
+
+
+def _default_experiment(info: dict) -> ET.Element:
+    return ET.Element("DefaultExperiment", startTime="0.0", stopTime=_fmt(info["stop_time"]),
+                      stepSize="0.0001")
+
+
+def _model_description_2(info: dict, token: str, c_files: list[str]) -> ET.Element:
+    root = ET.Element("fmiModelDescription", fmiVersion="2.0", guid=token,
+                      numberOfEventIndicators="0", **_header_attrs(info))
+    cs = ET.SubElement(root, "CoSimulation", modelIdentifier=info["name"],
+                       canHandleVariableCommunicationStepSize="true",
+                       canNotUseMemoryManagementFunctions="true")
+    files = ET.SubElement(cs, "SourceFiles")
+    for f in c_files:
+        ET.SubElement(files, "File", name=f)
+    root.append(_units(info))
+    root.append(_default_experiment(info))
+    mv = ET.SubElement(root, "ModelVariables")
+    for v in info["variables"]:
+        sv = ET.SubElement(mv, "ScalarVariable", **_attrs(v))
+        ET.SubElement(sv, "Real" if v["type"] == "real" else "Boolean", **_type_attrs(v))
+    ms = ET.SubElement(root, "ModelStructure")
+    outputs = ET.SubElement(ms, "Outputs")
+    for v in info["variables"]:
+        if v["causality"] == "output":
+            ET.SubElement(outputs, "Unknown", index=str(v["vr"] + 1))  # 1-based in FMI 2
+    unknowns = ET.SubElement(ms, "InitialUnknowns")
+    for v in _initial_unknowns(info):
+        ET.SubElement(unknowns, "Unknown", index=str(v["vr"] + 1))
+    return root
+
+
+def _model_description_3(info: dict, token: str, c_files: list[str]) -> ET.Element:
+    del c_files  # FMI 3 lists them in sources/buildDescription.xml
+    root = ET.Element("fmiModelDescription", fmiVersion="3.0", instantiationToken=token,
+                      **_header_attrs(info))
+    ET.SubElement(root, "CoSimulation", modelIdentifier=info["name"],
+                  canHandleVariableCommunicationStepSize="true", hasEventMode="false",
+                  providesIntermediateUpdate="false")
+    root.append(_units(info))
+    root.append(_default_experiment(info))
+    mv = ET.SubElement(root, "ModelVariables")
+    for v in info["variables"]:
+        tag = "Float64" if v["type"] == "real" else "Boolean"
+        ET.SubElement(mv, tag, **_attrs(v), **_type_attrs(v))
+    ms = ET.SubElement(root, "ModelStructure")
+    for v in info["variables"]:
+        if v["causality"] == "output":
+            ET.SubElement(ms, "Output", valueReference=str(v["vr"]))
+    for v in _initial_unknowns(info):
+        ET.SubElement(ms, "InitialUnknown", valueReference=str(v["vr"]))
+    return root
+
+
+def _build_description(name: str, token: str, c_files: list[str]) -> ET.Element:
+    root = ET.Element("fmiBuildDescription", fmiVersion="3.0")
+    config = ET.SubElement(root, "BuildConfiguration", modelIdentifier=name)
+    files = ET.SubElement(config, "SourceFileSet", language="C99")
+    for f in c_files:
+        ET.SubElement(files, "SourceFile", name=f)
+    ET.SubElement(files, "PreprocessorDefinition", name="MODEL_TOKEN", value=f'"{token}"')
+    ET.SubElement(config, "Library", name="m")
+    return root
