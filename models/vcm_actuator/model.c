@@ -26,22 +26,22 @@
     X(contact, BOOLEAN, OUTPUT, DISCRETE, "", 0.0, NAN, NAN, "Touching an end stop")          \
     X(u_ff, REAL, CALCULATED, FIXED, "V", 0.0, NAN, NAN,                                      \
       "Gravity feed-forward voltage, R m g / k(x0)")                                          \
-    X(m, REAL, PARAMETER, FIXED, "kg", 0.5, 1e-6, NAN, "Moving mass")                          \
+    X(m, REAL, PARAMETER, FIXED, "kg", 0.49, 1e-6, NAN, "Moving mass")                          \
     X(g, REAL, PARAMETER, FIXED, "m/s2", 9.81, NAN, NAN,                                      \
       "Gravity acceleration along the axis (pulls towards negative x)")                        \
     X(R, REAL, PARAMETER, FIXED, "Ohm", 6.5, 1e-6, NAN, "Coil resistance")                    \
-    X(L, REAL, PARAMETER, FIXED, "H", 2.5e-3, 0.0, NAN, "Coil inductance")                    \
-    X(k_m, REAL, PARAMETER, FIXED, "N/A", 14.3, 1e-6, NAN,                                    \
-      "Motor constant at mid-stroke (equals the back-EMF constant in V.s/m)")                 \
+    X(L, REAL, PARAMETER, FIXED, "H", 1.5e-3, 0.0, NAN, "Coil inductance")                    \
+    X(k_m, REAL, PARAMETER, FIXED, "N/A", 15.2, 1e-6, NAN,                                    \
+      "Motor constant at the lower stroke end (equals the back-EMF constant in V.s/m)")                 \
     X(gain_end, REAL, PARAMETER, FIXED, "1", 0.8, 0.0, 1.0,                                   \
-      "Motor constant at the stroke ends relative to mid-stroke")                             \
+      "Motor constant at the upper stroke end relative to the lower end")                             \
     X(ripple, REAL, PARAMETER, FIXED, "1", 0.03, 0.0, 1.0,                                    \
       "Relative amplitude of the coil force ripple")                                           \
     X(ripple_pitch, REAL, PARAMETER, FIXED, "m", 0.005, 1e-9, NAN,                            \
       "Spatial period of the coil force ripple")                                               \
-    X(b, REAL, PARAMETER, FIXED, "N.s/m", 2.0, 0.0, NAN, "Viscous friction coefficient")     \
-    X(F_c, REAL, PARAMETER, FIXED, "N", 0.15, 0.0, NAN, "Coulomb friction force")            \
-    X(F_s, REAL, PARAMETER, FIXED, "N", 0.25, 0.0, NAN,                                       \
+    X(b, REAL, PARAMETER, FIXED, "N.s/m", 0.5, 0.0, NAN, "Viscous friction coefficient")     \
+    X(F_c, REAL, PARAMETER, FIXED, "N", 0.05, 0.0, NAN, "Coulomb friction force")            \
+    X(F_s, REAL, PARAMETER, FIXED, "N", 0.08, 0.0, NAN,                                       \
       "Static (breakaway) friction force, at least F_c")                                      \
     X(v_s, REAL, PARAMETER, FIXED, "m/s", 1e-3, 1e-12, NAN, "Stribeck velocity")              \
     X(stroke_min, REAL, PARAMETER, FIXED, "m", 0.0, NAN, NAN, "Lower end of the working stroke") \
@@ -58,7 +58,7 @@
     X(noise_seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, NAN,                                 \
       "Seed of the sensor noise (an integer value)")                                          \
     X(quantum, REAL, PARAMETER, FIXED, "m", 1e-6, 0.0, NAN, "Sensor resolution (0: none)")   \
-    X(delay, REAL, PARAMETER, FIXED, "s", 0.012, 0.0, NAN,                                    \
+    X(delay, REAL, PARAMETER, FIXED, "s", 0.0125, 0.0, NAN,                                    \
       "Sensor filtering plus transport delay, lumped as dead time")                           \
     X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-9, NAN, "Sensor sample period")   \
     X(substep, REAL, PARAMETER, FIXED, "s", 1e-5, 1e-9, NAN,                                  \
@@ -79,14 +79,15 @@ typedef struct {
     Sensor sensor;
 } State;
 
-/* Motor constant over position: a parabola falling to gain_end at the stroke ends, with a
- * periodic ripple. It sets both the force k(x) i and the back-EMF k(x) v. */
+/* Motor constant over position: largest at the lower end of the stroke, where the coil
+ * sits fully in the magnet gap, falling as a parabola to gain_end at the upper end as the
+ * coil leaves the gap, with a periodic ripple. It sets both the force k(x) i and the
+ * back-EMF k(x) v. */
 static double motor_constant(const Instance *inst, double x) {
-    double mid = 0.5 * (V(stroke_min) + V(stroke_max));
-    double half = 0.5 * (V(stroke_max) - V(stroke_min));
-    double s = (x - mid) / half;
+    double s = (x - V(stroke_min)) / (V(stroke_max) - V(stroke_min));
+    if (s < 0.0) s = 0.0;
     double shape = 1.0 - (1.0 - V(gain_end)) * s * s;
-    if (shape < 0.1) shape = 0.1; /* the coil leaves the magnet gap beyond the stroke */
+    if (shape < 0.1) shape = 0.1; /* beyond the stroke the coil is mostly out of the gap */
     double ripple = 1.0 + V(ripple) * sin(2.0 * M_PI * (x - V(stroke_min)) / V(ripple_pitch));
     return V(k_m) * shape * ripple;
 }

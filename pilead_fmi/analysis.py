@@ -1,0 +1,370 @@
+"""Reading a step response as an expert does: pure functions of a trace and settings.
+
+Replaying a log calls the very same functions, so a replayed session gives the same
+numbers as the live one. Every threshold that decides something is a field of
+:class:`AnalysisSettings`, with its reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit
+from scipy.ndimage import uniform_filter1d
+from scipy.signal import butter, sosfiltfilt
+
+from .errors import InputError
+
+VERDICTS = ("none", "decaying", "permanent", "diverging", "hunting", "aborted")
+
+
+@dataclasses.dataclass(frozen=True)
+class AnalysisSettings:
+    """The thresholds that decide what a response shows.
+
+    permanent_band : growth per cycle of the oscillation amplitude that counts as a
+        permanent oscillation; above it the run diverges, below it decays. An engineer
+        watching a scope calls +-5 % per cycle "permanent".
+    hysteresis_sigmas, hysteresis_fraction : a turning point must stand out by
+        max(hysteresis_sigmas x noise sigma, hysteresis_fraction x |step|): noise never
+        makes a peak, and ripples under 2 % of the step are no oscillation.
+    limit_cycle_tolerance : a permanent oscillation whose fitted growth lies within this of 1
+        is sustained, past the ultimate point: a saturated loop's limit cycle measures
+        0.999-1.001, and a linear loop that decays by less than 1 % a cycle is within a
+        fraction of a percent of its ultimate gain.
+    skip_cycles : cycles after the first peak left out of the growth fit; the first swings
+        carry the step's transient, not the loop's own oscillation.
+    min_fit_cycles : cycles the growth fit needs to call an oscillation permanent or diverging.
+    late_fraction : the growth is fitted over this later fraction of the cycles after the
+        skipped ones (at least min_fit_cycles): a saturated loop enters its limit cycle from
+        the large swings of the step, so only the late cycles tell a limit cycle (growth 1)
+        from an oscillation that dies out.
+    lowpass_factor, lowpass_hz : the zero-phase low-pass on which peaks and the overshoot are
+        read has its cutoff at max(lowpass_hz, lowpass_factor x the oscillation frequency).
+    settle_bands : the settling bands, as fractions of |step|.
+    band_noise_sigmas : a settling band is at least this many noise sigmas wide.
+    hunting_plateau_fraction : a steady oscillation that spends at least this fraction of its
+        time nearly at rest (stick plateaus) is a friction limit cycle ("hunting").
+    plateau_speed_fraction : "nearly at rest" means slower than this fraction of the mean
+        speed over the oscillation.
+    plateau_lowpass_factor : the speed for the plateau test is read through a low-pass at
+        this multiple of the oscillation frequency.
+    rest_fraction : the final fraction of a run taken as "at rest" for the steady-state
+        error and the noise of u.
+    """
+
+    permanent_band: tuple[float, float] = (0.95, 1.05)
+    limit_cycle_tolerance: float = 0.01
+    hysteresis_sigmas: float = 6.0
+    hysteresis_fraction: float = 0.02
+    skip_cycles: int = 1
+    min_fit_cycles: int = 4
+    late_fraction: float = 0.5
+    lowpass_factor: float = 5.0
+    lowpass_hz: float = 50.0
+    settle_bands: tuple[float, float] = (0.02, 0.05)
+    band_noise_sigmas: float = 3.0
+    hunting_plateau_fraction: float = 0.3
+    plateau_speed_fraction: float = 0.2
+    plateau_lowpass_factor: float = 20.0
+    rest_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        lo, hi = self.permanent_band
+        if not 0 < lo <= 1 <= hi:
+            raise InputError(f"permanent band {self.permanent_band} must satisfy 0 < lo <= 1 <= hi")
+        if self.min_fit_cycles < 2 or self.skip_cycles < 0:
+            raise InputError("min_fit_cycles must be >= 2 and skip_cycles >= 0")
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v
+                for k, v in dataclasses.asdict(self).items()}
+
+
+@dataclasses.dataclass(frozen=True)
+class Oscillation:
+    """What the turning points of a response say about its oscillation."""
+
+    verdict: str
+    omega: float  # rad/s, 0 where none
+    growth: float | None  # amplitude ratio per cycle
+    cycles: float  # cycles seen after the first peak
+    needs_longer: bool  # still oscillating at the end, too few cycles for a verdict
+    plateau_fraction: float | None
+
+
+@dataclasses.dataclass(frozen=True)
+class Response:
+    """The reading of one experiment (SI units; overshoot in percent)."""
+
+    verdict: str
+    reason: str | None
+    omega_osc: float
+    growth: float | None
+    cycles: float
+    needs_longer: bool
+    noise: float
+    overshoot: float
+    peak_time: float | None
+    rise_time: float | None
+    settling_time_2: float | None
+    settling_time_5: float | None
+    steady_state_error: float
+    iae: float
+    u_peak: float
+    u_tv: float
+    u_noise: float
+    sat_fraction: float | None
+    disturbance: dict[str, float | None] | None = None
+
+    @property
+    def decays(self) -> bool:
+        """Counts as a decaying run for the searches: no oscillation that persists."""
+        return self.verdict in ("none", "decaying", "hunting")
+
+    def metrics(self) -> dict[str, Any]:
+        keys = ("overshoot", "rise_time", "settling_time_2", "settling_time_5",
+                "steady_state_error", "iae", "u_peak", "u_tv", "u_noise", "sat_fraction")
+        m = {k: getattr(self, k) for k in keys}
+        if self.disturbance is not None:
+            m["disturbance"] = self.disturbance
+        return m
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def noise_sigma(x: np.ndarray) -> float:
+    """Noise standard deviation from the first difference: MAD / sqrt(2), after removing
+    the local slope (a 51-sample mean of the difference) so that motion is not noise."""
+    if len(x) < 3:
+        return 0.0
+    d = np.diff(x)
+    resid = d - uniform_filter1d(d, 51, mode="nearest")
+    mad = np.median(np.abs(resid - np.median(resid)))
+    return float(1.4826 * mad / math.sqrt(2.0))
+
+
+def lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
+    """Zero-phase second-order Butterworth low-pass (filtered forwards and backwards)."""
+    nyq = 0.5 / dt
+    if cutoff_hz >= 0.9 * nyq or len(x) < 16:
+        return x.copy()
+    sos = butter(2, cutoff_hz / nyq, output="sos")
+    return sosfiltfilt(sos, x)
+
+
+@njit(cache=True)
+def turning_points(y, h):
+    """Indices of alternating maxima and minima that stand out by more than h."""
+    n = y.shape[0]
+    out = np.empty(n, dtype=np.int64)
+    m = 0
+    state = 0  # 0 undecided, 1 rising (seeking a max), -1 falling (seeking a min)
+    i_hi = 0
+    i_lo = 0
+    for k in range(1, n):
+        if state == 0:
+            if y[k] > y[i_hi]:
+                i_hi = k
+            if y[k] < y[i_lo]:
+                i_lo = k
+            if y[k] - y[i_lo] > h:
+                state = 1
+                i_hi = k
+            elif y[i_hi] - y[k] > h:
+                state = -1
+                i_lo = k
+        elif state == 1:
+            if y[k] > y[i_hi]:
+                i_hi = k
+            elif y[i_hi] - y[k] > h:
+                out[m] = i_hi
+                m += 1
+                state = -1
+                i_lo = k
+        else:
+            if y[k] < y[i_lo]:
+                i_lo = k
+            elif y[k] - y[i_lo] > h:
+                out[m] = i_lo
+                m += 1
+                state = 1
+                i_hi = k
+    return out[:m]
+
+
+def oscillation(ys: np.ndarray, t: np.ndarray, h: float, s: AnalysisSettings) -> Oscillation:
+    """Verdict, frequency and growth per cycle from the turning points of ``ys``."""
+    tp = turning_points(ys, h)
+    if len(tp) < 3:
+        return Oscillation("none", 0.0, None, max(0.0, (len(tp) - 1) / 2), False, None)
+    swings = np.abs(np.diff(ys[tp]))
+    times = t[tp]
+    period = 2.0 * float(np.mean(np.diff(times))) if len(times) > 1 else math.inf
+    cycles = len(swings) / 2.0
+    # The growth is read on the later half of the oscillation: a saturated loop's limit
+    # cycle is entered from the large swings of the step, and only its late cycles show
+    # whether it persists (growth 1) or dies out.
+    fit = swings[2 * s.skip_cycles:]
+    late = max(2 * s.min_fit_cycles, int(s.late_fraction * len(fit)))
+    start = 2 * s.skip_cycles + max(len(fit) - late, 0)
+    fit = swings[start:]
+    fit_times = times[start:]
+    ongoing = (t[-1] - times[-1]) < period
+    enough = len(fit) >= 2 * s.min_fit_cycles
+    if len(fit) >= 2:
+        period = 2.0 * float(np.mean(np.diff(fit_times)))
+        slope = np.polyfit(np.arange(len(fit)), np.log(fit), 1)[0]
+        growth = float(math.exp(2.0 * slope))
+    else:
+        slope = np.polyfit(np.arange(len(swings)), np.log(swings), 1)[0]
+        growth = float(math.exp(2.0 * slope))
+    omega = 2.0 * math.pi / period
+    lo, hi = s.permanent_band
+    by_growth = "diverging" if growth > hi else "decaying" if growth < lo else "permanent"
+    if not enough:
+        # Too few cycles for the fit: it died out (decaying), or the run ended too soon.
+        if ongoing:
+            return Oscillation(by_growth, omega, growth, cycles, True, None)
+        return Oscillation("decaying", omega, growth, cycles, False, None)
+    if by_growth != "permanent":
+        return Oscillation(by_growth, omega, growth, cycles, False, None)
+    plateau = _plateau_fraction(ys, t, tp[start:], omega, s)
+    verdict = "hunting" if plateau >= s.hunting_plateau_fraction else "permanent"
+    return Oscillation(verdict, omega, growth, cycles, False, plateau)
+
+
+def _plateau_fraction(ys, t, tp, omega, s: AnalysisSettings) -> float:
+    """Share of the oscillation's time spent nearly at rest (stick plateaus): slower than
+    plateau_speed_fraction x the mean speed. A sine spends 8 % of its time there at 0.2;
+    a stick-slip cycle most of it. The speed is read through a low-pass at
+    plateau_lowpass_factor x the oscillation frequency: sharp enough for the slips, smooth
+    enough that noise does not hide the plateaus."""
+    a, b = tp[0], tp[-1]
+    if b - a < 3:
+        return 0.0
+    dt = t[1] - t[0]
+    smooth = lowpass(ys, s.plateau_lowpass_factor * omega / (2 * math.pi), dt)
+    speed = np.abs(np.gradient(smooth[a:b + 1], dt))
+    return float(np.mean(speed < s.plateau_speed_fraction * np.mean(speed)))
+
+
+def _first_crossing(y: np.ndarray, level: float, sign: float) -> int | None:
+    idx = np.flatnonzero(sign * (y - level) >= 0)
+    return int(idx[0]) if len(idx) else None
+
+
+def _settling(ys: np.ndarray, t: np.ndarray, x_ref: float, band: float) -> float | None:
+    outside = np.flatnonzero(np.abs(ys - x_ref) > band)
+    if len(outside) == 0:
+        return 0.0
+    last = outside[-1]
+    if last >= len(ys) - 1:
+        return None  # still outside at the end: not settled
+    return float(t[last + 1] - t[0])
+
+
+def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
+            u_range: tuple[float, float] | None = None) -> Response:
+    """Read one experiment's trace: verdict, oscillation, overshoot M (eq. 3.3) and metrics."""
+    s = settings
+    exp = trace.experiment
+    dt = trace.dt
+    k0 = min(exp.step_tick(dt), max(trace.n - 1, 0))
+    t = trace.t[k0:]
+    y = trace.y_measured[k0:]
+    u = trace.u[k0:]
+    step = exp.step_size
+    sign = 1.0 if step >= 0 else -1.0
+    sigma = noise_sigma(trace.y_measured)
+    h = max(s.hysteresis_sigmas * sigma, s.hysteresis_fraction * abs(step))
+    if len(y) < 8:
+        return _empty(trace, sigma)
+    ys = lowpass(y, s.lowpass_hz, dt)
+    osc = oscillation(ys, t, h, s)
+    cutoff = s.lowpass_factor * osc.omega / (2 * math.pi)
+    if cutoff > s.lowpass_hz:
+        ys = lowpass(y, cutoff, dt)
+        osc = oscillation(ys, t, h, s)
+
+    # Overshoot M, eq. (3.3): the first peak after the first crossing of the reference.
+    k_cross = _first_crossing(ys, exp.x_ref, sign)
+    overshoot, peak_time = 0.0, None
+    if k_cross is not None and step != 0:
+        tp = turning_points(ys, h)
+        after = tp[tp >= k_cross]
+        k_peak = int(after[0]) if len(after) else k_cross + int(np.argmax(sign * ys[k_cross:]))
+        overshoot = 100.0 * (ys[k_peak] - exp.x_ref) / step
+        peak_time = float(t[k_peak] - t[0])
+    k10 = _first_crossing(ys, exp.x0 + 0.1 * step, sign)
+    k90 = _first_crossing(ys, exp.x0 + 0.9 * step, sign)
+    rise = float(t[k90] - t[k10]) if k10 is not None and k90 is not None else None
+    floor = s.band_noise_sigmas * sigma
+    settle = [_settling(ys, t, exp.x_ref, max(b * abs(step), floor)) for b in s.settle_bands]
+
+    n_rest = max(int(s.rest_fraction * len(y)), 2)
+    e = trace.e[k0:]
+    finite_u = trace.u[np.isfinite(trace.u)]
+    sat = None
+    if u_range is not None and len(finite_u):
+        sat = float(np.mean((finite_u < u_range[0]) | (finite_u > u_range[1])))
+    verdict = "aborted" if trace.aborted else osc.verdict
+    return Response(
+        verdict=verdict, reason=trace.aborted, omega_osc=osc.omega, growth=osc.growth,
+        cycles=osc.cycles, needs_longer=osc.needs_longer and not trace.aborted, noise=sigma,
+        overshoot=float(overshoot), peak_time=peak_time, rise_time=rise,
+        settling_time_2=settle[0], settling_time_5=settle[1],
+        steady_state_error=float(np.mean(exp.x_ref - y[-n_rest:])),
+        iae=float(np.sum(np.abs(e)) * dt),
+        u_peak=float(np.max(np.abs(finite_u))) if len(finite_u) else math.nan,
+        u_tv=float(np.sum(np.abs(np.diff(finite_u)))),
+        u_noise=noise_sigma(u[-n_rest:][np.isfinite(u[-n_rest:])]),
+        sat_fraction=sat,
+        disturbance=_disturbance(exp, t, ys, sigma, s) if exp.disturbance else None,
+    )
+
+
+def _disturbance(exp: Any, t: np.ndarray, ys: np.ndarray, sigma: float,
+                 s: AnalysisSettings) -> dict[str, float | None]:
+    """Peak deviation while pressed and after release, recovery to the 2 % band, IAE."""
+    p = exp.disturbance
+    dev = ys - exp.x_ref
+    pressed = (t >= p.start) & (t < p.end)
+    released = t >= p.end
+    band = max(s.settle_bands[0] * abs(exp.step_size), s.band_noise_sigmas * sigma)
+    recovery = None
+    if released.any():
+        r = _settling(ys[released], t[released], exp.x_ref, band)
+        recovery = r
+    dt = t[1] - t[0] if len(t) > 1 else 0.0
+    during = pressed | released
+    return {
+        "peak_pressed": float(np.max(np.abs(dev[pressed]))) if pressed.any() else None,
+        "peak_released": float(np.max(np.abs(dev[released]))) if released.any() else None,
+        "recovery_time": recovery,
+        "iae": float(np.sum(np.abs(dev[during])) * dt),
+    }
+
+
+def _empty(trace: Any, sigma: float) -> Response:
+    return Response("aborted" if trace.aborted else "none", trace.aborted, 0.0, None, 0.0,
+                    False, sigma, 0.0, None, None, None, None, math.nan, 0.0, math.nan, 0.0,
+                    math.nan, None)
+
+
+def zeta_from_overshoot(M: float) -> float:
+    """Damping ratio of the dominant pole pair from the overshoot M (a fraction), by
+    inverting eq. (3.4), M = exp(-pi zeta / sqrt(1 - zeta^2))."""
+    if M <= 0:
+        return 1.0
+    L = math.log(M)
+    return -L / math.sqrt(math.pi**2 + L * L)
+
+
+def phase_margin_deg(zeta: float) -> float:
+    """The phase margin of a pole pair of damping zeta, eq. (3.5), in degrees."""
+    return math.degrees(math.atan(2 * zeta / math.sqrt(math.sqrt(1 + 4 * zeta**4) - 2 * zeta**2)))

@@ -1,0 +1,200 @@
+"""Controllers as data: the paper's P, PI, PI-Lead and PID, from their continuous transfer
+functions (python-control), discretised once at the loop's sample time into the state
+space that the loop executes.
+
+Discretisation is Tustin (bilinear), prewarped at the controller's highest corner
+frequency: Tustin maps a stable controller to a stable one and keeps the frequency
+response of a continuous design (which is what the paper's rules shape), and the prewarp
+keeps the 1 kHz Butterworth cutoff of the ZN-PID exactly at 1 kHz at 10 kHz sampling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import control as ct
+import numpy as np
+
+from .errors import InputError
+
+KINDS = ("P", "PI", "PI-Lead", "PID")
+
+
+@dataclasses.dataclass(frozen=True)
+class Discrete:
+    """x[k+1] = A x[k] + B e[k] + Kaw (u_sat - u),  u[k] = C x[k] + D e[k]."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: float
+    Kaw: np.ndarray
+    u_min: float
+    u_max: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Controller:
+    """A controller in the paper's symbols.
+
+    Parameters
+    ----------
+    kind : ``P``, ``PI`` (eq. 3.1), ``PI-Lead`` (eqs. 3.1 and 3.6) or ``PID`` (eq. 4.3).
+    Kp : proportional gain, V/m.
+    Ti : integrator time, s.
+    Td : derivative time of the PID, s.
+    tau, alpha, K_L : the Lead L(s) = K_L (tau s + 1) / (alpha tau s + 1), eq. (3.6).
+    filter_order, filter_hz : the PID's Butterworth low-pass F(s): order and cutoff in Hz.
+    u_min, u_max : optional controller output limits with anti-windup (off by default, as
+        in the paper's assumption iv).
+    """
+
+    kind: str
+    Kp: float
+    Ti: float | None = None
+    Td: float | None = None
+    tau: float | None = None
+    alpha: float | None = None
+    K_L: float | None = None
+    filter_order: int | None = None
+    filter_hz: float | None = None
+    u_min: float | None = None
+    u_max: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise InputError(f"unknown controller {self.kind!r}: use one of {', '.join(KINDS)}")
+        need = {"P": (), "PI": ("Ti",), "PI-Lead": ("Ti", "tau", "alpha", "K_L"),
+                "PID": ("Ti", "Td", "filter_order", "filter_hz")}[self.kind]
+        for name in ("Kp", *need):
+            value = getattr(self, name)
+            if value is None or not math.isfinite(value) or value <= 0:
+                raise InputError(f"{self.kind} controller needs {name} > 0 (got {value})")
+        if self.kind == "PI-Lead" and not 0 < self.alpha < 1:
+            raise InputError(f"Lead alpha must lie in (0, 1) (got {self.alpha})")
+
+    # -- constructors in the paper's terms ---------------------------------------------------
+
+    @classmethod
+    def p(cls, Kp: float) -> Controller:
+        return cls("P", Kp)
+
+    @classmethod
+    def pi(cls, Kp: float, Ti: float) -> Controller:
+        """C(s) = Kp (Ti s + 1) / (Ti s), eq. (3.1)."""
+        return cls("PI", Kp, Ti)
+
+    @classmethod
+    def pi_lead(cls, Kp: float, Ti: float, tau: float, alpha: float = 0.1,
+                K_L: float = 1.0) -> Controller:
+        """C(s) L(s) with L(s) = K_L (tau s + 1) / (alpha tau s + 1), eqs. (3.1), (3.6)."""
+        return cls("PI-Lead", Kp, Ti, tau=tau, alpha=alpha, K_L=K_L)
+
+    @classmethod
+    def pid(cls, Kp: float, Ti: float, Td: float, filter_order: int = 2,
+            filter_hz: float = 1000.0) -> Controller:
+        """Kp (1 + 1/(Ti s) + Td s) F(s) with a Butterworth F(s), eq. (4.3)."""
+        return cls("PID", Kp, Ti, Td, filter_order=filter_order, filter_hz=filter_hz)
+
+    # -- transfer functions ------------------------------------------------------------------
+
+    def pi_part(self) -> ct.TransferFunction:
+        if self.kind == "P":
+            return ct.tf([self.Kp], [1.0])
+        return ct.tf([self.Kp * self.Ti, self.Kp], [self.Ti, 0.0])
+
+    def lead_part(self) -> ct.TransferFunction:
+        return ct.tf([self.K_L * self.tau, self.K_L], [self.alpha * self.tau, 1.0])
+
+    def filter_part(self) -> ct.TransferFunction:
+        from scipy.signal import butter
+
+        num, den = butter(self.filter_order, 2 * math.pi * self.filter_hz, analog=True)
+        return ct.tf(num, den)
+
+    def transfer_function(self) -> ct.TransferFunction:
+        """The continuous C(s) of this controller."""
+        if self.kind in ("P", "PI"):
+            return self.pi_part()
+        if self.kind == "PI-Lead":
+            return self.pi_part() * self.lead_part()
+        pid = ct.tf([self.Kp * self.Ti * self.Td, self.Kp * self.Ti, self.Kp], [self.Ti, 0.0])
+        return pid * self.filter_part()
+
+    def corner_frequencies(self) -> list[float]:
+        """Finite, nonzero corner frequencies (rad/s) of C(s)."""
+        tf = self.transfer_function()
+        roots = np.concatenate([np.roots(tf.num[0][0]), np.roots(tf.den[0][0])])
+        return sorted(abs(r) for r in roots if abs(r) > 1e-12)
+
+    def discretize(self, dt: float) -> Discrete:
+        """State space of C(z), Tustin prewarped at the highest corner frequency."""
+        tf = self.transfer_function()
+        limits = (-math.inf if self.u_min is None else float(self.u_min),
+                  math.inf if self.u_max is None else float(self.u_max))
+        if self.kind == "P":
+            empty = np.zeros(0)
+            return Discrete(np.zeros((0, 0)), empty, empty, float(self.Kp), empty, *limits)
+        corners = [w for w in self.corner_frequencies() if w * dt < 2.0]
+        if corners:
+            sys = ct.sample_system(tf, dt, method="tustin", prewarp_frequency=max(corners))
+        else:
+            sys = ct.sample_system(tf, dt, method="tustin")
+        ss = ct.ss(sys)
+        A = np.ascontiguousarray(np.atleast_2d(ss.A), dtype=np.float64)
+        if A.size == 0:
+            A = np.zeros((0, 0))
+        n = A.shape[0]
+        B = np.ascontiguousarray(np.asarray(ss.B, dtype=np.float64).reshape(n))
+        C = np.ascontiguousarray(np.asarray(ss.C, dtype=np.float64).reshape(n))
+        D = float(np.asarray(ss.D).reshape(-1)[0])
+        Kaw = np.zeros(n)
+        limited = self.u_min is not None or self.u_max is not None
+        if limited and n:
+            Kaw = self._anti_windup(A, B, C, D)
+        return Discrete(A, B, C, D, Kaw, *limits)
+
+    def _anti_windup(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: float) -> np.ndarray:
+        """Kaw = B / D: while saturated the controller runs on its own zeros, which must be
+        stable (Astrom and Wittenmark's anti-windup for bi-proper controllers)."""
+        if abs(D) < 1e-12:
+            raise InputError(f"{self.kind}: output limits need a controller with direct "
+                             "feed-through for anti-windup; remove the limits")
+        Kaw = B / D
+        zeros = np.linalg.eigvals(A - np.outer(Kaw, C)) if A.size else np.array([])
+        if np.any(np.abs(zeros) >= 1 - 1e-9):
+            raise InputError(f"{self.kind}: its zeros are not stable, so anti-windup cannot run "
+                             "on them; remove the output limits")
+        return Kaw
+
+    # -- presentation ------------------------------------------------------------------------
+
+    def params(self) -> dict[str, Any]:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> Controller:
+        try:
+            return cls(**params)
+        except TypeError as exc:
+            raise InputError(f"bad controller parameters {params}: {exc}") from None
+
+    def equation(self) -> str:
+        """The controller in the paper's notation (eqs. 3.1, 3.6, 4.1-4.3)."""
+        g = _g
+        if self.kind == "P":
+            return f"C(s) = {g(self.Kp)}"
+        c = f"C(s) = ({g(self.Kp * self.Ti)} s + {g(self.Kp)}) / ({g(self.Ti)} s)"
+        if self.kind == "PI":
+            return c
+        if self.kind == "PI-Lead":
+            k = "" if self.K_L == 1 else f"{g(self.K_L)} "
+            return (f"{c},  L(s) = {k}({g(self.tau)} s + 1) / ({g(self.alpha * self.tau)} s + 1)")
+        return (f"C_PID(s) = {g(self.Kp)} (1 + 1 / ({g(self.Ti)} s) + {g(self.Td)} s) F(s),  "
+                f"F: Butterworth order {self.filter_order}, {g(self.filter_hz)} Hz")
+
+
+def _g(x: float) -> str:
+    return f"{x:.4g}"

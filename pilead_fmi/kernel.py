@@ -1,0 +1,117 @@
+"""The compiled per-tick loop: numba calling the FMU's own C entry points.
+
+The FMU's functions arrive as arguments (ctypes function objects), not as globals: a
+ctypes global is baked into the compiled code as an address, which defeats numba's
+on-disk cache, so every process would compile again. One kernel per FMI version, as
+their doStep and getter signatures differ; the tick itself is shared.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+OK, NONFINITE, TRAVEL, CONTACT, U_LIMIT, FMU_STATUS = range(6)
+"""Why a run stopped (0: it ran to the end)."""
+
+
+@njit(nogil=True, cache=True)
+def control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, e):
+    """u = C x + D e + u_ff, limited to [u_min, u_max]; x <- A x + B e + Kaw (u_sat - u)."""
+    n = x.shape[0]
+    u = D * e
+    for i in range(n):
+        u += C[i] * x[i]
+    u += u_ff
+    u_sat = min(max(u, u_min), u_max)
+    for i in range(n):
+        acc = B[i] * e + Kaw[i] * (u_sat - u)
+        for j in range(n):
+            acc += A[i, j] * x[j]
+        xn[i] = acc
+    for i in range(n):
+        x[i] = xn[i]
+    return u_sat
+
+
+@njit(nogil=True, cache=True)
+def envelope_check(y, y_min, y_max, flags, contact_col):
+    """The reason to abort on this tick's measurement, or OK."""
+    if not np.isfinite(y):
+        return NONFINITE
+    if y < y_min or y > y_max:
+        return TRAVEL
+    if contact_col >= 0 and flags[contact_col] != 0.0:
+        return CONTACT
+    return OK
+
+
+@njit(nogil=True, cache=True)
+def run_fmi2(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag,
+             A, B, C, D, Kaw, u_min, u_max, u_ff, r, d, dt, y_min, y_max, u_abs_max,
+             contact_col, y, fl, u):
+    """Run len(r) ticks through an FMI 2.0 binary; returns (ticks, reason, fmi status)."""
+    n_out = vr_out.shape[0]
+    n_flag = vr_flag.shape[0]
+    x = np.zeros(A.shape[0])
+    xn = np.zeros(A.shape[0])
+    inp = np.zeros(vr_in.shape[0])
+    bools = np.zeros(max(n_flag, 1), dtype=np.int32)
+    for k in range(r.shape[0]):
+        get_real(comp, vr_out.ctypes.data, n_out, y.ctypes.data + k * n_out * 8)
+        if n_flag:
+            get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data)
+            for j in range(n_flag):
+                fl[k, j] = 1.0 if bools[j] != 0 else 0.0
+        code = envelope_check(y[k, 0], y_min, y_max, fl[k], contact_col)
+        if code != OK:
+            return k + 1, code, 0
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, r[k] - y[k, 0])
+        u[k] = uk
+        if not abs(uk) <= u_abs_max:
+            return k + 1, U_LIMIT, 0
+        inp[0] = uk
+        if inp.shape[0] > 1:
+            inp[1] = d[k]
+        set_real(comp, vr_in.ctypes.data, vr_in.shape[0], inp.ctypes.data)
+        status = do_step(comp, k * dt, dt, 1)
+        if status > 1:
+            return k + 1, FMU_STATUS, status
+    return r.shape[0], OK, 0
+
+
+@njit(nogil=True, cache=True)
+def run_fmi3(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag,
+             A, B, C, D, Kaw, u_min, u_max, u_ff, r, d, dt, y_min, y_max, u_abs_max,
+             contact_col, y, fl, u):
+    """Run len(r) ticks through an FMI 3.0 binary; returns (ticks, reason, fmi status)."""
+    n_out = vr_out.shape[0]
+    n_flag = vr_flag.shape[0]
+    x = np.zeros(A.shape[0])
+    xn = np.zeros(A.shape[0])
+    inp = np.zeros(vr_in.shape[0])
+    bools = np.zeros(max(n_flag, 1), dtype=np.uint8)
+    events = np.zeros(3, dtype=np.uint8)  # eventHandlingNeeded, terminate, earlyReturn
+    last = np.zeros(1)
+    for k in range(r.shape[0]):
+        get_real(comp, vr_out.ctypes.data, n_out, y.ctypes.data + k * n_out * 8, n_out)
+        if n_flag:
+            get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data, n_flag)
+            for j in range(n_flag):
+                fl[k, j] = 1.0 if bools[j] != 0 else 0.0
+        code = envelope_check(y[k, 0], y_min, y_max, fl[k], contact_col)
+        if code != OK:
+            return k + 1, code, 0
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, r[k] - y[k, 0])
+        u[k] = uk
+        if not abs(uk) <= u_abs_max:
+            return k + 1, U_LIMIT, 0
+        inp[0] = uk
+        if inp.shape[0] > 1:
+            inp[1] = d[k]
+        set_real(comp, vr_in.ctypes.data, vr_in.shape[0], inp.ctypes.data, vr_in.shape[0])
+        status = do_step(comp, k * dt, dt, True, events.ctypes.data, events.ctypes.data + 1,
+                         events.ctypes.data + 2, last.ctypes.data)
+        if status > 1 or events[1] != 0:
+            return k + 1, FMU_STATUS, max(status, 3)
+    return r.shape[0], OK, 0

@@ -1,0 +1,542 @@
+"""Open any FMI 2.0 or 3.0 co-simulation FMU as a plant: map its I/O by name, set start
+values, reset between experiments, and hand the compiled loop the FMU's own C entry points.
+
+The plant owns the FMU for its whole life. It resets with the FMU's own ``Reset`` and
+re-initialisation instead of freeing the instance, because fmpy's ``freeInstance()``
+also unloads the shared library and every function pointer the compiled loop holds
+would dangle. fmpy changes the working directory while it loads a library, so paths
+are absolute and FMUs are opened from the main thread only.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import difflib
+import hashlib
+import logging
+import math
+import os
+import shutil
+import tempfile
+import zipfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import fmpy
+from fmpy.model_description import read_model_description
+
+from .build import _locked, cache_root
+from .errors import CannotFinish, InputError
+
+log = logging.getLogger(__name__)
+
+DT = 1e-4
+"""The loop's sample time, s (10 kHz, as the paper's real-time board)."""
+
+FMI2_CS_FUNCTIONS = (
+    "fmi2GetTypesPlatform fmi2GetVersion fmi2SetDebugLogging fmi2Instantiate fmi2FreeInstance "
+    "fmi2SetupExperiment fmi2EnterInitializationMode fmi2ExitInitializationMode fmi2Terminate "
+    "fmi2Reset fmi2GetReal fmi2GetInteger fmi2GetBoolean fmi2GetString fmi2SetReal "
+    "fmi2SetInteger fmi2SetBoolean fmi2SetString fmi2GetFMUstate fmi2SetFMUstate "
+    "fmi2FreeFMUstate fmi2SerializedFMUstateSize fmi2SerializeFMUstate fmi2DeSerializeFMUstate "
+    "fmi2GetDirectionalDerivative fmi2SetRealInputDerivatives fmi2GetRealOutputDerivatives "
+    "fmi2DoStep fmi2CancelStep fmi2GetStatus fmi2GetRealStatus fmi2GetIntegerStatus "
+    "fmi2GetBooleanStatus fmi2GetStringStatus"
+).split()
+
+FMI3_FUNCTIONS = (
+    "fmi3GetVersion fmi3SetDebugLogging fmi3InstantiateModelExchange "
+    "fmi3InstantiateCoSimulation fmi3InstantiateScheduledExecution fmi3FreeInstance "
+    "fmi3EnterInitializationMode fmi3ExitInitializationMode fmi3EnterEventMode fmi3Terminate "
+    "fmi3Reset fmi3GetFloat32 fmi3GetFloat64 fmi3GetInt8 fmi3GetUInt8 fmi3GetInt16 "
+    "fmi3GetUInt16 fmi3GetInt32 fmi3GetUInt32 fmi3GetInt64 fmi3GetUInt64 fmi3GetBoolean "
+    "fmi3GetString fmi3GetBinary fmi3GetClock fmi3SetFloat32 fmi3SetFloat64 fmi3SetInt8 "
+    "fmi3SetUInt8 fmi3SetInt16 fmi3SetUInt16 fmi3SetInt32 fmi3SetUInt32 fmi3SetInt64 "
+    "fmi3SetUInt64 fmi3SetBoolean fmi3SetString fmi3SetBinary fmi3SetClock "
+    "fmi3GetNumberOfVariableDependencies fmi3GetVariableDependencies fmi3GetFMUState "
+    "fmi3SetFMUState fmi3FreeFMUState fmi3SerializedFMUStateSize fmi3SerializeFMUState "
+    "fmi3DeserializeFMUState fmi3GetDirectionalDerivative fmi3GetAdjointDerivative "
+    "fmi3EnterConfigurationMode fmi3ExitConfigurationMode fmi3GetIntervalDecimal "
+    "fmi3GetIntervalFraction fmi3GetShiftDecimal fmi3GetShiftFraction fmi3SetIntervalDecimal "
+    "fmi3SetIntervalFraction fmi3SetShiftDecimal fmi3SetShiftFraction "
+    "fmi3EvaluateDiscreteStates fmi3UpdateDiscreteStates fmi3EnterContinuousTimeMode "
+    "fmi3CompletedIntegratorStep fmi3SetTime fmi3SetContinuousStates "
+    "fmi3GetContinuousStateDerivatives fmi3GetEventIndicators fmi3GetContinuousStates "
+    "fmi3GetNominalsOfContinuousStates fmi3GetNumberOfEventIndicators "
+    "fmi3GetNumberOfContinuousStates fmi3EnterStepMode fmi3GetOutputDerivatives fmi3DoStep "
+    "fmi3ActivateModelPartition"
+).split()
+
+STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+FLOAT_TYPES = ("Real", "Float64")
+INT_TYPES = ("Integer", "Enumeration", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
+             "Int64", "UInt64")
+
+
+def _number(s: Any) -> float | None:
+    if s is None:
+        return None
+    try:
+        return float(s)
+    except (TypeError, ValueError):
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class Variable:
+    """One scalar variable of a model description, with FMI 3 type names (Real is Float64)."""
+
+    name: str
+    vr: int
+    type: str
+    causality: str
+    variability: str
+    unit: str | None = None
+    start: float | None = None
+    min: float | None = None
+    max: float | None = None
+    description: str | None = None
+
+    @property
+    def is_float64(self) -> bool:
+        return self.type == "Float64"
+
+
+@dataclasses.dataclass(frozen=True)
+class FmuInfo:
+    """What ``pilead-fmi inspect`` shows: the model description and the file's identity."""
+
+    path: Path
+    sha256: str
+    fmi_version: str
+    token: str
+    model_name: str
+    model_identifier: str | None
+    interfaces: tuple[str, ...]
+    platforms: tuple[str, ...]
+    variables: tuple[Variable, ...]
+    default_experiment: dict[str, float | None]
+    description: Any = dataclasses.field(repr=False, compare=False, default=None)
+
+    @property
+    def major(self) -> int:
+        return int(self.fmi_version.split(".")[0])
+
+    def variable(self, name: str, role: str = "variable") -> Variable:
+        """The variable called ``name``; unknown names list the close matches."""
+        for v in self.variables:
+            if v.name == name:
+                return v
+        close = difflib.get_close_matches(name, [v.name for v in self.variables], n=3)
+        hint = f"did you mean {', '.join(close)}?" if close else "see `pilead-fmi inspect FMU`"
+        raise InputError(f"{self.path.name} has no {role} {name!r}: {hint}")
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "path": str(self.path),
+            "sha256": self.sha256,
+            "fmi_version": self.fmi_version,
+            "token": self.token,
+            "model_name": self.model_name,
+            "interfaces": list(self.interfaces),
+            "platforms": list(self.platforms),
+            "variables": [
+                {k: getattr(v, k) for k in ("name", "vr", "type", "causality", "variability",
+                                            "unit", "start", "min", "max")}
+                for v in self.variables
+            ],
+            "default_experiment": self.default_experiment,
+        }
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _variables(md: Any) -> tuple[Variable, ...]:
+    out = []
+    for mv in md.modelVariables:
+        vtype = "Float64" if mv.type == "Real" else mv.type
+        start = mv.start
+        if vtype == "Boolean" and isinstance(start, str):
+            start = {"true": 1.0, "false": 0.0}.get(start.lower(), _number(start))
+        out.append(Variable(
+            name=mv.name, vr=int(mv.valueReference), type=vtype, causality=mv.causality,
+            variability=mv.variability, unit=getattr(mv, "unit", None) or None,
+            start=_number(start), min=_number(getattr(mv, "min", None)),
+            max=_number(getattr(mv, "max", None)), description=mv.description,
+        ))
+    return tuple(out)
+
+
+def inspect_fmu(path: str | os.PathLike) -> FmuInfo:
+    """Read an FMU's model description and check that it is a safe zip, without loading it."""
+    path = Path(path).expanduser().resolve()
+    if not path.exists():
+        raise InputError(f"FMU {path} not found: check the path")
+    if not zipfile.is_zipfile(path):
+        raise InputError(f"{path.name} is not an FMU (not a zip file): give a .fmu file")
+    with zipfile.ZipFile(path) as z:
+        names = z.namelist()
+    for name in names:
+        target = os.path.normpath(name)
+        if os.path.isabs(name) or target.startswith(".."):
+            raise InputError(f"{path.name} is unsafe: its zip entry {name!r} points outside its "
+                             "folder; refusing to extract it")
+    if "modelDescription.xml" not in names:
+        raise InputError(f"{path.name} has no modelDescription.xml: it is not an FMU")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises plain exceptions for malformed XML
+        raise InputError(f"{path.name} has an unreadable modelDescription.xml: {exc}") from None
+    interfaces = tuple(k for k, attr in (("CoSimulation", "coSimulation"),
+                                         ("ModelExchange", "modelExchange"),
+                                         ("ScheduledExecution", "scheduledExecution"))
+                       if getattr(md, attr, None) is not None)
+    platforms = tuple(sorted({n.split("/")[1] for n in names
+                              if n.startswith("binaries/") and n.count("/") >= 2
+                              and n.split("/")[2]}))
+    de = md.defaultExperiment
+    default = {k: _number(getattr(de, k, None)) if de else None
+               for k in ("startTime", "stopTime", "tolerance", "stepSize")}
+    cs = md.coSimulation
+    return FmuInfo(
+        path=path, sha256=sha256_file(path), fmi_version=md.fmiVersion,
+        token=md.guid if md.fmiVersion.startswith("2") else md.instantiationToken,
+        model_name=md.modelName, model_identifier=cs.modelIdentifier if cs else None,
+        interfaces=interfaces, platforms=platforms, variables=_variables(md),
+        default_experiment=default, description=md,
+    )
+
+
+def _extract(info: FmuInfo) -> Path:
+    """Extract the FMU once per content (keyed by its sha256) and return the folder."""
+    target = cache_root() / "extracted" / info.sha256[:24]
+    if (target / "modelDescription.xml").is_file():
+        return target
+    with _locked(target.parent / f".{info.sha256[:24]}.lock"):
+        if (target / "modelDescription.xml").is_file():
+            return target
+        tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=".extract-"))
+        try:
+            with zipfile.ZipFile(info.path) as z:
+                z.extractall(tmp)
+            os.replace(tmp, target)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    return target
+
+
+def _check_loadable(info: FmuInfo, folder: Path) -> None:
+    platform = fmpy.platform if info.major == 2 else fmpy.platform_tuple
+    binary = folder / "binaries" / platform / (info.model_identifier + fmpy.sharedLibraryExtension)
+    if not binary.is_file():
+        have = ", ".join(info.platforms) or "none"
+        raise InputError(f"{info.path.name} has no binary for {platform} (it has: {have}): "
+                         "get a build for this platform from its vendor")
+    try:
+        lib = ctypes.CDLL(str(binary))
+    except OSError as exc:
+        raise InputError(f"{info.path.name}: its binary cannot be loaded ({exc})") from None
+    required = FMI2_CS_FUNCTIONS if info.major == 2 else FMI3_FUNCTIONS
+    missing = [f for f in required if not hasattr(lib, f)]
+    if missing:
+        more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+        raise InputError(f"{info.path.name}'s binary lacks the FMI function {missing[0]}{more}: "
+                         "the FMU is incomplete; ask its vendor for a full build")
+
+
+class Plant:
+    """A co-simulation FMU with its control input, measured output and recorded channels.
+
+    Parameters
+    ----------
+    path : the FMU file.
+    input : name of the control input u (Float64, causality input).
+    output : name of the measured output y (Float64, causality output).
+    disturbance : optional name of a disturbance input (Float64, causality input).
+    extras : further outputs to record each tick (Float64 or Boolean outputs).
+    start_values : start values set by name before every initialisation.
+    dt : the communication step, s.
+    """
+
+    def __init__(self, path: str | os.PathLike, input: str, output: str,
+                 disturbance: str | None = None, extras: Sequence[str] = (),
+                 start_values: Mapping[str, float] | None = None, dt: float = DT):
+        self.info = inspect_fmu(path)
+        info = self.info
+        if "CoSimulation" not in info.interfaces:
+            raise InputError(f"{info.path.name} is a Model Exchange FMU; only Co-Simulation FMUs "
+                             "are supported yet: export it for Co-Simulation")
+        if info.major not in (2, 3):
+            raise InputError(f"{info.path.name} is FMI {info.fmi_version}; use FMI 2.0 or 3.0")
+        self.dt = dt
+        self.input = self._port(input, "input", "input")
+        self.output = self._port(output, "output", "output")
+        self.disturbance = self._port(disturbance, "input", "disturbance input") \
+            if disturbance else None
+        self.extras = tuple(self._extra(n) for n in extras)
+        self.start_values = dict(start_values or {})
+        self._check_start_values(self.start_values)
+        self.folder = _extract(info)
+        _check_loadable(info, self.folder)
+        self._messages: list[tuple[int, str, str]] = []
+        self._fmu = self._load()
+        self._instantiated = False
+        self._closed = False
+        self.reset()
+        self._probe_step()
+
+    # -- variables ---------------------------------------------------------------------------
+
+    def _port(self, name: str, causality: str, role: str) -> Variable:
+        v = self.info.variable(name, role)
+        if v.causality != causality:
+            raise InputError(f"{self.info.path.name}: {name!r} has causality {v.causality}, "
+                             f"but the {role} must be an {causality}: pick another variable")
+        if not v.is_float64:
+            raise InputError(f"{self.info.path.name}: {name!r} is {v.type}, but the {role} must "
+                             "be Float64 (Real): pick another variable")
+        return v
+
+    def _extra(self, name: str) -> Variable:
+        v = self.info.variable(name, "output")
+        if v.causality not in ("output", "local") or v.type not in ("Float64", "Boolean"):
+            raise InputError(f"{self.info.path.name}: {name!r} ({v.causality} {v.type}) cannot be "
+                             "recorded: pick a Float64 or Boolean output")
+        return v
+
+    def _check_start_values(self, values: Mapping[str, float]) -> None:
+        for name, value in values.items():
+            v = self.info.variable(name, "parameter")
+            if v.causality not in ("parameter", "input") or v.variability == "constant":
+                raise InputError(f"{self.info.path.name}: {name!r} is a {v.variability} "
+                                 f"{v.causality} and cannot be set: pick a parameter")
+            if not isinstance(value, int | float) or (v.is_float64 and not math.isfinite(value)):
+                raise InputError(f"{self.info.path.name}: start value {name}={value!r} must be a "
+                                 "finite number")
+            if v.type not in FLOAT_TYPES and v.type not in INT_TYPES and v.type != "Boolean":
+                raise InputError(f"{self.info.path.name}: {name!r} is {v.type}; only numeric and "
+                                 "Boolean start values can be set")
+
+    # -- life cycle --------------------------------------------------------------------------
+
+    def _logger(self, status: int, category: bytes | None, message: bytes | None) -> None:
+        self._messages.append((status, (category or b"").decode(errors="replace"),
+                               (message or b"").decode(errors="replace")))
+
+    def _load(self) -> Any:
+        info = self.info
+        kwargs = dict(guid=info.token, unzipDirectory=str(self.folder),
+                      modelIdentifier=info.model_identifier, instanceName="plant")
+        try:
+            if info.major == 2:
+                fmu = fmpy.fmi2.FMU2Slave(**kwargs)
+            else:
+                fmu = fmpy.fmi3.FMU3Slave(**kwargs)
+        except Exception as exc:
+            raise InputError(f"{info.path.name}: its binary cannot be loaded ({exc})") from None
+        return fmu
+
+    def _instantiate(self) -> None:
+        fmu = self._fmu
+        if self.info.major == 2:
+            from fmpy import calloc, free
+            from fmpy.fmi2 import (
+                fmi2CallbackAllocateMemoryTYPE,
+                fmi2CallbackFreeMemoryTYPE,
+                fmi2CallbackFunctions,
+                fmi2CallbackLoggerTYPE,
+            )
+
+            def logger(env, name, status, category, message):  # noqa: ARG001
+                self._logger(status, category, message)
+
+            cb = fmi2CallbackFunctions()
+            cb.logger = fmi2CallbackLoggerTYPE(logger)
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            try:
+                from fmpy.logging import addLoggerProxy
+                addLoggerProxy(ctypes.byref(cb))
+            except Exception:  # the proxy only formats printf arguments
+                pass
+            self._callbacks = cb
+            self._call("instantiate", lambda: fmu.instantiate(callbacks=cb), CannotFinish)
+        else:
+            def log_message(env, status, category, message):  # noqa: ARG001
+                self._logger(status, category, message)
+
+            self._call("instantiate", lambda: fmu.instantiate(logMessage=log_message),
+                       CannotFinish)
+        self._instantiated = True
+
+    def _call(self, what: str, fn: Any, error: type = CannotFinish) -> Any:
+        try:
+            return fn()
+        except Exception as exc:
+            detail = self._last_message() or str(exc)
+            raise error(f"{self.info.path.name}: {what} failed: {detail}") from None
+        finally:
+            self.flush_log()
+
+    def _last_message(self) -> str:
+        return next((m for s, _, m in reversed(self._messages) if s >= 3), "")
+
+    def reset(self, start_values: Mapping[str, float] | None = None) -> None:
+        """Bring the FMU to its initial state, with the plant's and these start values applied."""
+        self._check_open()
+        values = {**self.start_values, **(start_values or {})}
+        if start_values:
+            self._check_start_values(start_values)
+        fmu = self._fmu
+        if not self._instantiated:
+            self._instantiate()
+        else:
+            self._call("reset", fmu.reset)
+        if self.info.major == 2:
+            self._call("setupExperiment", lambda: fmu.setupExperiment(startTime=0.0))
+        self._set_values(values)
+        if self.info.major == 2:
+            self._call("initialisation", fmu.enterInitializationMode)
+        else:
+            self._call("initialisation", lambda: fmu.enterInitializationMode(startTime=0.0))
+        self._call("initialisation", fmu.exitInitializationMode)
+
+    def _set_values(self, values: Mapping[str, float]) -> None:
+        fmu = self._fmu
+        two = self.info.major == 2
+        for name, value in values.items():
+            v = self.info.variable(name)
+            if v.type in FLOAT_TYPES:
+                fn = fmu.setReal if two else fmu.setFloat64
+                args = [float(value)]
+            elif v.type == "Boolean":
+                fn, args = fmu.setBoolean, [bool(value)]
+            elif two:
+                fn, args = fmu.setInteger, [int(value)]
+            else:
+                fn, args = getattr(fmu, "set" + v.type), [int(value)]
+            self._call(f"setting {name}={value}", lambda f=fn, a=args, r=v.vr: f([r], a),
+                       InputError)
+
+    def _probe_step(self) -> None:
+        """One step of ``dt`` right away, so that an FMU that cannot take it is named at once."""
+        try:
+            self.do_step(0.0)
+        except CannotFinish as exc:
+            raise InputError(f"{self.info.path.name} cannot take a communication step of "
+                             f"{self.dt:g} s (the loop runs at {1 / self.dt:g} Hz): "
+                             f"{str(exc).split(': ', 1)[-1]}") from None
+        self.reset()
+
+    def flush_log(self) -> None:
+        """Pass the FMU's buffered log messages on to Python logging."""
+        levels = (logging.DEBUG, logging.WARNING, logging.WARNING, logging.ERROR, logging.CRITICAL,
+                  logging.INFO)
+        for status, category, message in self._messages:
+            log.log(levels[min(status, 5)], "%s [%s] %s", self.info.path.name, category, message)
+        self._keep = self._messages[-5:]
+        self._messages = []
+
+    def close(self) -> None:
+        """Free the instance and unload the library; the plant refuses to run afterwards."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._instantiated:
+                self._fmu.terminate()
+        except Exception:
+            pass
+        try:
+            self._fmu.freeInstance()
+        except Exception:
+            pass
+        self.flush_log()
+
+    def __enter__(self) -> Plant:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if getattr(self, "_closed", False):
+            raise InputError("this plant is closed: open the FMU again")
+
+    # -- reference path: fmpy's plain API ----------------------------------------------------
+
+    def get(self, names: Sequence[str]) -> list[float]:
+        """Current values of Float64 or Boolean variables, by name."""
+        self._check_open()
+        out = []
+        for name in names:
+            v = self.info.variable(name)
+            if v.type == "Boolean":
+                out.append(float(self._fmu.getBoolean([v.vr])[0]))
+            elif v.is_float64:
+                get = self._fmu.getReal if self.info.major == 2 else self._fmu.getFloat64
+                out.append(float(get([v.vr])[0]))
+            else:
+                raise InputError(f"{self.info.path.name}: {name!r} is {v.type}; read Float64 or "
+                                 "Boolean variables")
+        return out
+
+    def set_inputs(self, u: float, d: float = 0.0) -> None:
+        vrs = [self.input.vr] + ([self.disturbance.vr] if self.disturbance else [])
+        vals = [u] + ([d] if self.disturbance else [])
+        set_ = self._fmu.setReal if self.info.major == 2 else self._fmu.setFloat64
+        set_(vrs, vals)
+
+    def do_step(self, t: float) -> None:
+        """One communication step from ``t`` through fmpy (the reference path)."""
+        self._check_open()
+        try:
+            self._fmu.doStep(currentCommunicationPoint=t, communicationStepSize=self.dt)
+        except Exception as exc:
+            status = getattr(exc, "status", 3)
+            detail = self._last_message()
+            self.flush_log()
+            raise CannotFinish(f"{self.info.path.name} returned {STATUS[min(status, 5)]} in doStep "
+                               f"at t = {t:.4f} s{': ' + detail if detail else ''}") from None
+
+    # -- fast path: the FMU's own entry points for the compiled loop -------------------------
+
+    def entry_points(self) -> dict[str, Any]:
+        """ctypes functions of the FMU's doStep, set/get Float64 and get Boolean, and the
+        instance pointer, typed for the numba kernel of this FMI version."""
+        self._check_open()
+        dll = self._fmu.dll
+        addr = (lambda name: ctypes.cast(getattr(dll, name), ctypes.c_void_p).value)
+        i32, vp, sz, f64 = ctypes.c_int32, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_double
+        if self.info.major == 2:
+            do_step = ctypes.CFUNCTYPE(i32, vp, f64, f64, i32)(addr("fmi2DoStep"))
+            rw = ctypes.CFUNCTYPE(i32, vp, vp, sz, vp)
+            set_real, get_real = rw(addr("fmi2SetReal")), rw(addr("fmi2GetReal"))
+            get_bool = rw(addr("fmi2GetBoolean"))
+        else:
+            do_step = ctypes.CFUNCTYPE(i32, vp, f64, f64, ctypes.c_bool, vp, vp, vp, vp)(
+                addr("fmi3DoStep"))
+            rw = ctypes.CFUNCTYPE(i32, vp, vp, sz, vp, sz)
+            set_real, get_real = rw(addr("fmi3SetFloat64")), rw(addr("fmi3GetFloat64"))
+            get_bool = rw(addr("fmi3GetBoolean"))
+        component = self._fmu.component
+        component = component.value if isinstance(component, ctypes.c_void_p) else component
+        return {"do_step": do_step, "set_real": set_real, "get_real": get_real,
+                "get_bool": get_bool, "component": int(component)}
+
+    def status_detail(self) -> str:
+        """The FMU's last error message, for an error the compiled loop saw."""
+        detail = self._last_message() or next(
+            (m for s, _, m in reversed(getattr(self, "_keep", [])) if s >= 3), "")
+        self.flush_log()
+        return detail

@@ -1,0 +1,468 @@
+"""The paper's three-step model-free PI-Lead tuning (Section 3), the Ziegler-Nichols
+ultimate-sensitivity baseline, and the comparison of Section 4.
+
+Every decision is made from the measured output alone, through
+:class:`~pilead_fmi.session.Session`: "run this experiment, give me its reading".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Callable
+from typing import Any
+
+from .analysis import AnalysisSettings, phase_margin_deg, zeta_from_overshoot
+from .control import Controller
+from .errors import CannotFinish, InputError
+from .loop import Experiment, Pulse
+from .session import Run, Session
+
+WARNING = logging.WARNING
+
+
+@dataclasses.dataclass(frozen=True)
+class TuningSettings:
+    """The procedure's settings (the options of ``pilead-fmi tune``), SI units.
+
+    kp0 : the initial loop gain k = Kp_bar of Section 2 (V/m); the paper's 300.
+    ti0 : the first integrator time of step 1, s (the paper's 0.1).
+    ti_factor : step 1 divides Ti by this factor from run to run. 1.25 reaches the paper's
+        ultimate point from 0.1 s in six runs and leaves a 25 % bracket for the refinement.
+    kp_factor : step 2 multiplies (then divides) Kp by this factor from run to run.
+    kp_range : the gain scan stays within Kp_bar x [lo, hi] (delta_Kp of eq. 3.3).
+    x_ref : the step of the tuning experiments, m (0.009 m in the paper).
+    zn_x_ref : the step of the Ziegler-Nichols experiments, m (default x_ref).
+    zn_factor : the ZN search multiplies the P gain by this factor from run to run.
+    refine : the ultimate points are refined until known to this fraction.
+    overshoot_band, overshoot_target : eq. (3.3a); the gain is chosen where the interpolated
+        M(Kp) on the high-gain branch crosses the target, in percent.
+    alpha, lead_decades, K_L : the Lead of Section 3.3: omega_max = 10**lead_decades / Ti.
+    periods : a search run lasts this many periods of the expected oscillation.
+    min_duration, max_duration : bounds of a run's duration, s.
+    step_duration : duration of the gain scan's and the comparison's step runs, s.
+    backoffs : times step 1 doubles Ti0 when the first run already oscillates.
+    max_runs : the most runs a search may take before it gives up.
+    compare_steps : the references of Fig. 8, m.
+    compare_x_ref : the reference of Figs. 9 and 10, m.
+    disturbance_force : the press of Fig. 9, N (negative: down); default half the weight.
+    disturbance_start, disturbance_hold, disturbance_ramp : when it comes, how long it is
+        held, how fast it is applied and released, s.
+    disturbance_duration : duration of the disturbance runs, s.
+    pid_filter_order, pid_filter_hz : the Butterworth F(s) of eq. (4.3).
+    seed : the session seed of the sensor noise.
+    """
+
+    kp0: float | None = None
+    ti0: float = 0.1
+    ti_factor: float = 1.25
+    kp_factor: float = 1.15
+    kp_range: tuple[float, float] = (0.1, 10.0)
+    x_ref: float = 0.009
+    zn_x_ref: float | None = None
+    zn_factor: float = 1.25
+    refine: float = 0.01
+    overshoot_band: tuple[float, float] = (30.0, 40.0)
+    overshoot_target: float = 35.0
+    alpha: float = 0.1
+    lead_decades: float = 1.5
+    K_L: float = 1.0
+    periods: float = 10.0
+    min_duration: float = 1.0
+    max_duration: float = 12.0
+    step_duration: float = 2.0
+    backoffs: int = 3
+    max_runs: int = 40
+    compare_steps: tuple[float, ...] = (0.005, 0.010, 0.015)
+    compare_x_ref: float = 0.010
+    disturbance_force: float | None = None
+    disturbance_start: float = 1.5
+    disturbance_hold: float = 1.0
+    disturbance_ramp: float = 0.02
+    disturbance_duration: float = 4.0
+    pid_filter_order: int = 2
+    pid_filter_hz: float = 1000.0
+    seed: int = 0
+    analysis: AnalysisSettings = AnalysisSettings()
+
+    def __post_init__(self) -> None:
+        positive = ("ti0", "x_ref", "refine", "periods", "min_duration", "max_duration",
+                    "step_duration", "pid_filter_hz", "disturbance_hold",
+                    "disturbance_duration")
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InputError(f"--{name.replace('_', '-')} must be a positive number "
+                                 f"(got {v})")
+        if self.kp0 is not None and not (math.isfinite(self.kp0) and self.kp0 > 0):
+            raise InputError(f"--kp0 must be a positive number (got {self.kp0})")
+        for name in ("ti_factor", "kp_factor", "zn_factor"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 1):
+                raise InputError(f"--{name.replace('_', '-')} must be greater than 1 (got {v})")
+        lo, hi = self.kp_range
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= 1 <= hi and lo < hi):
+            raise InputError(f"--kp-range {lo},{hi} is empty or does not contain 1: give "
+                             "LO,HI with 0 < LO <= 1 <= HI, e.g. 0.1,10")
+        blo, bhi = self.overshoot_band
+        if not blo <= self.overshoot_target <= bhi:
+            raise InputError("the overshoot target must lie inside the overshoot band")
+        if not 0 < self.alpha < 1:
+            raise InputError(f"alpha must lie in (0, 1) (got {self.alpha})")
+        if self.min_duration > self.max_duration:
+            raise InputError("--min-duration must not exceed --max-duration")
+        if self.disturbance_start + 2 * self.disturbance_ramp + self.disturbance_hold >= \
+                self.disturbance_duration:
+            raise InputError("the disturbance must end before the disturbance run does")
+
+    @property
+    def zn_step(self) -> float:
+        return self.zn_x_ref if self.zn_x_ref is not None else self.x_ref
+
+    def to_json(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["analysis"] = self.analysis.to_json()
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+# -- results ------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Ultimate:
+    """Where a gain-like parameter makes the loop oscillate permanently."""
+
+    value: float  # the ultimate parameter: 1/Ti (rad/s) or Kp (V/m)
+    omega: float  # the oscillation frequency there, rad/s
+    bracket: tuple[float, float]
+    runs: list[Run]
+    backed_off: int = 0
+
+
+@dataclasses.dataclass
+class GainScan:
+    Kp: float
+    M: float
+    zeta: float
+    phi_m_deg: float
+    points: list[tuple[float, Run]]
+    confirmation: Run
+
+
+@dataclasses.dataclass
+class TuningResult:
+    """Everything the procedure found; :mod:`pilead_fmi.report` turns it into JSON."""
+
+    settings: TuningSettings
+    ti_search: Ultimate | None = None
+    Ti: float | None = None
+    gain: GainScan | None = None
+    pi: Controller | None = None
+    pi_lead: Controller | None = None
+    zn: Ultimate | None = None
+    pid: Controller | None = None
+    evaluation: list[tuple[str, Run]] = dataclasses.field(default_factory=list)
+
+
+# -- running one experiment ---------------------------------------------------------------
+
+
+def _duration(st: TuningSettings, omega: float | None, step_time: float = 0.05) -> float:
+    """Long enough for ``st.periods`` periods of the expected oscillation."""
+    if not omega or omega <= 0:
+        return st.max_duration
+    d = st.periods * 2 * math.pi / omega + step_time
+    return float(min(max(d, st.min_duration), st.max_duration))
+
+
+def _run(session: Session, st: TuningSettings, controller: Controller, x_ref: float,
+         duration: float, step: str, disturbance: Pulse | None = None) -> Run:
+    """One experiment; a run that ends while still oscillating is repeated longer."""
+    setup = session.setup
+    while True:
+        exp = Experiment(controller, x_ref, round(duration, 4), x0=setup.x0, u_ff=setup.u_ff,
+                         disturbance=disturbance, step=step)
+        run = session.run(exp)
+        if not run.response.needs_longer or duration >= st.max_duration:
+            return run
+        duration = min(2 * duration, st.max_duration)
+        session.note(f"run {run.index} ended while still oscillating: repeating it for "
+                     f"{duration:g} s")
+
+
+# -- the ultimate point: shared by step 1 and the Ziegler-Nichols baseline ------------------
+
+
+def unstable(run: Run, analysis: AnalysisSettings) -> bool:
+    """Past the ultimate point: growing, stopped by the envelope, or oscillating with a
+    fitted growth per cycle of 1 (within the limit-cycle tolerance)."""
+    r = run.response
+    if r.verdict in ("diverging", "aborted"):
+        return True
+    return (r.verdict == "permanent" and r.growth is not None
+            and r.growth >= 1.0 - analysis.limit_cycle_tolerance)
+
+
+def _crossing(lo: tuple[float, Run], hi: tuple[float, Run]) -> float:
+    """Where the fitted growth per cycle crosses 1, interpolating log growth in log value."""
+    (a, ra), (b, rb) = lo, hi
+    ga, gb = ra.response.growth, rb.response.growth
+    if ga is None or gb is None or ga <= 0 or gb <= 0 or gb <= ga or gb < 1.0:
+        return b
+    f = -math.log(ga) / (math.log(gb) - math.log(ga))
+    f = min(max(f, 0.0), 1.0)
+    return math.exp(math.log(a) + f * (math.log(b) - math.log(a)))
+
+
+def ultimate_search(session: Session, st: TuningSettings, start: float, factor: float,
+                    make: Callable[[float], Controller], x_ref: float, label: str,
+                    name: str, unit: str, first_omega: float | None) -> Ultimate:
+    """Raise a parameter by ``factor`` from ``start`` until the run stops decaying, then
+    refine to ``st.refine`` where the fitted growth per cycle crosses 1.
+
+    ``make`` builds the controller for a value; larger values are less stable.
+    """
+    runs: list[tuple[float, Run]] = []
+    omega = first_omega
+
+    def trial(value: float, tag: str) -> Run:
+        nonlocal omega
+        run = _run(session, st, make(value), x_ref, _duration(st, omega), tag)
+        runs.append((value, run))
+        if run.response.omega_osc > 0 and run.response.verdict != "hunting":
+            omega = max(run.response.omega_osc, omega or 0.0)
+        return run
+
+    value = start
+    backed_off = 0
+    run = trial(value, f"{label}")
+    while not run.response.decays:
+        if backed_off >= st.backoffs:
+            raise CannotFinish(f"{label}: the loop does not decay even at {name} = {value:.4g} "
+                               f"{unit} after backing off {backed_off} times: start lower")
+        backed_off += 1
+        value /= 2.0
+        session.note(f"{label}: the first run at {name} = {2 * value:.4g} {unit} does not decay "
+                     f"({run.response.verdict}); backing off to {value:.4g} {unit}", WARNING)
+        run = trial(value, f"{label}")
+    lo = (value, run)
+    hi = None
+    while hi is None:
+        if len(runs) >= st.max_runs:
+            raise CannotFinish(f"{label}: still decaying at {name} = {value:.4g} {unit} after "
+                               f"{len(runs)} runs; no ultimate point within the search")
+        value *= factor
+        run = trial(value, label)
+        if unstable(run, session.analysis):
+            hi = (value, run)
+        else:
+            if run.response.verdict == "permanent":
+                session.note(f"{label}: {name} = {value:.4g} {unit} oscillates permanently but "
+                             f"still decays slowly (growth {run.response.growth:.3f}); one step "
+                             "more brackets growth 1")
+            lo = (value, run)
+    session.note(f"{label}: first non-decaying run at {name} = {hi[0]:.4g} {unit} "
+                 f"({hi[1].response.verdict}); refining between {lo[0]:.4g} and {hi[0]:.4g}")
+    while hi[0] / lo[0] - 1 > st.refine:
+        if len(runs) >= st.max_runs:
+            raise CannotFinish(f"{label}: refinement took more than {st.max_runs} runs")
+        mid = math.sqrt(lo[0] * hi[0])
+        run = trial(mid, f"{label} (refine)")
+        if unstable(run, session.analysis):
+            hi = (mid, run)
+        else:
+            lo = (mid, run)
+    value = _crossing(lo, hi)
+    omega_bar = hi[1].response.omega_osc or lo[1].response.omega_osc
+    session.note(f"{label}: ultimate {name} = {value:.4g} {unit}, oscillating at "
+                 f"{omega_bar:.4g} rad/s")
+    return Ultimate(value, omega_bar, (lo[0], hi[0]), [r for _, r in runs], backed_off)
+
+
+# -- the three steps ----------------------------------------------------------------------
+
+
+def integrator_time(session: Session, st: TuningSettings, kp0: float) -> tuple[Ultimate, float]:
+    """Step 1 (Section 3.1, Table 1): lower Ti at Kp = Kp_bar until the output oscillates
+    permanently; Ti = 10 / max(omega_gc_bar, omega_pi_bar), eq. (3.2)."""
+    session.note(f"step 1, integrator time: PI with Kp = {kp0:g}, Ti from {st.ti0:g} s down")
+    ult = ultimate_search(
+        session, st, 1.0 / st.ti0, st.ti_factor, lambda w: Controller.pi(kp0, 1.0 / w),
+        st.x_ref, "step 1", "1/Ti", "rad/s", first_omega=1.0 / st.ti0)
+    Ti = 10.0 / max(ult.omega, ult.value)
+    session.note(f"step 1: Ti = 10 / max({ult.omega:.4g}, {ult.value:.4g}) = {Ti:.4g} s, eq. (3.2)")
+    return ult, Ti
+
+
+def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
+         omega: float | None) -> GainScan:
+    """Step 2 (Section 3.2, Fig. 7): scan Kp up, then down, from Kp_bar; choose on the
+    high-gain branch where the interpolated M(Kp) crosses the target (eq. 3.3a)."""
+    band_lo, band_hi = st.overshoot_band
+    lo_lim, hi_lim = kp0 * st.kp_range[0], kp0 * st.kp_range[1]
+    duration = max(st.step_duration, _duration(st, omega))
+    points: list[tuple[float, Run]] = []
+    session.note(f"step 2, gain: PI with Ti = {Ti:.4g} s, Kp from {kp0:g} up, then down")
+
+    def scan(direction: float) -> None:
+        kp = kp0 if direction > 0 else kp0 / st.kp_factor
+        previous = None
+        while lo_lim * (1 - 1e-9) <= kp <= hi_lim * (1 + 1e-9):
+            run = _run(session, st, Controller.pi(kp, Ti), st.x_ref, duration, "step 2")
+            points.append((kp, run))
+            r = run.response
+            if not r.decays:
+                session.note(f"step 2: Kp = {kp:.4g} does not decay ({r.verdict}); stop this way")
+                return
+            if r.overshoot > band_hi and previous is not None and r.overshoot > previous:
+                return
+            previous = r.overshoot
+            kp = kp * st.kp_factor if direction > 0 else kp / st.kp_factor
+
+    scan(+1)
+    scan(-1)
+    chosen = _choose_gain(points, st)
+    if chosen is None:
+        table = ", ".join(f"{kp:.4g}: {r.response.overshoot:.1f} % {r.response.verdict}"
+                          for kp, r in sorted(points, key=lambda p: p[0]))
+        raise CannotFinish(f"step 2: overshoot band [{band_lo:g}, {band_hi:g}] % unreachable on "
+                           f"the high-gain branch (Kp: M = {table}); try a larger Ti "
+                           "(a larger --ti0 or a smaller --ti-factor) or a wider --kp-range")
+    Kp = chosen
+    confirm = _run(session, st, Controller.pi(Kp, Ti), st.x_ref, duration, "step 2 (chosen)")
+    M = confirm.response.overshoot
+    if not band_lo <= M <= band_hi:
+        session.note(f"step 2: at the interpolated Kp = {Kp:.4g} the measured M is {M:.1f} %, "
+                     f"outside [{band_lo:g}, {band_hi:g}] %", WARNING)
+    zeta = zeta_from_overshoot(M / 100.0)
+    phi = phase_margin_deg(zeta)
+    session.note(f"step 2: Kp = {Kp:.4g} with M = {M:.1f} %: zeta = {zeta:.3f}, phi_m = "
+                 f"{phi:.1f} deg (the paper's estimate, eqs. 3.4-3.5)")
+    return GainScan(Kp, M, zeta, phi, points, confirm)
+
+
+def _candidate(run: Run) -> bool:
+    r = run.response
+    return r.decays and r.settling_time_5 is not None
+
+
+def _choose_gain(points: list[tuple[float, Run]], st: TuningSettings) -> float | None:
+    """The Kp on the high-gain branch of M(Kp) where the interpolated M is the target."""
+    cands = sorted((kp, run.response.overshoot) for kp, run in points if _candidate(run))
+    if not cands:
+        return None
+    i_min = min(range(len(cands)), key=lambda i: cands[i][1])
+    branch = cands[i_min:]
+    target = st.overshoot_target
+    for (k1, m1), (k2, m2) in zip(branch, branch[1:], strict=False):
+        if m1 <= target <= m2 and m2 > m1:
+            return k1 + (target - m1) / (m2 - m1) * (k2 - k1)
+    inside = [(abs(m - target), k) for k, m in branch
+              if st.overshoot_band[0] <= m <= st.overshoot_band[1]]
+    return min(inside)[1] if inside else None
+
+
+def lead(Kp: float, Ti: float, st: TuningSettings) -> Controller:
+    """Step 3 (Section 3.3): alpha = 0.1, omega_max = 10**1.5 / Ti (eq. 3.7), K_L = 1.
+
+    By eq. (3.7) tau = 1 / (sqrt(alpha) omega_max) = Ti / 10 for the defaults, hence
+    L(s) = (Ti s / 10 + 1) / (Ti s / 100 + 1), as the paper's worked eq. (4.2). Its eq.
+    (3.8) prints 10**1.5/Ti and 10**0.5/Ti as the coefficients of s, which has the wrong
+    dimension (and the pole below the zero, a lag): a misprint.
+    """
+    omega_max = 10.0**st.lead_decades / Ti
+    tau = 1.0 / (math.sqrt(st.alpha) * omega_max)
+    return Controller.pi_lead(Kp, Ti, tau, st.alpha, st.K_L)
+
+
+def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
+                    omega: float | None) -> tuple[Ultimate, Controller]:
+    """The baseline (Section 4): raise a P gain to the ultimate Ku, read Tu; PID with
+    Kp = 0.6 Ku, Ti = 0.5 Tu, Td = 0.125 Tu and a Butterworth F(s), eq. (4.3). No
+    anti-windup, as in the paper: the derivative kick saturates the amplifier."""
+    session.note(f"Ziegler-Nichols: P control from Kp = {kp0:g} up")
+    ult = ultimate_search(session, st, kp0, st.zn_factor, Controller.p, st.zn_step,
+                          "Ziegler-Nichols", "Kp", "V/m", first_omega=omega)
+    Tu = 2 * math.pi / ult.omega
+    pid = Controller.pid(0.6 * ult.value, 0.5 * Tu, 0.125 * Tu, st.pid_filter_order,
+                         st.pid_filter_hz)
+    session.note(f"Ziegler-Nichols: Ku = {ult.value:.4g} V/m, Tu = {Tu:.4g} s: {pid.equation()}")
+    return ult, pid
+
+
+def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Controller,
+            pid: Controller | None) -> list[tuple[str, Run]]:
+    """Section 4: PI against PI-Lead at each step (Fig. 8) and under the disturbance (Fig. 9),
+    PI-Lead against ZN-PID (Fig. 10)."""
+    out: list[tuple[str, Run]] = []
+    session.note("comparison: PI against PI-Lead, then ZN-PID")
+    for x in st.compare_steps:
+        for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
+            out.append((name, _once(session, c, x, st.step_duration, "comparison")))
+    force = st.disturbance_force
+    if force is None and session.setup.weight is not None:
+        force = -0.5 * session.setup.weight
+    if force:
+        press = Pulse(st.disturbance_start, st.disturbance_hold, st.disturbance_ramp, force)
+        for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
+            out.append((name, _once(session, c, st.compare_x_ref, st.disturbance_duration,
+                                    "disturbance", press)))
+    else:
+        session.note("comparison: no disturbance run (no weight known; set the disturbance "
+                     "force)", WARNING)
+    if pid is not None:
+        if st.compare_x_ref not in st.compare_steps:
+            out.append(("PI-Lead", _once(session, pi_lead, st.compare_x_ref, st.step_duration,
+                                         "comparison")))
+        out.append(("PID", _once(session, pid, st.compare_x_ref, st.step_duration, "comparison")))
+    return out
+
+
+def _once(session: Session, c: Controller, x_ref: float, duration: float, step: str,
+          disturbance: Pulse | None = None) -> Run:
+    setup = session.setup
+    return session.run(Experiment(c, x_ref, duration, x0=setup.x0, u_ff=setup.u_ff,
+                                  disturbance=disturbance, step=step))
+
+
+def tune(session: Session, st: TuningSettings, zn: bool = True) -> TuningResult:
+    """The whole procedure: steps 1-3, the ZN baseline and the comparison."""
+    kp0 = st.kp0 if st.kp0 is not None else session.setup.kp0
+    if kp0 is None:
+        raise InputError("--kp0 is required for this plant: the initial loop gain k of "
+                         "Section 2 that makes the P loop respond without oscillating")
+    _check_steps(session, st)
+    result = TuningResult(st)
+    result.ti_search, result.Ti = integrator_time(session, st, kp0)
+    result.gain = gain(session, st, kp0, result.Ti, result.ti_search.omega)
+    result.pi = Controller.pi(result.gain.Kp, result.Ti)
+    result.pi_lead = lead(result.gain.Kp, result.Ti, st)
+    session.note(f"step 3, Lead: {result.pi_lead.equation()}")
+    if zn:
+        result.zn, result.pid = ziegler_nichols(session, st, kp0, result.ti_search.omega)
+    result.evaluation = compare(session, st, result.pi, result.pi_lead, result.pid)
+    return result
+
+
+def zn_only(session: Session, st: TuningSettings) -> TuningResult:
+    """The baseline alone (``pilead-fmi zn``), with its step response."""
+    kp0 = st.kp0 if st.kp0 is not None else session.setup.kp0
+    if kp0 is None:
+        raise InputError("--kp0 is required for this plant: a P gain at which the loop decays")
+    _check_steps(session, st)
+    result = TuningResult(st)
+    result.zn, result.pid = ziegler_nichols(session, st, kp0, None)
+    result.evaluation = [("PID", _once(session, result.pid, st.compare_x_ref, st.step_duration,
+                                       "comparison"))]
+    return result
+
+
+def _check_steps(session: Session, st: TuningSettings) -> None:
+    env = session.setup.envelope
+    for name, x in (("--x-ref", st.x_ref), ("--zn-x-ref", st.zn_step),
+                    *(("a comparison step", x) for x in st.compare_steps)):
+        if not env.y_min < x < env.y_max or x == session.setup.x0:
+            raise InputError(f"{name} = {x:g} m lies outside the travel "
+                             f"[{env.y_min:.4g}, {env.y_max:.4g}] m or at the rest position: "
+                             "choose a step inside the stroke")
