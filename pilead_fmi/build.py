@@ -16,6 +16,7 @@ import functools
 import hashlib
 import json
 import logging
+import math
 import os
 import shlex
 import shutil
@@ -243,7 +244,10 @@ def _write_xml(root: ET.Element, path: Path) -> None:
 
 
 def _fmt(x: float) -> str:
-    return repr(float(x))
+    x = float(x)
+    if math.isinf(x):
+        return "INF" if x > 0 else "-INF"  # xs:double spelling
+    return repr(x)
 
 
 def _units(info: dict) -> ET.Element:

@@ -26,6 +26,8 @@ static void put_string(const char *s) {
 static void put_number(double x) {
     if (isnan(x))
         printf("null");
+    else if (isinf(x))
+        printf(x > 0 ? "Infinity" : "-Infinity");
     else
         printf("%.17g", x);
 }

@@ -1,0 +1,300 @@
+"""The command line: thin commands over the library.
+
+Exit codes (the same for every command): 0 success; 1 batch criteria failed; 2 usage or
+input error; 3 the work could not finish (the procedure cannot conclude, the FMU failed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from . import __version__
+from .errors import CANNOT_FINISH, USAGE, InputError, PileadError
+
+EPILOG = """exit codes: 0 success, 1 batch criteria failed, 2 usage or input error,
+3 the work could not finish (procedure cannot conclude, FMU failed or crashed)"""
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not two numbers LO,HI") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite numbers")
+    return lo, hi
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the value must be a number") from None
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that exits with our usage code 2 and one line."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(USAGE, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _plant_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("plant (default: the built-in voice-coil actuator)")
+    g.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the built-in plant's FMU (default 2)")
+    g.add_argument("--model", default="vcm_actuator",
+                   help="built-in model: vcm_actuator (default) or linear_servo")
+    g.add_argument("--fmu", help="a co-simulation FMU (FMI 2.0 or 3.0) instead of the built-in")
+    g.add_argument("--input", help="the FMU's control input u (V)")
+    g.add_argument("--output", help="the FMU's measured position output x (m)")
+    g.add_argument("--disturbance", help="the FMU's disturbance force input (N)")
+    g.add_argument("--record", action="append", default=[], metavar="NAME",
+                   help="a further FMU output to record (repeatable)")
+    g.add_argument("--contact", help="a Boolean output that flags end-stop contact")
+    g.add_argument("--param", action="append", type=_param, default=[], metavar="NAME=VALUE",
+                   help="start value of an FMU parameter (repeatable)")
+    g.add_argument("--u-ff", type=float, metavar="VOLTS",
+                   help="constant feed-forward voltage (default: the built-in plant's gravity "
+                        "compensation; 0 for another FMU)")
+    g.add_argument("--travel", type=_pair, metavar="MIN,MAX",
+                   help="travel range in m for the safety envelope (default: the plant's stroke "
+                        "or its output's declared min/max)")
+
+
+def _tuning_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("procedure (SI units, the paper's symbols)")
+    g.add_argument("--kp0", type=float, help="initial loop gain k = Kp_bar in V/m (default 300 "
+                   "for the built-in plant; required for another FMU)")
+    g.add_argument("--ti0", type=float, help="first integrator time Ti0 in s (default 0.1)")
+    g.add_argument("--ti-factor", type=float, help="Ti is divided by this per step-1 run "
+                   "(default 1.25)")
+    g.add_argument("--kp-factor", type=float, help="Kp step factor of step 2 (default 1.15)")
+    g.add_argument("--kp-range", type=_pair, metavar="LO,HI",
+                   help="step 2 scans Kp_bar x [LO, HI] (default 0.1,10)")
+    g.add_argument("--x-ref", type=float, help="step of the tuning runs in m (default 0.009)")
+    g.add_argument("--zn-x-ref", type=float, help="step of the ZN runs in m (default --x-ref)")
+    g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0)")
+    g.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
+                   help="growth per cycle read as a permanent oscillation (default 0.95,1.05)")
+
+
+def _output_options(p: argparse.ArgumentParser, log: bool = True) -> None:
+    g = p.add_argument_group("output")
+    if log:
+        g.add_argument("--log", choices=("full", "summary", "off"), default="full",
+                       help="MCAP session log: every tick (full, default), experiments and "
+                            "decisions only (summary), or none")
+    g.add_argument("--log-dir", default="logs", help="folder of the session folders (logs)")
+    g.add_argument("--json", metavar="PATH", help="also write the result JSON here ('-': stdout, "
+                   "and no tables)")
+    g.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog="pilead-fmi", epilog=EPILOG,
+               description="Model-free PI-Lead tuning of a motion axis by the ultimate "
+                           "sensitivity principle (Ruderman 2026), on an FMU plant at 10 kHz, "
+                           "with the Ziegler-Nichols baseline, recorded to MCAP.")
+    p.add_argument("--version", action="version", version=f"pilead-fmi {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+
+    t = sub.add_parser("tune", epilog=EPILOG, help="the main job: steps 1-3, ZN and comparison",
+                       description="Run the paper's three steps (integrator time, gain, Lead), "
+                                   "the Ziegler-Nichols baseline and the Section 4 comparison; "
+                                   "print Table 1, M(Kp), the controllers and the metrics; write "
+                                   "logs/<session>/ with result.json, session.mcap and plots.")
+    _plant_options(t)
+    _tuning_options(t)
+    _output_options(t)
+
+    z = sub.add_parser("zn", epilog=EPILOG, help="the Ziegler-Nichols baseline alone",
+                       description="Find Ku and Tu with P control, build the ZN PID of eq. (4.3)"
+                                   " and run its step response.")
+    _plant_options(z)
+    _tuning_options(z)
+    _output_options(z)
+
+    r = sub.add_parser("replay", epilog=EPILOG, help="re-run the procedure on a session log",
+                       description="Run the same procedure on a recorded session (no FMU), or "
+                                   "with --against drive an FMU open loop with the recorded u(t) "
+                                   "and compare its output with the log.")
+    r.add_argument("log_file", metavar="LOG.mcap")
+    r.add_argument("--against", metavar="FMU", help="check this plant FMU against the log")
+    r.add_argument("--input", help="input of the --against FMU (default: the log's)")
+    r.add_argument("--output", help="output of the --against FMU (default: the log's)")
+    r.add_argument("--disturbance", help="disturbance input of the --against FMU")
+    r.add_argument("--param", action="append", type=_param, default=[], metavar="NAME=VALUE",
+                   help="start value of an --against FMU parameter (repeatable)")
+    r.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
+                   help="re-analyse with another permanent-oscillation band")
+    r.add_argument("--json", metavar="PATH", help="write the result JSON here ('-': stdout)")
+    r.add_argument("--log-dir", default="logs", help="where replay writes its session folder")
+    r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+
+    i = sub.add_parser("inspect", epilog=EPILOG, help="show an FMU's interface and variables",
+                       description="FMI version, token or GUID, interfaces, inputs, outputs and "
+                                   "parameters with units, start, min and max.")
+    i.add_argument("fmu", metavar="FMU")
+    i.add_argument("--json", action="store_true", help="print JSON")
+
+    b = sub.add_parser("build-fmu", epilog=EPILOG, help="build the built-in FMUs from C source",
+                       description="Compile the built-in models into FMI 2.0 and 3.0 "
+                                   "co-simulation FMUs with $CC (else cc); print their paths.")
+    b.add_argument("--model", action="append", help="model name (default: all built-in models)")
+    b.add_argument("--fmi", type=int, choices=(2, 3), action="append",
+                   help="FMI version (default: 2 and 3)")
+    b.add_argument("--force", action="store_true", help="rebuild even if cached")
+    b.add_argument("--json", action="store_true",
+                   help="print [{model, fmi_version, path, built}]")
+
+    n = sub.add_parser("bench", epilog=EPILOG, help="measure the loop's speed",
+                       description="10 s of simulated time of a PI loop on the built-in "
+                                   "actuator's FMI 2.0 FMU through each path, median of 5.")
+    n.add_argument("--json", metavar="PATH", help="write the numbers as JSON ('-': stdout)")
+    n.add_argument("--repeat", type=int, default=5, help="repetitions (median is reported)")
+    n.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per path")
+
+    m = sub.add_parser("batch", epilog=EPILOG, help="run a TOML matrix of co-simulations",
+                       description="Expand a scenario matrix and run every scenario in its own "
+                                   "child process, locally or on a Dask cluster; write summary "
+                                   "JSON, CSV, Markdown and JUnit XML.")
+    m.add_argument("matrix", metavar="MATRIX.toml")
+    m.add_argument("--jobs", type=int, default=1, help="parallel slots on this machine")
+    m.add_argument("--scheduler", metavar="ADDRESS", help="a dask.distributed scheduler")
+    m.add_argument("--out", default="batch-out", help="output folder (default batch-out)")
+    m.add_argument("--timeout", type=float, default=600.0, help="seconds per scenario")
+    m.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
+    return p
+
+
+def _tuning_settings(args: argparse.Namespace) -> Any:
+    from .api import settings_from
+
+    names = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "x_ref", "zn_x_ref", "seed")
+    opts = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
+    analysis = {"permanent_band": args.permanent_band} if args.permanent_band else None
+    return settings_from(opts, analysis)
+
+
+def _plant_spec(args: argparse.Namespace) -> Any:
+    from .api import PlantSpec
+
+    if args.fmu is None and (args.input or args.output or args.disturbance):
+        raise InputError("--input/--output/--disturbance need --fmu PATH")
+    return PlantSpec(fmu=args.fmu, model=args.model, fmi_version=args.fmi, input=args.input,
+                     output=args.output, disturbance=args.disturbance,
+                     extras=tuple(args.record) + ((args.contact,) if args.contact else ()),
+                     params=dict(args.param), u_ff=args.u_ff, travel=args.travel,
+                     contact=args.contact)
+
+
+def cmd_session(args: argparse.Namespace) -> int:
+    from . import api
+
+    out = api.run_session(_plant_spec(args), _tuning_settings(args), command=args.command,
+                          log=args.log, log_dir=args.log_dir, plots=not args.no_plots,
+                          json_path=args.json)
+    if args.json != "-":
+        sys.stdout.write(out.text)
+    print(f"session written to {out.folder}", file=sys.stderr)
+    return 0
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from .plant import inspect_fmu
+    from .report import table
+
+    info = inspect_fmu(args.fmu)
+    data = info.to_json()
+    if args.json:
+        print(json.dumps(data, indent=2))
+        return 0
+    print(f"{info.path.name}: FMI {info.fmi_version}, model {info.model_name}, "
+          f"interfaces {', '.join(info.interfaces) or 'none'}")
+    print(f"token/GUID {info.token}; binaries for {', '.join(info.platforms) or 'none'}")
+    de = info.default_experiment
+    print("default experiment: " + ", ".join(f"{k} {v:g}" for k, v in de.items() if v is not None))
+    for causality in ("input", "output", "parameter", "calculatedParameter", "independent",
+                      "local"):
+        vs = [v for v in info.variables if v.causality == causality]
+        if vs:
+            print()
+            print(table(("name", "vr", "type", "variability", "unit", "start", "min", "max"),
+                        [(v.name, v.vr, v.type, v.variability, v.unit, v.start, v.min, v.max)
+                         for v in vs], f"{causality}s:"))
+    return 0
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from .build import BUILTIN_MODELS, FMI_VERSIONS, build_fmu
+
+    built = [build_fmu(m, v, force=args.force)
+             for m in (args.model or BUILTIN_MODELS) for v in (args.fmi or FMI_VERSIONS)]
+    if args.json:
+        print(json.dumps([{"model": b.model, "fmi_version": b.fmi_version, "path": str(b.path),
+                           "built": b.built} for b in built], indent=2))
+    else:
+        for b in built:
+            print(b.path)
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(args)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from .replay import main as replay_main
+
+    return replay_main(args)
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    from .batch import main as batch_main
+
+    return batch_main(args)
+
+
+COMMANDS = {"tune": cmd_session, "zn": cmd_session, "inspect": cmd_inspect,
+            "build-fmu": cmd_build, "bench": cmd_bench, "replay": cmd_replay,
+            "batch": cmd_batch}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if args.command is None:
+        parser.print_help()
+        return USAGE
+    try:
+        return COMMANDS[args.command](args)
+    except PileadError as exc:
+        print(f"pilead-fmi {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"pilead-fmi {args.command}: interrupted; what ran so far is kept",
+              file=sys.stderr)
+        return 130
+    except OSError as exc:
+        print(f"pilead-fmi {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}",
+              file=sys.stderr)
+        return CANNOT_FINISH
+
+
+if __name__ == "__main__":
+    sys.exit(main())

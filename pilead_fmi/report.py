@@ -1,0 +1,352 @@
+"""What a session leaves for people and machines: the result JSON, terminal tables, the
+PNG plots of the paper's Figs. 6-10, and the progress display."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from . import __version__
+from .loop import Experiment
+from .session import PlantSetup, Run, Session
+from .tuning import TuningResult
+
+SCHEMA_VERSION = 1
+
+NON_REPRODUCIBLE = ("session", "paths")
+"""Result fields that differ between a live session and its replay: the session block
+(id, wall-clock start, wall time, the tool that ran it) and the file paths."""
+
+
+def clean(x: Any) -> Any:
+    """JSON-safe: NaN and infinities become null, numpy scalars plain numbers."""
+    if isinstance(x, dict):
+        return {str(k): clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [clean(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _run_json(run: Run) -> dict[str, Any]:
+    r = run.response
+    return {"index": run.index, "verdict": r.verdict, "reason": r.reason,
+            "omega_osc": r.omega_osc, "growth": r.growth}
+
+
+def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
+                extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The result JSON documented in README (SI units; M and overshoot in percent)."""
+    out: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "tool_version": __version__}
+    out.update(extra or {})
+    out["plant"] = plant
+    out["settings"] = result.settings.to_json()
+    if result.ti_search:
+        u = result.ti_search
+        out["ti_search"] = [
+            {"omega_pi": 1.0 / r.experiment.controller.Ti, "Ti": r.experiment.controller.Ti,
+             "omega_osc": r.response.omega_osc if r.response.verdict != "none" else 0.0,
+             **{k: v for k, v in _run_json(r).items() if k != "omega_osc"}}
+            for r in u.runs]
+        out["omega_pi_bar"] = u.value
+        out["omega_gc_bar"] = u.omega
+        out["ti_backoffs"] = u.backed_off
+        out["Ti"] = result.Ti
+    if result.gain:
+        g = result.gain
+        out["kp_scan"] = [{"Kp": kp, "M": r.response.overshoot, "verdict": r.response.verdict,
+                           "settled": r.response.settling_time_5 is not None, "index": r.index}
+                          for kp, r in g.points]
+        out.update({"Kp": g.Kp, "M": g.M, "zeta": g.zeta, "phi_m_deg": g.phi_m_deg,
+                    "phi_m_note": "the paper's estimate from M by eqs. (3.4)-(3.5)"})
+    if result.pi_lead:
+        c = result.pi_lead
+        out["lead"] = {"tau": c.tau, "alpha": c.alpha, "K_L": c.K_L}
+    if result.zn:
+        z, pid = result.zn, result.pid
+        out["zn"] = {"Ku": z.value, "Tu": 2 * math.pi / z.omega, "Kp": pid.Kp, "Ti": pid.Ti,
+                     "Td": pid.Td, "filter_order": pid.filter_order, "filter_hz": pid.filter_hz,
+                     "search": [{"Kp": r.experiment.controller.Kp, **_run_json(r)}
+                                for r in z.runs]}
+    out["controllers"] = {name: {"equation": c.equation(), **c.params()}
+                          for name, c in (("PI", result.pi), ("PI-Lead", result.pi_lead),
+                                          ("PID", result.pid)) if c is not None}
+    out["evaluation"] = [
+        {"controller": name, "x_ref": run.experiment.x_ref,
+         "disturbance": run.experiment.disturbance is not None, "index": run.index,
+         "verdict": run.response.verdict, "metrics": run.response.metrics()}
+        for name, run in result.evaluation]
+    noise = lead_noise(result)
+    if noise:
+        out["lead_noise"] = noise
+    out["experiments"] = len(session.runs)
+    out["ticks"] = int(sum(r.trace.n for r in session.runs))
+    out["decisions"] = [msg for _, msg in session.notes]
+    return clean(out)
+
+
+def lead_noise(result: TuningResult) -> dict[str, float] | None:
+    """The noise the Lead adds to u at rest: its high-frequency gain is 1/alpha."""
+    pairs: dict[str, list[float]] = {"PI": [], "PI-Lead": []}
+    for name, run in result.evaluation:
+        if name in pairs and run.experiment.disturbance is None:
+            pairs[name].append(run.response.u_noise)
+    if not pairs["PI"] or not pairs["PI-Lead"]:
+        return None
+    pi, lead = float(np.median(pairs["PI"])), float(np.median(pairs["PI-Lead"]))
+    return {"u_noise_PI": pi, "u_noise_PI_Lead": lead, "ratio": lead / pi if pi else None}
+
+
+def plant_json(setup: PlantSetup, start_values: dict[str, float]) -> dict[str, Any]:
+    info = setup.info
+    return {"name": setup.name, "fmu": Path(info.get("path", "")).name,
+            "sha256": info.get("sha256"), "fmi_version": info.get("fmi_version"),
+            "token": info.get("token"), "start_values": start_values, **{
+                k: v for k, v in setup.to_json().items() if k not in ("info", "name")}}
+
+
+def write_json(data: dict[str, Any], path: str | os.PathLike) -> None:
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    if str(path) == "-":
+        sys.stdout.write(text)
+        return
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, p)
+
+
+# -- tables --------------------------------------------------------------------------------
+
+
+def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], title: str = "") -> str:
+    """A plain aligned text table."""
+    def fmt(v: Any) -> str:
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                return "-"
+            return f"{v:.4g}"
+        return str(v)
+
+    cells = [[fmt(v) for v in row] for row in rows]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h)
+              for i, h in enumerate(headers)]
+    line = "  ".join(h.rjust(w) for h, w in zip(headers, widths, strict=True))
+    out = [title] if title else []
+    out += [line, "  ".join("-" * w for w in widths)]
+    out += ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
+    return "\n".join(out)
+
+
+def text_report(data: dict[str, Any]) -> str:
+    """Table 1, M(Kp), the controllers in the paper's notation and the metrics table."""
+    parts = []
+    if "ti_search" in data:
+        rows = [(r["omega_pi"], r["omega_osc"], r["verdict"], r["growth"])
+                for r in data["ti_search"]]
+        parts.append(table(("omega_pi [rad/s]", "omega_osc [rad/s]", "verdict", "growth/cycle"),
+                           rows, "Table 1: step 1, integrator time (Kp = Kp_bar)"))
+        parts.append(f"ultimate 1/Ti_bar = {data['omega_pi_bar']:.4g} rad/s, omega_gc_bar = "
+                     f"{data['omega_gc_bar']:.4g} rad/s  ->  Ti = {data['Ti']:.4g} s (eq. 3.2)")
+    if "kp_scan" in data:
+        rows = [(r["Kp"], r["M"], r["verdict"], "yes" if r["settled"] else "no")
+                for r in sorted(data["kp_scan"], key=lambda r: r["Kp"])]
+        parts.append(table(("Kp [V/m]", "M [%]", "verdict", "settled"), rows,
+                           "Fig. 7: step 2, overshoot M(Kp)"))
+        parts.append(f"Kp = {data['Kp']:.4g} V/m with M = {data['M']:.3g} %  ->  zeta = "
+                     f"{data['zeta']:.3f}, phi_m = {data['phi_m_deg']:.1f} deg (paper's estimate, "
+                     "eqs. 3.4-3.5)")
+    if "zn" in data:
+        z = data["zn"]
+        parts.append(f"Ziegler-Nichols: Ku = {z['Ku']:.4g} V/m, Tu = {z['Tu']:.4g} s")
+    if data.get("controllers"):
+        parts.append("\n".join(["Controllers:"] + [f"  {v['equation']}"
+                                                   for v in data["controllers"].values()]))
+    if data.get("evaluation"):
+        rows = []
+        for e in data["evaluation"]:
+            m = e["metrics"]
+            d = m.get("disturbance") or {}
+            rows.append((e["controller"], e["x_ref"], "yes" if e["disturbance"] else "",
+                         m["overshoot"], m["rise_time"], m["settling_time_2"],
+                         m["settling_time_5"], m["steady_state_error"], m["iae"], m["u_peak"],
+                         m["u_tv"], m["u_noise"], m["sat_fraction"],
+                         d.get("peak_pressed"), d.get("recovery_time")))
+        parts.append(table(("controller", "x_ref [m]", "dist", "M [%]", "t_r [s]", "t_s2 [s]",
+                            "t_s5 [s]", "e_ss [m]", "IAE [m s]", "|u|max [V]", "TV(u) [V]",
+                            "u noise [V]", "sat", "dist peak [m]", "recovery [s]"), rows,
+                           "Section 4: comparison (t_s '-' = not settled)"))
+    if data.get("lead_noise"):
+        n = data["lead_noise"]
+        parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} V (PI) -> "
+                     f"{n['u_noise_PI_Lead']:.3g} V (PI-Lead), x{n['ratio']:.3g}")
+    return "\n\n".join(parts) + "\n"
+
+
+# -- plots ---------------------------------------------------------------------------------
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _label(run: Run) -> str:
+    c = run.experiment.controller
+    if c.kind == "P":
+        return f"P, Kp = {c.Kp:.4g}"
+    return f"{c.kind}, Kp = {c.Kp:.4g}, Ti = {c.Ti:.4g} s"
+
+
+def plots(result: TuningResult, folder: Path) -> list[Path]:
+    """PNGs that match the paper's Figs. 6-10 in content."""
+    plt = _pyplot()
+    out: list[Path] = []
+
+    def save(fig: Any, name: str) -> None:
+        p = folder / name
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        out.append(p)
+
+    if result.ti_search and result.ti_search.runs:
+        runs = result.ti_search.runs
+        decaying = [r for r in runs if r.response.decays]
+        picks = [runs[0]] + ([max(decaying, key=lambda r: 1 / r.experiment.controller.Ti)]
+                             if decaying else [])
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for r in picks:
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=_label(r))
+        ax.plot(picks[0].trace.t, picks[0].trace.r, "k--", lw=0.8, label="x_ref")
+        ax.set(xlabel="t [s]", ylabel="x [m]",
+               title="Fig. 6: PI step response, initial and penultimate Ti")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        save(fig, "fig6_ti_search.png")
+    if result.gain:
+        pts = sorted(((kp, r.response.overshoot, r.response.decays) for kp, r in result.gain.points))
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=4)
+        ax.axhspan(*result.settings.overshoot_band, color="g", alpha=0.15, label="M band")
+        kp0 = result.gain.points[0][0]
+        ax.axvline(kp0, color="gray", ls=":", label=f"Kp_bar = {kp0:.4g}")
+        ax.axvline(result.gain.Kp, color="r", ls="--", label=f"Kp = {result.gain.Kp:.4g}")
+        ax.set(xlabel="Kp [V/m]", ylabel="M [%]", title="Fig. 7: overshoot M over Kp")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        save(fig, "fig7_overshoot.png")
+    steps = [(n, r) for n, r in result.evaluation
+             if r.experiment.disturbance is None and n in ("PI", "PI-Lead")]
+    if steps:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for name, r in steps:
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8,
+                    color="C0" if name == "PI" else "C1",
+                    label=f"{name}, x_ref = {r.experiment.x_ref:g} m")
+            ax.plot(r.trace.t, r.trace.r, "k--", lw=0.5)
+        ax.set(xlabel="t [s]", ylabel="x [m]", title="Fig. 8: PI C(s) against PI-Lead C(s)L(s)")
+        ax.legend(fontsize=7, ncol=2)
+        ax.grid(alpha=0.3)
+        save(fig, "fig8_steps.png")
+    dist = [(n, r) for n, r in result.evaluation if r.experiment.disturbance is not None]
+    if dist:
+        fig, (ax, axd) = plt.subplots(2, 1, figsize=(8, 5), sharex=True,
+                                      gridspec_kw={"height_ratios": [3, 1]})
+        for name, r in dist:
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
+        ax.plot(dist[0][1].trace.t, dist[0][1].trace.r, "k--", lw=0.5)
+        axd.plot(dist[0][1].trace.t, dist[0][1].trace.d, "k", lw=0.8)
+        ax.set(ylabel="x [m]", title="Fig. 9: response to the external disturbance")
+        axd.set(xlabel="t [s]", ylabel="F_d [N]")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        axd.grid(alpha=0.3)
+        save(fig, "fig9_disturbance.png")
+    pid = [(n, r) for n, r in result.evaluation if n == "PID"]
+    if pid:
+        x = pid[0][1].experiment.x_ref
+        pair = [(n, r) for n, r in result.evaluation if n == "PI-Lead" and
+                r.experiment.disturbance is None and r.experiment.x_ref == x] + pid
+        fig, (ax, axu) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for name, r in pair:
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
+            axu.plot(r.trace.t, r.trace.u, lw=0.6, label=name)
+        ax.plot(pair[0][1].trace.t, pair[0][1].trace.r, "k--", lw=0.5)
+        ax.set(ylabel="x [m]", title="Fig. 10: PI-Lead against ZN-PID")
+        axu.set(xlabel="t [s]", ylabel="u [V]")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        axu.grid(alpha=0.3)
+        save(fig, "fig10_pid.png")
+    return out
+
+
+# -- progress ------------------------------------------------------------------------------
+
+
+class TerminalProgress:
+    """One status line on a terminal, rewritten as experiments run; decisions as lines.
+    Off (silent) when the stream is not a terminal."""
+
+    def __init__(self, stream: TextIO = sys.stderr, enabled: bool | None = None):
+        self.stream = stream
+        self.enabled = stream.isatty() if enabled is None else enabled
+        self.start = time.monotonic()
+        self._line = ""
+
+    def _status(self, text: str) -> None:
+        if not self.enabled:
+            return
+        width = 110
+        self.stream.write("\r" + text[:width].ljust(len(self._line[:width])))
+        self.stream.flush()
+        self._line = text
+
+    def _clear(self) -> None:
+        if self.enabled and self._line:
+            self.stream.write("\r" + " " * min(len(self._line), 110) + "\r")
+            self._line = ""
+
+    def started(self, index: int, experiment: Experiment) -> None:
+        c = experiment.controller
+        what = f"{c.kind} Kp={c.Kp:.4g}" + (f" Ti={c.Ti:.4g}s" if c.Ti else "")
+        self._status(f"[{time.monotonic() - self.start:6.1f} s] {experiment.step or 'run'} "
+                     f"#{index}: {what}, x_ref={experiment.x_ref:g} m, "
+                     f"{experiment.duration:g} s ...")
+
+    def finished(self, run: Run) -> None:
+        r = run.response
+        self._status(self._line.rstrip(". ") + f" -> {r.verdict}"
+                     + (f" at {r.omega_osc:.3g} rad/s" if r.omega_osc else "")
+                     + f", M = {r.overshoot:.3g} %")
+
+    def note(self, message: str, level: int) -> None:
+        if not self.enabled:
+            return
+        self._clear()
+        mark = "!" if level >= logging.WARNING else "-"
+        self.stream.write(f"{mark} {message}\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        self._clear()

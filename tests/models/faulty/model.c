@@ -1,0 +1,54 @@
+/*
+ * A test plant that misbehaves on request: an integrator y' = K (u + d) that returns an
+ * error, crashes (a real segmentation fault), hangs, or refuses short communication
+ * steps, at the times its parameters name. Built by the same builder and glue as the
+ * real models; used by the tests of bad input and of batch isolation.
+ */
+#define MODEL_NAME "faulty"
+#define MODEL_DESCRIPTION "Integrator that fails on request (tests only)"
+#define MODEL_STOP_TIME 1.0
+
+#define MODEL_VARIABLES(X)                                                                     \
+    X(time, REAL, INDEPENDENT, CONTINUOUS, "s", 0.0, NAN, NAN, "Simulation time")              \
+    X(u, REAL, INPUT, CONTINUOUS, "V", 0.0, NAN, NAN, "Input")                                 \
+    X(d, REAL, INPUT, CONTINUOUS, "V", 0.0, NAN, NAN, "Disturbance input")                     \
+    X(y, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Output")                               \
+    X(K, REAL, PARAMETER, FIXED, "m/(V.s)", 0.07, NAN, NAN, "Integrator gain")                 \
+    X(fail_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Return fmiError from here") \
+    X(crash_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Segfault from here")       \
+    X(hang_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Loop forever from here")    \
+    X(min_step, REAL, PARAMETER, FIXED, "s", 0.0, NAN, NAN,                                   \
+      "Refuse communication steps shorter than this")
+
+#include "pilead_model.h"
+
+PILEAD_DEFINE_MODEL
+
+Status model_initialize(Instance *inst) {
+    V(y) = 0.0;
+    return ST_OK;
+}
+
+Status model_do_step(Instance *inst, double t, double h) {
+    if (h < V(min_step)) {
+        log_message(inst, ST_ERROR, "logStatusError",
+                    "communication step %g s is below this FMU's minimum of %g s", h, V(min_step));
+        return ST_ERROR;
+    }
+    if (t >= V(fail_time)) {
+        log_message(inst, ST_ERROR, "logStatusError", "simulated failure at t = %g s", t);
+        return ST_ERROR;
+    }
+    if (t >= V(crash_time)) {
+        volatile int *null = (volatile int *)0;
+        *null = 1; /* a real segmentation fault */
+    }
+    if (t >= V(hang_time)) {
+        for (volatile unsigned long k = 0;; k++) {
+        }
+    }
+    V(y) += h * V(K) * (V(u) + V(d));
+    return ST_OK;
+}
+
+void model_free(Instance *inst) { (void)inst; }
