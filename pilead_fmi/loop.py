@@ -143,6 +143,8 @@ class Trace:
     index: int = 0
     seed: int | None = None
     extras: tuple[str, ...] = ()
+    fmu_failed: bool = False
+    """The FMU itself returned error or fatal (as opposed to the envelope stopping the run)."""
 
     def __getattr__(self, name: str) -> np.ndarray:
         channels = self.__dict__.get("channels", {})
@@ -228,7 +230,8 @@ def simulate(plant: Plant, exp: Experiment, envelope: Envelope = Envelope(),
                        + (f": {detail}" if detail else ""))
     channels = _channels(plant, wiring, t, r, y, fl, u, d, done, real_extras, flags)
     extras = tuple(v.name for v in plant.extras)
-    return Trace(exp, plant.dt, channels, aborted, index, seed, extras)
+    return Trace(exp, plant.dt, channels, aborted, index, seed, extras,
+                 fmu_failed=code == kernel.FMU_STATUS)
 
 
 def _channels(plant: Plant, wiring: Wiring, t, r, y, fl, u, d, done, real_extras, flags):

@@ -150,8 +150,8 @@ static void substep(const Instance *inst, State *s, double u, double h) {
         v_new = 0.0; /* the velocity passes zero where static friction can hold: stick */
         s->stuck = 1;
     }
+    s->x += 0.5 * h * (s->v + v_new); /* trapezoidal: second order while sliding */
     s->v = v_new;
-    s->x += h * v_new;
     s->contact = 0;
     if (s->x <= V(stop_min)) {
         s->x = V(stop_min);

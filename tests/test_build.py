@@ -1,0 +1,98 @@
+"""The FMUs built from our C sources: valid, complete, loadable and steppable by fmpy."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import zipfile
+
+import fmpy
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from pilead_fmi.cli import main
+from pilead_fmi.plant import FMI2_CS_FUNCTIONS, FMI3_FUNCTIONS
+
+ALL = [(m, v) for m in ("vcm_actuator", "linear_servo", "faulty") for v in (2, 3)]
+INPUTS = {"vcm_actuator": "u", "linear_servo": "command", "faulty": "u"}
+
+
+@pytest.mark.parametrize("model,version", ALL)
+def test_fmu_validates_clean(fmus, model, version):
+    assert validate_fmu(str(fmus[(model, version)])) == []
+
+
+@pytest.mark.parametrize("model,version", ALL)
+def test_fmu_exports_every_fmi_function(fmus, model, version, tmp_path):
+    platform = fmpy.platform if version == 2 else fmpy.platform_tuple
+    with zipfile.ZipFile(fmus[(model, version)]) as z:
+        names = z.namelist()
+        lib = f"binaries/{platform}/{model}.so"
+        assert lib in names
+        z.extract(lib, tmp_path)
+        if version == 3:
+            assert "sources/buildDescription.xml" in names
+        assert "sources/model.c" in names
+    out = subprocess.run(["nm", "-D", "--defined-only", str(tmp_path / lib)],
+                         capture_output=True, text=True, check=True).stdout
+    exported = {line.split()[-1] for line in out.splitlines() if line.strip()}
+    required = set(FMI2_CS_FUNCTIONS if version == 2 else FMI3_FUNCTIONS)
+    assert len(required) == (34 if version == 2 else 75)
+    assert required <= exported
+    # Nothing but the FMI API leaks out of the binary.
+    assert {s for s in exported if not s.startswith(f"fmi{version}")} <= {"_init", "_fini"}
+
+
+@pytest.mark.parametrize("model,version", ALL)
+def test_fmu_steps_through_fmpy(fmus, model, version):
+    name = INPUTS[model]
+    signal = np.array([(0.0, 1.0), (1.0, 1.0)], dtype=[("time", float), (name, float)])
+    res = fmpy.simulate_fmu(str(fmus[(model, version)]), stop_time=0.05, step_size=1e-4,
+                            output_interval=1e-4, input=signal)
+    assert len(res) == 501
+    assert np.all(np.isfinite(res[res.dtype.names[1]]))
+
+
+def test_build_fmu_cli_prints_paths_and_json(fmus, capsys):
+    assert main(["build-fmu"]) == 0
+    paths = capsys.readouterr().out.split()
+    assert sorted(p.rsplit("/", 1)[1] for p in paths) == sorted(
+        f"{m}-fmi{v}.fmu" for m in ("vcm_actuator", "linear_servo") for v in (2, 3))
+    assert main(["build-fmu", "--model", "linear_servo", "--fmi", "3", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data == [{"model": "linear_servo", "fmi_version": 3, "path": str(fmus[("linear_servo", 3)]),
+                     "built": False}]
+
+
+def test_fmi2_and_fmi3_share_the_token(fmus):
+    from pilead_fmi.plant import inspect_fmu
+
+    for model in ("vcm_actuator", "linear_servo"):
+        a, b = inspect_fmu(fmus[(model, 2)]), inspect_fmu(fmus[(model, 3)])
+        assert a.token == b.token and a.fmi_version == "2.0" and b.fmi_version == "3.0"
+        assert [v.name for v in a.variables] == [v.name for v in b.variables]
+
+
+@pytest.mark.parametrize("model,version", [("vcm_actuator", 2), ("linear_servo", 3)])
+def test_inspect_lists_variables(fmus, model, version, capsys):
+    path = str(fmus[(model, version)])
+    assert main(["inspect", path]) == 0
+    text = capsys.readouterr().out
+    assert INPUTS[model] in text and "parameters:" in text
+    assert main(["inspect", path, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["fmi_version"] == f"{version}.0"
+    assert data["interfaces"] == ["CoSimulation"]
+    assert set(data) >= {"fmi_version", "token", "interfaces", "variables", "default_experiment"}
+    v = {x["name"]: x for x in data["variables"]}
+    assert v[INPUTS[model]]["causality"] == "input"
+    assert set(v[INPUTS[model]]) == {"name", "vr", "type", "causality", "variability", "unit",
+                                     "start", "min", "max"}
+
+
+def test_no_compiler_is_one_clear_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path))
+    assert main(["build-fmu", "--model", "linear_servo", "--fmi", "2"]) == 2
+    assert capsys.readouterr().err.strip().endswith("no C compiler found: set CC or install gcc")
