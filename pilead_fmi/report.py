@@ -308,9 +308,9 @@ class TerminalProgress:
     """One status line on a terminal, rewritten as experiments run; decisions as lines.
     Off (silent) when the stream is not a terminal."""
 
-    def __init__(self, stream: TextIO = sys.stderr, enabled: bool | None = None):
-        self.stream = stream
-        self.enabled = stream.isatty() if enabled is None else enabled
+    def __init__(self, stream: TextIO | None = None, enabled: bool | None = None):
+        self.stream = stream or sys.stderr
+        self.enabled = self.stream.isatty() if enabled is None else enabled
         self.start = time.monotonic()
         self._line = ""
 
