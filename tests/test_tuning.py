@@ -1,0 +1,152 @@
+"""The three-step procedure and the ZN baseline: the paper's numbers on the built-in
+plant, exact ground truth on the linear servo, robustness to noise, and bad settings."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from groundtruth import phase_margin, ultimate
+
+from pilead_fmi import api
+from pilead_fmi.analysis import phase_margin_deg, zeta_from_overshoot
+from pilead_fmi.cli import main
+from pilead_fmi.control import Controller
+from pilead_fmi.session import Session, open_plant
+from pilead_fmi.tuning import TuningSettings, gain, integrator_time, lead, ziegler_nichols
+
+
+
+@pytest.fixture(scope="module")
+def paper_session(tmp_path_factory):
+    """One blind run of ``tune`` with its defaults on the built-in plant."""
+    folder = tmp_path_factory.mktemp("logs")
+    return api.tune(log="off", log_dir=folder, plots=True, progress=False)
+
+
+def within(value, target, tol):
+    return abs(value / target - 1) <= tol
+
+
+def test_lands_where_the_paper_landed(paper_session):
+    r = paper_session.result
+    assert within(r["omega_pi_bar"], 32.26, 0.10)
+    assert within(r["omega_gc_bar"], 20.73, 0.20)
+    assert within(r["Ti"], 0.31, 0.10)
+    assert within(r["Kp"], 450, 0.30) and 30 <= r["M"] <= 40
+    assert within(r["zn"]["Ku"], 1290, 0.15)
+    assert within(r["zn"]["Tu"], 0.098, 0.10)
+    ev = {(e["controller"], e["x_ref"], e["disturbance"]): e["metrics"] for e in r["evaluation"]}
+    m_lead = ev[("PI-Lead", 0.01, False)]["overshoot"]
+    assert ev[("PID", 0.01, False)]["overshoot"] > 2 * m_lead
+    for x in (0.005, 0.01, 0.015):
+        assert ev[("PI-Lead", x, False)]["overshoot"] < ev[("PI", x, False)]["overshoot"]
+
+
+def test_result_json_has_the_documented_fields(paper_session):
+    r = paper_session.result
+    for key in ("schema_version", "tool_version", "ti_search", "omega_pi_bar", "omega_gc_bar",
+                "Ti", "kp_scan", "Kp", "M", "zeta", "phi_m_deg", "lead", "zn", "evaluation",
+                "plant"):
+        assert key in r
+    assert set(r["ti_search"][0]) >= {"omega_pi", "omega_osc", "verdict", "growth"}
+    assert set(r["kp_scan"][0]) >= {"Kp", "M", "verdict"}
+    assert set(r["zn"]) >= {"Ku", "Tu", "Kp", "Ti", "Td"}
+    assert r["lead"]["alpha"] == 0.1 and r["lead"]["K_L"] == 1.0
+    assert r["lead"]["tau"] == pytest.approx(r["Ti"] / 10)  # eq. (4.2), not the misprinted (3.8)
+    assert r["zeta"] == pytest.approx(zeta_from_overshoot(r["M"] / 100))
+    assert r["phi_m_deg"] == pytest.approx(phase_margin_deg(r["zeta"]))
+    assert r["zn"]["Kp"] == pytest.approx(0.6 * r["zn"]["Ku"])
+    assert r["zn"]["Ti"] == pytest.approx(0.5 * r["zn"]["Tu"])
+    assert r["zn"]["Td"] == pytest.approx(0.125 * r["zn"]["Tu"])
+    metrics = r["evaluation"][0]["metrics"]
+    assert set(metrics) >= {"overshoot", "rise_time", "settling_time_2", "settling_time_5",
+                            "steady_state_error", "iae", "u_peak", "u_tv", "u_noise",
+                            "sat_fraction"}
+    dist = [e for e in r["evaluation"] if e["disturbance"]]
+    assert len(dist) == 2
+    assert set(dist[0]["metrics"]["disturbance"]) == {"peak_pressed", "peak_released",
+                                                      "recovery_time", "iae"}
+    # The Lead raises the high-frequency gain tenfold, and with it the noise on u.
+    assert 5 < r["lead_noise"]["ratio"] < 20
+    # Table 1 goes down in Ti from 0.1 s and stops at the first non-decaying run.
+    assert r["ti_search"][0]["Ti"] == 0.1
+    names = {p.name for p in paper_session.files}
+    assert {"fig6_ti_search.png", "fig7_overshoot.png", "fig8_steps.png",
+            "fig9_disturbance.png", "fig10_pid.png", "result.json"} <= names
+
+
+LINEAR = [(0.07, 0.016, 0.012, 300.0), (0.04, 0.01, 0.02, 400.0)]
+
+
+@pytest.mark.parametrize("K,T,tau,kp0", LINEAR)
+def test_ground_truth_on_the_linear_servo(K, T, tau, kp0):
+    runner, setup = open_plant(model="linear_servo", params={"gain": K, "lag": T,
+                                                              "dead_time": tau})
+    with runner.plant:
+        s = Session(runner, setup)
+        st = TuningSettings(kp0=kp0)
+        ti, Ti = integrator_time(s, st, kp0)
+        w_true, osc_true = ultimate(lambda w: Controller.pi(kp0, 1 / w), 0.5, 2000, K, T, tau)
+        assert within(ti.value, w_true, 0.03) and within(ti.omega, osc_true, 0.03)
+        zn, _ = ziegler_nichols(s, st, kp0, ti.omega)
+        ku, wu = ultimate(Controller.p, 10, 1e5, K, T, tau)
+        assert within(zn.value, ku, 0.03) and within(zn.omega, wu, 0.03)
+        g = gain(s, st, kp0, Ti, ti.omega)
+    pm_pi = phase_margin(Controller.pi(g.Kp, Ti), K, T, tau)
+    pm_lead = phase_margin(lead(g.Kp, Ti, st), K, T, tau)
+    assert 25 <= pm_pi <= 45
+    assert pm_lead > pm_pi
+
+
+def test_robust_to_sensor_noise_over_seeds():
+    values = {"omega_pi_bar": [], "Kp": []}
+    for seed in range(5):
+        runner, setup = open_plant()
+        with runner.plant:
+            s = Session(runner, setup, seed=seed)
+            st = TuningSettings(seed=seed)
+            ti, Ti = integrator_time(s, st, 300.0)
+            values["omega_pi_bar"].append(ti.value)
+            values["Kp"].append(gain(s, st, 300.0, Ti, ti.omega).Kp)
+
+    def spread(v):
+        return (max(v) - min(v)) / sorted(v)[len(v) // 2]
+
+    assert spread(values["omega_pi_bar"]) <= 0.03
+    assert spread(values["Kp"]) <= 0.10
+
+
+def run(args, tmp_path, capsys):
+    code = main([*args, "--log", "off", "--no-plots", "--log-dir", str(tmp_path)])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("pilead-fmi")]
+    return code, err
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--ti0", "-0.1"], "--ti0 must be a positive number"),
+    (["--kp-range", "2,1"], "--kp-range 2.0,1.0 is empty"),
+    (["--x-ref", "0.05"], "--x-ref = 0.05 m lies outside the travel"),
+    (["--ti-factor", "0.9"], "--ti-factor must be greater than 1"),
+])
+def test_bad_settings_are_usage_errors(args, needle, tmp_path, capsys):
+    code, err = run(["tune", *args], tmp_path, capsys)
+    assert code == 2 and len(err) == 1 and needle in err[0]
+
+
+def test_plant_that_never_stops_decaying(tmp_path, capsys):
+    code, err = run(["tune", "--model", "linear_servo", "--param", "dead_time=0",
+                     "--param", "lag=0.001", "--kp0", "100", "--ti-factor", "1.05"],
+                    tmp_path, capsys)
+    assert code == 3 and "still decaying" in err[-1]
+    kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
+    assert kept["completed"] is False and len(kept["ti_search"]) == 40
+
+
+def test_plant_that_diverges_even_after_backing_off(tmp_path, capsys):
+    code, err = run(["tune", "--model", "linear_servo", "--kp0", "5000"], tmp_path, capsys)
+    assert code == 3 and "does not decay even at" in err[-1] and "backing off 3" in err[-1]
+    kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
+    assert len(kept["ti_search"]) == 4
+    assert all(math.isclose(r["omega_pi"], 10 / 2**i) for i, r in enumerate(kept["ti_search"]))
