@@ -25,7 +25,8 @@ from .analysis import AnalysisSettings
 from .errors import InputError
 from .report import TerminalProgress
 from .session import FmuRunner, PlantSetup, Session, open_plant
-from .tuning import TuningSettings, TuningResult, tune as _tune, zn_only
+from .tuning import TuningResult, TuningSettings, zn_only
+from .tuning import tune as _tune
 
 LOG_LEVELS = ("full", "summary", "off")
 
@@ -107,7 +108,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     """
     if log not in LOG_LEVELS:
         raise InputError(f"unknown --log {log!r}: use one of {', '.join(LOG_LEVELS)}")
-    started = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
     largest = max([settings.x_ref, settings.zn_step, *settings.compare_steps], key=abs)
     own_runner = runner is None

@@ -218,7 +218,8 @@ def _build_in(tmp: Path, src: Path, name: str, fmi_version: int, cc: list[str],
     writer = _model_description_2 if fmi_version == 2 else _model_description_3
     _write_xml(writer(info, token, c_files), root / "modelDescription.xml")
     if fmi_version == 3:
-        _write_xml(_build_description(name, token, c_files), root / "sources" / "buildDescription.xml")
+        _write_xml(_build_description(name, token, c_files),
+                   root / "sources" / "buildDescription.xml")
 
     staged = tmp / f"{name}.fmu"
     with zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as z:

@@ -10,6 +10,7 @@ are absolute and FMUs are opened from the main thread only.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import dataclasses
 import difflib
@@ -452,15 +453,12 @@ class Plant:
         if self._closed:
             return
         self._closed = True
-        try:
+        # Closing must not fail: the FMU may be in an error state after a failed step.
+        with contextlib.suppress(Exception):
             if self._instantiated:
                 self._fmu.terminate()
-        except Exception:
-            pass
-        try:
+        with contextlib.suppress(Exception):
             self._fmu.freeInstance()
-        except Exception:
-            pass
         self.flush_log()
 
     def __enter__(self) -> Plant:
@@ -516,7 +514,10 @@ class Plant:
         instance pointer, typed for the numba kernel of this FMI version."""
         self._check_open()
         dll = self._fmu.dll
-        addr = (lambda name: ctypes.cast(getattr(dll, name), ctypes.c_void_p).value)
+
+        def addr(name: str) -> int:
+            return ctypes.cast(getattr(dll, name), ctypes.c_void_p).value
+
         i32, vp, sz, f64 = ctypes.c_int32, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_double
         if self.info.major == 2:
             do_step = ctypes.CFUNCTYPE(i32, vp, f64, f64, i32)(addr("fmi2DoStep"))

@@ -244,7 +244,7 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         save(fig, "fig6_ti_search.png")
     if result.gain:
-        pts = sorted(((kp, r.response.overshoot, r.response.decays) for kp, r in result.gain.points))
+        pts = sorted((kp, r.response.overshoot) for kp, r in result.gain.points)
         fig, ax = plt.subplots(figsize=(6, 4))
         ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=4)
         ax.axhspan(*result.settings.overshoot_band, color="g", alpha=0.15, label="M band")

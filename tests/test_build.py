@@ -61,8 +61,8 @@ def test_build_fmu_cli_prints_paths_and_json(fmus, capsys):
         f"{m}-fmi{v}.fmu" for m in ("vcm_actuator", "linear_servo") for v in (2, 3))
     assert main(["build-fmu", "--model", "linear_servo", "--fmi", "3", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data == [{"model": "linear_servo", "fmi_version": 3, "path": str(fmus[("linear_servo", 3)]),
-                     "built": False}]
+    path = str(fmus[("linear_servo", 3)])
+    assert data == [{"model": "linear_servo", "fmi_version": 3, "path": path, "built": False}]
 
 
 def test_fmi2_and_fmi3_share_the_token(fmus):

@@ -17,7 +17,6 @@ from pilead_fmi.session import Session, open_plant
 from pilead_fmi.tuning import TuningSettings, gain, integrator_time, lead, ziegler_nichols
 
 
-
 @pytest.fixture(scope="module")
 def paper_session(tmp_path_factory):
     """One blind run of ``tune`` with its defaults on the built-in plant."""
