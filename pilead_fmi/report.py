@@ -178,19 +178,28 @@ def text_report(data: dict[str, Any]) -> str:
         parts.append("\n".join(["Controllers:"] + [f"  {v['equation']}"
                                                    for v in data["controllers"].values()]))
     if data.get("evaluation"):
-        rows = []
+        step_rows, u_rows = [], []
         for e in data["evaluation"]:
             m = e["metrics"]
             d = m.get("disturbance") or {}
-            rows.append((e["controller"], e["x_ref"], "yes" if e["disturbance"] else "",
-                         m["overshoot"], m["rise_time"], m["settling_time_2"],
-                         m["settling_time_5"], m["steady_state_error"], m["iae"], m["u_peak"],
-                         m["u_tv"], m["u_noise"], m["sat_fraction"],
-                         d.get("peak_pressed"), d.get("recovery_time")))
-        parts.append(table(("controller", "x_ref [m]", "dist", "M [%]", "t_r [s]", "t_s2 [s]",
-                            "t_s5 [s]", "e_ss [m]", "IAE [m s]", "|u|max [V]", "TV(u) [V]",
-                            "u noise [V]", "sat", "dist peak [m]", "recovery [s]"), rows,
-                           "Section 4: comparison (t_s '-' = not settled)"))
+            key = (e["controller"], e["x_ref"], "yes" if e["disturbance"] else "")
+            step_rows.append((*key, m["overshoot"], m["rise_time"], m["settling_time_2"],
+                              m["settling_time_5"], m["steady_state_error"], m["iae"],
+                              d.get("peak_pressed"), d.get("peak_released"),
+                              d.get("recovery_time")))
+            u_rows.append((*key, m["u_peak"], m["u_tv"], m["u_noise"], m["sat_fraction"]))
+        head = ("controller", "x_ref [m]", "dist")
+        parts.append(table((*head, "M [%]", "t_r [s]", "t_s2 [s]", "t_s5 [s]", "e_ss [m]",
+                            "IAE [m s]", "pressed [m]", "released [m]", "recovery [s]"),
+                           step_rows, "Section 4: the response (t_s '-': not settled; "
+                           "disturbance: peak deviation while pressed and after release)"))
+        parts.append(table((*head, "|u| max [V]", "TV(u) [V]", "u noise [V]", "saturated"),
+                           u_rows, "Section 4: the control effort (Fig. 10)"))
+    if data.get("plant", {}).get("name") == "vcm_actuator" and "Kp" in data:
+        from .paper import comparison
+
+        parts.append(table(("", "paper", "pilead-fmi", "difference"), comparison(data),
+                           "The paper (Section 4) against this run"))
     if data.get("lead_noise"):
         n = data["lead_noise"]
         parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} V (PI) -> "
