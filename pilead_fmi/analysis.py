@@ -284,12 +284,14 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     h = max(s.hysteresis_sigmas * sigma, s.hysteresis_fraction * abs(step))
     if len(y) < 8:
         return _empty(trace, sigma)
+    # The step's own oscillation is read before any disturbance arrives.
+    n_step = len(y) if not exp.disturbance else max(int(np.sum(t < exp.disturbance.start)), 8)
     ys = lowpass(y, s.lowpass_hz, dt)
-    osc = oscillation(ys, t, h, s)
+    osc = oscillation(ys[:n_step], t[:n_step], h, s)
     cutoff = s.lowpass_factor * osc.omega / (2 * math.pi)
     if cutoff > s.lowpass_hz:
         ys = lowpass(y, cutoff, dt)
-        osc = oscillation(ys, t, h, s)
+        osc = oscillation(ys[:n_step], t[:n_step], h, s)
 
     # Overshoot M, eq. (3.3): the first peak after the first crossing of the reference.
     k_cross = _first_crossing(ys, exp.x_ref, sign)

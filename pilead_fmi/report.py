@@ -338,16 +338,16 @@ class TerminalProgress:
 
     def started(self, index: int, experiment: Experiment) -> None:
         c = experiment.controller
-        what = f"{c.kind} Kp={c.Kp:.4g}" + (f" Ti={c.Ti:.4g}s" if c.Ti else "")
-        self._status(f"[{time.monotonic() - self.start:6.1f} s] {experiment.step or 'run'} "
-                     f"#{index}: {what}, x_ref={experiment.x_ref:g} m, "
-                     f"{experiment.duration:g} s ...")
+        what = f"{c.kind} Kp {c.Kp:.4g}" + (f" Ti {c.Ti:.4g} s" if c.Ti else "")
+        self._status(f"[{time.monotonic() - self.start:5.1f} s] #{index} "
+                     f"{experiment.step or 'run'}: {what}, x_ref {experiment.x_ref:g} m, "
+                     f"{experiment.duration:.3g} s ...")
 
     def finished(self, run: Run) -> None:
         r = run.response
         self._status(self._line.rstrip(". ") + f" -> {r.verdict}"
-                     + (f" at {r.omega_osc:.3g} rad/s" if r.omega_osc else "")
-                     + f", M = {r.overshoot:.3g} %")
+                     + (f" {r.omega_osc:.3g} rad/s" if r.omega_osc else "")
+                     + f", M {r.overshoot:.3g} %")
 
     def note(self, message: str, level: int) -> None:
         if not self.enabled:
