@@ -2,10 +2,12 @@
 functions (python-control), discretised once at the loop's sample time into the state
 space that the loop executes.
 
-Discretisation is Tustin (bilinear), prewarped at the controller's highest corner
-frequency: Tustin maps a stable controller to a stable one and keeps the frequency
-response of a continuous design (which is what the paper's rules shape), and the prewarp
-keeps the 1 kHz Butterworth cutoff of the ZN-PID exactly at 1 kHz at 10 kHz sampling.
+Discretisation is Tustin (bilinear): it maps a stable controller to a stable one and keeps
+the frequency response of a continuous design, which is what the paper's rules shape (its
+warping is 0.01 % at the PI-Lead's highest corner of 322 rad/s). The ZN-PID's Butterworth
+is designed at its prewarped cutoff (2/dt) tan(omega_c dt / 2), so that after Tustin it
+sits at 1 kHz exactly at 10 kHz sampling; prewarping the whole PID there instead would
+distort its integral and derivative terms by 3.4 %.
 """
 
 from __future__ import annotations
@@ -108,52 +110,45 @@ class Controller:
     def lead_part(self) -> ct.TransferFunction:
         return ct.tf([self.K_L * self.tau, self.K_L], [self.alpha * self.tau, 1.0])
 
-    def filter_part(self) -> ct.TransferFunction:
+    def filter_part(self, cutoff: float | None = None) -> ct.TransferFunction:
+        """The Butterworth F(s), at ``cutoff`` rad/s (default: the design's filter_hz)."""
         from scipy.signal import butter
 
-        num, den = butter(self.filter_order, 2 * math.pi * self.filter_hz, analog=True)
+        wc = 2 * math.pi * self.filter_hz if cutoff is None else cutoff
+        num, den = butter(self.filter_order, wc, analog=True)
         return ct.tf(num, den)
 
-    def transfer_function(self) -> ct.TransferFunction:
+    def transfer_function(self, filter_cutoff: float | None = None) -> ct.TransferFunction:
         """The continuous C(s) of this controller."""
         if self.kind in ("P", "PI"):
             return self.pi_part()
         if self.kind == "PI-Lead":
             return self.pi_part() * self.lead_part()
         pid = ct.tf([self.Kp * self.Ti * self.Td, self.Kp * self.Ti, self.Kp], [self.Ti, 0.0])
-        return pid * self.filter_part()
-
-    def corner_frequencies(self) -> list[float]:
-        """Finite, nonzero corner frequencies (rad/s) of C(s)."""
-        tf = self.transfer_function()
-        roots = np.concatenate([np.roots(tf.num[0][0]), np.roots(tf.den[0][0])])
-        return sorted(abs(r) for r in roots if abs(r) > 1e-12)
+        return pid * self.filter_part(filter_cutoff)
 
     def discretize(self, dt: float) -> Discrete:
-        """State space of C(z), Tustin prewarped at the highest corner frequency."""
-        tf = self.transfer_function()
+        """State space of C(z) by Tustin (a PID's filter designed at its prewarped cutoff)."""
         limits = (-math.inf if self.u_min is None else float(self.u_min),
                   math.inf if self.u_max is None else float(self.u_max))
         if self.kind == "P":
             empty = np.zeros(0)
             return Discrete(np.zeros((0, 0)), empty, empty, float(self.Kp), empty, *limits)
-        corners = [w for w in self.corner_frequencies() if w * dt < 2.0]
-        if corners:
-            sys = ct.sample_system(tf, dt, method="tustin", prewarp_frequency=max(corners))
-        else:
-            sys = ct.sample_system(tf, dt, method="tustin")
-        ss = ct.ss(sys)
+        prewarped = None
+        if self.kind == "PID":
+            wc = 2 * math.pi * self.filter_hz
+            if wc * dt >= math.pi:
+                raise InputError(f"the PID filter cutoff {self.filter_hz:g} Hz must lie below "
+                                 f"the Nyquist frequency {0.5 / dt:g} Hz")
+            prewarped = 2.0 / dt * math.tan(wc * dt / 2.0)
+        ss = ct.ss(ct.sample_system(self.transfer_function(prewarped), dt, method="tustin"))
         A = np.ascontiguousarray(np.atleast_2d(ss.A), dtype=np.float64)
-        if A.size == 0:
-            A = np.zeros((0, 0))
         n = A.shape[0]
         B = np.ascontiguousarray(np.asarray(ss.B, dtype=np.float64).reshape(n))
         C = np.ascontiguousarray(np.asarray(ss.C, dtype=np.float64).reshape(n))
         D = float(np.asarray(ss.D).reshape(-1)[0])
-        Kaw = np.zeros(n)
         limited = self.u_min is not None or self.u_max is not None
-        if limited and n:
-            Kaw = self._anti_windup(A, B, C, D)
+        Kaw = self._anti_windup(A, B, C, D) if limited else np.zeros(n)
         return Discrete(A, B, C, D, Kaw, *limits)
 
     def _anti_windup(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: float) -> np.ndarray:
