@@ -13,6 +13,7 @@ distort its integral and derivative terms by 3.4 %.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -129,6 +130,9 @@ class Controller:
 
     def discretize(self, dt: float) -> Discrete:
         """State space of C(z) by Tustin (a PID's filter designed at its prewarped cutoff)."""
+        return _discretize(self, dt)
+
+    def _discretize(self, dt: float) -> Discrete:
         limits = (-math.inf if self.u_min is None else float(self.u_min),
                   math.inf if self.u_max is None else float(self.u_max))
         if self.kind == "P":
@@ -189,6 +193,12 @@ class Controller:
             return (f"{c},  L(s) = {k}({g(self.tau)} s + 1) / ({g(self.alpha * self.tau)} s + 1)")
         return (f"C_PID(s) = {g(self.Kp)} (1 + 1 / ({g(self.Ti)} s) + {g(self.Td)} s) F(s),  "
                 f"F: Butterworth order {self.filter_order}, {g(self.filter_hz)} Hz")
+
+
+@functools.lru_cache(maxsize=256)
+def _discretize(controller: Controller, dt: float) -> Discrete:
+    """Computed once per controller and sample time: replays and repeated runs reuse it."""
+    return controller._discretize(dt)
 
 
 def _g(x: float) -> str:

@@ -14,6 +14,9 @@ from numba import njit
 OK, NONFINITE, TRAVEL, CONTACT, U_LIMIT, FMU_STATUS = range(6)
 """Why a run stopped (0: it ran to the end)."""
 
+# Recorded outputs are laid out one row per channel (y[channel, tick]), so that every
+# channel of the trace is a contiguous array without a copy.
+
 
 @njit(nogil=True, cache=True)
 def control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, e):
@@ -35,13 +38,13 @@ def control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, e):
 
 
 @njit(nogil=True, cache=True)
-def envelope_check(y, y_min, y_max, flags, contact_col):
+def envelope_check(y, y_min, y_max, contact):
     """The reason to abort on this tick's measurement, or OK."""
     if not np.isfinite(y):
         return NONFINITE
     if y < y_min or y > y_max:
         return TRAVEL
-    if contact_col >= 0 and flags[contact_col] != 0.0:
+    if contact != 0.0:
         return CONTACT
     return OK
 
@@ -57,16 +60,20 @@ def run_fmi2(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag
     xn = np.zeros(A.shape[0])
     inp = np.zeros(vr_in.shape[0])
     bools = np.zeros(max(n_flag, 1), dtype=np.int32)
+    buf = np.zeros(n_out)
     for k in range(r.shape[0]):
-        get_real(comp, vr_out.ctypes.data, n_out, y.ctypes.data + k * n_out * 8)
+        get_real(comp, vr_out.ctypes.data, n_out, buf.ctypes.data)
+        for j in range(n_out):
+            y[j, k] = buf[j]
         if n_flag:
             get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data)
             for j in range(n_flag):
-                fl[k, j] = 1.0 if bools[j] != 0 else 0.0
-        code = envelope_check(y[k, 0], y_min, y_max, fl[k], contact_col)
+                fl[j, k] = 1.0 if bools[j] != 0 else 0.0
+        contact = fl[contact_col, k] if contact_col >= 0 else 0.0
+        code = envelope_check(buf[0], y_min, y_max, contact)
         if code != OK:
             return k + 1, code, 0
-        uk = control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, r[k] - y[k, 0])
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, r[k] - buf[0])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
             return k + 1, U_LIMIT, 0
@@ -93,16 +100,20 @@ def run_fmi3(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag
     bools = np.zeros(max(n_flag, 1), dtype=np.uint8)
     events = np.zeros(3, dtype=np.uint8)  # eventHandlingNeeded, terminate, earlyReturn
     last = np.zeros(1)
+    buf = np.zeros(n_out)
     for k in range(r.shape[0]):
-        get_real(comp, vr_out.ctypes.data, n_out, y.ctypes.data + k * n_out * 8, n_out)
+        get_real(comp, vr_out.ctypes.data, n_out, buf.ctypes.data, n_out)
+        for j in range(n_out):
+            y[j, k] = buf[j]
         if n_flag:
             get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data, n_flag)
             for j in range(n_flag):
-                fl[k, j] = 1.0 if bools[j] != 0 else 0.0
-        code = envelope_check(y[k, 0], y_min, y_max, fl[k], contact_col)
+                fl[j, k] = 1.0 if bools[j] != 0 else 0.0
+        contact = fl[contact_col, k] if contact_col >= 0 else 0.0
+        code = envelope_check(buf[0], y_min, y_max, contact)
         if code != OK:
             return k + 1, code, 0
-        uk = control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, r[k] - y[k, 0])
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, r[k] - buf[0])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
             return k + 1, U_LIMIT, 0

@@ -186,93 +186,127 @@ def _profiles(exp: Experiment, dt: float) -> tuple[np.ndarray, np.ndarray, np.nd
     return t, r, np.ascontiguousarray(d, dtype=np.float64)
 
 
+@dataclasses.dataclass
+class LoopCall:
+    """One experiment laid out for the loop: the discretised controller, the profiles, the
+    value references and the envelope, ready to allocate and run (see :func:`simulate`)."""
+
+    plant: Plant
+    experiment: Experiment
+    envelope: Envelope
+    wiring: Wiring
+
+    def __post_init__(self) -> None:
+        plant, exp = self.plant, self.experiment
+        self.controller = exp.controller.discretize(plant.dt)
+        self.t, self.r, self.d = _profiles(exp, plant.dt)
+        self.real_extras = [v for v in plant.extras if v.is_float64]
+        self.flags = [v for v in plant.extras if not v.is_float64]
+        self.vr_out = np.array([plant.output.vr] + [v.vr for v in self.real_extras],
+                               dtype=np.uint32)
+        self.vr_flag = np.array([v.vr for v in self.flags], dtype=np.uint32)
+        self.vr_in = np.array([plant.input.vr]
+                              + ([plant.disturbance.vr] if plant.disturbance else []),
+                              dtype=np.uint32)
+        contact = self.wiring.contact
+        self.contact_col = next((j for j, v in enumerate(self.flags) if v.name == contact), -1)
+        if self.contact_col < 0 and contact and any(v.name == contact for v in self.real_extras):
+            raise InputError(f"contact flag {contact!r} must be a Boolean output")
+        if not self.envelope.stop_on_contact:
+            self.contact_col = -1
+
+    def allocate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The recorded outputs (a row per channel), flags and u, before the loop."""
+        n = len(self.t)
+        return (np.full((len(self.vr_out), n), np.nan), np.zeros((len(self.vr_flag), n)),
+                np.full(n, np.nan))
+
+    def args(self, y: np.ndarray, fl: np.ndarray, u: np.ndarray) -> tuple:
+        """The kernel's arguments after the FMU's entry points."""
+        c, env = self.controller, self.envelope
+        return (self.vr_in, self.vr_out, self.vr_flag, c.A, c.B, c.C, c.D, c.Kaw, c.u_min,
+                c.u_max, self.experiment.u_ff, self.r, self.d, self.plant.dt, env.y_min,
+                env.y_max, env.u_abs_max, self.contact_col, y, fl, u)
+
+    def run(self, path: str = "fast") -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int,
+                                               int]:
+        """Run the loop on the plant as it stands; (y, flags, u, ticks, reason, status)."""
+        y, fl, u = self.allocate()
+        if path == "fast":
+            ep = self.plant.entry_points()
+            kern = kernel.run_fmi2 if self.plant.info.major == 2 else kernel.run_fmi3
+            done, code, status = kern(ep["do_step"], ep["set_real"], ep["get_real"],
+                                      ep["get_bool"], ep["component"], *self.args(y, fl, u))
+        elif path == "reference":
+            done, code, status = _reference(self.plant, *self.args(y, fl, u))
+        else:
+            raise InputError(f"unknown loop path {path!r}: use fast or reference")
+        return y, fl, u, done, code, status
+
+    def trace(self, y, fl, u, done: int, code: int, status: int, index: int,
+              seed: int | None) -> Trace:
+        """The run's record, cut at the tick where it stopped, with its reason."""
+        plant = self.plant
+        aborted = None
+        if code:
+            aborted = ABORT_REASONS[code]
+            if code == kernel.FMU_STATUS:
+                detail = plant.status_detail()
+                aborted = (f"the FMU returned "
+                           f"{('ok', 'warning', 'discard', 'error', 'fatal')[status]}"
+                           f" in doStep at t = {(done - 1) * plant.dt:.4f} s"
+                           + (f": {detail}" if detail else ""))
+        cut = slice(0, done)
+        named = {v.name: y[j + 1, cut] for j, v in enumerate(self.real_extras)}
+        named.update({v.name: fl[j, cut] for j, v in enumerate(self.flags)})
+        w = self.wiring
+        y_meas = y[0, cut]
+        ch = {"t": self.t[cut], "r": self.r[cut], "y_measured": y_meas,
+              "y_true": named.get(w.true_output, np.full(done, np.nan)),
+              "u": u[cut], "e": self.r[cut] - y_meas, "d": self.d[cut],
+              "contact": named.get(w.contact, np.zeros(done))}
+        ch.update({k: v for k, v in named.items() if k not in (w.true_output, w.contact)})
+        return Trace(self.experiment, plant.dt, ch, aborted, index, seed,
+                     tuple(v.name for v in plant.extras), fmu_failed=code == kernel.FMU_STATUS)
+
+
 def simulate(plant: Plant, exp: Experiment, envelope: Envelope = Envelope(),
              wiring: Wiring = Wiring(), seed: int | None = None, index: int = 0,
              path: str = "fast") -> Trace:
     """Run one experiment on a plant from its rest state, on the fast or reference path."""
-    start = {wiring.seed_parameter: seed} if wiring.seed_parameter and seed is not None else {}
-    plant.reset(start)
-    ctrl = exp.controller.discretize(plant.dt)
-    t, r, d = _profiles(exp, plant.dt)
-    n = len(t)
-    real_extras = [v for v in plant.extras if v.is_float64]
-    flags = [v for v in plant.extras if not v.is_float64]
-    vr_out = np.array([plant.output.vr] + [v.vr for v in real_extras], dtype=np.uint32)
-    vr_flag = np.array([v.vr for v in flags], dtype=np.uint32)
-    vr_in = np.array([plant.input.vr] + ([plant.disturbance.vr] if plant.disturbance else []),
-                     dtype=np.uint32)
-    y = np.full((n, len(vr_out)), np.nan)
-    fl = np.zeros((n, len(vr_flag)))
-    u = np.full(n, np.nan)
-    contact_col = next((j for j, v in enumerate(flags) if v.name == wiring.contact), -1)
-    if contact_col < 0 and wiring.contact and any(v.name == wiring.contact for v in real_extras):
-        raise InputError(f"contact flag {wiring.contact!r} must be a Boolean output")
-    args = (ctrl.A, ctrl.B, ctrl.C, ctrl.D, ctrl.Kaw, ctrl.u_min, ctrl.u_max, exp.u_ff, r, d,
-            plant.dt, envelope.y_min, envelope.y_max, envelope.u_abs_max,
-            contact_col if envelope.stop_on_contact else -1, y, fl, u)
-    if path == "fast":
-        ep = plant.entry_points()
-        run = kernel.run_fmi2 if plant.info.major == 2 else kernel.run_fmi3
-        done, code, status = run(ep["do_step"], ep["set_real"], ep["get_real"], ep["get_bool"],
-                                 ep["component"], vr_in, vr_out, vr_flag, *args)
-    elif path == "reference":
-        done, code, status = _reference(plant, vr_flag, *args)
-    else:
-        raise InputError(f"unknown loop path {path!r}: use fast or reference")
+    call = LoopCall(plant, exp, envelope, wiring)
+    plant.reset({wiring.seed_parameter: seed} if wiring.seed_parameter and seed is not None
+                else {})
+    y, fl, u, done, code, status = call.run(path)
     plant.flush_log()
-    aborted = None
-    if code:
-        aborted = ABORT_REASONS[code]
-        if code == kernel.FMU_STATUS:
-            detail = plant.status_detail()
-            aborted = (f"the FMU returned {('ok', 'warning', 'discard', 'error', 'fatal')[status]}"
-                       f" in doStep at t = {(done - 1) * plant.dt:.4f} s"
-                       + (f": {detail}" if detail else ""))
-    channels = _channels(plant, wiring, t, r, y, fl, u, d, done, real_extras, flags)
-    extras = tuple(v.name for v in plant.extras)
-    return Trace(exp, plant.dt, channels, aborted, index, seed, extras,
-                 fmu_failed=code == kernel.FMU_STATUS)
+    return call.trace(y, fl, u, done, code, status, index, seed)
 
 
-def _channels(plant: Plant, wiring: Wiring, t, r, y, fl, u, d, done, real_extras, flags):
-    cut = slice(0, done)
-    named = {v.name: y[cut, j + 1] for j, v in enumerate(real_extras)}
-    named.update({v.name: fl[cut, j] for j, v in enumerate(flags)})
-    y_meas = y[cut, 0]
-    ch = {"t": t[cut], "r": r[cut], "y_measured": y_meas,
-          "y_true": named.get(wiring.true_output, np.full(done, np.nan)),
-          "u": u[cut], "e": r[cut] - y_meas, "d": d[cut],
-          "contact": named.get(wiring.contact, np.zeros(done))}
-    for name, arr in named.items():
-        if name not in (wiring.true_output, wiring.contact):
-            ch[name] = arr
-    return {k: np.ascontiguousarray(v) for k, v in ch.items()}
-
-
-def _reference(plant: Plant, vr_flag, A, B, C, D, Kaw, u_min, u_max, u_ff, r, d, dt, y_min,
-               y_max, u_abs_max, contact_col, y, fl, u):
+def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_max, u_ff, r, d,
+               dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
     """The same tick as the kernel, through fmpy's plain API (about 5 us a tick)."""
+    del vr_in  # plant.set_inputs knows its inputs
     fmu = plant._fmu
-    two = plant.info.major == 2
-    get = fmu.getReal if two else fmu.getFloat64
-    vr_out = [plant.output.vr] + [v.vr for v in plant.extras if v.is_float64]
+    get = fmu.getReal if plant.info.major == 2 else fmu.getFloat64
+    outs = [int(v) for v in vr_out]
     flag_vrs = [int(v) for v in vr_flag]
     x = np.zeros(A.shape[0])
     xn = np.zeros(A.shape[0])
     for k in range(len(r)):
-        y[k, :] = get(vr_out)
+        y[:, k] = get(outs)
         if flag_vrs:
-            fl[k, :] = [float(b) for b in fmu.getBoolean(flag_vrs)]
-        code = kernel.envelope_check(y[k, 0], y_min, y_max, fl[k], contact_col)
+            fl[:, k] = [float(b) for b in fmu.getBoolean(flag_vrs)]
+        contact = fl[contact_col, k] if contact_col >= 0 else 0.0
+        code = kernel.envelope_check(y[0, k], y_min, y_max, contact)
         if code:
             return k + 1, code, 0
-        uk = kernel.control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, r[k] - y[k, 0])
+        uk = kernel.control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, r[k] - y[0, k])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
             return k + 1, kernel.U_LIMIT, 0
         plant.set_inputs(uk, d[k])
         try:
             plant.do_step(k * dt)
-        except CannotFinish:
-            return k + 1, kernel.FMU_STATUS, 3
+        except CannotFinish as exc:
+            return k + 1, kernel.FMU_STATUS, getattr(exc, "status", 3)
     return len(r), 0, 0

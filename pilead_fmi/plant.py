@@ -504,8 +504,10 @@ class Plant:
             status = getattr(exc, "status", 3)
             detail = self._last_message()
             self.flush_log()
-            raise CannotFinish(f"{self.info.path.name} returned {STATUS[min(status, 5)]} in doStep "
-                               f"at t = {t:.4f} s{': ' + detail if detail else ''}") from None
+            error = CannotFinish(f"{self.info.path.name} returned {STATUS[min(status, 5)]} in "
+                                 f"doStep at t = {t:.4f} s{': ' + detail if detail else ''}")
+            error.status = status
+            raise error from None
 
     # -- fast path: the FMU's own entry points for the compiled loop -------------------------
 
