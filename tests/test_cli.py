@@ -1,0 +1,44 @@
+"""The command line: help that explains, JSON for machines, tables for people."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from pilead_fmi.cli import main
+
+COMMANDS = ("tune", "zn", "replay", "inspect", "build-fmu", "bench", "batch")
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_explains_itself(command, capsys):
+    with pytest.raises(SystemExit) as done:
+        main([command, "--help"])
+    assert done.value.code == 0
+    text = capsys.readouterr().out
+    assert "exit codes: 0 success" in text and len(text.splitlines()) > 5
+
+
+def test_no_command_prints_help_and_exits_2(capsys):
+    assert main([]) == 2
+    assert "tune" in capsys.readouterr().out
+
+
+def test_unknown_option_is_one_line_exit_2():
+    done = subprocess.run([sys.executable, "-m", "pilead_fmi.cli", "tune", "--kp00", "3"],
+                          capture_output=True, text=True)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        "pilead-fmi: error: unrecognized arguments: --kp00 3 (see --help)"]
+
+
+def test_zn_alone_with_json_on_stdout(tmp_path, capsys):
+    assert main(["zn", "--log", "off", "--no-plots", "--json", "-", "--log-dir",
+                 str(tmp_path)]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert set(data["zn"]) >= {"Ku", "Tu", "Kp", "Ti", "Td"}
+    assert [e["controller"] for e in data["evaluation"]] == ["PID"]
+    assert "ti_search" not in data and data["completed"] is True
