@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import functools
 import os
 import secrets
 import time
@@ -29,6 +30,8 @@ from .tuning import TuningResult, TuningSettings, zn_only
 from .tuning import tune as _tune
 
 LOG_LEVELS = ("full", "summary", "off")
+COMMANDS = ("tune", "pilead", "zn")
+"""tune: steps 1-3, ZN and the comparison; pilead: the same without ZN; zn: ZN alone."""
 
 
 @dataclasses.dataclass
@@ -101,13 +104,16 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 progress: bool | None = None, json_path: str | os.PathLike | None = None,
                 runner: Any = None, setup: PlantSetup | None = None,
                 log_metadata: dict[str, Any] | None = None) -> SessionOutput:
-    """Run ``command`` (``tune`` or ``zn``) on a plant, or on ``runner``/``setup`` (replay).
+    """Run ``command`` (``tune``, ``pilead`` or ``zn``) on a plant, or on ``runner`` and
+    ``setup`` (replay).
 
     What already ran is kept when the procedure stops: the log is finished and the
     partial result written before the error propagates.
     """
     if log not in LOG_LEVELS:
         raise InputError(f"unknown --log {log!r}: use one of {', '.join(LOG_LEVELS)}")
+    if command not in COMMANDS:
+        raise InputError(f"unknown command {command!r}: use one of {', '.join(COMMANDS)}")
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
     largest = max([settings.x_ref, settings.zn_step, *settings.compare_steps], key=abs)
@@ -131,10 +137,12 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
             from .record import SessionRecorder
 
             recorder = SessionRecorder(folder / "session.mcap", level=log, metadata=meta)
-            recorders.append(recorder)
+            # The session keeps its own copy of the list it was given: add to that one.
+            session.recorders.append(recorder)
             files.append(folder / "session.mcap")
-        procedure = _tune if command == "tune" else zn_only
-        result = procedure(session, settings)
+        procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
+                      "zn": zn_only}
+        result = procedures[command](session, settings)
     except BaseException as exc:  # keep what ran, then let the error go on
         error = exc
     finally:

@@ -138,7 +138,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start value of an --against FMU parameter (repeatable)")
     r.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="re-analyse with another permanent-oscillation band")
-    r.add_argument("--json", metavar="PATH", help="write the result JSON here ('-': stdout)")
+    r.add_argument("--json", metavar="PATH", help="write the result JSON (with --against: the "
+                   "fit per experiment) here ('-': stdout, and no tables)")
+    r.add_argument("--log", choices=("summary", "off"), default="summary",
+                   help="MCAP log of the replay itself: experiments and decisions (summary, "
+                        "default) or none")
     r.add_argument("--log-dir", default="logs", help="where replay writes its session folder")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
 
@@ -170,10 +174,17 @@ def build_parser() -> argparse.ArgumentParser:
                                    "child process, locally or on a Dask cluster; write summary "
                                    "JSON, CSV, Markdown and JUnit XML.")
     m.add_argument("matrix", metavar="MATRIX.toml")
-    m.add_argument("--jobs", type=int, default=1, help="parallel slots on this machine")
-    m.add_argument("--scheduler", metavar="ADDRESS", help="a dask.distributed scheduler")
+    m.add_argument("--jobs", type=int, default=1,
+                   help="parallel slots on this machine, each a long-lived child process "
+                        "(default 1)")
+    m.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on an existing dask.distributed cluster (tcp://HOST:PORT) "
+                        "instead; --out must be a path the workers share")
     m.add_argument("--out", default="batch-out", help="output folder (default batch-out)")
-    m.add_argument("--timeout", type=float, default=600.0, help="seconds per scenario")
+    m.add_argument("--timeout", type=float, default=600.0,
+                   help="seconds per scenario before its process is killed (default 600)")
+    m.add_argument("--log", choices=("full", "summary", "off"),
+                   help="the session log of every scenario, overriding the matrix")
     m.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
     return p
 

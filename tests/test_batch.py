@@ -1,0 +1,598 @@
+"""pilead-fmi batch: the example matrix on one slot, two slots and a real Dask cluster with
+the same results; a segfaulting, a hanging and a failing FMU each cost one scenario; bad
+matrix files stop before anything runs; junit.xml read back with junitparser.
+
+Everything runs for real: the command in a subprocess, its scenarios in child processes,
+a dask scheduler and worker as separate processes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pilead_fmi import batch, matrix
+from pilead_fmi.errors import CannotFinish, InputError
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "matrix.toml"
+
+# Short experiments keep the 8 scenarios of the example to well under a second each; the
+# procedure and the criteria stay those of the example.
+SHORT_SETTINGS = """[scenario.settings]
+x_ref = 0.009
+periods = 6
+min_duration = 0.4
+max_duration = 3.0
+step_duration = 0.6
+compare_steps = [0.01]
+disturbance_start = 0.3
+disturbance_hold = 0.3
+disturbance_duration = 1.0
+refine = 0.05
+"""
+
+def env(**extra: str) -> dict[str, str]:
+    """The environment of the commands: one BLAS thread, no CI summary unless asked."""
+    e = {k: v for k, v in os.environ.items() if k != "GITHUB_STEP_SUMMARY"}
+    e.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    e.update(extra)
+    return e
+
+
+def pilead(*args: str, timeout: float = 120, **extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pilead_fmi.cli", *args], capture_output=True,
+                          text=True, env=env(**extra), timeout=timeout, cwd=ROOT)
+
+
+def summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+# -- the example matrix, three ways ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small_example(tmp_path_factory) -> Path:
+    text = EXAMPLE.read_text()
+    block = "[scenario.settings]\nx_ref = 0.009\n"
+    assert block in text, "the example's settings block changed: update SHORT_SETTINGS"
+    path = tmp_path_factory.mktemp("matrix") / "matrix.toml"
+    path.write_text(text.replace(block, SHORT_SETTINGS))
+    return path
+
+
+def _dask_cli() -> str:
+    near = Path(sys.executable).parent / "dask"
+    return str(near) if near.exists() else (shutil.which("dask") or "dask")
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """A dask scheduler and one single-threaded worker, separate processes on this machine."""
+    distributed = pytest.importorskip("distributed")
+    folder = tmp_path_factory.mktemp("dask")
+    sched_file = folder / "scheduler.json"
+    procs: list[subprocess.Popen] = []
+    logs = []
+
+    def start(*args: str) -> None:
+        log = open(folder / f"{args[0]}.log", "w")  # noqa: SIM115 - closed at teardown
+        logs.append(log)
+        procs.append(subprocess.Popen([_dask_cli(), *args], stdout=log,
+                                      stderr=subprocess.STDOUT, env=env(), cwd=folder))
+
+    try:
+        start("scheduler", "--port", "0", "--dashboard-address", ":0",
+              "--scheduler-file", str(sched_file))
+        deadline = time.monotonic() + 60
+        while not sched_file.exists():
+            assert procs[0].poll() is None, (folder / "scheduler.log").read_text()
+            assert time.monotonic() < deadline, "the dask scheduler did not start"
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        start("worker", address, "--nworkers", "1", "--nthreads", "1",
+              "--dashboard-address", ":0")
+        with distributed.Client(address, timeout=30) as client:
+            client.wait_for_workers(1, timeout=60)
+        yield address
+    finally:
+        for p in reversed(procs):  # the worker first, then the scheduler
+            p.terminate()
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for log in logs:
+            log.close()
+
+
+@pytest.fixture(scope="module")
+def example_runs(small_example, dask_cluster, tmp_path_factory):
+    """The small example with --jobs 1, --jobs 2 and on the Dask cluster: {name: out dir}."""
+    base = tmp_path_factory.mktemp("runs")
+    step_summary = base / "step_summary.md"
+    step_summary.write_text("earlier step\n")
+    runs = {"jobs1": ("--jobs", "1"), "jobs2": ("--jobs", "2"),
+            "dask": ("--scheduler", dask_cluster)}
+    out = {}
+    for name, args in runs.items():
+        folder = base / name
+        extra = {"GITHUB_STEP_SUMMARY": str(step_summary)} if name == "jobs2" else {}
+        done = pilead("batch", str(small_example), *args, "--out", str(folder), "--log",
+                      "summary", **extra)
+        assert done.returncode == 0, done.stderr
+        out[name] = folder
+    out["step_summary"] = step_summary
+    return out
+
+
+def _comparable(out: Path) -> tuple[list[dict], dict[str, dict]]:
+    """A batch's scenario summaries and result JSONs without what differs run to run."""
+    data = summary(out)
+    scen = [{k: v for k, v in s.items() if k not in batch.VARYING_FIELDS}
+            for s in data["scenarios"]]
+    results = {}
+    for s in data["scenarios"]:
+        r = json.loads((out / s["result_json"]).read_text())
+        r.pop("session")  # id, start and wall time of the session
+        results[s["id"]] = r
+    return scen, results
+
+
+def test_example_matrix_has_eight_scenarios_of_mass_and_seed():
+    m = matrix.load(EXAMPLE)
+    assert [s.id for s in m.scenarios] == [f"m={m_},seed={s}" for m_ in (0.35, 0.49, 0.65, 0.8)
+                                           for s in (1, 2)]
+    assert {s.seed for s in m.scenarios} == {1, 2}
+    assert all(s.procedure == "both" and s.model == "vcm_actuator" for s in m.scenarios)
+    heavy = [s for s in m.scenarios if dict(s.params)["m"] == 0.8]
+    assert all(len(s.criteria) == len(m.scenarios[0].criteria) + 1 for s in heavy)
+
+
+def test_example_same_results_on_one_slot_two_slots_and_dask(example_runs):
+    scen1, res1 = _comparable(example_runs["jobs1"])
+    scen2, res2 = _comparable(example_runs["jobs2"])
+    scen3, res3 = _comparable(example_runs["dask"])
+    assert len(scen1) == 8
+    assert all(s["status"] == "pass" for s in scen1), [s["reason"] for s in scen1]
+    assert scen1 == scen2 == scen3
+    assert res1 == res2 == res3
+    # the noise seed is the scenario's: seeds 1 and 2 of one mass differ, the masses too
+    assert res1["m=0.49,seed=1"]["Kp"] != res1["m=0.49,seed=2"]["Kp"]
+    assert res1["m=0.35,seed=1"]["Ti"] != res1["m=0.8,seed=1"]["Ti"]
+    d = summary(example_runs["dask"])
+    assert d["executor"].startswith("Dask tcp://") and d["exit_code"] == 0
+    # on Dask the slots live in the worker's process, not in the batch command's
+    assert {s["worker"] for s in d["scenarios"]} != {s["worker"] for s in
+                                                      summary(example_runs["jobs1"])["scenarios"]}
+
+
+def test_example_reports(example_runs):
+    out = example_runs["jobs2"]
+    data = summary(out)
+    assert data["counts"] == {"scenarios": 8, "passed": 8, "failed": 0, "errors": 0}
+    for s in data["scenarios"]:
+        assert (out / s["log_file"]).name == "session.mcap"
+        assert all(c["passed"] and c["value"] is not None for c in s["criteria"])
+    rows = (out / "summary.csv").read_text().splitlines()
+    assert rows[0].startswith("id,status,error_kind,procedure,plant,seed,axis.m,axis.seed,Ti")
+    assert len(rows) == 9
+    md = (out / "summary.md").read_text()
+    assert "| m=0.8,seed=2 | ✅ pass |" in md
+    assert example_runs["step_summary"].read_text() == "earlier step\n" + md + "\n"
+
+
+def _junit_matches(out: Path) -> None:
+    from junitparser import Error, Failure, JUnitXml
+
+    data = summary(out)
+    xml = JUnitXml.fromfile(str(out / "junit.xml"))
+    suites = list(xml)
+    assert len(suites) == 1
+    suite = suites[0]
+    c = data["counts"]
+    assert (suite.tests, suite.failures, suite.errors) == (c["scenarios"], c["failed"],
+                                                           c["errors"])
+    assert (xml.tests, xml.failures, xml.errors) == (c["scenarios"], c["failed"], c["errors"])
+    cases = list(suite)
+    assert [case.name for case in cases] == [s["id"] for s in data["scenarios"]]
+    for case, s in zip(cases, data["scenarios"], strict=True):
+        kinds = [type(r) for r in case.result]
+        assert kinds == {"pass": [], "fail": [Failure], "error": [Error]}[s["status"]]
+        assert "[[ATTACHMENT|" in case.system_out
+        attached = Path(case.system_out.split("[[ATTACHMENT|")[1].split("]]")[0])
+        assert (attached if attached.is_absolute() else ROOT / attached).is_file()
+
+
+def test_junit_counts_match_the_summary(example_runs):
+    for name in ("jobs1", "jobs2", "dask"):
+        _junit_matches(example_runs[name])
+
+
+def test_result_schema_knows_every_path_of_a_real_result(example_runs):
+    """The criteria's schema of the result JSON (pilead_fmi.matrix) against a real result:
+    every leaf of it is a path a criterion may read."""
+    out = example_runs["jobs1"]
+    first = summary(out)["scenarios"][0]
+    result = json.loads((out / first["result_json"]).read_text())
+
+    def leaves(node, path):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if path in ("settings", "plant.start_values"):
+                    return
+                yield from leaves(v, f"{path}.{k}" if path else k)
+        elif isinstance(node, list):
+            for i, v in enumerate(node):
+                yield from leaves(v, f"{path}[{i}]")
+        else:
+            yield path, node
+
+    seen = 0
+    for path, value in leaves(result, ""):
+        if value is None:
+            continue
+        bound = json.dumps(value) if isinstance(value, str | bool) else "0"
+        op = "==" if isinstance(value, str | bool) else ">="
+        matrix.check_criterion(matrix.parse_criterion(f"{path} {op} {bound}"), "both")
+        seen += 1
+    assert seen > 300
+
+
+# -- a crash, a hang, an exception and a failed criterion --------------------------------------
+
+
+def faults_matrix(folder: Path, faulty: Path) -> Path:
+    """Six scenarios in one slot, in this order: a good one, a segfault, a good one, a hang,
+    an FMU error, and a good one whose criterion fails."""
+    wiring = (f'fmu = "{faulty}", input = "u", output = "y", disturbance = "d", '
+              'travel = [-1.0, 1.0], settings = {kp0 = 100.0}')
+    text = f"""
+[scenario]
+procedure = "zn"
+log = "summary"
+criteria = ["zn.Ku > 0"]
+[scenario.settings]
+periods = 6
+min_duration = 0.4
+max_duration = 3.0
+step_duration = 0.6
+refine = 0.05
+
+[matrix]
+case = [
+  {{name = "good1"}},
+  {{name = "crash", {wiring}, params = {{crash_time = 0.2}}}},
+  {{name = "good2"}},
+  {{name = "hang", {wiring}, params = {{hang_time = 0.2}}}},
+  {{name = "fail", {wiring}, params = {{fail_time = 0.2}}}},
+  {{name = "good3"}},
+]
+
+[[include]]
+case = "good3"
+criteria = ["zn.Ku < 1"]
+"""
+    path = folder / "faults.toml"
+    path.write_text(text)
+    return path
+
+
+def test_segfault_hang_and_error_cost_one_scenario_each(faulty, tmp_path):
+    out = tmp_path / "out"
+    done = pilead("batch", str(faults_matrix(tmp_path, faulty)), "--jobs", "1", "--timeout",
+                  "3", "--out", str(out))
+    assert done.returncode == 3, done.stderr
+    data = summary(out)
+    s = {x["id"].split("=")[1]: x for x in data["scenarios"]}
+    assert list(s) == ["good1", "crash", "good2", "hang", "fail", "good3"]  # each once
+    assert (s["crash"]["status"], s["crash"]["error_kind"]) == ("error", "crash")
+    assert "SIGSEGV" in s["crash"]["reason"]
+    assert "Segmentation fault" in (out / s["crash"]["stderr_log"]).read_text()
+    assert (s["hang"]["status"], s["hang"]["error_kind"]) == ("error", "timeout")
+    assert "timed out after 3 s" in s["hang"]["reason"]
+    assert 3 <= s["hang"]["wall_time"] < 10
+    assert "in run" in s["hang"]["stderr_tail"]  # where it hung, from faulthandler
+    assert (s["fail"]["status"], s["fail"]["error_kind"]) == ("error", "exception")
+    assert "simulated failure at t = 0.2 s" in s["fail"]["reason"]
+    assert s["good1"]["status"] == s["good2"]["status"] == "pass"
+    assert s["good3"]["status"] == "fail"
+    assert s["good3"]["criteria"][1]["passed"] is False
+    assert s["good3"]["reason"].startswith("zn.Ku = ")
+    for name in ("good1", "good2", "good3"):
+        assert (out / s[name]["result_json"]).is_file()
+        assert s[name]["values"]["Ku"] > 0
+    # one slot: the crash ended its process, the hang's was killed, each time a fresh one
+    assert s["good1"]["process"] == s["crash"]["process"] != s["good2"]["process"]
+    assert s["good2"]["process"] == s["hang"]["process"] != s["fail"]["process"]
+    assert s["fail"]["process"] == s["good3"]["process"]
+    assert data["counts"] == {"scenarios": 6, "passed": 2, "failed": 1, "errors": 3}
+    _junit_matches(out)
+    assert "error: case=crash: crashed: its process died of SIGSEGV" in done.stderr
+
+
+def test_a_failed_criterion_exits_1(tmp_path):
+    m = tmp_path / "m.toml"
+    m.write_text(f'[scenario]\nprocedure = "zn"\nlog = "off"\ncriteria = ["zn.Ku < 1", '
+                 f'"zn.Tu > 0"]\n{SHORT_SETTINGS}')
+    done = pilead("batch", str(m), "--out", str(tmp_path / "out"), "--json")
+    assert done.returncode == 1, done.stderr
+    data = json.loads(done.stdout)
+    (s,) = data["scenarios"]
+    assert s["id"] == "scenario" and s["status"] == "fail"
+    assert [c["passed"] for c in s["criteria"]] == [False, True]
+    assert s["criteria"][0]["value"] == s["values"]["Ku"]
+    assert s["result_json"] == "scenario/result.json" and s["log_file"] is None
+
+
+# -- bad matrix files ------------------------------------------------------------------------
+
+BASE = """[scenario]
+procedure = "both"
+criteria = [
+  "M in [30, 40]",
+]
+[scenario.settings]
+x_ref = 0.009
+
+[matrix]
+params.m = [0.35, 0.49]
+seed = [1, 2]
+"""
+
+
+def bad(tmp_path: Path, old: str, new: str) -> Path:
+    assert old in BASE
+    path = tmp_path / "bad.toml"
+    path.write_text(BASE.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize("old,new,message", [
+    ('procedure = "both"', 'procedur = "both"',
+     "bad.toml:2: scenario.procedur: unknown key 'procedur': did you mean 'procedure'?"),
+    ("seed = [1, 2]", 'seed = [1, "2"]',
+     "bad.toml:11: matrix.seed[1]: expected a non-negative integer, got a string ('2')"),
+    ("seed = [1, 2]", "seed = []",
+     "bad.toml:11: matrix.seed: this axis expands to nothing"),
+    ('"M in [30, 40]",', '"M in [30, 40]",\n  "evaluation[controller=PI-Lead,x_ref=0.01]'
+     '.metrics.overshot <= 25",',
+     "bad.toml:5: scenario.criteria[1]: evaluation[...].metrics has no 'overshot': did you "
+     "mean 'overshoot'?"),
+    ('procedure = "both"', 'procedure = "zn"',
+     "bad.toml:4: scenario.criteria[0]: a zn scenario's result has no 'M'"),
+    ('"M in [30, 40]",', '"evaluation[controller=PID-Lead].verdict == \\"none\\"",',
+     "bad.toml:4: scenario.criteria[0]: a both scenario evaluates PI, PI-Lead, PID, not "
+     "'PID-Lead'"),
+    ('"M in [30, 40]",', '"M ~ 35",', "bad.toml:4: scenario.criteria[0]: no comparison in"),
+    ('"M in [30, 40]",', '"M in [40, 30]",', "'in' needs [LO, HI] with LO <= HI"),
+    ('"M in [30, 40]",', '"kp_scan.M > 1",', "kp_scan is a list: select an element"),
+    ("seed = [1, 2]", "seed = [1, 2]\n\n[[exclude]]\nseed = 3",
+     "bad.toml:14: exclude[0].seed: 3 is not a value of the axis seed: it has 1, 2"),
+    ("seed = [1, 2]", "seed = [1, 2]\n\n[[exclude]]\nmass = 3",
+     "bad.toml:14: exclude[0].mass: 'mass' is not a [matrix] axis"),
+    ("x_ref = 0.009", 'x_ref = "0.009"',
+     "bad.toml:7: scenario.settings.x_ref: expected a number or an array of numbers"),
+    ("x_ref = 0.009", "x_ref = 0.009\nseed = 3",
+     "bad.toml:8: scenario.settings.seed: the noise seed is the scenario field seed"),
+    ('procedure = "both"', 'fmu = "drives/missing.fmu"',
+     "bad.toml:2: scenario.fmu: FMU 'drives/missing.fmu' not found"),
+    ('procedure = "both"', 'input = "u"',
+     "bad.toml:2: scenario.input: vcm_actuator is a built-in plant with its own wiring"),
+    ("[matrix]", "[matrx]", "bad.toml:9: matrx: unknown key 'matrx': did you mean [matrix]?"),
+    ("seed = [1, 2]", "seed = [1, 2]\nseed = 3", "bad.toml: not valid TOML: Cannot overwrite"),
+])
+def test_bad_matrix_names_key_and_line(tmp_path, old, new, message):
+    with pytest.raises(InputError) as err:
+        matrix.load(bad(tmp_path, old, new))
+    assert message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_bad_matrix_from_the_command_line_runs_nothing(tmp_path):
+    """Settings and FMU variables are checked where the scenarios run, still before any."""
+    path = bad(tmp_path, "x_ref = 0.009", "x_ref = 0.009\nti_factr = 1.3")
+    with path.open("a") as f:
+        f.write("\n[[include]]\nparams.mass = 1.0\n")
+    out = tmp_path / "out"
+    done = pilead("batch", str(path), "--out", str(out))
+    assert done.returncode == 2
+    (line,) = done.stderr.splitlines()  # one line, no traceback
+    assert line.startswith("pilead-fmi batch: error: bad.toml:8: scenario.settings.ti_factr: "
+                           "unknown setting 'ti_factr': did you mean 'ti_factor'? known are ")
+    assert line.endswith(" (and 1 more problem after it)")  # the include's params.mass
+    assert not out.exists()
+    path.write_text(BASE + "\n[[include]]\nparams.mass = 1.0\n")
+    done = pilead("batch", str(path), "--out", str(out))
+    assert done.returncode == 2
+    assert "bad.toml:14: include[0].params.mass: vcm_actuator-fmi2.fmu has no parameter " \
+           "'mass' to set" in done.stderr
+    assert not out.exists()
+
+
+# -- the matrix language ----------------------------------------------------------------------
+
+
+def test_include_exclude_groups_and_ids(tmp_path, faulty):
+    path = tmp_path / "m.toml"
+    path.write_text(f"""
+[scenario]
+procedure = "zn"
+[scenario.settings]
+zn_factor = 1.3
+
+[matrix]
+"params.m" = [0.4, 0.6]
+plant = [
+  {{name = "vcm"}},
+  {{name = "faulty", fmu = "{faulty}", input = "u", output = "y", settings = {{kp0 = 100.0}}}},
+]
+
+[[exclude]]
+params = {{m = 0.6}}
+plant = "faulty"
+
+[[include]]                  # matches: adds a criterion to both vcm scenarios
+plant = "vcm"
+criteria = ["zn.Ku > 0"]
+
+[[include]]                  # a new value: a scenario of its own
+params.m = 0.9
+seed = 7
+
+[[include]]
+id = "slow-zn"
+settings.zn_factor = 1.1
+""")
+    m = matrix.load(path)
+    ids = [s.id for s in m.scenarios]
+    assert ids == ["m=0.4,plant=vcm", "m=0.4,plant=faulty", "m=0.6,plant=vcm", "m=0.9",
+                   "slow-zn"]
+    by = {s.id: s for s in m.scenarios}
+    assert [c.text for c in by["m=0.4,plant=vcm"].criteria] == ["zn.Ku > 0"]
+    assert by["m=0.4,plant=faulty"].criteria == ()
+    assert by["m=0.4,plant=faulty"].fmu_sha256 and by["m=0.4,plant=faulty"].input == "u"
+    assert dict(by["m=0.4,plant=faulty"].settings) == {"zn_factor": 1.3, "kp0": 100.0}
+    assert (by["m=0.9"].seed, dict(by["m=0.9"].params)) == (7, {"m": 0.9})
+    assert dict(by["slow-zn"].settings) == {"zn_factor": 1.1} and by["slow-zn"].params == ()
+    assert m.fmus == {by["m=0.4,plant=faulty"].fmu_sha256: faulty.resolve()}
+    # where each field came from, for the errors found where the scenarios run
+    assert m.lines.line_of(m.place(4, "settings.zn_factor")) == path.read_text().splitlines(
+    ).index("settings.zn_factor = 1.1") + 1
+
+
+def test_toml_lines_of_nested_keys():
+    text = '''# comment
+[a]
+x = 1
+y.z = [
+  "one",   # a comment with "quotes" = 3
+  """two
+  lines""",
+  {k = 1, m = [1, 2]},
+]
+[[b]]
+c = {d = {e = 'x'}}
+[[b]]
+"q.r" = 2
+[b.s]
+t = 1
+'''
+    lines = matrix.TomlLines(text)
+    assert lines.line_of(("a", "x")) == 3
+    assert lines.line_of(("a", "y", "z", 0)) == 5
+    assert lines.line_of(("a", "y", "z", 1)) == 6
+    assert lines.line_of(("a", "y", "z", 2, "m")) == 8
+    assert lines.line_of(("b", 0, "c", "d", "e")) == 11
+    assert lines.line_of(("b", 1, "q.r")) == 13
+    assert lines.line_of(("b", 1, "s", "t")) == 15
+    assert lines.line_of(("b", 1, "nothing")) == 12
+
+
+def test_criteria_select_and_compare():
+    result = {"M": 35.0, "completed": True, "zn": {"Ku": 1300.0},
+              "evaluation": [
+                  {"controller": "PI", "x_ref": 0.01, "disturbance": False,
+                   "metrics": {"overshoot": 35.0, "settling_time_5": 0.3}},
+                  {"controller": "PI-Lead", "x_ref": 0.01, "disturbance": False,
+                   "metrics": {"overshoot": 9.0, "settling_time_5": None}},
+                  {"controller": "PI-Lead", "x_ref": 0.01, "disturbance": True,
+                   "metrics": {"overshoot": 30.0, "settling_time_5": 0.4}}]}
+
+    def ev(text: str) -> dict:
+        c = matrix.parse_criterion(text)
+        matrix.check_criterion(c, "both")
+        return matrix.evaluate(c, result)
+
+    assert ev("M in [30, 40]") == {"criterion": "M in [30, 40]", "passed": True, "value": 35.0,
+                                   "message": "M = 35 in [30, 40]"}
+    assert ev("M not in [30, 40]")["message"] == "M = 35 in [30, 40]"
+    assert ev("completed == true")["passed"]
+    one = ev("evaluation[controller=PI-Lead,x_ref=0.01,disturbance=false].metrics.overshoot "
+             "<= 25")
+    assert one["passed"] and one["value"] == 9.0
+    both = ev("evaluation[controller=PI-Lead,x_ref=0.01].metrics.overshoot <= 25")
+    assert not both["passed"] and both["value"] == [9.0, 30.0]  # each selected must hold
+    assert "= 9, 30 > 25" in both["message"]
+    null = ev("evaluation[controller=PI-Lead,disturbance=false].metrics.settling_time_5 < 1")
+    assert not null["passed"] and "is null" in null["message"]
+    assert ev("evaluation[-1].metrics.overshoot == 30")["passed"]
+    assert not ev("evaluation[controller=PID].metrics.overshoot < 100")["passed"]
+    assert ev("zn.Ku >= 1300")["passed"] and not ev("zn.Ku > 1300")["passed"]
+
+
+def test_exit_codes():
+    def s(status: str) -> dict:
+        return {"status": status}
+
+    assert batch.exit_code([s("pass"), s("pass")]) == 0
+    assert batch.exit_code([s("pass"), s("fail")]) == 1
+    assert batch.exit_code([s("fail"), s("error")]) == 3
+
+
+def test_vendor_fmu_travels_by_content(faulty, tmp_path, monkeypatch):
+    """A worker without the file gets it from the bytes sent with the scenario, keyed by
+    sha256 (the Dask executor scatters them once)."""
+    from pilead_fmi.plant import sha256_file
+
+    monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path / "worker-cache"))  # a fresh worker
+    sha = sha256_file(faulty)
+    spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn", fmu_path=str(tmp_path / "gone"),
+                               fmu_sha256=sha, fmu_name="drive.fmu")
+    with pytest.raises(CannotFinish, match="not on this machine"):
+        batch.materialize(spec, None)
+    with pytest.raises(CannotFinish, match="damaged"):
+        batch.materialize(spec, b"not the FMU")
+    local = batch.materialize(spec, faulty.read_bytes())
+    assert Path(local.fmu_path).name == "drive.fmu" and sha256_file(Path(local.fmu_path)) == sha
+    assert batch.materialize(spec, None).fmu_path == local.fmu_path  # the cache answers now
+    here = dataclasses.replace(spec, fmu_path=str(faulty))
+    assert batch.materialize(here, None) == here  # the same file where it is: used as it is
+
+
+def test_progress_line():
+    import io
+
+    p = batch.BatchProgress(8, 2, stream=io.StringIO(), enabled=False)
+    spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn")
+    p.started(spec)
+    p.started(spec)
+    p.finished({"status": "fail"})
+    line = p.line()
+    assert "1/8 done, 1 failed, 0 errors, 1 running" in line and "s left" in line
+    p.close()
+
+
+def test_dask_vendor_fmu_travels_by_content(dask_cluster, faulty, tmp_path):
+    """On the cluster, a vendor FMU the worker cannot see by path arrives as bytes."""
+    from pilead_fmi.build import cache_root
+
+    drive = tmp_path / "client-only" / "drive.fmu"
+    drive.parent.mkdir()
+    shutil.copy(faulty, drive)
+    path = tmp_path / "m.toml"
+    path.write_text('[scenario]\nfmu = "client-only/drive.fmu"\ninput = "u"\noutput = "y"\n'
+                    'travel = [-1.0, 1.0]\nprocedure = "zn"\nlog = "off"\n'
+                    '[scenario.params]\nfail_time = 0.2\n[scenario.settings]\nkp0 = 100.0\n')
+    m = matrix.load(path, out=tmp_path / "out")
+    executor = batch.DaskExecutor(dask_cluster, m.fmus)  # scatters the bytes
+    drive.unlink()  # from here on only its content exists
+    try:
+        report = batch.run_matrix(m, executor, "Dask")
+    finally:
+        executor.close()
+    (s,) = report["scenarios"]
+    assert s["status"] == "error" and "drive.fmu" in s["reason"]
+    assert "simulated failure at t = 0.2 s" in s["reason"]  # the FMU ran on the worker
+    sha = m.scenarios[0].fmu_sha256
+    assert (cache_root() / "content" / sha[:24] / "drive.fmu").is_file()
