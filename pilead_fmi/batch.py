@@ -51,8 +51,9 @@ from typing import Any, Protocol
 from xml.etree import ElementTree as ET
 
 from . import __version__
+from .cache import cache_root, sha256_file
 from .errors import CANNOT_FINISH, CRITERIA_FAILED, CannotFinish, InputError
-from .matrix import Matrix, ScenarioSpec, evaluate, file_sha256, is_number, kind_of, load
+from .matrix import Matrix, ScenarioSpec, evaluate, is_number, kind_of, load
 
 SUMMARY_SCHEMA = 1
 
@@ -660,7 +661,7 @@ def _sha256_of(path: Path) -> str:
     st = path.stat()
     key = (str(path), st.st_size, st.st_mtime_ns)
     if key not in _SHA_MEMO:
-        _SHA_MEMO[key] = file_sha256(path)
+        _SHA_MEMO[key] = sha256_file(path)
     return _SHA_MEMO[key]
 
 
@@ -673,7 +674,6 @@ def materialize(spec: ScenarioSpec, blob: bytes | None) -> ScenarioSpec:
         return spec
     if spec.fmu_path and Path(spec.fmu_path).is_file() and _sha256_of(Path(spec.fmu_path)) == sha:
         return spec
-    from .build import cache_root
 
     target = cache_root() / "content" / sha[:24] / name
     if target.is_file():

@@ -47,16 +47,8 @@ import fmpy
 import numpy as np
 
 from . import kernel, report
-from .build import (
-    CFLAGS,
-    _compiler_version,
-    _digest,
-    _locked,
-    _run,
-    cache_root,
-    compiler,
-    models_root,
-)
+from .build import CFLAGS, _compiler_version, _digest, _run, compiler, models_root
+from .cache import cache_root, locked
 from .control import Controller
 from .errors import CannotFinish, InputError
 from .loop import Envelope, Experiment, LoopCall, Trace, Wiring, simulate
@@ -224,7 +216,7 @@ def c_loop_program() -> Path:
     exe = out / "closed_loop"
     if exe.is_file():
         return exe
-    with _locked(out / ".build.lock"):
+    with locked(out / ".build.lock"):
         if exe.is_file():  # another process built it while we waited
             return exe
         with tempfile.TemporaryDirectory(dir=out, prefix=".build-") as tmp:

@@ -9,9 +9,7 @@ cached under :func:`cache_root`, keyed by everything that goes into them.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import fcntl
 import functools
 import hashlib
 import json
@@ -24,12 +22,12 @@ import subprocess
 import tempfile
 import uuid
 import zipfile
-from collections.abc import Iterator
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import fmpy
 
+from .cache import cache_root, locked
 from .errors import InputError
 
 log = logging.getLogger(__name__)
@@ -71,13 +69,6 @@ def models_root() -> Path:
             return candidate
     raise InputError(f"the C models are missing from {here}: reinstall pilead-fmi")
 
-
-def cache_root() -> Path:
-    """``$PILEAD_FMI_CACHE``, else ``$XDG_CACHE_HOME/pilead-fmi``, else ``~/.cache/pilead-fmi``."""
-    if env := os.environ.get("PILEAD_FMI_CACHE"):
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "pilead-fmi"
 
 
 def compiler() -> list[str]:
@@ -136,16 +127,6 @@ def model_token(src: Path) -> str:
     return "{" + str(uuid.UUID(digest[:32])) + "}"
 
 
-@contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
-
 
 def _run(cmd: list[str], what: str, cwd: Path) -> str:
     log.debug("%s", " ".join(cmd))
@@ -180,7 +161,7 @@ def build_fmu(model: str | os.PathLike = "vcm_actuator", fmi_version: int = 2,
     fmu = out / f"{name}-fmi{fmi_version}.fmu"
     if fmu.is_file() and not force:
         return BuiltFmu(name, fmi_version, fmu, False)
-    with _locked(out / f".fmi{fmi_version}.lock"):
+    with locked(out / f".fmi{fmi_version}.lock"):
         if fmu.is_file() and not force:  # another process built it while we waited
             return BuiltFmu(name, fmi_version, fmu, False)
         with tempfile.TemporaryDirectory(dir=out, prefix=".build-") as tmp:

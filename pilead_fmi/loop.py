@@ -200,6 +200,7 @@ class LoopCall:
         plant, exp = self.plant, self.experiment
         self.controller = exp.controller.discretize(plant.dt)
         self.t, self.r, self.d = _profiles(exp, plant.dt)
+        self.ff = np.full(len(self.t), exp.u_ff)
         self.real_extras = [v for v in plant.extras if v.is_float64]
         self.flags = [v for v in plant.extras if not v.is_float64]
         self.vr_out = np.array([plant.output.vr] + [v.vr for v in self.real_extras],
@@ -225,23 +226,14 @@ class LoopCall:
         """The kernel's arguments after the FMU's entry points."""
         c, env = self.controller, self.envelope
         return (self.vr_in, self.vr_out, self.vr_flag, c.A, c.B, c.C, c.D, c.Kaw, c.u_min,
-                c.u_max, self.experiment.u_ff, self.r, self.d, self.plant.dt, env.y_min,
-                env.y_max, env.u_abs_max, self.contact_col, y, fl, u)
+                c.u_max, self.ff, self.r, self.d, self.plant.dt, env.y_min, env.y_max,
+                env.u_abs_max, self.contact_col, y, fl, u)
 
     def run(self, path: str = "fast") -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int,
                                                int]:
         """Run the loop on the plant as it stands; (y, flags, u, ticks, reason, status)."""
         y, fl, u = self.allocate()
-        if path == "fast":
-            ep = self.plant.entry_points()
-            kern = kernel.run_fmi2 if self.plant.info.major == 2 else kernel.run_fmi3
-            done, code, status = kern(ep["do_step"], ep["set_real"], ep["get_real"],
-                                      ep["get_bool"], ep["component"], *self.args(y, fl, u))
-        elif path == "reference":
-            done, code, status = _reference(self.plant, *self.args(y, fl, u))
-        else:
-            raise InputError(f"unknown loop path {path!r}: use fast or reference")
-        return y, fl, u, done, code, status
+        return (y, fl, u, *run_kernel(self.plant, self.args(y, fl, u), path))
 
     def trace(self, y, fl, u, done: int, code: int, status: int, index: int,
               seed: int | None) -> Trace:
@@ -270,6 +262,37 @@ class LoopCall:
                      tuple(v.name for v in plant.extras), fmu_failed=code == kernel.FMU_STATUS)
 
 
+def run_kernel(plant: Plant, args: tuple, path: str = "fast") -> tuple[int, int, int]:
+    """The loop on the fast (compiled) or reference (fmpy) path; (ticks, reason, status)."""
+    if path == "fast":
+        ep = plant.entry_points()
+        kern = kernel.run_fmi2 if plant.info.major == 2 else kernel.run_fmi3
+        return kern(ep["do_step"], ep["set_real"], ep["get_real"], ep["get_bool"],
+                    ep["component"], *args)
+    if path == "reference":
+        return _reference(plant, *args)
+    raise InputError(f"unknown loop path {path!r}: use fast or reference")
+
+
+def play(plant: Plant, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Drive the plant open loop from its current state: the output read at each tick, then
+    u[k] and d[k] applied, as the closed loop orders a tick. It is the closed-loop kernel
+    with no controller and u as its feed-forward; it stops at the first non-finite u.
+    Returns the output, the ticks read and the FMU's status where a step failed (else 0)."""
+    n = len(u)
+    empty = np.zeros(0)
+    vr_in = np.array([plant.input.vr] + ([plant.disturbance.vr] if plant.disturbance else []),
+                     dtype=np.uint32)
+    y, fl = np.full((1, n), np.nan), np.zeros((0, n))
+    args = (vr_in, np.array([plant.output.vr], dtype=np.uint32), np.zeros(0, np.uint32),
+            np.zeros((0, 0)), empty, empty, 0.0, empty, -math.inf, math.inf,
+            np.ascontiguousarray(u, dtype=np.float64), np.zeros(n),
+            np.ascontiguousarray(d, dtype=np.float64), plant.dt, -math.inf, math.inf,
+            math.inf, -1, y, fl, np.full(n, np.nan))
+    done, code, status = run_kernel(plant, args)
+    return y[0], done, status if code == kernel.FMU_STATUS else 0
+
+
 def simulate(plant: Plant, exp: Experiment, envelope: Envelope = Envelope(),
              wiring: Wiring = Wiring(), seed: int | None = None, index: int = 0,
              path: str = "fast") -> Trace:
@@ -282,7 +305,7 @@ def simulate(plant: Plant, exp: Experiment, envelope: Envelope = Envelope(),
     return call.trace(y, fl, u, done, code, status, index, seed)
 
 
-def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_max, u_ff, r, d,
+def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_max, ff, r, d,
                dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
     """The same tick as the kernel, through fmpy's plain API (about 5 us a tick)."""
     del vr_in  # plant.set_inputs knows its inputs
@@ -300,7 +323,7 @@ def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_m
         code = kernel.envelope_check(y[0, k], y_min, y_max, contact)
         if code:
             return k + 1, code, 0
-        uk = kernel.control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, r[k] - y[0, k])
+        uk = kernel.control_step(A, B, C, D, Kaw, u_min, u_max, ff[k], x, xn, r[k] - y[0, k])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
             return k + 1, kernel.U_LIMIT, 0

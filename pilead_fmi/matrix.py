@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from .builtin import PROFILES
+from .cache import sha256_file
 from .errors import InputError
 
 TomlPath = tuple[str | int, ...]
@@ -1105,14 +1106,6 @@ def _apply(d: Draft, axis: Axis, k: int, value: Any = None,
     d.axes[axis.label] = value
 
 
-def file_sha256(path: Path) -> str:
-    """The sha256 of a file: what a vendor FMU is known by on every worker."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
 
 def _spec(i: int, d: Draft, root: Path, errors: MatrixErrors, fmus: dict[str, Path],
           out: str, timeout: float, log: str | None) -> ScenarioSpec | None:
@@ -1139,7 +1132,7 @@ def _spec(i: int, d: Draft, root: Path, errors: MatrixErrors, fmus: dict[str, Pa
             errors.add(where("fmu"), f"FMU {fmu!r} not found (looked for {p}): paths are "
                        "relative to the matrix file")
         else:
-            sha = file_sha256(p)
+            sha = sha256_file(p)
             fmus[sha] = p
             fmu_path, name = str(p), p.name
         for key in ("input", "output"):

@@ -14,7 +14,6 @@ import contextlib
 import ctypes
 import dataclasses
 import difflib
-import hashlib
 import logging
 import math
 import os
@@ -28,7 +27,7 @@ from typing import Any
 import fmpy
 from fmpy.model_description import read_model_description
 
-from .build import _locked, cache_root
+from .cache import cache_root, locked, sha256_file
 from .errors import CannotFinish, InputError
 
 log = logging.getLogger(__name__)
@@ -153,13 +152,6 @@ class FmuInfo:
         }
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
 
 def _variables(md: Any) -> tuple[Variable, ...]:
     out = []
@@ -222,7 +214,7 @@ def _extract(info: FmuInfo) -> Path:
     target = cache_root() / "extracted" / info.sha256[:24]
     if (target / "modelDescription.xml").is_file():
         return target
-    with _locked(target.parent / f".{info.sha256[:24]}.lock"):
+    with locked(target.parent / f".{info.sha256[:24]}.lock"):
         if (target / "modelDescription.xml").is_file():
             return target
         tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=".extract-"))

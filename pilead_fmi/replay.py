@@ -23,10 +23,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from . import __version__
 from .errors import InputError
+from .loop import play
 from .record import SessionLog, read_session
 
 COMMANDS = ("tune", "zn")
@@ -123,48 +123,6 @@ def plant_spec(d: dict[str, Any]) -> Any:
 # -- a model against the log -----------------------------------------------------------------
 
 
-@njit(nogil=True, cache=True)
-def drive_fmi2(do_step, set_real, get_real, comp, vr_in, vr_out, u, d, dt, y):
-    """Open loop through an FMI 2.0 binary: read y, apply u[k] (and d[k]), step; as the
-    closed loop orders a tick. Returns (ticks read, fmi status of a failed step or 0)."""
-    n = u.shape[0]
-    inp = np.zeros(vr_in.shape[0])
-    for k in range(n):
-        get_real(comp, vr_out.ctypes.data, 1, y.ctypes.data + k * 8)
-        if k == n - 1 or not np.isfinite(u[k]):
-            return k + 1, 0
-        inp[0] = u[k]
-        if inp.shape[0] > 1:
-            inp[1] = d[k]
-        set_real(comp, vr_in.ctypes.data, vr_in.shape[0], inp.ctypes.data)
-        status = do_step(comp, k * dt, dt, 1)
-        if status > 1:
-            return k + 1, status
-    return n, 0
-
-
-@njit(nogil=True, cache=True)
-def drive_fmi3(do_step, set_real, get_real, comp, vr_in, vr_out, u, d, dt, y):
-    """Open loop through an FMI 3.0 binary (see drive_fmi2)."""
-    n = u.shape[0]
-    inp = np.zeros(vr_in.shape[0])
-    events = np.zeros(3, dtype=np.uint8)
-    last = np.zeros(1)
-    for k in range(n):
-        get_real(comp, vr_out.ctypes.data, 1, y.ctypes.data + k * 8, 1)
-        if k == n - 1 or not np.isfinite(u[k]):
-            return k + 1, 0
-        inp[0] = u[k]
-        if inp.shape[0] > 1:
-            inp[1] = d[k]
-        set_real(comp, vr_in.ctypes.data, vr_in.shape[0], inp.ctypes.data, vr_in.shape[0])
-        status = do_step(comp, k * dt, dt, True, events.ctypes.data, events.ctypes.data + 1,
-                         events.ctypes.data + 2, last.ctypes.data)
-        if status > 1 or events[1] != 0:
-            return k + 1, max(status, 3)
-    return n, 0
-
-
 def _names(log: SessionLog, input: str | None, output: str | None,
            disturbance: str | None) -> tuple[str, str, str | None, str | None]:
     """The --against FMU's wiring: the options, else the log's plant, else its built-in
@@ -214,11 +172,6 @@ def against(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     rows = []
     skipped_d = False
     with Plant(fmu, inp, out, dist, (), start) as plant:
-        ep = plant.entry_points()
-        drive = drive_fmi2 if plant.info.major == 2 else drive_fmi3
-        vr_in = np.array([plant.input.vr] + ([plant.disturbance.vr] if plant.disturbance else []),
-                         dtype=np.uint32)
-        vr_out = np.array([plant.output.vr], dtype=np.uint32)
         for rec in log.experiments:
             tr = rec.trace
             if tr is None:
@@ -229,9 +182,7 @@ def against(log: SessionLog, fmu: str | Path, *, input: str | None = None,
             d = np.ascontiguousarray(tr.d, dtype=np.float64)
             if plant.disturbance is None and np.any(d != 0):
                 skipped_d = True
-            y = np.full(tr.n, np.nan)
-            done, status = drive(ep["do_step"], ep["set_real"], ep["get_real"], ep["component"],
-                                 vr_in, vr_out, u, d, plant.dt, y)
+            y, done, status = play(plant, u, d)
             plant.flush_log()
             err = y[:done] - tr.y_measured[:done]
             err = err[np.isfinite(err)]

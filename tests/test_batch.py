@@ -543,7 +543,7 @@ def test_exit_codes():
 def test_vendor_fmu_travels_by_content(faulty, tmp_path, monkeypatch):
     """A worker without the file gets it from the bytes sent with the scenario, keyed by
     sha256 (the Dask executor scatters them once)."""
-    from pilead_fmi.plant import sha256_file
+    from pilead_fmi.cache import sha256_file
 
     monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path / "worker-cache"))  # a fresh worker
     sha = sha256_file(faulty)
@@ -575,7 +575,7 @@ def test_progress_line():
 
 def test_dask_vendor_fmu_travels_by_content(dask_cluster, faulty, tmp_path):
     """On the cluster, a vendor FMU the worker cannot see by path arrives as bytes."""
-    from pilead_fmi.build import cache_root
+    from pilead_fmi.cache import cache_root
 
     drive = tmp_path / "client-only" / "drive.fmu"
     drive.parent.mkdir()
