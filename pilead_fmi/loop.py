@@ -156,10 +156,13 @@ class Trace:
     def n(self) -> int:
         return len(self.channels["t"])
 
-    def truncated(self, duration: float) -> Trace:
-        """The first ``duration`` s of this trace (replay answers shorter requests so)."""
-        n = int(round(duration / self.dt))
-        return dataclasses.replace(self, channels={k: v[:n] for k, v in self.channels.items()})
+    def truncated(self, n: int) -> Trace:
+        """The first ``n`` ticks of this trace (replay answers shorter requests so); a run
+        cut before it was stopped ran to that time."""
+        if n >= self.n:
+            return self
+        return dataclasses.replace(self, channels={k: v[:n] for k, v in self.channels.items()},
+                                   aborted=None, fmu_failed=False)
 
 
 class Runner(Protocol):

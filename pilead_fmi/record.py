@@ -1100,13 +1100,9 @@ class LogRunner:
                 f"{why}{cut}; the procedure with these settings needs a live run")
         best = min(fits, key=lambda r: (r.seed != seed, r.index != index,
                                         r.experiment.ticks(dt) if r.experiment else 0))
-        trace = best.trace
-        assert trace is not None
-        channels, aborted = trace.channels, trace.aborted
-        if trace.n > need:  # a longer recording: its first part, which ran to that time
-            channels = {k: v[:need] for k, v in channels.items()}
-            aborted = None
-        return Trace(experiment, trace.dt, channels, aborted, index, trace.seed, trace.extras)
+        assert best.trace is not None
+        trace = best.trace.truncated(need)  # a longer recording: its first part
+        return dataclasses.replace(trace, experiment=experiment, index=index)
 
     def close(self) -> None:
         """Nothing to free: the log is in memory."""

@@ -22,9 +22,9 @@ from .tuning import TuningResult
 
 SCHEMA_VERSION = 1
 
-NON_REPRODUCIBLE = ("session", "paths")
+NON_REPRODUCIBLE = ("session",)
 """Result fields that differ between a live session and its replay: the session block
-(id, wall-clock start, wall time, the tool that ran it) and the file paths."""
+(id, wall-clock start, wall time, the tool version that ran it)."""
 
 
 def clean(x: Any) -> Any:
