@@ -303,6 +303,14 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         ax.plot(pair[0][1].trace.t, pair[0][1].trace.r, "k--", lw=0.5)
         ax.set(ylabel="x [m]", title="Fig. 10: PI-Lead against ZN-PID")
         axu.set(xlabel="t [s]", ylabel="u [V]")
+        # The derivative kick is a single tick of hundreds of volts: show the dither beside it.
+        u_all = np.concatenate([r.trace.u[np.isfinite(r.trace.u)] for _, r in pair])
+        lo, hi = np.percentile(u_all, [0.5, 99.5])
+        pad = 0.2 * (hi - lo) + 0.5
+        if u_all.max() > hi + pad or u_all.min() < lo - pad:
+            axu.set_ylim(lo - pad, hi + pad)
+            axu.text(0.99, 0.95, f"peak u = {u_all.max():.3g} V, min {u_all.min():.3g} V "
+                     "(clipped)", transform=axu.transAxes, ha="right", va="top", fontsize=8)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         axu.grid(alpha=0.3)
