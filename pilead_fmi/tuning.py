@@ -47,9 +47,11 @@ class TuningSettings:
     compare_steps : the references of Fig. 8, m.
     compare_x_ref : the reference of Figs. 9 and 10, m.
     disturbance_force : the press of Fig. 9, N (negative: down); default half the weight.
-    disturbance_start, disturbance_hold, disturbance_ramp : when it comes, how long it is
-        held, how fast it is applied and released, s.
-    disturbance_duration : duration of the disturbance runs, s.
+    disturbance_start, disturbance_hold, disturbance_ramp : when it comes at the earliest
+        (later when the step responses settle later), how long it is held, how fast it is
+        applied and released, s.
+    disturbance_duration : duration of the disturbance runs with the earliest press, s (a
+        later press extends them by as much).
     pid_filter_order, pid_filter_hz : the Butterworth F(s) of eq. (4.3).
     seed : the session seed of the sensor noise.
     """
@@ -404,10 +406,14 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
     if force is None and session.setup.weight is not None:
         force = -0.5 * session.setup.weight
     if force:
-        press = Pulse(st.disturbance_start, st.disturbance_hold, st.disturbance_ramp, force)
+        start = _press_time(session, st, out)
+        press = Pulse(start, st.disturbance_hold, st.disturbance_ramp, force)
+        recovery = st.disturbance_duration - (st.disturbance_start + 2 * st.disturbance_ramp
+                                              + st.disturbance_hold)
+        duration = round(press.end + recovery, 4)
         for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
-            out.append((name, _once(session, c, st.compare_x_ref, st.disturbance_duration,
-                                    "disturbance", press)))
+            out.append((name, _once(session, c, st.compare_x_ref, duration, "disturbance",
+                                    press)))
     else:
         session.note("comparison: no disturbance run (no weight known; set the disturbance "
                      "force)", WARNING)
@@ -417,6 +423,31 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
                                          "comparison")))
         out.append(("PID", _once(session, pid, st.compare_x_ref, st.step_duration, "comparison")))
     return out
+
+
+PRESS_MARGIN = 0.2
+"""The press comes at least this long (s) after both step responses have settled in the
+2 % band, as the paper's engineer waits before pressing the cartridge down."""
+
+
+def _press_time(session: Session, st: TuningSettings, steps: list[tuple[str, Run]]) -> float:
+    """When to press: ``disturbance_start``, or later where the responses at that reference
+    settle later (both controllers are pressed at the same time, for a fair comparison)."""
+    settled = [r.experiment.step_time + r.response.settling_time_2 for _, r in steps
+               if r.experiment.x_ref == st.compare_x_ref
+               and r.response.settling_time_2 is not None]
+    unsettled = [n for n, r in steps if r.experiment.x_ref == st.compare_x_ref
+                 and r.response.settling_time_2 is None]
+    if unsettled:
+        session.note(f"comparison: {', '.join(unsettled)} did not settle in the 2 % band at "
+                     f"{st.compare_x_ref:g} m; the press comes at {st.disturbance_start:g} s",
+                     WARNING)
+        return st.disturbance_start
+    start = max([st.disturbance_start] + [math.ceil(10 * (t + PRESS_MARGIN)) / 10
+                                           for t in settled])
+    if start > st.disturbance_start:
+        session.note(f"comparison: the responses settle late; the press comes at {start:g} s")
+    return start
 
 
 def _once(session: Session, c: Controller, x_ref: float, duration: float, step: str,
