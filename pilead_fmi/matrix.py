@@ -46,6 +46,7 @@ from typing import Any
 from .builtin import PROFILES
 from .cache import sha256_file
 from .errors import InputError
+from .schema import ANY, PROCEDURE_CONTROLLERS, B, N, S, result_schema
 
 TomlPath = tuple[str | int, ...]
 
@@ -675,64 +676,6 @@ def parse_criterion(text: str) -> Criterion:
     elif op in ("==", "!=") and not (is_number(bound) or isinstance(bound, str | bool)):
         raise CriterionError(f"'{op}' needs a number, a boolean or a string")
     return Criterion(text.strip(), path_text.strip(), path, op, bound)
-
-
-# The result JSON (pilead_fmi.report.result_json) as a schema: a dict is a table, [x] a
-# list of x, a string a leaf type. tests/test_batch.py checks it against a real result.
-N, S, B, ANY = "number", "string", "boolean", "any"
-_RUN = {"index": N, "verdict": S, "reason": S, "omega_osc": N, "growth": N}
-_METRICS = {**{k: N for k in ("overshoot", "rise_time", "settling_time_2", "settling_time_5",
-                              "steady_state_error", "iae", "u_peak", "u_tv", "u_noise",
-                              "sat_fraction")},
-            "disturbance": {k: N for k in ("peak_pressed", "peak_released", "recovery_time",
-                                           "iae")}}
-_LIMITS = {"u_min": N, "u_max": N}
-CONTROLLERS = {
-    "PI": {"equation": S, "kind": S, "Kp": N, "Ti": N, **_LIMITS},
-    "PI-Lead": {"equation": S, "kind": S, "Kp": N, "Ti": N, "tau": N, "alpha": N, "K_L": N,
-                **_LIMITS},
-    "PID": {"equation": S, "kind": S, "Kp": N, "Ti": N, "Td": N, "filter_order": N,
-            "filter_hz": N, **_LIMITS},
-}
-COMMON_SCHEMA: dict[str, Any] = {
-    "schema_version": N, "tool_version": S,
-    "session": {"id": S, "started": S, "wall_time": N, "tool_version": S},
-    "plant": {"name": S, "fmu": S, "sha256": S, "fmi_version": S, "token": S,
-              "start_values": ANY, "x0": N, "u_ff": N, "u_range": [N],
-              "envelope": {"y_min": N, "y_max": N, "u_abs_max": N, "stop_on_contact": B},
-              "weight": N, "kp0": N},
-    "settings": ANY, "experiments": N, "ticks": N, "decisions": [S], "completed": B,
-    "error": S,
-}
-PILEAD_SCHEMA: dict[str, Any] = {
-    "ti_search": [{"omega_pi": N, "Ti": N, **_RUN}], "omega_pi_bar": N, "omega_gc_bar": N,
-    "ti_backoffs": N, "Ti": N,
-    "kp_scan": [{"Kp": N, "M": N, "verdict": S, "settled": B, "index": N}],
-    "Kp": N, "M": N, "zeta": N, "phi_m_deg": N, "phi_m_note": S,
-    "lead": {"tau": N, "alpha": N, "K_L": N},
-    "lead_noise": {"u_noise_PI": N, "u_noise_PI_Lead": N, "ratio": N},
-}
-ZN_SCHEMA: dict[str, Any] = {
-    "zn": {"Ku": N, "Tu": N, "Kp": N, "Ti": N, "Td": N, "filter_order": N, "filter_hz": N,
-           "search": [{"Kp": N, **_RUN}]},
-}
-EVALUATION_KEYS = {"controller": S, "x_ref": N, "disturbance": B, "index": N, "verdict": S,
-                   "metrics": _METRICS}
-PROCEDURE_CONTROLLERS = {"pilead": ("PI", "PI-Lead"), "zn": ("PID",),
-                         "both": ("PI", "PI-Lead", "PID")}
-
-
-def result_schema(procedure: str) -> dict[str, Any]:
-    """What the result JSON of a scenario with this procedure can hold."""
-    schema = dict(COMMON_SCHEMA)
-    if procedure in ("pilead", "both"):
-        schema.update(PILEAD_SCHEMA)
-    if procedure in ("zn", "both"):
-        schema.update(ZN_SCHEMA)
-    names = PROCEDURE_CONTROLLERS[procedure]
-    schema["controllers"] = {n: CONTROLLERS[n] for n in names}
-    schema["evaluation"] = [EVALUATION_KEYS]
-    return schema
 
 
 def check_criterion(c: Criterion, procedure: str) -> None:

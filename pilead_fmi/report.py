@@ -17,10 +17,9 @@ import numpy as np
 
 from . import __version__
 from .loop import Experiment
+from .schema import SCHEMA_VERSION
 from .session import PlantSetup, Run, Session
 from .tuning import TuningResult
-
-SCHEMA_VERSION = 1
 
 NON_REPRODUCIBLE = ("session",)
 """Result fields that differ between a live session and its replay: the session block
