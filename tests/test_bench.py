@@ -25,7 +25,9 @@ def test_bench_smoke(actuator, tmp_path, capsys):
     for key in bench.KEYS:
         assert key in data, key
         assert isinstance(data[key], int | float) and math.isfinite(data[key]), key
-        assert data[key] > 0, key
+        # Speeds are positive; the overhead is a difference of two timings and can be
+        # either sign on a noisy machine (no timing assertions in tests).
+        assert key == "overhead_ns_per_tick" or data[key] > 0, key
     assert data["ticks"] == 2000
     assert data["reference_ticks"] == 2000
     assert data["c_loop_reproduces_fast"] is True
