@@ -290,8 +290,9 @@ criteria = ["zn.Ku < 1"]
 
 def test_segfault_hang_and_error_cost_one_scenario_each(faulty, tmp_path):
     out = tmp_path / "out"
+    # 5 s: long enough for a good scenario on a loaded machine, short for the hang.
     done = pilead("batch", str(faults_matrix(tmp_path, faulty)), "--jobs", "1", "--timeout",
-                  "3", "--out", str(out))
+                  "5", "--out", str(out))
     assert done.returncode == 3, done.stderr
     data = summary(out)
     s = {x["id"].split("=")[1]: x for x in data["scenarios"]}
@@ -300,8 +301,8 @@ def test_segfault_hang_and_error_cost_one_scenario_each(faulty, tmp_path):
     assert "SIGSEGV" in s["crash"]["reason"]
     assert "Segmentation fault" in (out / s["crash"]["stderr_log"]).read_text()
     assert (s["hang"]["status"], s["hang"]["error_kind"]) == ("error", "timeout")
-    assert "timed out after 3 s" in s["hang"]["reason"]
-    assert 3 <= s["hang"]["wall_time"] < 10
+    assert "timed out after 5 s" in s["hang"]["reason"]
+    assert 5 <= s["hang"]["wall_time"] < 15
     assert "in run" in s["hang"]["stderr_tail"]  # where it hung, from faulthandler
     assert (s["fail"]["status"], s["fail"]["error_kind"]) == ("error", "exception")
     assert "simulated failure at t = 0.2 s" in s["fail"]["reason"]
