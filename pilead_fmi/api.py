@@ -127,7 +127,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     recorders: list[Any] = []
     prog = TerminalProgress(enabled=progress)
     recorder = None
-    result: TuningResult | None = None
+    result = TuningResult(settings)  # filled as the procedure goes
     session = Session(runner, setup, settings.analysis, settings.seed, recorders, prog)
     error: BaseException | None = None
     try:
@@ -142,19 +142,19 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
             files.append(folder / "session.mcap")
         procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
                       "zn": zn_only}
-        result = procedures[command](session, settings)
+        procedures[command](session, settings, result=result)
     except BaseException as exc:  # keep what ran, then let the error go on
         error = exc
     finally:
         prog.close()
-        data = _result(result, session, setup, settings, plant, sid, started, t0, error)
+        data = _result(result, session, setup, plant, sid, started, t0, error)
         try:
             write_target = folder / "result.json"
             report.write_json(data, write_target)
             files.append(write_target)
             if json_path is not None:
                 report.write_json(data, json_path)
-            if plots and result is not None and error is None:
+            if plots and error is None:
                 files += report.plots(result, folder)
         finally:
             if recorder is not None:
@@ -166,13 +166,11 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     return SessionOutput(data, result, session, folder, files, report.text_report(data))
 
 
-def _result(result: TuningResult | None, session: Session, setup: PlantSetup,
-            settings: TuningSettings, plant: PlantSpec, sid: str, started: str, t0: float,
-            error: BaseException | None) -> dict[str, Any]:
-    res = result or TuningResult(settings)
-    if result is None:  # a procedure that stopped: keep the runs it made as evaluation-free data
-        res = _partial(session, settings)
-    data = report.result_json(res, session, report.plant_json(setup, dict(plant.params)), {
+def _result(result: TuningResult, session: Session, setup: PlantSetup, plant: PlantSpec,
+            sid: str, started: str, t0: float, error: BaseException | None) -> dict[str, Any]:
+    if result.ti_search is None:  # stopped in step 1: its runs so far are Table 1
+        _partial_ti_search(result, session)
+    data = report.result_json(result, session, report.plant_json(setup, dict(plant.params)), {
         "session": {"id": sid, "started": started, "wall_time": time.monotonic() - t0,
                     "tool_version": __version__}})
     if error is not None:
@@ -183,15 +181,14 @@ def _result(result: TuningResult | None, session: Session, setup: PlantSetup,
     return data
 
 
-def _partial(session: Session, settings: TuningSettings) -> TuningResult:
-    """What a stopped procedure leaves: its runs, as the searches' raw tables."""
+def _partial_ti_search(result: TuningResult, session: Session) -> None:
+    """Step 1 stopped before its ultimate point: keep its runs as Table 1, without one."""
     from .tuning import Ultimate
 
-    res = TuningResult(settings)
     ti_runs = [r for r in session.runs if r.experiment.step.startswith("step 1")]
     if ti_runs:
-        res.ti_search = Ultimate(float("nan"), float("nan"), (float("nan"),) * 2, ti_runs)
-    return res
+        nan = float("nan")
+        result.ti_search = Ultimate(nan, nan, (nan, nan), ti_runs)
 
 
 def tune(plant: PlantSpec = PlantSpec(), settings: TuningSettings = TuningSettings(),

@@ -90,6 +90,14 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     noise = lead_noise(result)
     if noise:
         out["lead_noise"] = noise
+    out["runs"] = [
+        {"index": r.index, "step": r.experiment.step,
+         "controller": r.experiment.controller.params(), "x_ref": r.experiment.x_ref,
+         "duration": r.experiment.duration,
+         "disturbance": r.experiment.disturbance is not None, "verdict": r.response.verdict,
+         "reason": r.response.reason, "omega_osc": r.response.omega_osc,
+         "growth": r.response.growth, "overshoot": r.response.overshoot}
+        for r in session.runs]
     out["experiments"] = len(session.runs)
     out["ticks"] = int(sum(r.trace.n for r in session.runs))
     out["decisions"] = [msg for _, msg in session.notes]

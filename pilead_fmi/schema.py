@@ -32,7 +32,10 @@ COMMON_SCHEMA: dict[str, Any] = {
               "start_values": ANY, "x0": N, "u_ff": N, "u_range": [N],
               "envelope": {"y_min": N, "y_max": N, "u_abs_max": N, "stop_on_contact": B},
               "weight": N, "kp0": N},
-    "settings": ANY, "experiments": N, "ticks": N, "decisions": [S], "completed": B,
+    "settings": ANY, "experiments": N,
+    "runs": [{"index": N, "step": S, "controller": ANY, "x_ref": N, "duration": N,
+              "disturbance": B, "verdict": S, "reason": S, "omega_osc": N, "growth": N,
+              "overshoot": N}], "ticks": N, "decisions": [S], "completed": B,
     "error": S,
 }
 PILEAD_SCHEMA: dict[str, Any] = {

@@ -457,14 +457,16 @@ def _once(session: Session, c: Controller, x_ref: float, duration: float, step: 
                                   disturbance=disturbance, step=step))
 
 
-def tune(session: Session, st: TuningSettings, zn: bool = True) -> TuningResult:
-    """The whole procedure: steps 1-3, the ZN baseline and the comparison."""
+def tune(session: Session, st: TuningSettings, zn: bool = True,
+         result: TuningResult | None = None) -> TuningResult:
+    """The whole procedure: steps 1-3, the ZN baseline and the comparison. ``result`` is
+    filled step by step, so that a procedure that stops leaves what it found."""
     kp0 = st.kp0 if st.kp0 is not None else session.setup.kp0
     if kp0 is None:
         raise InputError("--kp0 is required for this plant: the initial loop gain k of "
                          "Section 2 that makes the P loop respond without oscillating")
     _check_steps(session, st)
-    result = TuningResult(st)
+    result = result if result is not None else TuningResult(st)
     result.ti_search, result.Ti = integrator_time(session, st, kp0)
     result.gain = gain(session, st, kp0, result.Ti, result.ti_search.omega)
     result.pi = Controller.pi(result.gain.Kp, result.Ti)
@@ -476,13 +478,14 @@ def tune(session: Session, st: TuningSettings, zn: bool = True) -> TuningResult:
     return result
 
 
-def zn_only(session: Session, st: TuningSettings) -> TuningResult:
+def zn_only(session: Session, st: TuningSettings,
+            result: TuningResult | None = None) -> TuningResult:
     """The baseline alone (``pilead-fmi zn``), with its step response."""
     kp0 = st.kp0 if st.kp0 is not None else session.setup.kp0
     if kp0 is None:
         raise InputError("--kp0 is required for this plant: a P gain at which the loop decays")
     _check_steps(session, st)
-    result = TuningResult(st)
+    result = result if result is not None else TuningResult(st)
     result.zn, result.pid = ziegler_nichols(session, st, kp0, None)
     result.evaluation = [("PID", _once(session, result.pid, st.compare_x_ref, st.step_duration,
                                        "comparison"))]

@@ -149,3 +149,12 @@ def test_plant_that_diverges_even_after_backing_off(tmp_path, capsys):
     kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
     assert len(kept["ti_search"]) == 4
     assert all(math.isclose(r["omega_pi"], 10 / 2**i) for i, r in enumerate(kept["ti_search"]))
+
+
+def test_band_unreachable_keeps_step_1(tmp_path, capsys):
+    code, err = run(["tune", "--kp-range", "0.99,1.01"], tmp_path, capsys)
+    assert code == 3 and "band [30, 40] % unreachable" in err[-1] and "larger Ti" in err[-1]
+    kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
+    assert kept["completed"] is False and within(kept["Ti"], 0.31, 0.10)
+    assert [r["step"] for r in kept["runs"]][-1] == "step 2"
+    assert len(kept["runs"]) == kept["experiments"] == len(kept["ti_search"]) + 1
