@@ -54,6 +54,7 @@ from . import __version__
 from .cache import cache_root, sha256_file
 from .errors import CANNOT_FINISH, CRITERIA_FAILED, CannotFinish, InputError
 from .matrix import Matrix, ScenarioSpec, evaluate, is_number, kind_of, load
+from .schema import clean
 
 SUMMARY_SCHEMA = 1
 
@@ -241,17 +242,6 @@ def _command(spec: ScenarioSpec) -> str:
     return spec.command
 
 
-def _clean(x: Any) -> Any:
-    """JSON-safe: NaN and infinities become null."""
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 def run_scenario(spec: ScenarioSpec) -> dict[str, Any]:
     """Run one scenario in this (child) process: the session, its criteria, its summary.
 
@@ -308,7 +298,7 @@ def run_scenario(spec: ScenarioSpec) -> dict[str, Any]:
         summary["completed"] = bool(result.get("completed"))
     summary.update(_files(folder, out))
     summary["wall_time"] = time.monotonic() - t0
-    return _clean(summary)
+    return clean(summary)
 
 
 def _files(folder: Path, out: Path) -> dict[str, Any]:

@@ -413,7 +413,7 @@ def _compressor(name: str) -> Any:
 def _metadata_strings(meta: Mapping[str, Any]) -> dict[str, str]:
     """MCAP metadata holds strings: strings stay, anything else is JSON, and ``json_keys``
     names the JSON-encoded keys so that a reader decodes exactly those."""
-    from .report import clean
+    from .schema import clean
 
     out: dict[str, str] = {}
     encoded = []
@@ -677,7 +677,7 @@ def _describe(exc: BaseException) -> str:
 
 def experiment_message(run: Run, start_ns: int) -> dict[str, Any]:
     """The JSON of an experiment's message on ``/experiments`` (non-finite numbers: null)."""
-    from .report import clean
+    from .schema import clean
 
     trace, response = run.trace, run.response
     return clean({

@@ -153,7 +153,7 @@ def against(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     reproduces the recorded measurement.
     """
     from .plant import Plant, inspect_fmu
-    from .report import clean
+    from .schema import clean
 
     if not log.has_ticks:
         raise InputError(f"{log.path.name} holds no ticks (recorded with --log summary): "

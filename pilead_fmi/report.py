@@ -17,26 +17,13 @@ import numpy as np
 
 from . import __version__
 from .loop import Experiment
-from .schema import SCHEMA_VERSION
+from .schema import SCHEMA_VERSION, clean
 from .session import PlantSetup, Run, Session
 from .tuning import TuningResult
 
 NON_REPRODUCIBLE = ("session",)
 """Result fields that differ between a live session and its replay: the session block
 (id, wall-clock start, wall time, the tool version that ran it)."""
-
-
-def clean(x: Any) -> Any:
-    """JSON-safe: NaN and infinities become null, numpy scalars plain numbers."""
-    if isinstance(x, dict):
-        return {str(k): clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [clean(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def _run_json(run: Run) -> dict[str, Any]:

@@ -5,10 +5,27 @@ result against it."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 SCHEMA_VERSION = 1
 """Raised when a key changes meaning or goes away; new keys keep it."""
+
+
+
+def clean(x: Any) -> Any:
+    """JSON-safe: NaN and infinities become null, numpy scalars plain numbers (without
+    importing numpy, so that the batch client stays light)."""
+    if isinstance(x, dict):
+        return {str(k): clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [clean(v) for v in x]
+    if type(x).__module__ == "numpy" and hasattr(x, "item"):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
 
 N, S, B, ANY = "number", "string", "boolean", "any"
 _RUN = {"index": N, "verdict": S, "reason": S, "omega_osc": N, "growth": N}
