@@ -54,6 +54,12 @@ class AnalysisSettings:
         this multiple of the oscillation frequency.
     rest_fraction : the final fraction of a run taken as "at rest" for the steady-state
         error and the noise of u.
+    frequency_tolerance : the turning points' frequency and the spectral peak of the same
+        cycles agree within this fraction; a larger disagreement means the turning points
+        merge cycles (an oscillation about as small as the hysteresis) or the window holds
+        two oscillations, and the spectrum is taken.
+    max_frequency_fraction : the highest frequency looked for, as a fraction of the sample
+        rate (a quarter: four samples a period still show a peak and a trough).
     """
 
     permanent_band: tuple[float, float] = (0.95, 1.05)
@@ -71,6 +77,8 @@ class AnalysisSettings:
     plateau_speed_fraction: float = 0.2
     plateau_lowpass_factor: float = 20.0
     rest_fraction: float = 0.2
+    frequency_tolerance: float = 0.1
+    max_frequency_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         lo, hi = self.permanent_band
@@ -78,6 +86,9 @@ class AnalysisSettings:
             raise InputError(f"permanent band {self.permanent_band} must satisfy 0 < lo <= 1 <= hi")
         if self.min_fit_cycles < 2 or self.skip_cycles < 0:
             raise InputError("min_fit_cycles must be >= 2 and skip_cycles >= 0")
+        if not 0 < self.max_frequency_fraction <= 0.5 or self.frequency_tolerance <= 0:
+            raise InputError("max_frequency_fraction must lie in (0, 0.5] and "
+                             "frequency_tolerance be positive")
 
     def to_json(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v
@@ -94,6 +105,7 @@ class Oscillation:
     cycles: float  # cycles seen after the first peak
     needs_longer: bool  # still oscillating at the end, too few cycles for a verdict
     plateau_fraction: float | None
+    fit: tuple[int, int] = (0, 0)  # the samples of the cycles the growth was fitted on
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +131,13 @@ class Response:
     u_noise: float
     sat_fraction: float | None
     disturbance: dict[str, float | None] | None = None
+    omega_spectral: float = 0.0
+    """The spectral peak of the cycles the oscillation was read on, rad/s (0: none)."""
+    limit_cycle: bool = False
+    """A permanent oscillation during which u leaves the input's range: the saturated loop's
+    limit cycle, whose growth reads 1 whatever the gain past the ultimate point."""
+    note: str | None = None
+    """Why the reading is less certain than usual (e.g. the two frequencies disagree)."""
 
     @property
     def decays(self) -> bool:
@@ -204,7 +223,7 @@ def oscillation(ys: np.ndarray, t: np.ndarray, h: float, s: AnalysisSettings) ->
         return Oscillation("none", 0.0, None, max(0.0, (len(tp) - 1) / 2), False, None)
     swings = np.abs(np.diff(ys[tp]))
     times = t[tp]
-    period = 2.0 * float(np.mean(np.diff(times))) if len(times) > 1 else math.inf
+    period = 2.0 * float(np.mean(np.diff(times)))
     cycles = len(swings) / 2.0
     # The growth is read on the later half of the oscillation: a saturated loop's limit
     # cycle is entered from the large swings of the step, and only its late cycles show
@@ -212,30 +231,61 @@ def oscillation(ys: np.ndarray, t: np.ndarray, h: float, s: AnalysisSettings) ->
     fit = swings[2 * s.skip_cycles:]
     late = max(2 * s.min_fit_cycles, int(s.late_fraction * len(fit)))
     start = 2 * s.skip_cycles + max(len(fit) - late, 0)
+    if len(swings) - start < 2:
+        start = 0
     fit = swings[start:]
     fit_times = times[start:]
     ongoing = (t[-1] - times[-1]) < period
     enough = len(fit) >= 2 * s.min_fit_cycles
-    if len(fit) >= 2:
-        period = 2.0 * float(np.mean(np.diff(fit_times)))
-        slope = np.polyfit(np.arange(len(fit)), np.log(fit), 1)[0]
-        growth = float(math.exp(2.0 * slope))
-    else:
-        slope = np.polyfit(np.arange(len(swings)), np.log(swings), 1)[0]
-        growth = float(math.exp(2.0 * slope))
+    period = 2.0 * float(np.mean(np.diff(fit_times)))
+    slope = np.polyfit(np.arange(len(fit)), np.log(fit), 1)[0]
+    growth = float(math.exp(2.0 * slope))
     omega = 2.0 * math.pi / period
+    window = (int(tp[start]), int(tp[-1]) + 1)
     lo, hi = s.permanent_band
     by_growth = "diverging" if growth > hi else "decaying" if growth < lo else "permanent"
     if not enough:
         # Too few cycles for the fit: it died out (decaying), or the run ended too soon.
         if ongoing:
-            return Oscillation(by_growth, omega, growth, cycles, True, None)
-        return Oscillation("decaying", omega, growth, cycles, False, None)
+            return Oscillation(by_growth, omega, growth, cycles, True, None, window)
+        return Oscillation("decaying", omega, growth, cycles, False, None, window)
     if by_growth != "permanent":
-        return Oscillation(by_growth, omega, growth, cycles, False, None)
+        return Oscillation(by_growth, omega, growth, cycles, False, None, window)
     plateau = _plateau_fraction(ys, t, tp[start:], omega, s)
     verdict = "hunting" if plateau >= s.hunting_plateau_fraction else "permanent"
-    return Oscillation(verdict, omega, growth, cycles, False, plateau)
+    return Oscillation(verdict, omega, growth, cycles, False, plateau, window)
+
+
+def spectral_peak(y: np.ndarray, dt: float, f_max: float,
+                  cycles: float = 2.0) -> tuple[float, float]:
+    """The strongest sinusoid in ``y``: its frequency (rad/s) and amplitude.
+
+    The peak of the periodogram of the detrended, Hann-windowed signal, zero-padded to
+    twice its length and refined by a parabola through the log magnitudes of the three
+    bins at the peak (about 0.1 % of the frequency for ten cycles in the window).
+    Frequencies below ``cycles`` periods in the window and above ``f_max`` (Hz) are not
+    looked at. (0, 0) for a window too short to hold one.
+    """
+    n = len(y)
+    if n < 16:
+        return 0.0, 0.0
+    k = np.arange(n, dtype=np.float64)
+    x = y - np.polyval(np.polyfit(k, y, 1), k)
+    w = np.hanning(n)
+    nfft = 1 << int(math.ceil(math.log2(2 * n)))
+    mag = np.abs(np.fft.rfft(x * w, nfft))
+    df = 1.0 / (nfft * dt)
+    lo = max(int(math.ceil(cycles / (n * dt) / df)), 1)
+    hi = min(int(f_max / df), len(mag) - 2)
+    if hi <= lo:
+        return 0.0, 0.0
+    i = lo + int(np.argmax(mag[lo:hi + 1]))
+    shift = 0.0
+    if 0 < i < len(mag) - 1 and min(mag[i - 1:i + 2]) > 0:
+        a, b, c = np.log(mag[i - 1:i + 2])
+        if a - 2 * b + c < 0:
+            shift = 0.5 * (a - c) / (a - 2 * b + c)
+    return 2.0 * math.pi * (i + shift) * df, float(2.0 * mag[i] / np.sum(w))
 
 
 def _plateau_fraction(ys, t, tp, omega, s: AnalysisSettings) -> float:
@@ -280,18 +330,21 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     u = trace.u[k0:]
     step = exp.step_size
     sign = 1.0 if step >= 0 else -1.0
-    sigma = noise_sigma(trace.y_measured)
-    h = max(s.hysteresis_sigmas * sigma, s.hysteresis_fraction * abs(step))
+    sigma = noise_sigma(trace.y_measured[np.isfinite(trace.y_measured)])
+    finite = np.flatnonzero(~np.isfinite(y))
+    if len(finite):  # a run stopped on a non-finite output is read up to it
+        t, y, u = t[:finite[0]], y[:finite[0]], u[:finite[0]]
     if len(y) < 8:
         return _empty(trace, sigma)
     # The step's own oscillation is read before any disturbance arrives.
     n_step = len(y) if not exp.disturbance else max(int(np.sum(t < exp.disturbance.start)), 8)
-    ys = lowpass(y, s.lowpass_hz, dt)
-    osc = oscillation(ys[:n_step], t[:n_step], h, s)
-    cutoff = s.lowpass_factor * osc.omega / (2 * math.pi)
-    if cutoff > s.lowpass_hz:
-        ys = lowpass(y, cutoff, dt)
-        osc = oscillation(ys[:n_step], t[:n_step], h, s)
+    reading = _read_oscillation(y[:n_step], t[:n_step], dt, sigma, abs(step), s)
+    osc, ys, h = reading.osc, reading.ys, reading.h
+    if n_step < len(y):
+        ys = np.concatenate([ys, lowpass(y, reading.cutoff, dt)[n_step:]])
+    fa, fb = osc.fit
+    limit_cycle = bool(u_range is not None and fb > fa and osc.verdict == "permanent" and np.any(
+        (u[fa:fb] < u_range[0]) | (u[fa:fb] > u_range[1])))
 
     # Overshoot M, eq. (3.3): the first peak after the first crossing of the reference.
     k_cross = _first_crossing(ys, exp.x_ref, sign)
@@ -309,14 +362,14 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     settle = [_settling(ys, t, exp.x_ref, max(b * abs(step), floor)) for b in s.settle_bands]
 
     n_rest = max(int(s.rest_fraction * len(y)), 2)
-    e = trace.e[k0:]
+    e = trace.e[k0:k0 + len(y)]
     finite_u = trace.u[np.isfinite(trace.u)]
     sat = None
     if u_range is not None and len(finite_u):
         sat = float(np.mean((finite_u < u_range[0]) | (finite_u > u_range[1])))
     verdict = "aborted" if trace.aborted else osc.verdict
     return Response(
-        verdict=verdict, reason=trace.aborted, omega_osc=osc.omega, growth=osc.growth,
+        verdict=verdict, reason=trace.aborted, omega_osc=reading.omega, growth=osc.growth,
         cycles=osc.cycles, needs_longer=osc.needs_longer and not trace.aborted, noise=sigma,
         overshoot=float(overshoot), peak_time=peak_time, rise_time=rise,
         settling_time_2=settle[0], settling_time_5=settle[1],
@@ -327,7 +380,59 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
         u_noise=noise_sigma(u[-n_rest:][np.isfinite(u[-n_rest:])]),
         sat_fraction=sat,
         disturbance=_disturbance(exp, t, ys, sigma, s) if exp.disturbance else None,
+        omega_spectral=reading.omega_spectral, limit_cycle=limit_cycle, note=reading.note,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class _Reading:
+    osc: Oscillation
+    ys: np.ndarray  # the output through the low-pass the oscillation was read on
+    cutoff: float  # Hz
+    h: float  # the turning points' hysteresis
+    omega: float  # the oscillation frequency reported, rad/s
+    omega_spectral: float  # the spectral peak of the fitted cycles, rad/s (0: none)
+    note: str | None
+
+
+def _read_oscillation(y: np.ndarray, t: np.ndarray, dt: float, sigma: float, step: float,
+                      s: AnalysisSettings) -> _Reading:
+    """The oscillation of a step response, at whatever frequency it comes.
+
+    The spectrum of the response picks the low-pass first: a cutoff of lowpass_factor x
+    the strongest oscillation that the turning points could see (a swing above the
+    hysteresis), over the whole response and over its later half (where a limit cycle
+    stands alone once the step's transient has gone), never below lowpass_hz. A sustained
+    oscillation smaller than 2 % of the step but well above the noise lowers the hysteresis
+    to its own amplitude, so that its cycles are not merged. The turning points' frequency
+    is then checked against the spectral peak of the very cycles they fitted.
+    """
+    f_max = s.max_frequency_fraction / dt
+    h_noise = s.hysteresis_sigmas * sigma
+    h = max(h_noise, s.hysteresis_fraction * step)
+    half = len(y) // 2
+    peaks = [spectral_peak(y, dt, f_max), spectral_peak(y[half:], dt, f_max)]
+    seen = [w for w, amp in peaks if 2 * amp > h]
+    cutoff = max([s.lowpass_hz] + [s.lowpass_factor * w / (2 * math.pi) for w in seen])
+    w_late, amp_late = peaks[1]
+    if amp_late > h_noise and 2 * amp_late > h:
+        h = max(h_noise, min(h, amp_late))
+    ys = lowpass(y, cutoff, dt)
+    osc = oscillation(ys, t, h, s)
+    if s.lowpass_factor * osc.omega / (2 * math.pi) > cutoff:
+        cutoff = s.lowpass_factor * osc.omega / (2 * math.pi)
+        ys = lowpass(y, cutoff, dt)
+        osc = oscillation(ys, t, h, s)
+    a, b = osc.fit
+    if osc.omega <= 0 or b - a < 16:
+        return _Reading(osc, ys, cutoff, h, osc.omega, 0.0, None)
+    cycles = max(osc.cycles, 1.0)
+    w_spec, _ = spectral_peak(y[a:b], dt, f_max, cycles=min(2.0, 0.5 * cycles))
+    if w_spec <= 0 or abs(w_spec / osc.omega - 1) <= s.frequency_tolerance:
+        return _Reading(osc, ys, cutoff, h, osc.omega, w_spec, None)
+    note = (f"the turning points read {osc.omega:.4g} rad/s, the spectrum of the same "
+            f"cycles {w_spec:.4g} rad/s: taking the spectrum's")
+    return _Reading(osc, ys, cutoff, h, w_spec, w_spec, note)
 
 
 def _disturbance(exp: Any, t: np.ndarray, ys: np.ndarray, sigma: float,

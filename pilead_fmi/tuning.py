@@ -197,24 +197,56 @@ def _run(session: Session, st: TuningSettings, controller: Controller, x_ref: fl
 
 
 def unstable(run: Run, analysis: AnalysisSettings) -> bool:
-    """Past the ultimate point: growing, stopped by the envelope, or oscillating with a
-    fitted growth per cycle of 1 (within the limit-cycle tolerance)."""
+    """Past the ultimate point: growing (a fitted growth per cycle of 1 or more, or a run
+    the envelope stopped), or the saturated loop's limit cycle, whose amplitude the input's
+    range holds at growth 1 (within the limit-cycle tolerance) whatever the gain."""
     r = run.response
     if r.verdict in ("diverging", "aborted"):
         return True
-    return (r.verdict == "permanent" and r.growth is not None
-            and r.growth >= 1.0 - analysis.limit_cycle_tolerance)
+    if r.verdict != "permanent" or r.growth is None:
+        return False
+    if r.limit_cycle:
+        return r.growth >= 1.0 - analysis.limit_cycle_tolerance
+    return r.growth >= 1.0
 
 
-def _crossing(lo: tuple[float, Run], hi: tuple[float, Run]) -> float:
-    """Where the fitted growth per cycle crosses 1, interpolating log growth in log value."""
-    (a, ra), (b, rb) = lo, hi
-    ga, gb = ra.response.growth, rb.response.growth
-    if ga is None or gb is None or ga <= 0 or gb <= 0 or gb <= ga or gb < 1.0:
-        return b
-    f = -math.log(ga) / (math.log(gb) - math.log(ga))
-    f = min(max(f, 0.0), 1.0)
-    return math.exp(math.log(a) + f * (math.log(b) - math.log(a)))
+def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
+              analysis: AnalysisSettings) -> tuple[float, float]:
+    """Where the fitted growth per cycle crosses 1, and the oscillation frequency there.
+
+    Log growth is interpolated linearly in log value between the nearest run below the
+    ultimate point and the nearest past it that both read a growth (extrapolated from the
+    two nearest below it when no run past it did, e.g. where the envelope stopped them),
+    and kept inside the final bracket [lo, hi]. A limit cycle past the point reads growth
+    1 too: its crossing is the bracket's upper end, where the limit cycle began.
+    """
+    def usable(r: Run) -> bool:
+        g = r.response.growth
+        return g is not None and g > 0 and r.response.omega_osc > 0 and \
+            r.response.verdict != "hunting"
+
+    below = sorted((v, r) for v, r in runs if v <= lo and not unstable(r, analysis)
+                   and usable(r))
+    above = sorted((v, r) for v, r in runs if v >= hi and unstable(r, analysis) and usable(r))
+    pair = None
+    if below and above:
+        pair = below[-1], above[0]
+    elif len(below) >= 2:
+        pair = below[-2], below[-1]
+    if pair is None:
+        ref = next((r for v, r in runs if v == hi), None) or next(r for v, r in runs if v == lo)
+        return hi, ref.response.omega_osc
+    (a, ra), (b, rb) = pair
+    ga, gb = math.log(ra.response.growth), math.log(rb.response.growth)
+    if gb <= ga:
+        return (hi, rb.response.omega_osc) if above else (hi, ra.response.omega_osc)
+    f = -ga / (gb - ga)
+    value = math.exp(math.log(a) + f * (math.log(b) - math.log(a)))
+    value = min(max(value, lo), hi)
+    f = (math.log(value) - math.log(a)) / (math.log(b) - math.log(a))
+    wa, wb = ra.response.omega_osc, rb.response.omega_osc
+    omega = math.exp(math.log(wa) + f * (math.log(wb) - math.log(wa)))
+    return value, omega
 
 
 def ultimate_search(session: Session, st: TuningSettings, start: float, factor: float,
@@ -275,8 +307,11 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             hi = (mid, run)
         else:
             lo = (mid, run)
-    value = _crossing(lo, hi)
-    omega_bar = hi[1].response.omega_osc or lo[1].response.omega_osc
+    value, omega_bar = _crossing(runs, lo[0], hi[0], session.analysis)
+    if not omega_bar > 0:
+        raise CannotFinish(f"{label}: the runs at the ultimate {name} = {value:.4g} {unit} show "
+                           "no oscillation frequency; the output may be too coarse or noisy "
+                           "to read: see the runs in the log")
     session.note(f"{label}: ultimate {name} = {value:.4g} {unit}, oscillating at "
                  f"{omega_bar:.4g} rad/s")
     return Ultimate(value, omega_bar, (lo[0], hi[0]), [r for _, r in runs], backed_off)
