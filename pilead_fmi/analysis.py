@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 from numba import njit
-from scipy.ndimage import uniform_filter1d
 from scipy.signal import butter, sosfiltfilt
 
 from .errors import InputError
@@ -156,15 +155,33 @@ class Response:
         return dataclasses.asdict(self)
 
 
+NOISE_BAND = 0.25
+"""The noise is read on the spectrum above this fraction of the Nyquist frequency, where a
+motion axis has long rolled off and only the sensor's noise is left."""
+
+
 def noise_sigma(x: np.ndarray) -> float:
-    """Noise standard deviation from the first difference: MAD / sqrt(2), after removing
-    the local slope (a 51-sample mean of the difference) so that motion is not noise."""
-    if len(x) < 3:
+    """Standard deviation of white noise on ``x``, from the floor of its spectrum.
+
+    The median of the periodogram of the detrended, Hann-windowed signal over the upper
+    three quarters of the band: for white noise of variance sigma^2 each bin is exponential
+    with mean sigma^2 sum(w^2), so its median is ln 2 times that. The median ignores the
+    few bins of an oscillation, even one at a quarter of the sample rate, which a
+    difference-based estimate would take for noise; and unlike the MAD of differences it
+    assumes no Gaussian shape (a uniform sensor noise reads right). Short signals (under 64
+    samples) fall back to the first difference's standard deviation / sqrt 2.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n = len(x)
+    if n < 3:
         return 0.0
-    d = np.diff(x)
-    resid = d - uniform_filter1d(d, 51, mode="nearest")
-    mad = np.median(np.abs(resid - np.median(resid)))
-    return float(1.4826 * mad / math.sqrt(2.0))
+    if n < 64:
+        return float(np.std(np.diff(x)) / math.sqrt(2.0))
+    k = np.arange(n, dtype=np.float64)
+    w = np.hanning(n)
+    power = np.abs(np.fft.rfft((x - np.polyval(np.polyfit(k, x, 1), k)) * w)) ** 2
+    floor = power[int(NOISE_BAND * len(power)):]
+    return float(math.sqrt(np.median(floor) / math.log(2.0) / np.sum(w * w)))
 
 
 def lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
