@@ -137,6 +137,8 @@ class Response:
     limit cycle, whose growth reads 1 whatever the gain past the ultimate point."""
     note: str | None = None
     """Why the reading is less certain than usual (e.g. the two frequencies disagree)."""
+    overshoot_final: float = 0.0
+    """The overshoot past the response's own final value, percent (see :func:`analyze`)."""
 
     @property
     def decays(self) -> bool:
@@ -372,6 +374,8 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
         k_peak = int(after[0]) if len(after) else k_cross + int(np.argmax(sign * ys[k_cross:]))
         overshoot = 100.0 * (ys[k_peak] - exp.x_ref) / step
         peak_time = float(t[k_peak] - t[0])
+    overshoot_final = _overshoot_from(ys, exp.x0, float(np.mean(ys[-max(
+        int(s.rest_fraction * len(ys)), 2):])), h)
     k10 = _first_crossing(ys, exp.x0 + 0.1 * step, sign)
     k90 = _first_crossing(ys, exp.x0 + 0.9 * step, sign)
     rise = float(t[k90] - t[k10]) if k10 is not None and k90 is not None else None
@@ -398,7 +402,24 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
         sat_fraction=sat,
         disturbance=_disturbance(exp, t, ys, sigma, s) if exp.disturbance else None,
         omega_spectral=reading.omega_spectral, limit_cycle=limit_cycle, note=reading.note,
+        overshoot_final=overshoot_final,
     )
+
+
+def _overshoot_from(ys: np.ndarray, x0: float, final: float, h: float) -> float:
+    """The overshoot past the final value, in percent of the move to it: the first peak
+    after the first crossing of the final value. A P loop stopped short of the reference by
+    friction overshoots its own final value as a linear loop overshoots the reference."""
+    move = final - x0
+    if abs(move) <= h:
+        return 0.0
+    sign = 1.0 if move > 0 else -1.0
+    k = _first_crossing(ys, final, sign)
+    if k is None:
+        return 0.0
+    tp = turning_points(ys[k:], h)
+    k_peak = k + (int(tp[0]) if len(tp) else int(np.argmax(sign * ys[k:])))
+    return float(max(100.0 * (ys[k_peak] - final) / move, 0.0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -422,7 +443,8 @@ def _read_oscillation(y: np.ndarray, t: np.ndarray, dt: float, sigma: float, ste
     stands alone once the step's transient has gone), never below lowpass_hz. A sustained
     oscillation smaller than 2 % of the step but well above the noise lowers the hysteresis
     to its own amplitude, so that its cycles are not merged. The turning points' frequency
-    is then checked against the spectral peak of the very cycles they fitted.
+    is then checked against the spectral peak of the very cycles they fitted, where the
+    oscillation is sustained.
     """
     f_max = s.max_frequency_fraction / dt
     h_noise = s.hysteresis_sigmas * sigma
@@ -441,7 +463,9 @@ def _read_oscillation(y: np.ndarray, t: np.ndarray, dt: float, sigma: float, ste
         ys = lowpass(y, cutoff, dt)
         osc = oscillation(ys, t, h, s)
     a, b = osc.fit
-    if osc.omega <= 0 or b - a < 16:
+    # Only a sustained oscillation's frequency counts (omega_gc_bar, Tu); a decaying one
+    # holds too few cycles for the spectrum to be sharper than the turning points.
+    if osc.verdict not in ("permanent", "diverging", "hunting") or b - a < 16:
         return _Reading(osc, ys, cutoff, h, osc.omega, 0.0, None)
     cycles = max(osc.cycles, 1.0)
     w_spec, _ = spectral_peak(y[a:b], dt, f_max, cycles=min(2.0, 0.5 * cycles))

@@ -31,6 +31,15 @@ def _pair(text: str) -> tuple[float, float]:
     return lo, hi
 
 
+def _gain(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is neither a number nor auto") from None
+
+
 def _param(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
     if not sep or not name:
@@ -73,14 +82,20 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
 
 def _tuning_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("procedure (SI units, the paper's symbols)")
-    g.add_argument("--kp0", type=float, help="initial loop gain k = Kp_bar in V/m (default 300 "
-                   "for the built-in plant; required for another FMU)")
+    g.add_argument("--kp0", type=_gain, metavar="K|auto",
+                   help="the loop gain k = Kp_bar of Section 2 in V/m, from which steps 1, 2 "
+                        "and the ZN search start; auto finds it from P step responses (the "
+                        "gain with a 10 %% overshoot; needs the input's range). Default: 300 "
+                        "on the built-in actuator (the paper's), auto on every other plant")
     g.add_argument("--ti0", type=float, help="first integrator time Ti0 in s (default 0.1)")
     g.add_argument("--ti-factor", type=float, help="Ti is divided by this per step-1 run "
                    "(default 1.25)")
     g.add_argument("--kp-factor", type=float, help="Kp step factor of step 2 (default 1.15)")
     g.add_argument("--kp-range", type=_pair, metavar="LO,HI",
                    help="step 2 scans Kp_bar x [LO, HI] (default 0.1,10)")
+    g.add_argument("--kp-scan", choices=("auto", "full"),
+                   help="step 2 stops scanning down once the choice is certain (auto, "
+                        "default) or scans the whole of Fig. 7 (full)")
     g.add_argument("--x-ref", type=float, help="step of the tuning runs in m (default 0.009)")
     g.add_argument("--zn-x-ref", type=float, help="step of the ZN runs in m (default --x-ref)")
     g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0)")
@@ -192,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _tuning_settings(args: argparse.Namespace) -> Any:
     from .api import settings_from
 
-    names = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "x_ref", "zn_x_ref", "seed")
+    names = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref", "zn_x_ref",
+             "seed")
     opts = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
     analysis = {"permanent_band": args.permanent_band} if args.permanent_band else None
     return settings_from(opts, analysis)

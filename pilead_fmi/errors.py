@@ -34,3 +34,8 @@ class CannotFinish(PileadError):
 
     def __init__(self, message: str):
         super().__init__(message, CANNOT_FINISH)
+
+
+class PlantFailed(CannotFinish):
+    """The plant itself failed (the FMU returned an error, crashed or hung), as opposed to a
+    procedure that cannot conclude: nothing more can run on it (exit 3)."""

@@ -39,6 +39,12 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     out.update(extra or {})
     out["plant"] = plant
     out["settings"] = result.settings.to_json()
+    if result.loop_gain:
+        lg = result.loop_gain
+        out["Kp_bar"] = lg.value
+        out["kp_bar_source"] = lg.source
+        out["k_search"] = [{"Kp": r.experiment.controller.Kp, "M": r.response.overshoot_final,
+                            "verdict": r.response.verdict, "index": r.index} for r in lg.runs]
     if result.ti_search:
         u = result.ti_search
         out["ti_search"] = [
@@ -56,7 +62,8 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
                            "settled": r.response.settling_time_5 is not None, "index": r.index}
                           for kp, r in g.points]
         out.update({"Kp": g.Kp, "M": g.M, "zeta": g.zeta, "phi_m_deg": g.phi_m_deg,
-                    "phi_m_note": "the paper's estimate from M by eqs. (3.4)-(3.5)"})
+                    "phi_m_note": "the paper's estimate from M by eqs. (3.4)-(3.5)",
+                    "gain_note": g.note})
     if result.pi_lead:
         c = result.pi_lead
         out["lead"] = {"tau": c.tau, "alpha": c.alpha, "K_L": c.K_L}
@@ -85,6 +92,7 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
          "reason": r.response.reason, "omega_osc": r.response.omega_osc,
          "growth": r.response.growth, "overshoot": r.response.overshoot}
         for r in session.runs]
+    out["completed_parts"] = dict(result.parts)
     out["experiments"] = len(session.runs)
     out["ticks"] = int(sum(r.trace.n for r in session.runs))
     out["decisions"] = [msg for _, msg in session.notes]
@@ -150,6 +158,13 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], title: str = ""
 def text_report(data: dict[str, Any]) -> str:
     """Table 1, M(Kp), the controllers in the paper's notation and the metrics table."""
     parts = []
+    if data.get("k_search"):
+        rows = [(r["Kp"], r["M"], r["verdict"]) for r in data["k_search"]]
+        parts.append(table(("k [V/m]", "M [%]", "verdict"), rows,
+                           "Section 2: the loop gain k, P control"))
+    if "Kp_bar" in data:
+        parts.append(f"loop gain k = Kp_bar = {data['Kp_bar']:.4g} V/m "
+                     f"({data['kp_bar_source']})")
     if "ti_search" in data:
         rows = [(r["omega_pi"], r["omega_osc"], r["verdict"], r["growth"])
                 for r in data["ti_search"]]
@@ -165,6 +180,8 @@ def text_report(data: dict[str, Any]) -> str:
         parts.append(f"Kp = {data['Kp']:.4g} V/m with M = {data['M']:.3g} %  ->  zeta = "
                      f"{data['zeta']:.3f}, phi_m = {data['phi_m_deg']:.1f} deg (paper's estimate, "
                      "eqs. 3.4-3.5)")
+        if data.get("gain_note"):
+            parts.append(f"note: {data['gain_note']}")
     if "zn" in data:
         z = data["zn"]
         parts.append(f"Ziegler-Nichols: Ku = {z['Ku']:.4g} V/m, Tu = {z['Tu']:.4g} s")
@@ -198,6 +215,9 @@ def text_report(data: dict[str, Any]) -> str:
         n = data["lead_noise"]
         parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} V (PI) -> "
                      f"{n['u_noise_PI_Lead']:.3g} V (PI-Lead), x{n['ratio']:.3g}")
+    unfinished = [p for p, done in (data.get("completed_parts") or {}).items() if not done]
+    if unfinished:
+        parts.append(f"not finished: {', '.join(unfinished)} (see the error below)")
     return "\n\n".join(parts) + "\n"
 
 

@@ -50,6 +50,9 @@ COMMON_SCHEMA: dict[str, Any] = {
               "envelope": {"y_min": N, "y_max": N, "u_abs_max": N, "stop_on_contact": B},
               "weight": N, "kp0": N},
     "settings": ANY, "experiments": N,
+    "Kp_bar": N, "kp_bar_source": S,
+    "k_search": [{"Kp": N, "M": N, "verdict": S, "index": N}],
+    "completed_parts": {"pilead": B, "zn": B, "comparison": B},
     "runs": [{"index": N, "step": S, "controller": ANY, "x_ref": N, "duration": N,
               "disturbance": B, "verdict": S, "reason": S, "omega_osc": N, "growth": N,
               "overshoot": N}], "ticks": N, "decisions": [S], "completed": B,
@@ -59,7 +62,7 @@ PILEAD_SCHEMA: dict[str, Any] = {
     "ti_search": [{"omega_pi": N, "Ti": N, **_RUN}], "omega_pi_bar": N, "omega_gc_bar": N,
     "ti_backoffs": N, "Ti": N,
     "kp_scan": [{"Kp": N, "M": N, "verdict": S, "settled": B, "index": N}],
-    "Kp": N, "M": N, "zeta": N, "phi_m_deg": N, "phi_m_note": S,
+    "Kp": N, "M": N, "zeta": N, "phi_m_deg": N, "phi_m_note": S, "gain_note": S,
     "lead": {"tau": N, "alpha": N, "K_L": N},
     "lead_noise": {"u_noise_PI": N, "u_noise_PI_Lead": N, "ratio": N},
 }

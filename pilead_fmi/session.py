@@ -15,7 +15,7 @@ from typing import Any, Protocol
 from . import builtin
 from .analysis import AnalysisSettings, Response, analyze
 from .build import build_fmu
-from .errors import CannotFinish, InputError
+from .errors import InputError, PlantFailed
 from .loop import Envelope, Experiment, Runner, Trace, Wiring, simulate
 from .plant import Plant
 
@@ -108,7 +108,7 @@ class Session:
         if self.progress:
             self.progress.finished(run)
         if trace.fmu_failed:  # not the loop's instability: the plant itself failed
-            raise CannotFinish(f"{self.setup.name}: {trace.aborted} (experiment {index})")
+            raise PlantFailed(f"{self.setup.name}: {trace.aborted} (experiment {index})")
         return run
 
     def note(self, message: str, level: int = logging.INFO) -> None:

@@ -15,7 +15,7 @@ from typing import Any
 
 from .analysis import AnalysisSettings, phase_margin_deg, zeta_from_overshoot
 from .control import Controller
-from .errors import CannotFinish, InputError
+from .errors import CannotFinish, InputError, PlantFailed
 from .loop import Experiment, Pulse
 from .session import Run, Session
 
@@ -26,12 +26,26 @@ WARNING = logging.WARNING
 class TuningSettings:
     """The procedure's settings (the options of ``pilead-fmi tune``), SI units.
 
-    kp0 : the initial loop gain k = Kp_bar of Section 2 (V/m); the paper's 300.
+    kp0 : the initial loop gain k = Kp_bar of Section 2 (V/m): a number, ``"auto"`` to find
+        it from the plant (see :func:`loop_gain`), or None for the plant's own (the built-in
+        actuator's is the paper's 300; every other plant finds it).
+    k_overshoot : the P step's overshoot, %, at which the found k stands. 10 %: the paper's
+        k = 300 gives 9 % on our actuator, a P loop with about 58 deg of phase margin.
+    k_start : the found k starts where the whole step error asks for this fraction of the
+        input's range: small enough that no plant's first run saturates the drive or leaves
+        the travel, and the target is then a few runs of ``k_factor`` away.
+    k_factor : the search for k raises (or lowers) the P gain by this factor a run.
+    k_retries, k_backoff : where step 2 finds the band unreachable, k is divided by
+        ``k_backoff`` and steps 1 and 2 redone, at most ``k_retries`` times: a lag-dominated
+        plant reaches the band only from a k with more phase margin.
     ti0 : the first integrator time of step 1, s (the paper's 0.1).
     ti_factor : step 1 divides Ti by this factor from run to run. 1.25 reaches the paper's
         ultimate point from 0.1 s in six runs and leaves a 25 % bracket for the refinement.
     kp_factor : step 2 multiplies (then divides) Kp by this factor from run to run.
     kp_range : the gain scan stays within Kp_bar x [lo, hi] (delta_Kp of eq. 3.3).
+    kp_scan : ``"auto"`` stops the scan down once the choice is certain (the target is
+        bracketed on the rising branch with the band behind it, or M has passed its minimum
+        and risen again); ``"full"`` scans the whole of Fig. 7.
     x_ref : the step of the tuning experiments, m (0.009 m in the paper).
     zn_x_ref : the step of the Ziegler-Nichols experiments, m (default x_ref).
     zn_factor : the ZN search multiplies the P gain by this factor from run to run.
@@ -56,11 +70,17 @@ class TuningSettings:
     seed : the session seed of the sensor noise.
     """
 
-    kp0: float | None = None
+    kp0: float | str | None = None
+    k_overshoot: float = 10.0
+    k_start: float = 0.05
+    k_factor: float = 1.5
+    k_retries: int = 3
+    k_backoff: float = 2.0
     ti0: float = 0.1
     ti_factor: float = 1.25
     kp_factor: float = 1.15
     kp_range: tuple[float, float] = (0.1, 10.0)
+    kp_scan: str = "auto"
     x_ref: float = 0.009
     zn_x_ref: float | None = None
     zn_factor: float = 1.25
@@ -97,9 +117,16 @@ class TuningSettings:
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InputError(f"--{name.replace('_', '-')} must be a positive number "
                                  f"(got {v})")
-        if self.kp0 is not None and not (math.isfinite(self.kp0) and self.kp0 > 0):
-            raise InputError(f"--kp0 must be a positive number (got {self.kp0})")
-        for name in ("ti_factor", "kp_factor", "zn_factor"):
+        if self.kp0 is not None and self.kp0 != "auto" and not (
+                isinstance(self.kp0, int | float) and math.isfinite(self.kp0) and self.kp0 > 0):
+            raise InputError(f"--kp0 must be a positive number or auto (got {self.kp0})")
+        if not (0 < self.k_overshoot < 100 and 0 < self.k_start <= 1):
+            raise InputError("k_overshoot must lie in (0, 100) % and k_start in (0, 1]")
+        if self.kp_scan not in ("auto", "full"):
+            raise InputError(f"--kp-scan must be auto or full (got {self.kp_scan!r})")
+        if self.k_retries < 0:
+            raise InputError(f"k_retries must be 0 or more (got {self.k_retries})")
+        for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 1):
                 raise InputError(f"--{name.replace('_', '-')} must be greater than 1 (got {v})")
@@ -143,6 +170,15 @@ class Ultimate:
 
 
 @dataclasses.dataclass
+class LoopGain:
+    """Section 2's loop gain k = Kp_bar: given, or found from P step responses."""
+
+    value: float
+    source: str  # "given" or "found"
+    runs: list[Run] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
 class GainScan:
     Kp: float
     M: float
@@ -150,6 +186,13 @@ class GainScan:
     phi_m_deg: float
     points: list[tuple[float, Run]]
     confirmation: Run
+    note: str | None = None
+    """Why the choice is marginal (on an edge of the scan, M never crossing the target)."""
+
+
+PARTS = ("pilead", "zn", "comparison")
+"""The independent parts of ``tune``: the paper's steps 1-3, the Ziegler-Nichols baseline,
+and the comparison of Section 4 (which runs with whatever controllers the others gave)."""
 
 
 @dataclasses.dataclass
@@ -157,6 +200,7 @@ class TuningResult:
     """Everything the procedure found; :mod:`pilead_fmi.report` turns it into JSON."""
 
     settings: TuningSettings
+    loop_gain: LoopGain | None = None
     ti_search: Ultimate | None = None
     Ti: float | None = None
     gain: GainScan | None = None
@@ -165,6 +209,10 @@ class TuningResult:
     zn: Ultimate | None = None
     pid: Controller | None = None
     evaluation: list[tuple[str, Run]] = dataclasses.field(default_factory=list)
+    parts: dict[str, bool] = dataclasses.field(default_factory=dict)
+    """Which of :data:`PARTS` this command ran and whether each finished."""
+    errors: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Why a part did not finish."""
 
 
 # -- running one experiment ---------------------------------------------------------------
@@ -179,18 +227,29 @@ def _duration(st: TuningSettings, omega: float | None, step_time: float = 0.05) 
 
 
 def _run(session: Session, st: TuningSettings, controller: Controller, x_ref: float,
-         duration: float, step: str, disturbance: Pulse | None = None) -> Run:
-    """One experiment; a run that ends while still oscillating is repeated longer."""
+         duration: float, step: str, disturbance: Pulse | None = None,
+         settle: bool = False) -> Run:
+    """One experiment; a run that ends while still oscillating, whose turning points and
+    spectrum disagree on the frequency (once), or (with ``settle``) that ends before its
+    step response settles, is repeated twice as long, up to ``max_duration``."""
     setup = session.setup
+    lengthened_for_frequency = False
     while True:
         exp = Experiment(controller, x_ref, round(duration, 4), x0=setup.x0, u_ff=setup.u_ff,
                          disturbance=disturbance, step=step)
         run = session.run(exp)
-        if not run.response.needs_longer or duration >= st.max_duration:
+        r = run.response
+        why = None
+        if r.needs_longer:
+            why = "ended while still oscillating"
+        elif r.note and not lengthened_for_frequency and r.verdict != "aborted":
+            why, lengthened_for_frequency = "read two frequencies", True
+        elif settle and r.decays and r.settling_time_5 is None and r.verdict != "hunting":
+            why = "ended before its step response settled"
+        if why is None or duration >= st.max_duration:
             return run
         duration = min(2 * duration, st.max_duration)
-        session.note(f"run {run.index} ended while still oscillating: repeating it for "
-                     f"{duration:g} s")
+        session.note(f"run {run.index} {why}: repeating it for {duration:g} s")
 
 
 # -- the ultimate point: shared by step 1 and the Ziegler-Nichols baseline ------------------
@@ -274,7 +333,8 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     while not run.response.decays:
         if backed_off >= st.backoffs:
             raise CannotFinish(f"{label}: the loop does not decay even at {name} = {value:.4g} "
-                               f"{unit} after backing off {backed_off} times: start lower")
+                               f"{unit} after backing off {backed_off} times: the loop gain is "
+                               "too high for this plant; give a lower --kp0 (or --kp0 auto)")
         backed_off += 1
         value /= 2.0
         session.note(f"{label}: the first run at {name} = {2 * value:.4g} {unit} does not decay "
@@ -285,7 +345,8 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     while hi is None:
         if len(runs) >= st.max_runs:
             raise CannotFinish(f"{label}: still decaying at {name} = {value:.4g} {unit} after "
-                               f"{len(runs)} runs; no ultimate point within the search")
+                               f"{len(runs)} runs: this loop shows no ultimate point (a plant "
+                               "without dead time or lag to speak of); the method needs one")
         value *= factor
         run = trial(value, label)
         if unstable(run, session.analysis):
@@ -332,6 +393,10 @@ def integrator_time(session: Session, st: TuningSettings, kp0: float) -> tuple[U
     return ult, Ti
 
 
+class BandUnreachable(CannotFinish):
+    """Step 2 found no gain in the overshoot band: the procedure lowers k and tries again."""
+
+
 def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
          omega: float | None) -> GainScan:
     """Step 2 (Section 3.2, Fig. 7): scan Kp up, then down, from Kp_bar; choose on the
@@ -346,7 +411,8 @@ def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
         kp = kp0 if direction > 0 else kp0 / st.kp_factor
         previous = None
         while lo_lim * (1 - 1e-9) <= kp <= hi_lim * (1 + 1e-9):
-            run = _run(session, st, Controller.pi(kp, Ti), st.x_ref, duration, "step 2")
+            run = _run(session, st, Controller.pi(kp, Ti), st.x_ref, duration, "step 2",
+                       settle=True)
             points.append((kp, run))
             r = run.response
             if not r.decays:
@@ -354,29 +420,37 @@ def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
                 return
             if r.overshoot > band_hi and previous is not None and r.overshoot > previous:
                 return
+            if direction < 0 and st.kp_scan == "auto" and _u_established(points, st):
+                session.note(f"step 2: M(Kp) is known enough at Kp = {kp:.4g}; the scan stops "
+                             "(--kp-scan full scans all of Fig. 7)")
+                return
             previous = r.overshoot
             kp = kp * st.kp_factor if direction > 0 else kp / st.kp_factor
 
     scan(+1)
     scan(-1)
-    chosen = _choose_gain(points, st)
+    chosen, note = _choose_gain(points, st)
     if chosen is None:
         table = ", ".join(f"{kp:.4g}: {r.response.overshoot:.1f} % {r.response.verdict}"
                           for kp, r in sorted(points, key=lambda p: p[0]))
-        raise CannotFinish(f"step 2: overshoot band [{band_lo:g}, {band_hi:g}] % unreachable on "
-                           f"the high-gain branch (Kp: M = {table}); try a larger Ti "
-                           "(a larger --ti0 or a smaller --ti-factor) or a wider --kp-range")
+        raise BandUnreachable(f"step 2: overshoot band [{band_lo:g}, {band_hi:g}] % unreachable "
+                              f"on the high-gain branch at Kp_bar = {kp0:.4g} (Kp: M = {table})")
+    if note:
+        session.note(f"step 2: {note}", WARNING)
     Kp = chosen
-    confirm = _run(session, st, Controller.pi(Kp, Ti), st.x_ref, duration, "step 2 (chosen)")
+    confirm = _run(session, st, Controller.pi(Kp, Ti), st.x_ref, duration, "step 2 (chosen)",
+                   settle=True)
     M = confirm.response.overshoot
     if not band_lo <= M <= band_hi:
         session.note(f"step 2: at the interpolated Kp = {Kp:.4g} the measured M is {M:.1f} %, "
                      f"outside [{band_lo:g}, {band_hi:g}] %", WARNING)
+        note = "; ".join(filter(None, [note, f"the measured M at the chosen Kp is {M:.1f} %, "
+                                             f"outside [{band_lo:g}, {band_hi:g}] %"]))
     zeta = zeta_from_overshoot(M / 100.0)
     phi = phase_margin_deg(zeta)
     session.note(f"step 2: Kp = {Kp:.4g} with M = {M:.1f} %: zeta = {zeta:.3f}, phi_m = "
                  f"{phi:.1f} deg (the paper's estimate, eqs. 3.4-3.5)")
-    return GainScan(Kp, M, zeta, phi, points, confirm)
+    return GainScan(Kp, M, zeta, phi, points, confirm, note)
 
 
 def _candidate(run: Run) -> bool:
@@ -384,20 +458,57 @@ def _candidate(run: Run) -> bool:
     return r.decays and r.settling_time_5 is not None
 
 
-def _choose_gain(points: list[tuple[float, Run]], st: TuningSettings) -> float | None:
-    """The Kp on the high-gain branch of M(Kp) where the interpolated M is the target."""
+def _u_established(points: list[tuple[float, Run]], st: TuningSettings) -> bool:
+    """Whether the scan down can stop: the target is bracketed on the rising branch and the
+    scan has gone below the band, or M has passed its minimum and risen again (nothing
+    lower can be chosen, and the band may lie out of reach on the high-gain branch)."""
     cands = sorted((kp, run.response.overshoot) for kp, run in points if _candidate(run))
-    if not cands:
-        return None
-    i_min = min(range(len(cands)), key=lambda i: cands[i][1])
-    branch = cands[i_min:]
-    target = st.overshoot_target
+    if len(cands) < 2:
+        return False
+    ms = [m for _, m in cands]
+    i_min = min(range(len(ms)), key=ms.__getitem__)
+    risen = i_min > 0 and ms[0] > ms[i_min] + 0.5 * (st.overshoot_band[1] -
+                                                       st.overshoot_band[0])
+    below = ms[0] < st.overshoot_band[0]
+    bracketed = _bracket(cands[i_min:], st.overshoot_target) is not None
+    return risen or (below and bracketed)
+
+
+def _bracket(branch: list[tuple[float, float]], target: float) -> float | None:
+    """The Kp where M, interpolated along a rising branch, reaches the target."""
     for (k1, m1), (k2, m2) in zip(branch, branch[1:], strict=False):
         if m1 <= target <= m2 and m2 > m1:
             return k1 + (target - m1) / (m2 - m1) * (k2 - k1)
-    inside = [(abs(m - target), k) for k, m in branch
-              if st.overshoot_band[0] <= m <= st.overshoot_band[1]]
-    return min(inside)[1] if inside else None
+    return None
+
+
+def _choose_gain(points: list[tuple[float, Run]],
+                 st: TuningSettings) -> tuple[float | None, str | None]:
+    """The Kp on the high-gain branch of M(Kp) where the interpolated M is the target, and
+    a note where the choice is marginal (None: none in the band)."""
+    cands = sorted((kp, run.response.overshoot) for kp, run in points if _candidate(run))
+    if not cands:
+        return None, None
+    scanned = sorted(kp for kp, _ in points)
+    i_min = min(range(len(cands)), key=lambda i: cands[i][1])
+    branch = cands[i_min:]
+    target = st.overshoot_target
+    chosen = _bracket(branch, target)
+    note = None
+    if chosen is None:
+        inside = [(abs(m - target), k, m) for k, m in branch
+                  if st.overshoot_band[0] <= m <= st.overshoot_band[1]]
+        if not inside:
+            return None, None
+        _, chosen, m = min(inside)
+        note = (f"M never crosses {target:g} % on the high-gain branch; Kp = {chosen:.4g} is the "
+                f"scanned gain nearest to it (M = {m:.1f} %)")
+    if chosen <= scanned[0] * (1 + 1e-9) or chosen >= scanned[-1] * (1 - 1e-9) or \
+            i_min == 0 and chosen <= cands[1][0]:
+        edge = "lowest" if chosen <= scanned[0] * (1 + 1e-9) or i_min == 0 else "highest"
+        note = "; ".join(filter(None, [note, f"the chosen Kp = {chosen:.4g} lies at the {edge} "
+                                             "gain of the scan: the band may lie beyond it"]))
+    return chosen, note
 
 
 def lead(Kp: float, Ti: float, st: TuningSettings) -> Controller:
@@ -492,38 +603,180 @@ def _once(session: Session, c: Controller, x_ref: float, duration: float, step: 
                                   disturbance=disturbance, step=step))
 
 
-def tune(session: Session, st: TuningSettings, zn: bool = True,
-         result: TuningResult | None = None) -> TuningResult:
-    """The whole procedure: steps 1-3, the ZN baseline and the comparison. ``result`` is
-    filled step by step, so that a procedure that stops leaves what it found."""
-    kp0 = st.kp0 if st.kp0 is not None else session.setup.kp0
-    if kp0 is None:
-        raise InputError("--kp0 is required for this plant: the initial loop gain k of "
-                         "Section 2 that makes the P loop respond without oscillating")
-    _check_steps(session, st)
-    result = result if result is not None else TuningResult(st)
-    result.ti_search, result.Ti = integrator_time(session, st, kp0)
-    result.gain = gain(session, st, kp0, result.Ti, result.ti_search.omega)
+def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
+    """Section 2's loop gain k = Kp_bar, from which steps 1 and 2 and the ZN search start.
+
+    Given (``kp0``, or the plant's own where ``kp0`` is None), or found: P control from
+    the gain at which the whole step error asks for ``k_start`` of the input's range, raised
+    by ``k_factor`` a run (lowered where the first run already overshoots past the target
+    or does not decay: a plant's gain can be anything) until the P step's overshoot
+    reaches ``k_overshoot``, then interpolated there in log k, as step 2 does in Kp. The
+    overshoot is read past the response's own final value: friction stops a P loop short
+    of the reference, and its damping shows in how far it overshoots where it stops.
+    """
+    setup = session.setup
+    given = st.kp0 if st.kp0 != "auto" else None
+    if given is None and st.kp0 is None:
+        given = setup.kp0
+    if given is not None:
+        return LoopGain(float(given), "given")
+    if setup.u_range is None:
+        raise InputError(f"{setup.name}: finding the loop gain k needs the input's range, which "
+                         "the FMU does not declare: give --u-range LO,HI (the drive's limits) "
+                         "or --kp0 K")
+    span = setup.u_range[1] - setup.u_range[0]
+    step = abs(st.x_ref - setup.x0)
+    k = st.k_start * span / step
+    target = st.k_overshoot
+    session.note(f"loop gain k (Section 2): P control from k = {k:.4g} (the step error asks for "
+                 f"{100 * st.k_start:g} % of the input's range) until the overshoot is "
+                 f"{target:g} %")
+    points: list[tuple[float, Run]] = []
+
+    def trial(k: float) -> Run:
+        if len(points) >= st.max_runs:
+            raise CannotFinish(f"loop gain k: no P gain with an overshoot of {target:g} % in "
+                               f"{len(points)} runs (last k = {k:.4g}); give --kp0 K")
+        run = _run(session, st, Controller.p(k), st.x_ref, st.step_duration, "loop gain",
+                   settle=True)
+        points.append((k, run))
+        return run
+
+    def below(run: Run) -> bool:
+        return run.response.decays and run.response.overshoot_final < target
+
+    run = trial(k)
+    if below(run):
+        while below(run):
+            k *= st.k_factor
+            run = trial(k)
+        lo, hi = points[-2], points[-1]
+    else:
+        while not below(run):
+            k /= st.k_factor
+            run = trial(k)
+        lo, hi = points[-1], points[-2]
+    # A run past the target that does not decay gives no M to interpolate towards: halve
+    # the bracket (in log k) until its upper end decays.
+    while not hi[1].response.decays and hi[0] / lo[0] > 1 + st.refine:
+        mid = math.sqrt(lo[0] * hi[0])
+        run = trial(mid)
+        if below(run):
+            lo = (mid, run)
+        else:
+            hi = (mid, run)
+    (k1, r1), (k2, r2) = lo, hi
+    m1, m2 = r1.response.overshoot_final, r2.response.overshoot_final
+    if r2.response.decays and m2 > m1:
+        f = (target - m1) / (m2 - m1)
+        k = math.exp(math.log(k1) + f * (math.log(k2) - math.log(k1)))
+    else:
+        k = k1
+    session.note(f"loop gain k: P overshoot {m1:.1f} % at {k1:.4g}, {m2:.1f} % at {k2:.4g} "
+                 f"V/m: k = Kp_bar = {k:.4g} V/m")
+    return LoopGain(k, "found", [r for _, r in points])
+
+
+def pilead(session: Session, st: TuningSettings, result: TuningResult, kp0: float) -> None:
+    """Steps 1-3; where step 2 finds the band unreachable, k is lowered and steps 1 and 2
+    are redone (``k_retries`` times at most), as an engineer would."""
+    k = kp0
+    for attempt in range(st.k_retries + 1):
+        result.ti_search, result.Ti = integrator_time(session, st, k)
+        try:
+            result.gain = gain(session, st, k, result.Ti, result.ti_search.omega)
+            break
+        except BandUnreachable as exc:
+            if attempt == st.k_retries:
+                raise BandUnreachable(f"{exc}; still so after lowering k {attempt} times to "
+                                      f"{k:.4g} V/m: give a lower --kp0 or a wider "
+                                      "--kp-range") from None
+            k /= st.k_backoff
+            session.note(f"{exc}: lowering the loop gain k to {k:.4g} V/m and redoing steps 1 "
+                         "and 2 (a loop with more phase margin at k reaches the band)", WARNING)
+    if result.loop_gain is not None and k != result.loop_gain.value:
+        result.loop_gain = dataclasses.replace(result.loop_gain, value=k)
     result.pi = Controller.pi(result.gain.Kp, result.Ti)
     result.pi_lead = lead(result.gain.Kp, result.Ti, st)
     session.note(f"step 3, Lead: {result.pi_lead.equation()}")
+
+
+def _part(session: Session, result: TuningResult, name: str, fn: Callable[[], Any]) -> bool:
+    """Run one part; a part that cannot conclude is recorded, and the others go on. A plant
+    that failed (the FMU, not the method) stops them all."""
+    result.parts[name] = False
+    try:
+        fn()
+    except PlantFailed:
+        raise
+    except CannotFinish as exc:
+        result.errors[name] = str(exc)
+        session.note(f"{name}: {exc}", logging.ERROR)
+        return False
+    result.parts[name] = True
+    return True
+
+
+def tune(session: Session, st: TuningSettings, zn: bool = True,
+         result: TuningResult | None = None) -> TuningResult:
+    """The whole procedure: the loop gain k, steps 1-3, the ZN baseline and the
+    comparison. ``result`` is filled step by step, so that a procedure that stops leaves
+    what it found. The PI-Lead steps and the ZN baseline are independent: where one cannot
+    conclude, the other still runs, and the comparison takes what they gave; the procedure
+    then ends with CannotFinish naming the parts that did not finish."""
+    _check_steps(session, st)
+    result = result if result is not None else TuningResult(st)
+    result.loop_gain = loop_gain(session, st)
+    kp0 = result.loop_gain.value
+    _part(session, result, "pilead", lambda: pilead(session, st, result, kp0))
     if zn:
-        result.zn, result.pid = ziegler_nichols(session, st, kp0, result.ti_search.omega)
-    result.evaluation = compare(session, st, result.pi, result.pi_lead, result.pid)
+        omega = result.ti_search.omega if result.ti_search else None
+        if omega is not None and not omega > 0:
+            omega = None
+
+        def zn_part() -> None:
+            result.zn, result.pid = ziegler_nichols(session, st, kp0, omega)
+
+        _part(session, result, "zn", zn_part)
+    if result.pi_lead is not None or result.pid is not None:
+        _part(session, result, "comparison", lambda: _compare_what_is_there(session, st, result))
+    else:
+        result.parts["comparison"] = False
+    _finish(result)
     return result
+
+
+def _compare_what_is_there(session: Session, st: TuningSettings, result: TuningResult) -> None:
+    if result.pi_lead is not None:
+        result.evaluation = compare(session, st, result.pi, result.pi_lead, result.pid)
+    else:
+        session.note("comparison: the ZN-PID alone (the PI-Lead steps did not finish)", WARNING)
+        result.evaluation = [("PID", _once(session, result.pid, st.compare_x_ref,
+                                           st.step_duration, "comparison"))]
+
+
+def _finish(result: TuningResult) -> None:
+    failed = [p for p in PARTS if p in result.parts and not result.parts[p]]
+    if failed:
+        why = "; ".join(result.errors.get(p, f"{p}: not run") for p in failed)
+        raise CannotFinish(f"{', '.join(failed)} did not finish: {why}")
 
 
 def zn_only(session: Session, st: TuningSettings,
             result: TuningResult | None = None) -> TuningResult:
     """The baseline alone (``pilead-fmi zn``), with its step response."""
-    kp0 = st.kp0 if st.kp0 is not None else session.setup.kp0
-    if kp0 is None:
-        raise InputError("--kp0 is required for this plant: a P gain at which the loop decays")
     _check_steps(session, st)
     result = result if result is not None else TuningResult(st)
-    result.zn, result.pid = ziegler_nichols(session, st, kp0, None)
-    result.evaluation = [("PID", _once(session, result.pid, st.compare_x_ref, st.step_duration,
-                                       "comparison"))]
+    result.loop_gain = loop_gain(session, st)
+
+    def zn_part() -> None:
+        result.zn, result.pid = ziegler_nichols(session, st, result.loop_gain.value, None)
+
+    if _part(session, result, "zn", zn_part):
+        _part(session, result, "comparison", lambda: _compare_what_is_there(session, st, result))
+    else:
+        result.parts["comparison"] = False
+    _finish(result)
     return result
 
 

@@ -55,7 +55,8 @@ def test_growth_per_cycle_and_verdict(g, verdict):
     assert r.verdict == verdict
     assert r.growth == pytest.approx(g, rel=0.01)
     assert r.omega_osc == pytest.approx(2 * math.pi * f, rel=0.005)
-    assert r.omega_spectral == pytest.approx(2 * math.pi * f, rel=0.01)
+    if verdict != "decaying":  # only a sustained oscillation's spectrum is read
+        assert r.omega_spectral == pytest.approx(2 * math.pi * f, rel=0.01)
     assert not r.limit_cycle  # no input range given
 
 

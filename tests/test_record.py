@@ -347,7 +347,7 @@ def test_replay_reproduces_the_live_result(live, tmp_path, capsys):
     assert out == live.out.text
     want = json.loads((live.folder / "live.json").read_text())
     got = json.loads((tmp_path / "replay.json").read_text())
-    assert want["completed"] is True and want["experiments"] == 56
+    assert want["completed"] is True and want["experiments"] == len(live.out.session.runs)
     for k in NON_REPRODUCIBLE:
         want.pop(k, None)
         got.pop(k, None)
@@ -356,7 +356,7 @@ def test_replay_reproduces_the_live_result(live, tmp_path, capsys):
     own = read_session(next(tmp_path.glob("*-replay-*/session.mcap")))
     assert own.metadata["replay_of"]["file"] == str(live.path)
     assert own.metadata["command"] == "tune" and not own.has_ticks
-    assert len(own.experiments) == 56
+    assert len(own.experiments) == want["experiments"]
 
 
 def test_replay_with_another_band(live, tmp_path, capsys):

@@ -13,6 +13,8 @@ from pilead_fmi import api
 from pilead_fmi.analysis import phase_margin_deg, zeta_from_overshoot
 from pilead_fmi.cli import main
 from pilead_fmi.control import Controller
+from pilead_fmi.errors import CannotFinish
+from pilead_fmi.paper import comparison
 from pilead_fmi.session import Session, open_plant
 from pilead_fmi.tuning import TuningSettings, gain, integrator_time, lead, ziegler_nichols
 
@@ -88,10 +90,11 @@ def test_ground_truth_on_the_linear_servo(K, T, tau, kp0):
         st = TuningSettings(kp0=kp0)
         ti, Ti = integrator_time(s, st, kp0)
         w_true, osc_true = ultimate(lambda w: Controller.pi(kp0, 1 / w), 0.5, 2000, K, T, tau)
-        assert within(ti.value, w_true, 0.03) and within(ti.omega, osc_true, 0.03)
+        # Unbiased: the crossing of growth 1 is interpolated, not the bracket's upper end.
+        assert within(ti.value, w_true, 0.005) and within(ti.omega, osc_true, 0.005)
         zn, _ = ziegler_nichols(s, st, kp0, ti.omega)
         ku, wu = ultimate(Controller.p, 10, 1e5, K, T, tau)
-        assert within(zn.value, ku, 0.03) and within(zn.omega, wu, 0.03)
+        assert within(zn.value, ku, 0.005) and within(zn.omega, wu, 0.005)
         g = gain(s, st, kp0, Ti, ti.omega)
     pm_pi = phase_margin(Controller.pi(g.Kp, Ti), K, T, tau)
     pm_lead = phase_margin(lead(g.Kp, Ti, st), K, T, tau)
@@ -151,10 +154,45 @@ def test_plant_that_diverges_even_after_backing_off(tmp_path, capsys):
     assert all(math.isclose(r["omega_pi"], 10 / 2**i) for i, r in enumerate(kept["ti_search"]))
 
 
-def test_band_unreachable_keeps_step_1(tmp_path, capsys):
-    code, err = run(["tune", "--kp-range", "0.99,1.01"], tmp_path, capsys)
-    assert code == 3 and "band [30, 40] % unreachable" in err[-1] and "larger Ti" in err[-1]
+def test_band_unreachable_lowers_k_and_redoes_steps_1_and_2(tmp_path, capsys):
+    # Lag-dominated (T / tau = 30), from a quarter of the ultimate P gain: at that k no Kp
+    # reaches the band at the Ti of eq. (3.2); from half of it one does.
+    code, err = run(["tune", "--model", "linear_servo", "--param", "gain=1.0", "--param",
+                     "lag=0.06", "--param", "dead_time=0.002", "--kp0", "122.6"],
+                    tmp_path, capsys)
+    assert code == 0
     kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
-    assert kept["completed"] is False and within(kept["Ti"], 0.31, 0.10)
-    assert [r["step"] for r in kept["runs"]][-1] == "step 2"
-    assert len(kept["runs"]) == kept["experiments"] == len(kept["ti_search"]) + 1
+    assert kept["completed"] is True
+    assert kept["completed_parts"] == {"pilead": True, "zn": True, "comparison": True}
+    assert kept["Kp_bar"] == pytest.approx(122.6 / 2) and kept["kp_bar_source"] == "given"
+    assert any("lowering the loop gain k to 61.3" in d for d in kept["decisions"])
+    assert 30 <= kept["M"] <= 40
+    # Step 1 ran twice; Table 1 is the second search, at the lowered k.
+    step1 = [r for r in kept["runs"] if r["step"].startswith("step 1")]
+    assert len(step1) > len(kept["ti_search"])
+    assert {r["controller"]["Kp"] for r in step1} == {122.6, kept["Kp_bar"]}
+    assert kept["ti_search"][0]["index"] > step1[0]["index"]
+
+
+def test_parts_are_independent(tmp_path):
+    # No gain in the band (a scan of +-1 %) and no second try: the PI-Lead steps fail,
+    # the ZN baseline and its step response still run, and what finished is kept.
+    st = TuningSettings(kp_range=(0.99, 1.01), k_retries=0)
+    with pytest.raises(CannotFinish) as exc:
+        api.tune(settings=st, log="off", log_dir=tmp_path, plots=False, progress=False)
+    assert "pilead did not finish" in str(exc.value) and "give a lower --kp0" in str(exc.value)
+    kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
+    assert kept["completed"] is False
+    assert kept["completed_parts"] == {"pilead": False, "zn": True, "comparison": True}
+    assert within(kept["Ti"], 0.31, 0.10) and within(kept["zn"]["Ku"], 1290, 0.15)
+    assert [e["controller"] for e in kept["evaluation"]] == ["PID"]
+    assert "Kp" not in kept
+
+
+def test_loop_gain_found_on_the_actuator(tmp_path):
+    out = api.tune(settings=TuningSettings(kp0="auto"), log="off", log_dir=tmp_path,
+                   plots=False, progress=False)
+    r = out.result
+    assert r["kp_bar_source"] == "found" and within(r["Kp_bar"], 300, 0.20)
+    assert len(r["k_search"]) >= 3 and r["k_search"][0]["Kp"] < r["Kp_bar"]
+    assert [row for row in comparison(r) if "outside" in row[3]] == []
