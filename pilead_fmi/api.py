@@ -25,7 +25,8 @@ from . import __version__, report
 from .analysis import AnalysisSettings
 from .errors import InputError
 from .report import TerminalProgress
-from .session import FmuRunner, PlantSetup, Session, open_plant
+from .runners import FmuRunner, open_plant
+from .session import PlantSetup, Session
 from .tuning import TuningResult, TuningSettings, zn_only
 from .tuning import tune as _tune
 

@@ -53,7 +53,8 @@ from .control import Controller
 from .errors import CannotFinish, InputError
 from .loop import Envelope, Experiment, LoopCall, Trace, Wiring, simulate
 from .plant import Plant
-from .session import FmuRunner, PlantSetup, open_plant
+from .runners import FmuRunner, open_plant
+from .session import PlantSetup
 
 log = logging.getLogger(__name__)
 

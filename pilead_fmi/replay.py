@@ -5,7 +5,7 @@ Two jobs:
 - ``replay LOG.mcap`` runs the same procedure (``tune`` or ``zn``, with the recorded settings,
   optionally other analysis settings) on the log instead of a plant: each experiment the
   procedure asks for is answered with the recorded trace of exactly that specification
-  (:class:`pilead_fmi.record.LogRunner`). With the recorded settings the result JSON equals
+  (:class:`pilead_fmi.runners.LogRunner`). With the recorded settings the result JSON equals
   the live one except the fields in :data:`pilead_fmi.report.NON_REPRODUCIBLE`.
 - ``replay LOG.mcap --against FMU`` drives a plant FMU open loop with each experiment's
   recorded u(t) and d(t) and reports how its output fits the recorded y_measured: the way to
@@ -73,7 +73,7 @@ def replay(log: SessionLog, *, permanent_band: tuple[float, float] | None = None
     experiment the log does not hold.
     """
     from . import api
-    from .record import LogRunner
+    from .runners import LogRunner
 
     meta = log.metadata
     command = meta.get("command")

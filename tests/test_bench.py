@@ -13,7 +13,7 @@ import pytest
 from pilead_fmi import bench, cli
 from pilead_fmi.control import Controller
 from pilead_fmi.loop import ABORT_REASONS, Envelope, Experiment, simulate
-from pilead_fmi.session import open_plant
+from pilead_fmi.runners import open_plant
 
 
 def test_bench_smoke(actuator, tmp_path, capsys):

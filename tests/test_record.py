@@ -29,7 +29,6 @@ from pilead_fmi.record import (
     LOG_TOPIC,
     TICK_NS,
     TICK_TOPIC,
-    LogRunner,
     SessionRecorder,
     TruncatedLogWarning,
     field_names,
@@ -38,7 +37,8 @@ from pilead_fmi.record import (
     setup_from_json,
 )
 from pilead_fmi.report import NON_REPRODUCIBLE
-from pilead_fmi.session import Run, Session, open_plant
+from pilead_fmi.runners import LogRunner, open_plant
+from pilead_fmi.session import Run, Session
 from pilead_fmi.tuning import TuningSettings
 
 SPECIAL = np.array([0x7FF8000000000000, 0x7FF8000000000001, 0xFFF8000000000000,

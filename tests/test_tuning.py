@@ -13,7 +13,8 @@ from pilead_fmi import api
 from pilead_fmi.analysis import phase_margin_deg, zeta_from_overshoot
 from pilead_fmi.cli import main
 from pilead_fmi.control import Controller
-from pilead_fmi.session import Session, open_plant
+from pilead_fmi.runners import open_plant
+from pilead_fmi.session import Session
 from pilead_fmi.tuning import TuningSettings, gain, integrator_time, lead, ziegler_nichols
 
 
