@@ -1,0 +1,406 @@
+"""The reader: a session log back as experiments, traces, decisions and the result.
+
+It reads a file in one linear pass, record by record, up to the footer: the same pass reads
+a complete file and one without footer (a killed session), which keeps every experiment
+whose experiment message it reached. Ticks come back bit-identical; a chunk that holds
+only ticks becomes one numpy array without a loop over its messages.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import logging
+import math
+import struct
+import warnings
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+
+from ..errors import InputError
+from ..loop import CHANNELS, Envelope, Experiment, Trace
+from ..plant import DT
+from ..session import PlantSetup
+from .layout import (
+    EXPERIMENT_TOPIC,
+    INDEX_FIELDS,
+    LOG_LEVELS,
+    LOG_TOPIC,
+    MAGIC,
+    METADATA_NAME,
+    RESULT_ATTACHMENT,
+    TICK_TOPIC,
+    decode_metadata,
+    parse_ros1_schema,
+    record_type,
+)
+
+
+@dataclasses.dataclass
+class RecordedExperiment:
+    """One committed experiment of a log: its specification, reading and trace.
+
+    ``experiment`` is None where the message holds no readable specification (a foreign log);
+    ``trace`` is None in a summary log (no ticks).
+    """
+
+    index: int
+    experiment: Experiment | None
+    seed: int | None
+    response: dict[str, Any] | None
+    aborted: str | None
+    ticks: int
+    trace: Trace | None
+    message: dict[str, Any]
+
+
+@dataclasses.dataclass
+class SessionLog:
+    """A session read back from MCAP."""
+
+    path: Path
+    metadata: dict[str, Any]
+    experiments: list[RecordedExperiment]
+    notes: list[tuple[int, str]]
+    result: dict[str, Any] | None
+    truncated: bool
+    channels: tuple[str, ...]
+    warning: str | None = None
+
+    @property
+    def has_ticks(self) -> bool:
+        return any(e.trace is not None for e in self.experiments)
+
+    def experiment(self, index: int) -> RecordedExperiment:
+        for e in self.experiments:
+            if e.index == index:
+                return e
+        raise InputError(f"{self.path.name} holds no experiment {index}")
+
+    def setup(self) -> PlantSetup:
+        """The PlantSetup the session ran with (metadata ``setup``)."""
+        d = self.metadata.get("setup")
+        if not isinstance(d, dict):
+            raise InputError(f"{self.path.name} has no pilead-fmi setup metadata: it was not "
+                             "written by `pilead-fmi tune`; check a model against it with "
+                             "`pilead-fmi replay LOG --against FMU`")
+        return setup_from_json(d)
+
+
+def setup_from_json(d: Mapping[str, Any]) -> PlantSetup:
+    """A PlantSetup from its ``to_json()`` (null envelope bounds are infinite)."""
+    env = dict(d.get("envelope") or {})
+    inf = math.inf
+    envelope = Envelope(
+        y_min=-inf if env.get("y_min") is None else float(env["y_min"]),
+        y_max=inf if env.get("y_max") is None else float(env["y_max"]),
+        u_abs_max=inf if env.get("u_abs_max") is None else float(env["u_abs_max"]),
+        stop_on_contact=bool(env.get("stop_on_contact", True)))
+    u_range = d.get("u_range")
+    return PlantSetup(name=d["name"], x0=d.get("x0", 0.0), u_ff=d.get("u_ff", 0.0),
+                      u_range=tuple(u_range) if u_range is not None else None,
+                      envelope=envelope, weight=d.get("weight"), kp0=d.get("kp0"),
+                      info=dict(d.get("info") or {}))
+
+
+def read_session(path: str | Path, *, warn: bool = True) -> SessionLog:
+    """Read a session log back: metadata, experiments with their traces (bit-identical to
+    what was recorded), decisions and the result attachment.
+
+    A file without footer (a session killed mid-way) is scanned as far as it goes; every
+    experiment whose experiment message was reached is kept, and ``truncated`` and
+    ``warning`` say so (``warn`` also issues a Python warning).
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"session log {p} not found: check the path")
+    if p.is_dir():
+        raise InputError(f"{p} is a folder: give its session.mcap")
+    scan = _Scan(p)
+    truncated = None
+    with open(p, "rb") as f:
+        if f.read(8) != MAGIC:
+            raise InputError(f"{p.name} is not an MCAP file (no MCAP magic at its start): give a "
+                             "session.mcap written by `pilead-fmi tune`")
+        try:
+            for op, body in _records(f, p.stat().st_size):
+                scan.record(op, ReadDataStream(io.BytesIO(body)), len(body))
+        except _Truncated as exc:
+            truncated = str(exc)
+        except InputError:
+            raise
+        except Exception as exc:  # a record that does not parse: the file is damaged
+            raise InputError(f"{p.name} is damaged near byte {f.tell()}: {exc}") from None
+    if not any(c.topic == EXPERIMENT_TOPIC for c in scan.channels.values()):
+        if truncated:
+            raise InputError(f"{p.name} is cut off before its first experiment: "
+                             "nothing to read")
+        raise InputError(f"{p.name} has no {EXPERIMENT_TOPIC} topic: it is not a pilead-fmi "
+                         "session log (see docs/mcap-schema.md)")
+    sl = _session_log(scan, truncated is not None)
+    if truncated:
+        sl.warning = (f"{p.name} is truncated ({truncated}; the session was killed or is still "
+                      f"running): {len(sl.experiments)} completed experiment(s) recovered")
+        if not sl.experiments:
+            raise InputError(f"{p.name} is truncated before its first experiment was "
+                             "completed: nothing to read")
+        if warn:
+            warnings.warn(sl.warning, TruncatedLogWarning, stacklevel=2)
+    return sl
+
+
+class TruncatedLogWarning(UserWarning):
+    """A session log ends without its footer; the completed experiments were recovered."""
+
+
+# -- the linear pass ----------------------------------------------------------------------------
+
+
+class _Truncated(Exception):
+    """The file ends inside a record or without its footer."""
+
+
+def _records(f: BinaryIO, size: int) -> Iterator[tuple[int, bytes]]:
+    """(opcode, body) of each top-level record after the magic, up to the footer; raises
+    _Truncated where the file ends early. Message index bodies are skipped unread (the
+    linear scan does not need them, and parsing them costs a microsecond a tick)."""
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            raise _Truncated("the file ends without its footer")
+        op, length = struct.unpack("<BQ", head)
+        if f.tell() + length > size:
+            raise _Truncated("the file ends inside a record")
+        if op == Opcode.MESSAGE_INDEX:
+            f.seek(length, io.SEEK_CUR)
+            continue
+        body = f.read(length)
+        yield op, body
+        if op == Opcode.FOOTER:
+            if f.read(8) != MAGIC:
+                raise _Truncated("the file ends inside its closing magic")
+            return
+
+
+_IN_CHUNK = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE)
+"""The records the MCAP spec lets a chunk hold; anything else inside one is passed over."""
+
+
+class _Scan:
+    """What a linear pass over a session file collects."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.metadata: dict[str, Any] = {}
+        self.attachments: dict[str, bytes] = {}
+        self.committed: list[dict[str, Any]] = []
+        self.logs: list[dict[str, Any]] = []
+        self.tick_parts: list[np.ndarray] = []  # payload rows, in file order
+        self.traces: dict[int, dict[str, np.ndarray]] = {}
+        self.tick_channel: int | None = None
+        self.payload: np.dtype | None = None
+        self.record_type: np.dtype | None = None
+
+    def channel(self, ch: Channel) -> None:
+        self.channels[ch.id] = ch
+        schema = self.schemas.get(ch.schema_id)
+        if ch.topic == TICK_TOPIC and schema is not None and schema.encoding == "ros1msg":
+            self.tick_channel = ch.id
+            self.payload = parse_ros1_schema(schema.data.decode())
+            for f in INDEX_FIELDS:
+                if f not in self.payload.names:
+                    raise InputError(f"{self.path.name}: the {TICK_TOPIC} schema lacks the "
+                                     f"field {f!r} (see docs/mcap-schema.md)")
+            self.record_type = record_type(self.payload)
+
+    def message(self, cid: int, data: bytes) -> None:
+        if cid == self.tick_channel:
+            assert self.payload is not None
+            if len(data) != self.payload.itemsize:
+                raise InputError(f"{self.path.name}: a tick message has {len(data)} bytes, its "
+                                 f"schema {self.payload.itemsize}")
+            self.tick_parts.append(np.frombuffer(data, self.payload))
+            return
+        ch = self.channels.get(cid)
+        if ch is None or ch.topic not in (EXPERIMENT_TOPIC, LOG_TOPIC):
+            return
+        try:
+            msg = json.loads(data)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise InputError(f"{self.path.name}: a {ch.topic} message is not JSON") from None
+        if ch.topic == LOG_TOPIC:
+            self.logs.append(msg)
+            return
+        if not isinstance(msg, dict) or not isinstance(msg.get("index"), int):
+            raise InputError(f"{self.path.name}: an {EXPERIMENT_TOPIC} message has no integer "
+                             "index (see docs/mcap-schema.md)")
+        self._claim(msg["index"])
+        self.committed.append(msg)
+
+    def record(self, op: int, s: ReadDataStream, length: int) -> None:
+        """Take in one record of ``length`` bytes from ``s``: the reader's one dispatch, for
+        the records of the file and for those inside its chunks."""
+        if op == Opcode.SCHEMA:
+            sch = Schema.read(s)
+            self.schemas[sch.id] = sch
+        elif op == Opcode.CHANNEL:
+            self.channel(Channel.read(s))
+        elif op == Opcode.MESSAGE:
+            m = Message.read(s, length)
+            self.message(m.channel_id, m.data)
+        elif op == Opcode.CHUNK:
+            self.chunk(s)
+        elif op == Opcode.METADATA:
+            md = Metadata.read(s)
+            if md.name == METADATA_NAME:
+                self.metadata.update(decode_metadata(md.metadata))
+        elif op == Opcode.ATTACHMENT:
+            a = Attachment.read(s)
+            self.attachments[a.name] = a.data
+        else:
+            s.read(length)
+
+    def chunk(self, s: ReadDataStream) -> None:
+        """A chunk record: a chunk of ticks in one piece, any other its records one by one."""
+        s.read8()  # message start time
+        s.read8()  # message end time
+        size = s.read8()
+        s.read4()  # crc of the uncompressed records
+        compression = s.read_prefixed_string()
+        length = s.read8()
+        data = _decompress(compression, s.read(length), size)
+        rt = self.record_type
+        if rt is not None and len(data) % rt.itemsize == 0 and data:
+            rows = np.frombuffer(data, rt)
+            if (rows["op"] == Opcode.MESSAGE).all() and \
+                    (rows["length"] == rt.itemsize - 9).all() and \
+                    (rows["channel"] == self.tick_channel).all():
+                self.tick_parts.append(rows["payload"])  # the fast path: a chunk of ticks
+                return
+        # A chunk that is not all ticks: its records one by one, those a chunk may hold.
+        s = ReadDataStream(io.BytesIO(data))
+        while s.count < len(data):
+            op = s.read1()
+            length = s.read8()
+            if op in _IN_CHUNK:
+                self.record(op, s, length)
+            else:
+                s.read(length)
+
+    def _claim(self, index: int) -> None:
+        """Take the ticks of experiment ``index`` out of the pending ones (its commit)."""
+        if not self.tick_parts:
+            return
+        rows = np.concatenate(self.tick_parts) if len(self.tick_parts) > 1 else \
+            self.tick_parts[0]
+        mine = rows["experiment"] == index
+        if mine.all():
+            self.tick_parts = []
+        else:
+            rest = rows[~mine]
+            self.tick_parts = [rest] if len(rest) else []
+            rows = rows[mine]
+        if not len(rows):
+            return
+        ticks = rows["tick"]
+        if len(ticks) > 1 and not (np.diff(ticks.astype(np.int64)) > 0).all():
+            rows = rows[np.argsort(ticks, kind="stable")]
+        self.traces[index] = {name: np.ascontiguousarray(rows[name])
+                              for name in rows.dtype.names}
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(data)
+    if compression == "":
+        return data
+    raise InputError(f"unsupported chunk compression {compression!r}: use zstd, lz4 or none")
+
+
+def _session_log(scan: _Scan, truncated: bool) -> SessionLog:
+    fields: dict[str, str] = {}
+    if scan.tick_channel is not None:
+        try:
+            fields = json.loads(scan.channels[scan.tick_channel].metadata.get("fields", "{}"))
+        except json.JSONDecodeError:
+            fields = {}
+    payload_names = [n for n in (scan.payload.names if scan.payload is not None else ())
+                     if n not in INDEX_FIELDS]
+    channel_names = tuple(fields.get(n, n) for n in payload_names)
+    experiments = []
+    for msg in scan.committed:
+        index = msg["index"]
+        exp = None
+        if isinstance(msg.get("experiment"), dict):
+            try:
+                exp = Experiment.from_json(msg["experiment"])
+            except (InputError, KeyError, TypeError):
+                exp = None
+        trace = None
+        cols = scan.traces.get(index)
+        if cols is not None:
+            dt = float(msg.get("dt") or DT)
+            ch = {fields.get(n, n): cols[n] for n in payload_names}
+            ch = _complete_channels(ch, cols["tick"], dt)
+            trace = Trace(experiment=exp if exp is not None else _placeholder(ch), dt=dt,
+                          channels=ch, aborted=msg.get("aborted"), index=index,
+                          seed=msg.get("seed"), extras=tuple(msg.get("extras") or ()))
+        ticks = msg.get("ticks")
+        experiments.append(RecordedExperiment(
+            index=index, experiment=exp, seed=msg.get("seed"), response=msg.get("response"),
+            aborted=msg.get("aborted"), ticks=int(ticks) if isinstance(ticks, int) else
+            (trace.n if trace is not None else 0), trace=trace, message=msg))
+    levels = {v: k for k, v in LOG_LEVELS.items()}
+    notes = [(levels.get(m.get("level"), logging.NOTSET), str(m.get("message", "")))
+             for m in scan.logs if isinstance(m, dict)]
+    result = None
+    if RESULT_ATTACHMENT in scan.attachments:
+        try:
+            result = json.loads(scan.attachments[RESULT_ATTACHMENT])
+        except json.JSONDecodeError:
+            result = None
+    return SessionLog(scan.path, scan.metadata, experiments, notes, result, truncated,
+                      channel_names)
+
+
+def _complete_channels(ch: dict[str, np.ndarray], tick: np.ndarray,
+                       dt: float) -> dict[str, np.ndarray]:
+    """A foreign log may leave out channels the loop always records: fill them as the loop
+    would (t from the tick index, e = r - y, no disturbance, no contact, y_true unknown)."""
+    n = len(tick)
+    if all(c in ch for c in CHANNELS):
+        return ch
+    out = dict(ch)
+    out.setdefault("t", tick.astype(np.float64) * dt)
+    out.setdefault("r", np.full(n, np.nan))
+    out.setdefault("y_measured", np.full(n, np.nan))
+    out.setdefault("u", np.full(n, np.nan))
+    out.setdefault("y_true", np.full(n, np.nan))
+    out.setdefault("e", out["r"] - out["y_measured"])
+    out.setdefault("d", np.zeros(n))
+    out.setdefault("contact", np.zeros(n))
+    order = [c for c in CHANNELS] + [c for c in out if c not in CHANNELS]
+    return {c: out[c] for c in order}
+
+
+def _placeholder(ch: Mapping[str, np.ndarray]) -> Experiment:
+    """An experiment for a trace whose message holds no specification (a foreign log)."""
+    from ..control import Controller
+
+    n = len(ch["t"])
+    return Experiment(Controller.p(1.0), 0.0, max(n, 2) * DT, step_time=0.0)

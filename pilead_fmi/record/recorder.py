@@ -1,0 +1,297 @@
+"""The recorder: a session's experiments, decisions and result into one MCAP file.
+
+The encoding runs in a background thread, beside the next experiment's compiled loop (which
+does not hold the GIL); an error there is kept and raised in the caller's thread at the next
+call. Crash safety: after each experiment its tick chunks, then its experiment message, then
+a flush to the operating system (no fsync: a flush survives kill -9; only a power cut or a
+kernel crash needs fsync, and it costs milliseconds an experiment). The reader keeps every
+experiment whose experiment message it reaches.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.opcode import Opcode
+
+from ..errors import CannotFinish, InputError
+from ..loop import Trace
+from ..schema import clean
+from ..session import Run
+from .layout import (
+    EXPERIMENT_JSON_SCHEMA,
+    EXPERIMENT_SCHEMA,
+    EXPERIMENT_TOPIC,
+    FORMAT_VERSION,
+    GAP_NS,
+    LOG_JSON_SCHEMA,
+    LOG_LEVELS,
+    LOG_SCHEMA,
+    LOG_TOPIC,
+    METADATA_NAME,
+    NOTE_SPACING_NS,
+    RESULT_ATTACHMENT,
+    TICK_NS,
+    TICK_SCHEMA,
+    TICK_TOPIC,
+    UNITS,
+    field_names,
+    metadata_strings,
+    parse_ros1_schema,
+    record_type,
+    tick_schema_text,
+)
+from .writer import CHUNK_BYTES, McapFile
+
+log = logging.getLogger(__name__)
+
+
+class SessionRecorder:
+    """Records a session to MCAP: ``experiment(run)`` after each run, ``note`` for decisions,
+    ``close(result)`` at the end (the result JSON becomes an attachment).
+
+    Parameters
+    ----------
+    path : the file to write (``logs/<session>/session.mcap``).
+    level : ``full`` (every tick) or ``summary`` (experiment messages and decisions only).
+    metadata : how the session was made (JSON-able; :func:`pilead_fmi.api.metadata`).
+    compression : chunk compression, ``zstd`` (default), ``lz4`` or ``none``.
+    background : encode and write in a background thread (default); False writes at once.
+    """
+
+    def __init__(self, path: str | Path, level: str = "full",
+                 metadata: Mapping[str, Any] | None = None, *, compression: str = "zstd",
+                 chunk_bytes: int = CHUNK_BYTES, background: bool = True):
+        if level not in ("full", "summary"):
+            raise InputError(f"unknown log level {level!r}: use full or summary")
+        self.path = Path(path)
+        self.level = level
+        self.chunk_bytes = int(chunk_bytes)
+        self._file = McapFile(self.path, compression)
+        self._closed = False
+        self._error: BaseException | None = None
+        meta = {"format_version": FORMAT_VERSION, "timeline": {
+            "tick_ns": TICK_NS, "gap_ns": GAP_NS, "note_spacing_ns": NOTE_SPACING_NS},
+            "log_level": level, **dict(metadata or {})}
+        try:
+            self._file.metadata(METADATA_NAME, metadata_strings(meta))
+            sid = self._file.schema(EXPERIMENT_SCHEMA, "jsonschema",
+                                    json.dumps(EXPERIMENT_JSON_SCHEMA).encode())
+            self._exp_channel = self._file.channel(EXPERIMENT_TOPIC, "json", sid)
+            sid = self._file.schema(LOG_SCHEMA, "jsonschema", json.dumps(LOG_JSON_SCHEMA).encode())
+            self._log_channel = self._file.channel(LOG_TOPIC, "json", sid)
+            self._file.flush()
+        except BaseException:
+            self._file.close()
+            raise
+        self._tick_channel: int | None = None
+        self._channels: tuple[str, ...] = ()
+        self._record_type: np.dtype | None = None
+        self._buffer: np.ndarray | None = None
+        self._ticks_written = 0
+        self._clock = 0  # the latest log_time used on the timeline
+        self._note_time = 0  # where the next decision goes
+        self.stats = {"encode_s": 0.0, "ticks": 0, "experiments": 0}
+        self._queue: queue.SimpleQueue | None = None
+        self._thread: threading.Thread | None = None
+        if background:
+            self._queue = queue.SimpleQueue()
+            # A daemon thread, finished by close() or at exit: a forgotten close never hangs
+            # the interpreter, and the file still gets its footer.
+            self._thread = threading.Thread(target=self._work, name="pilead-fmi-recorder",
+                                            daemon=True)
+            self._thread.start()
+        atexit.register(self._at_exit)
+
+    # -- the Recorder protocol (called by the Session) ------------------------------------------
+
+    def experiment(self, run: Run) -> None:
+        """Record one experiment: its ticks (level full), then its experiment message."""
+        self._submit(self._write_experiment, run)
+
+    def note(self, message: str, level: int = logging.INFO) -> None:
+        """Record a decision or finding of the procedure as a foxglove.Log message."""
+        self._submit(self._write_note, message, level)
+
+    def close(self, result: Mapping[str, Any] | None = None) -> None:
+        """Attach the result JSON and finish the file (summary and footer). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        atexit.unregister(self._at_exit)
+        if self._queue is not None and self._thread is not None:
+            self._queue.put((self._finish, (result,)))
+            self._queue.put(None)
+            try:
+                self._thread.join()
+            except BaseException:
+                # Interrupted again while the log is being finished: let the writer end the
+                # file before the interpreter exits (atexit runs before daemon threads stop).
+                atexit.register(self._thread.join)
+                raise
+        else:
+            self._run(self._finish, result)
+        if self._error is not None:
+            raise self._failure()
+
+    def __enter__(self) -> SessionRecorder:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def _at_exit(self) -> None:
+        try:
+            self.close()
+        except Exception as exc:  # at exit there is nobody left to raise to
+            log.error("%s", exc)
+
+    # -- the worker ------------------------------------------------------------------------------
+
+    def _submit(self, fn: Any, *args: Any) -> None:
+        if self._closed:
+            raise InputError(f"the session log {self.path} is closed")
+        if self._error is not None:
+            raise self._failure()
+        if self._queue is not None:
+            self._queue.put((fn, args))
+        else:
+            self._run(fn, *args)
+
+    def _failure(self) -> CannotFinish:
+        """What the caller sees of the error the writer kept."""
+        exc = self._error
+        if isinstance(exc, OSError):
+            what = f"{exc.strerror or exc}"
+        else:
+            what = str(exc) or type(exc).__name__
+        return CannotFinish(f"writing the session log {self.path} failed: {what}")
+
+    def _run(self, fn: Any, *args: Any) -> None:
+        if self._error is not None:
+            return
+        try:
+            fn(*args)
+        except BaseException as exc:  # kept, and raised in the caller's thread
+            self._error = exc
+            self._file.close()
+
+    def _work(self) -> None:
+        assert self._queue is not None
+        while True:
+            job = self._queue.get()
+            if job is None:
+                return
+            fn, args = job
+            self._run(fn, *args)
+
+    def _write_experiment(self, run: Run) -> None:
+        t0 = time.perf_counter()
+        trace = run.trace
+        start = _next_second(max(self._clock, self._note_time - NOTE_SPACING_NS) + GAP_NS)
+        n = trace.n
+        if self.level == "full" and n:
+            self._write_ticks(trace, start)
+        end = start + max(n - 1, 0) * TICK_NS
+        msg = experiment_message(run, start)
+        self._file.messages([(self._exp_channel, start,
+                              json.dumps(msg, allow_nan=False).encode())])
+        self._file.flush()  # the commit: this experiment survives a kill from here on
+        self._clock = end
+        self._note_time = end + NOTE_SPACING_NS
+        self.stats["encode_s"] += time.perf_counter() - t0
+        self.stats["ticks"] += n if self.level == "full" else 0
+        self.stats["experiments"] += 1
+
+    def _write_note(self, message: str, level: int) -> None:
+        t = self._note_time
+        self._note_time += NOTE_SPACING_NS
+        self._clock = max(self._clock, t)
+        sec, nsec = divmod(t, 1_000_000_000)
+        data = {"timestamp": {"sec": sec, "nsec": nsec}, "level": LOG_LEVELS.get(level, 0),
+                "message": message, "name": "pilead-fmi", "file": "", "line": 0}
+        self._file.messages([(self._log_channel, t, json.dumps(data).encode())])
+        self._file.flush()
+
+    def _finish(self, result: Mapping[str, Any] | None) -> None:
+        if result is not None:
+            data = json.dumps(result, indent=2, allow_nan=False).encode() + b"\n"
+            self._file.attachment(RESULT_ATTACHMENT, "application/json", data,
+                                  max(self._clock, self._note_time))
+        self._file.finish()
+
+    def _tick_layout(self, trace: Trace) -> None:
+        """The tick schema and channel, from the first recorded trace's channels."""
+        self._channels = tuple(trace.channels)
+        text = tick_schema_text(self._channels)
+        payload = parse_ros1_schema(text)
+        self._record_type = record_type(payload)
+        sid = self._file.schema(TICK_SCHEMA, "ros1msg", text.encode())
+        fields = dict(zip(field_names(self._channels), self._channels, strict=True))
+        self._tick_channel = self._file.channel(TICK_TOPIC, "ros1", sid, {
+            "fields": json.dumps(fields), "units": json.dumps(UNITS)})
+        self._fields = list(fields.items())
+
+    def _write_ticks(self, trace: Trace, start: int) -> None:
+        if self._tick_channel is None:
+            self._tick_layout(trace)
+        assert self._record_type is not None
+        if set(trace.channels) - set(self._channels):
+            extra = sorted(set(trace.channels) - set(self._channels))
+            log.warning("experiment %d has channels %s that the first did not have; they are "
+                        "not recorded", trace.index, ", ".join(extra))
+        n = trace.n
+        size = self._record_type.itemsize
+        if self._buffer is None or len(self._buffer) < n:
+            # One buffer for all experiments; the constant header fields are set once.
+            self._buffer = np.empty(max(n, 1 << 16), self._record_type)
+            self._buffer["op"] = Opcode.MESSAGE
+            self._buffer["length"] = size - 9
+            self._buffer["channel"] = self._tick_channel
+        rec = self._buffer[:n]
+        k = np.arange(n, dtype=np.uint64)
+        times = k * np.uint64(TICK_NS) + np.uint64(start)
+        rec["sequence"] = (k + np.uint64(self._ticks_written)) & np.uint64(0xFFFFFFFF)
+        rec["log_time"] = times
+        rec["publish_time"] = times
+        p = rec["payload"]
+        p["experiment"] = trace.index
+        p["tick"] = k
+        for f, name in self._fields:
+            col = trace.channels.get(name)
+            p[f] = col if col is not None else np.nan
+        self._ticks_written += n
+        per_chunk = max(self.chunk_bytes // size, 1)
+        offsets = np.arange(per_chunk, dtype=np.uint64) * np.uint64(size)
+        for i in range(0, n, per_chunk):
+            j = min(i + per_chunk, n)
+            pairs = np.empty((j - i, 2), dtype="<u8")
+            pairs[:, 0] = times[i:j]
+            pairs[:, 1] = offsets[:j - i]
+            self._file.chunk(rec[i:j].view(np.uint8), int(times[i]), int(times[j - 1]),
+                             [(self._tick_channel, j - i, pairs)])
+
+
+def _next_second(ns: int) -> int:
+    return -(-ns // 1_000_000_000) * 1_000_000_000
+
+
+def experiment_message(run: Run, start_ns: int) -> dict[str, Any]:
+    """The JSON of an experiment's message on ``/experiments`` (non-finite numbers: null)."""
+    trace, response = run.trace, run.response
+    return clean({
+        "index": trace.index, "step": run.experiment.step,
+        "experiment": run.experiment.to_json(), "seed": trace.seed, "dt": trace.dt,
+        "ticks": trace.n, "start_ns": start_ns, "aborted": trace.aborted,
+        "verdict": response.verdict, "metrics": response.metrics(),
+        "response": response.to_json(), "extras": list(trace.extras),
+    })
