@@ -19,7 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from pilead_fmi import batch, matrix
+from pilead_fmi import batch
+from pilead_fmi.batch import criteria, executors, matrix, reports, scenario
+from pilead_fmi.batch.toml_lines import TomlLines
 from pilead_fmi.errors import CannotFinish, InputError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -139,7 +141,7 @@ def example_runs(small_example, dask_cluster, tmp_path_factory):
 def _comparable(out: Path) -> tuple[list[dict], dict[str, dict]]:
     """A batch's scenario summaries and result JSONs without what differs run to run."""
     data = summary(out)
-    scen = [{k: v for k, v in s.items() if k not in batch.VARYING_FIELDS}
+    scen = [{k: v for k, v in s.items() if k not in scenario.VARYING_FIELDS}
             for s in data["scenarios"]]
     results = {}
     for s in data["scenarios"]:
@@ -220,7 +222,7 @@ def test_junit_counts_match_the_summary(example_runs):
 
 
 def test_result_schema_knows_every_path_of_a_real_result(example_runs):
-    """The criteria's schema of the result JSON (pilead_fmi.matrix) against a real result:
+    """The criteria's schema of the result JSON (pilead_fmi.schema) against a real result:
     every leaf of it is a path a criterion may read."""
     out = example_runs["jobs1"]
     first = summary(out)["scenarios"][0]
@@ -244,7 +246,7 @@ def test_result_schema_knows_every_path_of_a_real_result(example_runs):
             continue
         bound = json.dumps(value) if isinstance(value, str | bool) else "0"
         op = "==" if isinstance(value, str | bool) else ">="
-        matrix.check_criterion(matrix.parse_criterion(f"{path} {op} {bound}"), "both")
+        criteria.check_criterion(criteria.parse_criterion(f"{path} {op} {bound}"), "both")
         seen += 1
     assert seen > 300
 
@@ -489,7 +491,7 @@ c = {d = {e = 'x'}}
 [b.s]
 t = 1
 '''
-    lines = matrix.TomlLines(text)
+    lines = TomlLines(text)
     assert lines.line_of(("a", "x")) == 3
     assert lines.line_of(("a", "y", "z", 0)) == 5
     assert lines.line_of(("a", "y", "z", 1)) == 6
@@ -511,9 +513,9 @@ def test_criteria_select_and_compare():
                    "metrics": {"overshoot": 30.0, "settling_time_5": 0.4}}]}
 
     def ev(text: str) -> dict:
-        c = matrix.parse_criterion(text)
-        matrix.check_criterion(c, "both")
-        return matrix.evaluate(c, result)
+        c = criteria.parse_criterion(text)
+        criteria.check_criterion(c, "both")
+        return criteria.evaluate(c, result)
 
     assert ev("M in [30, 40]") == {"criterion": "M in [30, 40]", "passed": True, "value": 35.0,
                                    "message": "M = 35 in [30, 40]"}
@@ -536,9 +538,9 @@ def test_exit_codes():
     def s(status: str) -> dict:
         return {"status": status}
 
-    assert batch.exit_code([s("pass"), s("pass")]) == 0
-    assert batch.exit_code([s("pass"), s("fail")]) == 1
-    assert batch.exit_code([s("fail"), s("error")]) == 3
+    assert reports.exit_code([s("pass"), s("pass")]) == 0
+    assert reports.exit_code([s("pass"), s("fail")]) == 1
+    assert reports.exit_code([s("fail"), s("error")]) == 3
 
 
 def test_vendor_fmu_travels_by_content(faulty, tmp_path, monkeypatch):
@@ -551,20 +553,20 @@ def test_vendor_fmu_travels_by_content(faulty, tmp_path, monkeypatch):
     spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn", fmu_path=str(tmp_path / "gone"),
                                fmu_sha256=sha, fmu_name="drive.fmu")
     with pytest.raises(CannotFinish, match="not on this machine"):
-        batch.materialize(spec, None)
+        scenario.materialize(spec, None)
     with pytest.raises(CannotFinish, match="damaged"):
-        batch.materialize(spec, b"not the FMU")
-    local = batch.materialize(spec, faulty.read_bytes())
+        scenario.materialize(spec, b"not the FMU")
+    local = scenario.materialize(spec, faulty.read_bytes())
     assert Path(local.fmu_path).name == "drive.fmu" and sha256_file(Path(local.fmu_path)) == sha
-    assert batch.materialize(spec, None).fmu_path == local.fmu_path  # the cache answers now
+    assert scenario.materialize(spec, None).fmu_path == local.fmu_path  # the cache answers now
     here = dataclasses.replace(spec, fmu_path=str(faulty))
-    assert batch.materialize(here, None) == here  # the same file where it is: used as it is
+    assert scenario.materialize(here, None) == here  # the same file where it is: used as it is
 
 
 def test_progress_line():
     import io
 
-    p = batch.BatchProgress(8, 2, stream=io.StringIO(), enabled=False)
+    p = executors.BatchProgress(8, 2, stream=io.StringIO(), enabled=False)
     spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn")
     p.started(spec)
     p.started(spec)
@@ -586,7 +588,7 @@ def test_dask_vendor_fmu_travels_by_content(dask_cluster, faulty, tmp_path):
                     'travel = [-1.0, 1.0]\nprocedure = "zn"\nlog = "off"\n'
                     '[scenario.params]\nfail_time = 0.2\n[scenario.settings]\nkp0 = 100.0\n')
     m = matrix.load(path, out=tmp_path / "out")
-    executor = batch.DaskExecutor(dask_cluster, m.fmus)  # scatters the bytes
+    executor = executors.DaskExecutor(dask_cluster, m.fmus)  # scatters the bytes
     drive.unlink()  # from here on only its content exists
     try:
         report = batch.run_matrix(m, executor, "Dask")

@@ -1,0 +1,95 @@
+"""``pilead-fmi batch``: load a matrix, check it where it will run, run every scenario once,
+write the reports.
+
+Nothing runs until every scenario has passed both checks (the matrix file's, and the
+settings and FMU variables' in a slot): a problem is exit 2 before anything runs. Then the
+exit code says the worst that happened (:func:`.reports.exit_code`): 3 a scenario crashed,
+timed out or raised, 1 a criterion failed, 0 all passed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+from .executors import BatchProgress, DaskExecutor, Executor, LocalExecutor
+from .matrix import Matrix, load
+from .reports import batch_summary, write_reports
+
+
+def run_matrix(matrix: Matrix, executor: Executor, where: str,
+               progress: BatchProgress | None = None) -> dict[str, Any]:
+    """Check a loaded matrix where it will run, run every scenario once, and return the
+    batch summary (reports not yet written). Matrix errors raise InputError before any
+    scenario runs."""
+    problems = executor.check(matrix.scenarios)
+    if problems:
+        errors = matrix.errors()
+        for index, field, message, about_key in problems:
+            path = matrix.place(index, field)
+            if about_key and path and isinstance(path[-1], int):
+                path = path[:-1]  # a bad key on an axis: name the axis, not its value
+            errors.add(path, message)
+        errors.raise_any()
+    started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    t0 = time.monotonic()
+    summaries: list[dict[str, Any]] = []
+    progress = progress or BatchProgress(len(matrix.scenarios), executor.slots)
+    lock = threading.Lock()
+
+    def done(summary: dict[str, Any]) -> None:
+        with lock:
+            summaries.append(summary)
+        progress.finished(summary)
+
+    try:
+        executor.run(matrix.scenarios, progress.started, done)
+    finally:
+        progress.close()
+    timeout = matrix.scenarios[0].timeout if matrix.scenarios else 0.0
+    return batch_summary(matrix, summaries, started, time.monotonic() - t0, where,
+                         executor.slots, timeout)
+
+
+def main(args: argparse.Namespace) -> int:
+    """``pilead-fmi batch MATRIX.toml [--jobs N] [--scheduler ADDRESS] [--out DIR]
+    [--timeout S] [--log LEVEL] [--json]``; returns the exit code."""
+    if args.jobs < 1:
+        raise InputError(f"--jobs {args.jobs}: give at least 1 slot")
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise InputError(f"--timeout {args.timeout:g}: give a positive number of seconds")
+    if args.scheduler and args.jobs != 1:
+        raise InputError("--jobs counts slots on this machine; with --scheduler the cluster's "
+                         "worker threads are the slots: drop --jobs")
+    out = Path(args.out)
+    matrix = load(args.matrix, out=out, timeout=args.timeout, log=getattr(args, "log", None))
+    executor: Executor
+    if args.scheduler:
+        executor = DaskExecutor(args.scheduler, matrix.fmus)
+        where = f"Dask {args.scheduler}"
+    else:
+        executor = LocalExecutor(min(args.jobs, len(matrix.scenarios)))
+        where = "this machine"
+    try:
+        report = run_matrix(matrix, executor, where)
+    finally:
+        executor.close()
+    files = write_reports(report, out)
+    c = report["counts"]
+    print(f"pilead-fmi batch: {c['scenarios']} scenarios, {c['passed']} passed, {c['failed']} "
+          f"failed, {c['errors']} errors in {report['wall_time']:.1f} s; reports in "
+          f"{files[0].parent}", file=sys.stderr)
+    for s in report["scenarios"]:
+        if s["status"] != "pass":
+            print(f"  {s['status']}: {s['id']}: {s['reason']}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    return int(report["exit_code"])

@@ -1,0 +1,187 @@
+"""The reports of a batch, for people and for CI: summary.json, summary.csv, summary.md
+(also appended to ``$GITHUB_STEP_SUMMARY``) and junit.xml (GitLab and GitHub test reports).
+
+All of them are written from the batch summary alone (:func:`batch_summary`), which holds
+every scenario's summary in matrix order.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import socket
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree as ET
+
+from .. import __version__
+from ..errors import CANNOT_FINISH, CRITERIA_FAILED
+from .matrix import Matrix
+
+SUMMARY_SCHEMA = 1
+"""Version of summary.json's layout."""
+
+
+def exit_code(summaries: Sequence[Mapping[str, Any]]) -> int:
+    """3 when a scenario crashed, timed out or raised; else 1 when a criterion failed; else 0."""
+    if any(s["status"] == "error" for s in summaries):
+        return CANNOT_FINISH
+    if any(s["status"] == "fail" for s in summaries):
+        return CRITERIA_FAILED
+    return 0
+
+
+def batch_summary(matrix: Matrix, summaries: Sequence[dict[str, Any]], started: str,
+                  wall_time: float, where: str, slots: int, timeout: float) -> dict[str, Any]:
+    """summary.json: everything about the batch and every scenario, in matrix order."""
+    ordered = sorted(summaries, key=lambda s: s["index"])
+    counts = {"scenarios": len(ordered),
+              **{k: sum(s["status"] == v for s in ordered)
+                 for k, v in (("passed", "pass"), ("failed", "fail"), ("errors", "error"))}}
+    return {"schema_version": SUMMARY_SCHEMA, "tool_version": __version__,
+            "matrix": str(matrix.path), "matrix_sha256": matrix.sha256,
+            "out": str(Path(matrix.scenarios[0].out)) if matrix.scenarios else "",
+            "started": started, "wall_time": wall_time, "executor": where, "slots": slots,
+            "timeout": timeout, "counts": counts, "exit_code": exit_code(ordered),
+            "scenarios": ordered}
+
+
+VALUE_COLUMNS = ("Ti", "Kp", "M", "phi_m_deg", "tau", "Ku", "Tu", "experiments")
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def write_csv(report: Mapping[str, Any], path: Path) -> None:
+    """One row per scenario; axis columns are ``axis.NAME``."""
+    scen = report["scenarios"]
+    axes = list(dict.fromkeys(k for s in scen for k in s["axes"]))
+    head = ["id", "status", "error_kind", "procedure", "plant", "seed",
+            *(f"axis.{a}" for a in axes), *VALUE_COLUMNS, "criteria_passed",
+            "criteria_total", "reason", "wall_time", "folder"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(head)
+    for s in scen:
+        crit = s["criteria"]
+        w.writerow([s["id"], s["status"], s["error_kind"] or "", s["procedure"], s["plant"],
+                    s["seed"], *(_cell(s["axes"].get(a)) for a in axes),
+                    *(_cell(s["values"].get(k)) for k in VALUE_COLUMNS),
+                    sum(c["passed"] for c in crit), len(crit), s["reason"] or "",
+                    f"{s['wall_time']:.3f}", s["folder"]])
+    path.write_text(buf.getvalue())
+
+
+STATUS_MARK = {"pass": "✅ pass", "fail": "❌ fail", "error": "💥 error"}
+
+
+def markdown(report: Mapping[str, Any]) -> str:
+    """summary.md: the counts, a table of the scenarios, and what failed."""
+    c = report["counts"]
+    name = Path(report["matrix"]).name
+
+    def esc(text: Any) -> str:
+        return _cell(text).replace("|", "\\|").replace("\n", " ")
+
+    lines = [f"### pilead-fmi batch: {name}", "",
+             f"**{c['scenarios']} scenarios: {c['passed']} passed, {c['failed']} failed, "
+             f"{c['errors']} errors** (exit {report['exit_code']}; {report['wall_time']:.1f} s "
+             f"on {report['executor']}, {report['slots']} slots)", "",
+             "| scenario | status | Ti [s] | Kp [V/m] | M [%] | Ku [V/m] | criteria | note |",
+             "|---|---|---:|---:|---:|---:|---|---|"]
+    for s in report["scenarios"]:
+        v, crit = s["values"], s["criteria"]
+        status = STATUS_MARK[s["status"]] + (f" ({s['error_kind']})" if s["error_kind"] else "")
+        ok = f"{sum(x['passed'] for x in crit)}/{len(crit)}" if crit else "-"
+        lines.append(f"| {esc(s['id'])} | {status} | {esc(_fmt(v.get('Ti')))} | "
+                     f"{esc(_fmt(v.get('Kp')))} | {esc(_fmt(v.get('M')))} | "
+                     f"{esc(_fmt(v.get('Ku')))} | {ok} | {esc(s['reason'] or '')} |")
+    bad = [s for s in report["scenarios"] if s["status"] != "pass"]
+    if bad:
+        lines += ["", "<details><summary>failures and errors</summary>", ""]
+        for s in bad:
+            lines.append(f"- **{s['id']}**: {s['reason']}")
+            lines += [f"  - ❌ {x['message']}" for x in s["criteria"] if not x["passed"]]
+        lines += ["", "</details>"]
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else _cell(v)
+
+
+def _attachment(out: Path, rel: str) -> str:
+    """A path GitLab can resolve: relative to the job's folder (the project root) when the
+    file lies inside it, else absolute."""
+    full = (out / rel).resolve()
+    try:
+        return str(full.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(full)
+
+
+def junit(report: Mapping[str, Any]) -> ET.ElementTree:
+    """junit.xml: one testsuite, one testcase per scenario; a failed criterion is a
+    failure, a crash, timeout or exception an error; the log path in system-out."""
+    c = report["counts"]
+    out = Path(report["out"])
+    stem = Path(report["matrix"]).stem
+    total_time = f"{report['wall_time']:.3f}"
+    root = ET.Element("testsuites", name="pilead-fmi batch", tests=str(c["scenarios"]),
+                      failures=str(c["failed"]), errors=str(c["errors"]), time=total_time)
+    suite = ET.SubElement(root, "testsuite", name=f"pilead-fmi batch {stem}",
+                          tests=str(c["scenarios"]), failures=str(c["failed"]),
+                          errors=str(c["errors"]), skipped="0", time=total_time,
+                          timestamp=report["started"], hostname=socket.gethostname())
+    for s in report["scenarios"]:
+        case = ET.SubElement(suite, "testcase", name=s["id"], classname=f"pilead-fmi.{stem}",
+                             time=f"{s['wall_time']:.3f}")
+        checks = [("PASS " if x["passed"] else "FAIL ") + f"{x['criterion']}: {x['message']}"
+                  for x in s["criteria"]]
+        if s["status"] == "error":
+            e = ET.SubElement(case, "error", message=s["reason"] or "error",
+                              type=s["error_kind"] or "error")
+            e.text = "\n".join([s["reason"] or "", *([s["stderr_tail"]] if s["stderr_tail"]
+                                                     else [])])
+        elif s["status"] == "fail":
+            failed = [x["message"] for x in s["criteria"] if not x["passed"]]
+            f = ET.SubElement(case, "failure", message="; ".join(failed), type="criterion")
+            f.text = "\n".join(checks)
+        text = checks + [f"{k} = {_cell(v)}" for k, v in s["values"].items()]
+        # GitLab links the first attachment: for an error the stack, else the session log
+        first = ("stderr_log", "log_file") if s["status"] == "error" else ("log_file",
+                                                                         "stderr_log")
+        log = s[first[0]] or s[first[1]] or s["result_json"]
+        if log:
+            text.append(f"[[ATTACHMENT|{_attachment(out, log)}]]")
+        ET.SubElement(case, "system-out").text = "\n".join(text)
+    tree = ET.ElementTree(root)
+    ET.indent(tree)
+    return tree
+
+
+def write_reports(report: Mapping[str, Any], out: Path) -> list[Path]:
+    """summary.json, summary.csv, summary.md (also appended to $GITHUB_STEP_SUMMARY) and
+    junit.xml in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    files = [out / n for n in ("summary.json", "summary.csv", "summary.md", "junit.xml")]
+    tmp = files[0].with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, files[0])
+    write_csv(report, files[1])
+    md = markdown(report)
+    files[2].write_text(md)
+    junit(report).write(files[3], encoding="UTF-8", xml_declaration=True)
+    step = os.environ.get("GITHUB_STEP_SUMMARY")
+    if step:
+        with open(step, "a", encoding="utf-8") as f:
+            f.write(md + "\n")
+    return files
