@@ -46,7 +46,7 @@ from typing import Any
 import fmpy
 import numpy as np
 
-from . import kernel, report
+from . import report
 from .build import CFLAGS, _compiler_version, _digest, _run, compiler, models_root
 from .cache import cache_root, locked
 from .control import Controller
@@ -159,15 +159,13 @@ class KernelCall:
             raise InputError("the bench times the FMI 2.0 kernel: bench an FMI 2.0 FMU")
         self.plant = plant
         self.call = LoopCall(plant, exp, envelope, wiring)
-        ep = plant.entry_points()
-        self.head = (ep["do_step"], ep["set_real"], ep["get_real"], ep["get_bool"],
-                     ep["component"])
+        self.kernel, self.head = plant.kernel()
 
     def __call__(self) -> float:
         """Reset the plant, allocate, and time one kernel run; seconds."""
         self.plant.reset()
         args = self.call.args(*self.call.allocate())
-        elapsed, (done, code, _) = _timed(lambda: kernel.run_fmi2(*self.head, *args))
+        elapsed, (done, code, _) = _timed(lambda: self.kernel(*self.head, *args))
         self.plant.flush_log()
         if code:
             raise CannotFinish(f"the bench loop aborted in the kernel at tick {done} "

@@ -21,8 +21,8 @@ import numpy as np
 
 from . import kernel
 from .control import Controller
-from .errors import CannotFinish, InputError
-from .plant import DT, Plant
+from .errors import InputError
+from .plant import DT, Plant, StepFailed
 
 ABORT_REASONS = {
     kernel.NONFINITE: "the measured output is NaN or infinite",
@@ -246,11 +246,7 @@ class LoopCall:
         if code:
             aborted = ABORT_REASONS[code]
             if code == kernel.FMU_STATUS:
-                detail = plant.status_detail()
-                aborted = (f"the FMU returned "
-                           f"{('ok', 'warning', 'discard', 'error', 'fatal')[status]}"
-                           f" in doStep at t = {(done - 1) * plant.dt:.4f} s"
-                           + (f": {detail}" if detail else ""))
+                aborted = plant.failure(status, (done - 1) * plant.dt, plant.status_detail())
         cut = slice(0, done)
         named = {v.name: y[j + 1, cut] for j, v in enumerate(self.real_extras)}
         named.update({v.name: fl[j, cut] for j, v in enumerate(self.flags)})
@@ -268,10 +264,8 @@ class LoopCall:
 def run_kernel(plant: Plant, args: tuple, path: str = "fast") -> tuple[int, int, int]:
     """The loop on the fast (compiled) or reference (fmpy) path; (ticks, reason, status)."""
     if path == "fast":
-        ep = plant.entry_points()
-        kern = kernel.run_fmi2 if plant.info.major == 2 else kernel.run_fmi3
-        return kern(ep["do_step"], ep["set_real"], ep["get_real"], ep["get_bool"],
-                    ep["component"], *args)
+        kern, head = plant.kernel()
+        return kern(*head, *args)
     if path == "reference":
         return _reference(plant, *args)
     raise InputError(f"unknown loop path {path!r}: use fast or reference")
@@ -310,18 +304,14 @@ def simulate(plant: Plant, exp: Experiment, envelope: Envelope = Envelope(),
 
 def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_max, ff, r, d,
                dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
-    """The same tick as the kernel, through fmpy's plain API (about 5 us a tick)."""
+    """The same tick as the kernel, through the plant's fmpy calls (about 20 us a tick)."""
     del vr_in  # plant.set_inputs knows its inputs
-    fmu = plant._fmu
-    get = fmu.getReal if plant.info.major == 2 else fmu.getFloat64
     outs = [int(v) for v in vr_out]
     flag_vrs = [int(v) for v in vr_flag]
     x = np.zeros(A.shape[0])
     xn = np.zeros(A.shape[0])
     for k in range(len(r)):
-        y[:, k] = get(outs)
-        if flag_vrs:
-            fl[:, k] = [float(b) for b in fmu.getBoolean(flag_vrs)]
+        y[:, k], fl[:, k] = plant.read(outs, flag_vrs)
         contact = fl[contact_col, k] if contact_col >= 0 else 0.0
         code = kernel.envelope_check(y[0, k], y_min, y_max, contact)
         if code:
@@ -333,6 +323,6 @@ def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_m
         plant.set_inputs(uk, d[k])
         try:
             plant.do_step(k * dt)
-        except CannotFinish as exc:
-            return k + 1, kernel.FMU_STATUS, getattr(exc, "status", 3)
+        except StepFailed as exc:
+            return k + 1, kernel.FMU_STATUS, exc.status
     return len(r), 0, 0

@@ -29,52 +29,20 @@ from fmpy.model_description import read_model_description
 
 from .cache import cache_root, locked, sha256_file
 from .errors import CannotFinish, InputError
+from .fmi import (  # noqa: F401  (re-exported: the FMI vocabulary of the plant)
+    ADAPTERS,
+    FLOAT_TYPES,
+    INT_TYPES,
+    STATUS,
+    Fmi,
+    StepFailed,
+    status_label,
+)
 
 log = logging.getLogger(__name__)
 
 DT = 1e-4
 """The loop's sample time, s (10 kHz, as the paper's real-time board)."""
-
-FMI2_CS_FUNCTIONS = (
-    "fmi2GetTypesPlatform fmi2GetVersion fmi2SetDebugLogging fmi2Instantiate fmi2FreeInstance "
-    "fmi2SetupExperiment fmi2EnterInitializationMode fmi2ExitInitializationMode fmi2Terminate "
-    "fmi2Reset fmi2GetReal fmi2GetInteger fmi2GetBoolean fmi2GetString fmi2SetReal "
-    "fmi2SetInteger fmi2SetBoolean fmi2SetString fmi2GetFMUstate fmi2SetFMUstate "
-    "fmi2FreeFMUstate fmi2SerializedFMUstateSize fmi2SerializeFMUstate fmi2DeSerializeFMUstate "
-    "fmi2GetDirectionalDerivative fmi2SetRealInputDerivatives fmi2GetRealOutputDerivatives "
-    "fmi2DoStep fmi2CancelStep fmi2GetStatus fmi2GetRealStatus fmi2GetIntegerStatus "
-    "fmi2GetBooleanStatus fmi2GetStringStatus"
-).split()
-
-FMI3_FUNCTIONS = (
-    "fmi3GetVersion fmi3SetDebugLogging fmi3InstantiateModelExchange "
-    "fmi3InstantiateCoSimulation fmi3InstantiateScheduledExecution fmi3FreeInstance "
-    "fmi3EnterInitializationMode fmi3ExitInitializationMode fmi3EnterEventMode fmi3Terminate "
-    "fmi3Reset fmi3GetFloat32 fmi3GetFloat64 fmi3GetInt8 fmi3GetUInt8 fmi3GetInt16 "
-    "fmi3GetUInt16 fmi3GetInt32 fmi3GetUInt32 fmi3GetInt64 fmi3GetUInt64 fmi3GetBoolean "
-    "fmi3GetString fmi3GetBinary fmi3GetClock fmi3SetFloat32 fmi3SetFloat64 fmi3SetInt8 "
-    "fmi3SetUInt8 fmi3SetInt16 fmi3SetUInt16 fmi3SetInt32 fmi3SetUInt32 fmi3SetInt64 "
-    "fmi3SetUInt64 fmi3SetBoolean fmi3SetString fmi3SetBinary fmi3SetClock "
-    "fmi3GetNumberOfVariableDependencies fmi3GetVariableDependencies fmi3GetFMUState "
-    "fmi3SetFMUState fmi3FreeFMUState fmi3SerializedFMUStateSize fmi3SerializeFMUState "
-    "fmi3DeserializeFMUState fmi3GetDirectionalDerivative fmi3GetAdjointDerivative "
-    "fmi3EnterConfigurationMode fmi3ExitConfigurationMode fmi3GetIntervalDecimal "
-    "fmi3GetIntervalFraction fmi3GetShiftDecimal fmi3GetShiftFraction fmi3SetIntervalDecimal "
-    "fmi3SetIntervalFraction fmi3SetShiftDecimal fmi3SetShiftFraction "
-    "fmi3EvaluateDiscreteStates fmi3UpdateDiscreteStates fmi3EnterContinuousTimeMode "
-    "fmi3CompletedIntegratorStep fmi3SetTime fmi3SetContinuousStates "
-    "fmi3GetContinuousStateDerivatives fmi3GetEventIndicators fmi3GetContinuousStates "
-    "fmi3GetNominalsOfContinuousStates fmi3GetNumberOfEventIndicators "
-    "fmi3GetNumberOfContinuousStates fmi3EnterStepMode fmi3GetOutputDerivatives fmi3DoStep "
-    "fmi3ActivateModelPartition"
-).split()
-
-STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
-
-FLOAT_TYPES = ("Real", "Float64")
-INT_TYPES = ("Integer", "Enumeration", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
-             "Int64", "UInt64")
-
 
 def _number(s: Any) -> float | None:
     if s is None:
@@ -228,8 +196,8 @@ def _extract(info: FmuInfo) -> Path:
     return target
 
 
-def _check_loadable(info: FmuInfo, folder: Path) -> None:
-    platform = fmpy.platform if info.major == 2 else fmpy.platform_tuple
+def _check_loadable(info: FmuInfo, folder: Path, adapter: type[Fmi]) -> None:
+    platform = adapter.platform
     binary = folder / "binaries" / platform / (info.model_identifier + fmpy.sharedLibraryExtension)
     if not binary.is_file():
         have = ", ".join(info.platforms) or "none"
@@ -239,8 +207,7 @@ def _check_loadable(info: FmuInfo, folder: Path) -> None:
         lib = ctypes.CDLL(str(binary))
     except OSError as exc:
         raise InputError(f"{info.path.name}: its binary cannot be loaded ({exc})") from None
-    required = FMI2_CS_FUNCTIONS if info.major == 2 else FMI3_FUNCTIONS
-    missing = [f for f in required if not hasattr(lib, f)]
+    missing = [f for f in adapter.functions if not hasattr(lib, f)]
     if missing:
         more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
         raise InputError(f"{info.path.name}'s binary lacks the FMI function {missing[0]}{more}: "
@@ -248,7 +215,7 @@ def _check_loadable(info: FmuInfo, folder: Path) -> None:
 
 
 class Plant:
-    """A co-simulation FMU with its control input, measured output and recorded channels.
+    """An FMU with its control input, measured output and recorded channels.
 
     Parameters
     ----------
@@ -266,11 +233,12 @@ class Plant:
                  start_values: Mapping[str, float] | None = None, dt: float = DT):
         self.info = inspect_fmu(path)
         info = self.info
+        if info.major not in (2, 3):
+            raise InputError(f"{info.path.name} is FMI {info.fmi_version}; use FMI 2.0 or 3.0")
         if "CoSimulation" not in info.interfaces:
             raise InputError(f"{info.path.name} is a Model Exchange FMU; only Co-Simulation FMUs "
                              "are supported yet: export it for Co-Simulation")
-        if info.major not in (2, 3):
-            raise InputError(f"{info.path.name} is FMI {info.fmi_version}; use FMI 2.0 or 3.0")
+        adapter = ADAPTERS[(info.major, "CoSimulation")]
         self.dt = dt
         self.input = self._port(input, "input", "input")
         self.output = self._port(output, "output", "output")
@@ -280,11 +248,15 @@ class Plant:
         self.start_values = dict(start_values or {})
         self._check_start_values(self.start_values)
         self.folder = _extract(info)
-        _check_loadable(info, self.folder)
+        _check_loadable(info, self.folder, adapter)
         self._messages: list[tuple[int, str, str]] = []
-        self._fmu = self._load()
+        self._keep: list[tuple[int, str, str]] = []
         self._instantiated = False
         self._closed = False
+        try:
+            self.fmi = adapter(info, self.folder, info.model_identifier, self._logger)
+        except Exception as exc:
+            raise InputError(f"{info.path.name}: its binary cannot be loaded ({exc})") from None
         self.reset()
         self._probe_step()
 
@@ -326,52 +298,6 @@ class Plant:
         self._messages.append((status, (category or b"").decode(errors="replace"),
                                (message or b"").decode(errors="replace")))
 
-    def _load(self) -> Any:
-        info = self.info
-        kwargs = dict(guid=info.token, unzipDirectory=str(self.folder),
-                      modelIdentifier=info.model_identifier, instanceName="plant")
-        try:
-            if info.major == 2:
-                fmu = fmpy.fmi2.FMU2Slave(**kwargs)
-            else:
-                fmu = fmpy.fmi3.FMU3Slave(**kwargs)
-        except Exception as exc:
-            raise InputError(f"{info.path.name}: its binary cannot be loaded ({exc})") from None
-        return fmu
-
-    def _instantiate(self) -> None:
-        fmu = self._fmu
-        if self.info.major == 2:
-            from fmpy import calloc, free
-            from fmpy.fmi2 import (
-                fmi2CallbackAllocateMemoryTYPE,
-                fmi2CallbackFreeMemoryTYPE,
-                fmi2CallbackFunctions,
-                fmi2CallbackLoggerTYPE,
-            )
-
-            def logger(env, name, status, category, message):  # noqa: ARG001
-                self._logger(status, category, message)
-
-            cb = fmi2CallbackFunctions()
-            cb.logger = fmi2CallbackLoggerTYPE(logger)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            try:
-                from fmpy.logging import addLoggerProxy
-                addLoggerProxy(ctypes.byref(cb))
-            except Exception:  # the proxy only formats printf arguments
-                pass
-            self._callbacks = cb
-            self._call("instantiate", lambda: fmu.instantiate(callbacks=cb), CannotFinish)
-        else:
-            def log_message(env, status, category, message):  # noqa: ARG001
-                self._logger(status, category, message)
-
-            self._call("instantiate", lambda: fmu.instantiate(logMessage=log_message),
-                       CannotFinish)
-        self._instantiated = True
-
     def _call(self, what: str, fn: Any, error: type = CannotFinish) -> Any:
         try:
             return fn()
@@ -390,36 +316,20 @@ class Plant:
         values = {**self.start_values, **(start_values or {})}
         if start_values:
             self._check_start_values(start_values)
-        fmu = self._fmu
+        fmi = self.fmi
+        self._keep = []  # what explained the last experiment's failure does not explain the next
         if not self._instantiated:
-            self._instantiate()
+            self._call("instantiate", fmi.instantiate)
+            self._instantiated = True
         else:
-            self._call("reset", fmu.reset)
-        if self.info.major == 2:
-            self._call("setupExperiment", lambda: fmu.setupExperiment(startTime=0.0))
-        self._set_values(values)
-        if self.info.major == 2:
-            self._call("initialisation", fmu.enterInitializationMode)
-        else:
-            self._call("initialisation", lambda: fmu.enterInitializationMode(startTime=0.0))
-        self._call("initialisation", fmu.exitInitializationMode)
-
-    def _set_values(self, values: Mapping[str, float]) -> None:
-        fmu = self._fmu
-        two = self.info.major == 2
+            self._call("reset", fmi.reset)
+        self._call("setupExperiment", fmi.setup_experiment)
         for name, value in values.items():
             v = self.info.variable(name)
-            if v.type in FLOAT_TYPES:
-                fn = fmu.setReal if two else fmu.setFloat64
-                args = [float(value)]
-            elif v.type == "Boolean":
-                fn, args = fmu.setBoolean, [bool(value)]
-            elif two:
-                fn, args = fmu.setInteger, [int(value)]
-            else:
-                fn, args = getattr(fmu, "set" + v.type), [int(value)]
-            self._call(f"setting {name}={value}", lambda f=fn, a=args, r=v.vr: f([r], a),
-                       InputError)
+            self._call(f"setting {name}={value}",
+                       lambda v=v, value=value: fmi.set_value(v.vr, v.type, value), InputError)
+        self._call("initialisation", fmi.enter_initialization)
+        self._call("initialisation", fmi.exit_initialization)
 
     def _probe_step(self) -> None:
         """One step of ``dt`` right away, so that an FMU that cannot take it is named at once."""
@@ -436,8 +346,10 @@ class Plant:
         levels = (logging.DEBUG, logging.WARNING, logging.WARNING, logging.ERROR, logging.CRITICAL,
                   logging.INFO)
         for status, category, message in self._messages:
-            log.log(levels[min(status, 5)], "%s [%s] %s", self.info.path.name, category, message)
-        self._keep = self._messages[-5:]
+            log.log(levels[min(max(status, 0), 5)], "%s [%s] %s", self.info.path.name, category,
+                    message)
+        if self._messages:  # the last ones explain an error found after the flush
+            self._keep = self._messages[-5:]
         self._messages = []
 
     def close(self) -> None:
@@ -448,9 +360,9 @@ class Plant:
         # Closing must not fail: the FMU may be in an error state after a failed step.
         with contextlib.suppress(Exception):
             if self._instantiated:
-                self._fmu.terminate()
+                self.fmi.terminate()
         with contextlib.suppress(Exception):
-            self._fmu.freeInstance()
+            self.fmi.free()
         self.flush_log()
 
     def __enter__(self) -> Plant:
@@ -472,66 +384,55 @@ class Plant:
         for name in names:
             v = self.info.variable(name)
             if v.type == "Boolean":
-                out.append(float(self._fmu.getBoolean([v.vr])[0]))
+                out.append(float(self.fmi.get_boolean([v.vr])[0]))
             elif v.is_float64:
-                get = self._fmu.getReal if self.info.major == 2 else self._fmu.getFloat64
-                out.append(float(get([v.vr])[0]))
+                out.append(float(self.fmi.get_float64([v.vr])[0]))
             else:
                 raise InputError(f"{self.info.path.name}: {name!r} is {v.type}; read Float64 or "
                                  "Boolean variables")
         return out
 
+    def read(self, vr_out: Sequence[int], vr_flag: Sequence[int]) -> tuple[list[float],
+                                                                          list[float]]:
+        """The Float64 outputs and Boolean flags by value reference (0.0 or 1.0), as the
+        compiled loop reads them at the start of each tick."""
+        flags = [float(b) for b in self.fmi.get_boolean(vr_flag)] if len(vr_flag) else []
+        return self.fmi.get_float64(vr_out), flags
+
     def set_inputs(self, u: float, d: float = 0.0) -> None:
+        """Set the control input and, where the plant has one, the disturbance input."""
         vrs = [self.input.vr] + ([self.disturbance.vr] if self.disturbance else [])
-        vals = [u] + ([d] if self.disturbance else [])
-        set_ = self._fmu.setReal if self.info.major == 2 else self._fmu.setFloat64
-        set_(vrs, vals)
+        self.fmi.set_float64(vrs, [u] + ([d] if self.disturbance else []))
 
     def do_step(self, t: float) -> None:
-        """One communication step from ``t`` through fmpy (the reference path)."""
+        """One step of ``dt`` from ``t`` through fmpy (the reference path); a failure raises
+        :class:`~pilead_fmi.fmi.StepFailed` naming the time and the FMU's status."""
         self._check_open()
         try:
-            self._fmu.doStep(currentCommunicationPoint=t, communicationStepSize=self.dt)
-        except Exception as exc:
-            status = getattr(exc, "status", 3)
-            detail = self._last_message()
+            self.fmi.step(t, self.dt)
+        except StepFailed as exc:
+            raise StepFailed(self.failure(exc.status, t, self._last_message(),
+                                          self.info.path.name), exc.status) from None
+        finally:
             self.flush_log()
-            error = CannotFinish(f"{self.info.path.name} returned {STATUS[min(status, 5)]} in "
-                                 f"doStep at t = {t:.4f} s{': ' + detail if detail else ''}")
-            error.status = status
-            raise error from None
+
+    def failure(self, status: int, t: float, detail: str = "", who: str = "the FMU") -> str:
+        """What to say of a step from ``t`` that failed with ``status``: the status, the call
+        and the FMU's last error message."""
+        return (f"{who} returned {status_label(status)} in {self.fmi.step_call} at "
+                f"t = {t:.4f} s{': ' + detail if detail else ''}")
 
     # -- fast path: the FMU's own entry points for the compiled loop -------------------------
 
-    def entry_points(self) -> dict[str, Any]:
-        """ctypes functions of the FMU's doStep, set/get Float64 and get Boolean, and the
-        instance pointer, typed for the numba kernel of this FMI version."""
+    def kernel(self) -> tuple[Any, tuple]:
+        """The compiled kernel for this FMU's version and interface, and its leading arguments
+        (the FMU's entry points and instance): ``kernel(*head, *LoopCall.args(...))``."""
         self._check_open()
-        dll = self._fmu.dll
-
-        def addr(name: str) -> int:
-            return ctypes.cast(getattr(dll, name), ctypes.c_void_p).value
-
-        i32, vp, sz, f64 = ctypes.c_int32, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_double
-        if self.info.major == 2:
-            do_step = ctypes.CFUNCTYPE(i32, vp, f64, f64, i32)(addr("fmi2DoStep"))
-            rw = ctypes.CFUNCTYPE(i32, vp, vp, sz, vp)
-            set_real, get_real = rw(addr("fmi2SetReal")), rw(addr("fmi2GetReal"))
-            get_bool = rw(addr("fmi2GetBoolean"))
-        else:
-            do_step = ctypes.CFUNCTYPE(i32, vp, f64, f64, ctypes.c_bool, vp, vp, vp, vp)(
-                addr("fmi3DoStep"))
-            rw = ctypes.CFUNCTYPE(i32, vp, vp, sz, vp, sz)
-            set_real, get_real = rw(addr("fmi3SetFloat64")), rw(addr("fmi3GetFloat64"))
-            get_bool = rw(addr("fmi3GetBoolean"))
-        component = self._fmu.component
-        component = component.value if isinstance(component, ctypes.c_void_p) else component
-        return {"do_step": do_step, "set_real": set_real, "get_real": get_real,
-                "get_bool": get_bool, "component": int(component)}
+        return self.fmi.kernel()
 
     def status_detail(self) -> str:
         """The FMU's last error message, for an error the compiled loop saw."""
         detail = self._last_message() or next(
-            (m for s, _, m in reversed(getattr(self, "_keep", [])) if s >= 3), "")
+            (m for s, _, m in reversed(self._keep) if s >= 3), "")
         self.flush_log()
         return detail

@@ -12,7 +12,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from pilead_fmi.cli import main
-from pilead_fmi.plant import FMI2_CS_FUNCTIONS, FMI3_FUNCTIONS
+from pilead_fmi.fmi import FMI2_CS, FMI3_ALL
 
 ALL = [(m, v) for m in ("vcm_actuator", "linear_servo", "faulty") for v in (2, 3)]
 INPUTS = {"vcm_actuator": "u", "linear_servo": "command", "faulty": "u"}
@@ -37,7 +37,7 @@ def test_fmu_exports_every_fmi_function(fmus, model, version, tmp_path):
     out = subprocess.run(["nm", "-D", "--defined-only", str(tmp_path / lib)],
                          capture_output=True, text=True, check=True).stdout
     exported = {line.split()[-1] for line in out.splitlines() if line.strip()}
-    required = set(FMI2_CS_FUNCTIONS if version == 2 else FMI3_FUNCTIONS)
+    required = set(FMI2_CS if version == 2 else FMI3_ALL)
     assert len(required) == (34 if version == 2 else 75)
     assert required <= exported
     # Nothing but the FMI API leaks out of the binary.

@@ -128,3 +128,18 @@ def test_disturbance_pulse_profile():
     p = Pulse(start=1.0, hold=1.0, ramp=0.02, amplitude=-2.45)
     t = np.array([0.99, 1.01, 1.02, 2.0, 2.02, 2.03, 2.04, 3.0])
     assert np.allclose(p.profile(t), [0, -1.225, -2.45, -2.45, -2.45, -1.225, 0, 0])
+
+
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("path", ["fast", "reference"])
+def test_any_fmu_status_is_named(fmus, version, path):
+    """An FMU may return any int from a step: a value beyond fatal is reported as such, and
+    the error and fatal it may also return keep their names."""
+    exp = Experiment(Controller.p(1.0), 0.0, 0.05, step_time=0.0)
+    for status, label in ((7, "an illegal status 7"), (4, "fatal"), (3, "error")):
+        start = {"fail_time": 0.01, "fail_status": status}
+        with Plant(fmus[("faulty", version)], "u", "y", "d", start_values=start) as p:
+            tr = simulate(p, exp, path=path)
+        assert tr.fmu_failed and tr.n == 101
+        assert tr.aborted.startswith(f"the FMU returned {label} in doStep at t = 0.0100 s: "
+                                     "simulated failure"), tr.aborted

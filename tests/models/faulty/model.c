@@ -1,6 +1,6 @@
 /*
  * A test plant that misbehaves on request: an integrator y' = K (u + d) that returns an
- * error, crashes (a real segmentation fault), hangs, or refuses short communication
+ * error (or any status it is given), crashes (a real segmentation fault), hangs, or refuses short communication
  * steps, at the times its parameters name. Built by the same builder and glue as the
  * real models; used by the tests of bad input and of batch isolation.
  */
@@ -14,7 +14,9 @@
     X(d, REAL, INPUT, CONTINUOUS, "V", 0.0, NAN, NAN, "Disturbance input")                     \
     X(y, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Output")                               \
     X(K, REAL, PARAMETER, FIXED, "m/(V.s)", 0.07, NAN, NAN, "Integrator gain")                 \
-    X(fail_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Return fmiError from here") \
+    X(fail_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Fail from here")            \
+    X(fail_status, REAL, PARAMETER, FIXED, "1", 3.0, NAN, NAN,                                \
+      "The status a failing step returns (3: error; any value, to test the importer)")        \
     X(crash_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Segfault from here")       \
     X(hang_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Loop forever from here")    \
     X(min_step, REAL, PARAMETER, FIXED, "s", 0.0, NAN, NAN,                                   \
@@ -37,7 +39,7 @@ Status model_do_step(Instance *inst, double t, double h) {
     }
     if (t >= V(fail_time)) {
         log_message(inst, ST_ERROR, "logStatusError", "simulated failure at t = %g s", t);
-        return ST_ERROR;
+        return (Status)V(fail_status);
     }
     if (t >= V(crash_time)) {
         volatile int *null = (volatile int *)0;

@@ -1,0 +1,327 @@
+"""The FMI seam: one adapter per FMI version and interface, chosen once when a plant opens.
+
+FMPy has one class per FMI version and interface (``FMU2Slave``, ``FMU3Slave``, ...); each
+adapter here wraps one of them and speaks its version's API for what the plant needs:
+the life cycle (instantiate, reset, initialise), values by type, a step of the reference
+path, and the FMU's own C entry points, typed for the compiled kernel of its version and
+interface (:mod:`pilead_fmi.kernel`). Nothing outside this module asks which FMI version
+an FMU speaks.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import fmpy
+import fmpy.fmi2
+import fmpy.fmi3
+from fmpy.fmi1 import FMICallException
+
+from . import kernel
+from .errors import CannotFinish
+
+STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+"""FMI status names by value (``pending`` is FMI 2's asynchronous doStep)."""
+
+FMI2_COMMON = (
+    "fmi2GetTypesPlatform fmi2GetVersion fmi2SetDebugLogging fmi2Instantiate fmi2FreeInstance "
+    "fmi2SetupExperiment fmi2EnterInitializationMode fmi2ExitInitializationMode fmi2Terminate "
+    "fmi2Reset fmi2GetReal fmi2GetInteger fmi2GetBoolean fmi2GetString fmi2SetReal "
+    "fmi2SetInteger fmi2SetBoolean fmi2SetString fmi2GetFMUstate fmi2SetFMUstate "
+    "fmi2FreeFMUstate fmi2SerializedFMUstateSize fmi2SerializeFMUstate fmi2DeSerializeFMUstate "
+    "fmi2GetDirectionalDerivative"
+).split()
+FMI2_CS = FMI2_COMMON + (
+    "fmi2SetRealInputDerivatives fmi2GetRealOutputDerivatives fmi2DoStep fmi2CancelStep "
+    "fmi2GetStatus fmi2GetRealStatus fmi2GetIntegerStatus fmi2GetBooleanStatus "
+    "fmi2GetStringStatus"
+).split()
+FMI2_ME = FMI2_COMMON + (
+    "fmi2EnterEventMode fmi2NewDiscreteStates fmi2EnterContinuousTimeMode "
+    "fmi2CompletedIntegratorStep fmi2SetTime fmi2SetContinuousStates fmi2GetDerivatives "
+    "fmi2GetEventIndicators fmi2GetContinuousStates fmi2GetNominalsOfContinuousStates"
+).split()
+"""The FMI 2 functions fmpy looks up in a binary for each interface (FMI 2.0, 3.2 and 4.2)."""
+
+FMI3_ALL = (
+    "fmi3GetVersion fmi3SetDebugLogging fmi3InstantiateModelExchange "
+    "fmi3InstantiateCoSimulation fmi3InstantiateScheduledExecution fmi3FreeInstance "
+    "fmi3EnterInitializationMode fmi3ExitInitializationMode fmi3EnterEventMode fmi3Terminate "
+    "fmi3Reset fmi3GetFloat32 fmi3GetFloat64 fmi3GetInt8 fmi3GetUInt8 fmi3GetInt16 "
+    "fmi3GetUInt16 fmi3GetInt32 fmi3GetUInt32 fmi3GetInt64 fmi3GetUInt64 fmi3GetBoolean "
+    "fmi3GetString fmi3GetBinary fmi3GetClock fmi3SetFloat32 fmi3SetFloat64 fmi3SetInt8 "
+    "fmi3SetUInt8 fmi3SetInt16 fmi3SetUInt16 fmi3SetInt32 fmi3SetUInt32 fmi3SetInt64 "
+    "fmi3SetUInt64 fmi3SetBoolean fmi3SetString fmi3SetBinary fmi3SetClock "
+    "fmi3GetNumberOfVariableDependencies fmi3GetVariableDependencies fmi3GetFMUState "
+    "fmi3SetFMUState fmi3FreeFMUState fmi3SerializedFMUStateSize fmi3SerializeFMUState "
+    "fmi3DeserializeFMUState fmi3GetDirectionalDerivative fmi3GetAdjointDerivative "
+    "fmi3EnterConfigurationMode fmi3ExitConfigurationMode fmi3GetIntervalDecimal "
+    "fmi3GetIntervalFraction fmi3GetShiftDecimal fmi3GetShiftFraction fmi3SetIntervalDecimal "
+    "fmi3SetIntervalFraction fmi3SetShiftDecimal fmi3SetShiftFraction "
+    "fmi3EvaluateDiscreteStates fmi3UpdateDiscreteStates fmi3EnterContinuousTimeMode "
+    "fmi3CompletedIntegratorStep fmi3SetTime fmi3SetContinuousStates "
+    "fmi3GetContinuousStateDerivatives fmi3GetEventIndicators fmi3GetContinuousStates "
+    "fmi3GetNominalsOfContinuousStates fmi3GetNumberOfEventIndicators "
+    "fmi3GetNumberOfContinuousStates fmi3EnterStepMode fmi3GetOutputDerivatives fmi3DoStep "
+    "fmi3ActivateModelPartition"
+).split()
+"""FMI 3 binaries export every function of the standard, whatever their interfaces
+(fmpy looks up all 75)."""
+
+FLOAT_TYPES = ("Real", "Float64")
+INT_TYPES = ("Integer", "Enumeration", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
+             "Int64", "UInt64")
+
+Logger = Callable[[int, bytes | None, bytes | None], None]
+"""Receives the FMU's log messages: (status, category, message)."""
+
+
+def status_label(status: int) -> str:
+    """The FMI name of a status value; an FMU may return anything, so any int has a label."""
+    return STATUS[status] if 0 <= status < len(STATUS) else f"an illegal status {status}"
+
+
+class StepFailed(CannotFinish):
+    """A step of the plant failed: the FMU returned ``status`` (error, fatal or an illegal
+    value) or asked to terminate (``status`` 3)."""
+
+    def __init__(self, message: str, status: int):
+        super().__init__(message)
+        self.status = status
+
+
+def _address(dll: Any, name: str) -> int:
+    return ctypes.cast(getattr(dll, name), ctypes.c_void_p).value
+
+
+def _component(fmu: Any) -> int:
+    c = fmu.component
+    return int(c.value if isinstance(c, ctypes.c_void_p) else c)
+
+
+_I32, _VP, _SZ, _F64 = ctypes.c_int32, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_double
+
+
+class Fmi:
+    """What a plant asks of an FMU, whatever its FMI version and interface.
+
+    Subclasses wrap one fmpy class (``fmpy_class``) and fill in their version's calls.
+    fmpy raises on any status above warning; the plant turns that into our errors.
+    """
+
+    major: ClassVar[int]
+    interface: ClassVar[str]
+    functions: ClassVar[Sequence[str]]
+    """The entry points the binary must export for this version and interface."""
+    fmpy_class: ClassVar[type]
+    step_call: ClassVar[str]
+    """How a failed step is named in messages."""
+    platform: ClassVar[str]
+    """The folder of this platform's binary under ``binaries/`` in this FMI version."""
+
+    def __init__(self, info: Any, folder: Path, identifier: str, logger: Logger):
+        self.info = info
+        self.logger = logger
+        self.fmu = self.fmpy_class(guid=info.token, unzipDirectory=str(folder),
+                                   modelIdentifier=identifier, instanceName="plant")
+
+    # -- life cycle (the plant calls these in order: instantiate or reset, setup_experiment,
+    #    values, enter_initialization, exit_initialization) ----------------------------------
+
+    def instantiate(self) -> None:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        self.fmu.reset()
+
+    def setup_experiment(self) -> None:
+        """FMI 2's setupExperiment (start time 0); FMI 3 passes it on entering initialisation."""
+
+    def enter_initialization(self) -> None:
+        raise NotImplementedError
+
+    def exit_initialization(self) -> None:
+        self.fmu.exitInitializationMode()
+
+    def terminate(self) -> None:
+        self.fmu.terminate()
+
+    def free(self) -> None:
+        """Free the instance and unload the library."""
+        self.fmu.freeInstance()
+
+    # -- values ------------------------------------------------------------------------------
+
+    def set_value(self, vr: int, type_: str, value: float | bool) -> None:
+        """Set one variable of FMI 3 type name ``type_`` (Real is Float64)."""
+        raise NotImplementedError
+
+    def get_float64(self, vrs: Sequence[int]) -> list[float]:
+        raise NotImplementedError
+
+    def set_float64(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        raise NotImplementedError
+
+    def get_boolean(self, vrs: Sequence[int]) -> list[bool]:
+        return list(self.fmu.getBoolean(list(vrs)))
+
+    # -- stepping ----------------------------------------------------------------------------
+
+    def step(self, t: float, h: float) -> None:
+        """Advance the plant from ``t`` by ``h`` through fmpy (the reference path); raises
+        :class:`StepFailed` with the status the FMU returned."""
+        raise NotImplementedError
+
+    def kernel(self) -> tuple[Callable[..., tuple[int, int, int]], tuple]:
+        """The compiled kernel of this version and interface, and its leading arguments: the
+        FMU's entry points as ctypes functions and the instance pointer."""
+        raise NotImplementedError
+
+
+# -- FMI 2 --------------------------------------------------------------------------------
+
+
+class Fmi2(Fmi):
+    """FMI 2.0: the callbacks struct, setupExperiment, Real/Integer/Boolean accessors."""
+
+    major = 2
+    platform = fmpy.platform
+
+    def instantiate(self) -> None:
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        def logger(env, name, status, category, message):  # noqa: ARG001
+            self.logger(status, category, message)
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(ctypes.byref(cb))
+        except Exception:  # the proxy only formats printf arguments
+            pass
+        # The FMU keeps a pointer to the struct (FMI 2.0, 2.1.5): it must outlive the instance.
+        self._callbacks = cb
+        self.fmu.instantiate(callbacks=cb)
+
+    def setup_experiment(self) -> None:
+        self.fmu.setupExperiment(startTime=0.0)
+
+    def enter_initialization(self) -> None:
+        self.fmu.enterInitializationMode()
+
+    def set_value(self, vr: int, type_: str, value: float | bool) -> None:
+        if type_ in FLOAT_TYPES:
+            self.fmu.setReal([vr], [float(value)])
+        elif type_ == "Boolean":
+            self.fmu.setBoolean([vr], [bool(value)])
+        else:
+            self.fmu.setInteger([vr], [int(value)])
+
+    def get_float64(self, vrs: Sequence[int]) -> list[float]:
+        return list(self.fmu.getReal(list(vrs)))
+
+    def set_float64(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        self.fmu.setReal(list(vrs), list(values))
+
+    def _accessors(self) -> tuple[Any, Any, Any]:
+        rw = ctypes.CFUNCTYPE(_I32, _VP, _VP, _SZ, _VP)
+        dll = self.fmu.dll
+        return (rw(_address(dll, "fmi2SetReal")), rw(_address(dll, "fmi2GetReal")),
+                rw(_address(dll, "fmi2GetBoolean")))
+
+
+class Fmi2CoSimulation(Fmi2):
+    interface = "CoSimulation"
+    functions = FMI2_CS
+    fmpy_class = fmpy.fmi2.FMU2Slave
+    step_call = "doStep"
+
+    def step(self, t: float, h: float) -> None:
+        try:
+            self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        except FMICallException as exc:
+            raise StepFailed(str(exc), exc.status) from None
+
+    def kernel(self) -> tuple[Callable[..., tuple[int, int, int]], tuple]:
+        do_step = ctypes.CFUNCTYPE(_I32, _VP, _F64, _F64, _I32)(
+            _address(self.fmu.dll, "fmi2DoStep"))
+        return kernel.run_fmi2, (do_step, *self._accessors(), _component(self.fmu))
+
+
+# -- FMI 3 --------------------------------------------------------------------------------
+
+
+class Fmi3(Fmi):
+    """FMI 3.0: the log message callback, typed accessors per type, start time on entering
+    initialisation."""
+
+    major = 3
+    platform = fmpy.platform_tuple
+    functions = FMI3_ALL
+
+    def instantiate(self) -> None:
+        def log_message(env, status, category, message):  # noqa: ARG001
+            self.logger(status, category, message)
+
+        self.fmu.instantiate(logMessage=log_message)
+
+    def enter_initialization(self) -> None:
+        self.fmu.enterInitializationMode(startTime=0.0)
+
+    def set_value(self, vr: int, type_: str, value: float | bool) -> None:
+        if type_ in FLOAT_TYPES:
+            self.fmu.setFloat64([vr], [float(value)])
+        elif type_ == "Boolean":
+            self.fmu.setBoolean([vr], [bool(value)])
+        else:
+            getattr(self.fmu, "set" + type_)([vr], [int(value)])
+
+    def get_float64(self, vrs: Sequence[int]) -> list[float]:
+        return list(self.fmu.getFloat64(list(vrs)))
+
+    def set_float64(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        self.fmu.setFloat64(list(vrs), list(values))
+
+    def _accessors(self) -> tuple[Any, Any, Any]:
+        rw = ctypes.CFUNCTYPE(_I32, _VP, _VP, _SZ, _VP, _SZ)
+        dll = self.fmu.dll
+        return (rw(_address(dll, "fmi3SetFloat64")), rw(_address(dll, "fmi3GetFloat64")),
+                rw(_address(dll, "fmi3GetBoolean")))
+
+
+class Fmi3CoSimulation(Fmi3):
+    interface = "CoSimulation"
+    fmpy_class = fmpy.fmi3.FMU3Slave
+    step_call = "doStep"
+
+    def step(self, t: float, h: float) -> None:
+        try:
+            _, terminate, _, _ = self.fmu.doStep(currentCommunicationPoint=t,
+                                                 communicationStepSize=h)
+        except FMICallException as exc:
+            raise StepFailed(str(exc), exc.status) from None
+        if terminate:  # as the kernel: an FMU that ends the simulation failed the run
+            raise StepFailed("the FMU asked to terminate the simulation", 3)
+
+    def kernel(self) -> tuple[Callable[..., tuple[int, int, int]], tuple]:
+        do_step = ctypes.CFUNCTYPE(_I32, _VP, _F64, _F64, ctypes.c_bool, _VP, _VP, _VP, _VP)(
+            _address(self.fmu.dll, "fmi3DoStep"))
+        return kernel.run_fmi3, (do_step, *self._accessors(), _component(self.fmu))
+
+
+ADAPTERS: dict[tuple[int, str], type[Fmi]] = {
+    (cls.major, cls.interface): cls for cls in (Fmi2CoSimulation, Fmi3CoSimulation)
+}
+"""The adapter of each (FMI major version, interface)."""
