@@ -25,7 +25,7 @@ from . import __version__, report
 from .analysis import AnalysisSettings
 from .errors import InputError
 from .report import TerminalProgress
-from .runners import FmuRunner, open_plant
+from .runners import FMU_TIMEOUT, ChildRunner, open_plant
 from .session import PlantSetup, Session
 from .tuning import TuningResult, TuningSettings, zn_only
 from .tuning import tune as _tune
@@ -64,12 +64,20 @@ class PlantSpec:
     x0: float | None = None
     contact: str | None = None
 
-    def open(self, largest_step: float) -> tuple[FmuRunner, PlantSetup]:
-        return open_plant(self.fmu, model=self.model, fmi_version=self.fmi_version,
-                          input=self.input, output=self.output, disturbance=self.disturbance,
-                          extras=self.extras, params=self.params, u_ff=self.u_ff,
-                          travel=self.travel, x0=self.x0, largest_step=largest_step,
-                          contact=self.contact)
+    def open(self, largest_step: float, isolate: bool = True,
+             fmu_timeout: float = FMU_TIMEOUT) -> tuple[Any, PlantSetup]:
+        """The plant's runner and setup: in a supervised child process (``isolate``, so
+        that a crashing or hanging FMU is an error, not the end of this process), or here."""
+        kwargs = dict(fmu=self.fmu, model=self.model, fmi_version=self.fmi_version,
+                      input=self.input, output=self.output, disturbance=self.disturbance,
+                      extras=self.extras, params=dict(self.params), u_ff=self.u_ff,
+                      travel=self.travel, x0=self.x0, largest_step=largest_step,
+                      contact=self.contact)
+        if not isolate:
+            return open_plant(**kwargs)
+        runner = ChildRunner(fmu_timeout, **kwargs)
+        assert runner.setup is not None
+        return runner, runner.setup
 
 
 def new_session_id(kind: str = "tune") -> str:
@@ -104,7 +112,8 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 session_id: str | None = None, plots: bool = True,
                 progress: bool | None = None, json_path: str | os.PathLike | None = None,
                 runner: Any = None, setup: PlantSetup | None = None,
-                log_metadata: dict[str, Any] | None = None) -> SessionOutput:
+                log_metadata: dict[str, Any] | None = None, isolate: bool = True,
+                fmu_timeout: float = FMU_TIMEOUT) -> SessionOutput:
     """Run ``command`` (``tune``, ``pilead`` or ``zn``) on a plant, or on ``runner`` and
     ``setup`` (replay).
 
@@ -120,7 +129,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     largest = max([settings.x_ref, settings.zn_step, *settings.compare_steps], key=abs)
     own_runner = runner is None
     if own_runner:
-        runner, setup = plant.open(largest)
+        runner, setup = plant.open(largest, isolate, fmu_timeout)
     assert setup is not None
     sid = session_id or new_session_id(command)
     folder = Path(log_dir) / sid

@@ -75,6 +75,13 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--u-ff", type=float, metavar="VOLTS",
                    help="constant feed-forward voltage (default: the built-in plant's gravity "
                         "compensation; 0 for another FMU)")
+    g.add_argument("--fmu-timeout", type=float, metavar="SECONDS", default=60.0,
+                   help="an FMU call (or the loop between two ticks) that makes no progress "
+                        "for this long counts as hung: its process is killed and the session "
+                        "ends with what it finished (default 60)")
+    g.add_argument("--in-process", action="store_true",
+                   help="run the FMU in this process instead of a supervised child (a crash "
+                        "of the FMU then ends the tool, and its prints reach stdout)")
     g.add_argument("--travel", type=_pair, metavar="MIN,MAX",
                    help="travel range in m for the safety envelope (default: the plant's stroke "
                         "or its output's declared min/max)")
@@ -151,6 +158,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--disturbance", help="disturbance input of the --against FMU")
     r.add_argument("--param", action="append", type=_param, default=[], metavar="NAME=VALUE",
                    help="start value of an --against FMU parameter (repeatable)")
+    r.add_argument("--fmu-timeout", type=float, metavar="SECONDS", default=60.0,
+                   help="with --against: an FMU call that makes no progress for this long "
+                        "counts as hung (default 60)")
     r.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="re-analyse with another permanent-oscillation band")
     r.add_argument("--json", metavar="PATH", help="write the result JSON (with --against: the "
@@ -231,7 +241,8 @@ def cmd_session(args: argparse.Namespace) -> int:
 
     out = api.run_session(_plant_spec(args), _tuning_settings(args), command=args.command,
                           log=args.log, log_dir=args.log_dir, plots=not args.no_plots,
-                          json_path=args.json)
+                          json_path=args.json, isolate=not args.in_process,
+                          fmu_timeout=args.fmu_timeout)
     if args.json != "-":
         sys.stdout.write(out.text)
     print(f"session written to {out.folder}", file=sys.stderr)
@@ -305,6 +316,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    # What the FMU logs and prints belongs in the session log; on the terminal only with -v
+    # (its last error is part of the one line that explains a failure anyway).
+    for name in ("pilead_fmi.plant", "pilead_fmi.fmu"):
+        logging.getLogger(name).setLevel(logging.INFO if args.verbose else logging.CRITICAL)
     if args.command is None:
         parser.print_help()
         return USAGE

@@ -11,10 +11,12 @@ calling the FMU's own C entry points) and a reference path through fmpy's plain 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from contextlib import AbstractContextManager
 from typing import Any, Protocol
 
 import numpy as np
@@ -271,7 +273,8 @@ def run_kernel(plant: Plant, args: tuple, path: str = "fast") -> tuple[int, int,
     raise InputError(f"unknown loop path {path!r}: use fast or reference")
 
 
-def play(plant: Plant, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, int, int]:
+def play(plant: Plant, u: np.ndarray, d: np.ndarray,
+         watch: Watch | None = None) -> tuple[np.ndarray, int, int]:
     """Drive the plant open loop from its current state: the output read at each tick, then
     u[k] and d[k] applied, as the closed loop orders a tick. It is the closed-loop kernel
     with no controller and u as its feed-forward; it stops at the first non-finite u.
@@ -280,24 +283,50 @@ def play(plant: Plant, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, int, i
     empty = np.zeros(0)
     vr_in = np.array([plant.input.vr] + ([plant.disturbance.vr] if plant.disturbance else []),
                      dtype=np.uint32)
-    y, fl = np.full((1, n), np.nan), np.zeros((0, n))
+    y, fl, applied = np.full((1, n), np.nan), np.zeros((0, n)), np.full(n, np.nan)
     args = (vr_in, np.array([plant.output.vr], dtype=np.uint32), np.zeros(0, np.uint32),
             np.zeros((0, 0)), empty, empty, 0.0, empty, -math.inf, math.inf,
             np.ascontiguousarray(u, dtype=np.float64), np.zeros(n),
             np.ascontiguousarray(d, dtype=np.float64), plant.dt, -math.inf, math.inf,
-            math.inf, -1, y, fl, np.full(n, np.nan))
-    done, code, status = run_kernel(plant, args)
+            math.inf, -1, y, fl, applied)
+    with (watch or _unwatched)(f"{plant.fmi.step_call}, open loop", lambda: ticks_done(applied)):
+        done, code, status = run_kernel(plant, args)
     return y[0], done, status if code == kernel.FMU_STATUS else 0
+
+
+Watch = Callable[[str, "Callable[[], int] | None"], AbstractContextManager]
+"""Labels a stage of an experiment while it runs, with a probe of its progress (the ticks
+done): how a supervisor (:mod:`pilead_fmi.supervise`) tells a slow FMU from a hung one."""
+
+
+def _unwatched(what: str, progress: Callable[[], int] | None) -> AbstractContextManager:
+    return contextlib.nullcontext()
+
+
+def ticks_done(u: np.ndarray) -> int:
+    """How many ticks the loop has written into ``u`` (NaN before it, and it stops at the
+    first non-finite u): a binary search, cheap enough for a heartbeat while the loop runs."""
+    lo, hi = 0, len(u)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if u[mid] == u[mid]:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 def simulate(plant: Plant, exp: Experiment, envelope: Envelope = Envelope(),
              wiring: Wiring = Wiring(), seed: int | None = None, index: int = 0,
-             path: str = "fast") -> Trace:
+             path: str = "fast", watch: Watch = _unwatched) -> Trace:
     """Run one experiment on a plant from its rest state, on the fast or reference path."""
     call = LoopCall(plant, exp, envelope, wiring)
-    plant.reset({wiring.seed_parameter: seed} if wiring.seed_parameter and seed is not None
-                else {})
-    y, fl, u, done, code, status = call.run(path)
+    with watch(f"the reset and initialisation before experiment {index}", None):
+        plant.reset({wiring.seed_parameter: seed} if wiring.seed_parameter and seed is not None
+                    else {})
+    y, fl, u = call.allocate()
+    with watch(f"{plant.fmi.step_call} in experiment {index}", lambda: ticks_done(u)):
+        done, code, status = run_kernel(plant, call.args(y, fl, u), path)
     plant.flush_log()
     return call.trace(y, fl, u, done, code, status, index, seed)
 

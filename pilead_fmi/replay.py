@@ -40,8 +40,9 @@ def main(args: argparse.Namespace) -> int:
     if args.against:
         if args.permanent_band:
             raise InputError("--permanent-band re-analyses the procedure: leave out --against")
-        data = against(log, args.against, input=args.input, output=args.output,
-                       disturbance=args.disturbance, params=dict(args.param or []))
+        data = against_contained(log, args.against, input=args.input, output=args.output,
+                                 disturbance=args.disturbance, params=dict(args.param or []),
+                                 fmu_timeout=getattr(args, "fmu_timeout", None))
         if args.json:
             from .report import write_json
 
@@ -144,7 +145,7 @@ def _names(log: SessionLog, input: str | None, output: str | None,
 
 def against(log: SessionLog, fmu: str | Path, *, input: str | None = None,
             output: str | None = None, disturbance: str | None = None,
-            params: dict[str, float] | None = None) -> dict[str, Any]:
+            params: dict[str, float] | None = None, watch: Any = None) -> dict[str, Any]:
     """Drive ``fmu`` open loop with each recorded experiment's u(t) and d(t); per experiment
     the rms and peak of (FMU output - recorded y_measured), m. Returns the report's JSON.
 
@@ -182,7 +183,7 @@ def against(log: SessionLog, fmu: str | Path, *, input: str | None = None,
             d = np.ascontiguousarray(tr.d, dtype=np.float64)
             if plant.disturbance is None and np.any(d != 0):
                 skipped_d = True
-            y, done, status = play(plant, u, d)
+            y, done, status = play(plant, u, d, watch)
             plant.flush_log()
             err = y[:done] - tr.y_measured[:done]
             err = err[np.isfinite(err)]
@@ -208,6 +209,16 @@ def against(log: SessionLog, fmu: str | Path, *, input: str | None = None,
         "peak_error": max((r["peak_error"] for r in rows if r["peak_error"] is not None),
                           default=None),
     })
+
+
+def against_contained(log: SessionLog, fmu: str | Path, *, fmu_timeout: float | None = None,
+                      **kwargs: Any) -> dict[str, Any]:
+    """:func:`against` in a supervised child process: a crash or hang of the FMU is one
+    error (PlantFailed), not the end of this process."""
+    from .runners import FMU_TIMEOUT, PlantProcess
+
+    with PlantProcess(Path(fmu).name, fmu_timeout or FMU_TIMEOUT) as proc:
+        return proc.against(str(log.path), str(fmu), **kwargs)
 
 
 def against_text(data: dict[str, Any]) -> str:

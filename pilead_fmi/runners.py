@@ -9,18 +9,33 @@ derives its setup (envelope, feed-forward, rest position), and the log standing 
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import dataclasses
+import logging
 import math
 import os
+import shutil
+import sys
+import tempfile
+import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from . import builtin
 from .build import build_fmu
-from .errors import CannotFinish, InputError
+from .errors import USAGE, CannotFinish, InputError, PlantFailed
 from .loop import Envelope, Experiment, Trace, Wiring, simulate
 from .plant import DT, Plant
 from .session import PlantSetup
+from .supervise import Child, ChildDied, ChildTimeout, RemoteError, serve
+
+fmu_log = logging.getLogger("pilead_fmi.fmu")
+"""What FMUs print to stdout and stderr, line by line (shown with -v)."""
 
 if TYPE_CHECKING:
     from .record import RecordedExperiment, SessionLog
@@ -187,3 +202,259 @@ class LogRunner:
 
     def close(self) -> None:
         """Nothing to free: the log is in memory."""
+
+
+# -- the FMU in a supervised child process --------------------------------------------------
+
+FMU_TIMEOUT = 60.0
+"""Seconds one FMU call (or the loop, between two of its ticks) may go without progress
+before the FMU counts as hung. No healthy model comes near it: a tick of the slowest FMU
+tried (OpenModelica with CVODE inside) takes 0.15 ms and its initialisation well under a
+second; the largest legitimate stall is a first initialisation that extracts or compiles."""
+
+OUTPUT_LINES = 2000
+"""The most lines of an FMU's own output kept between two experiments (the rest counted)."""
+
+_PLANT_CHILD = "from pilead_fmi.runners import serve_plant; serve_plant()"
+
+
+def _shared_folder() -> Path:
+    """A private folder in memory (/dev/shm where there is one) for the traces the child
+    hands over: the child writes each trace there once and this process maps it, so a
+    trace crosses the process boundary without being pickled or copied again."""
+    base = Path("/dev/shm") if os.access("/dev/shm", os.W_OK) else Path(tempfile.gettempdir())
+    for old in base.glob("pilead-fmi-*"):  # left behind by a process that was killed
+        with contextlib.suppress(ValueError, OSError):
+            pid = int(old.name.split("-")[2])
+            if not _alive(pid):
+                shutil.rmtree(old, ignore_errors=True)
+    return Path(tempfile.mkdtemp(prefix=f"pilead-fmi-{os.getpid()}-", dir=base))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def printable(text: str) -> str:
+    """Control characters escaped (an FMU's colour codes must not reach a terminal raw or
+    make a JUnit report invalid XML); tabs stay."""
+    return "".join(c if c.isprintable() or c == "\t" else repr(c)[1:-1] for c in text)
+
+
+class _Output:
+    """Collects what the child process writes to its stdout and stderr (the FMU's own
+    prints, and faulthandler's report of a crash), line by line, in a thread."""
+
+    def __init__(self) -> None:
+        self.read_fd, self.write_fd = os.pipe()
+        self._lines: collections.deque[str] = collections.deque(maxlen=OUTPUT_LINES)
+        self.dropped = 0
+        self.tail: collections.deque[str] = collections.deque(maxlen=3)
+        """The FMU's own last lines (not the crash report), beside the error they explain."""
+        self._crashed = False
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._pump, daemon=True, name="fmu-output")
+        self._thread.start()
+
+    def _pump(self) -> None:
+        with open(self.read_fd, "rb", closefd=True) as f:
+            for raw in f:
+                line = printable(raw.decode(errors="replace").rstrip("\n"))
+                fmu_log.info("%s", line)
+                with self._lock:
+                    if len(self._lines) == self._lines.maxlen:
+                        self.dropped += 1
+                    self._lines.append(line)
+                    # faulthandler's report of a crash ends what the FMU itself printed
+                    self._crashed = self._crashed or line.startswith("Fatal Python error")
+                    if not self._crashed and line.strip():
+                        self.tail.append(line)
+
+    def drain(self) -> list[str]:
+        with self._lock:
+            lines, self._lines = list(self._lines), collections.deque(maxlen=OUTPUT_LINES)
+            if self.dropped:
+                lines.append(f"({self.dropped} more lines of FMU output not kept)")
+                self.dropped = 0
+        return lines
+
+    def settle(self) -> None:
+        """Give the pump a moment to take in what a dying child wrote last."""
+        time.sleep(0.05)
+
+
+class PlantProcess:
+    """A supervised child process for FMU calls (see :mod:`pilead_fmi.supervise`).
+
+    A crash (any signal) or a hang of an FMU call ends the request with
+    :class:`~pilead_fmi.errors.PlantFailed`, naming the FMU and the call, instead of this
+    process. ``fmu_timeout`` bounds how long one FMU call, or the loop between two ticks,
+    may go without progress. What the FMU prints goes to :meth:`drain` (and the
+    ``pilead_fmi.fmu`` logger), never to our stdout.
+    """
+
+    def __init__(self, name: str, fmu_timeout: float = FMU_TIMEOUT):
+        if not (isinstance(fmu_timeout, int | float) and math.isfinite(fmu_timeout)
+                and fmu_timeout > 0):
+            raise InputError(f"the FMU timeout must be a positive number of seconds (got "
+                             f"{fmu_timeout})")
+        self.fmu_timeout = float(fmu_timeout)
+        self.name = name
+        self._folder = _shared_folder()
+        self._output = _Output()
+        self._child = Child(_PLANT_CHILD, stderr=self._output.write_fd)
+        self._child.start()
+        os.close(self._output.write_fd)  # the child holds it now: its end closes the pump
+
+    def call(self, kind: str, payload: Any, doing: str) -> Any:
+        """One request to the child; its failures as our errors."""
+        try:
+            return self._child.call(kind, payload, self.fmu_timeout)
+        except ChildTimeout:
+            what = self._child.last_beat[0] if self._child.last_beat else doing
+            raise PlantFailed(f"{self.name} hung in {what}: no progress for "
+                              f"{self.fmu_timeout:g} s, so its process was killed (a hung C "
+                              "call cannot be cancelled; raise --fmu-timeout if it is only "
+                              "slow)") from None
+        except ChildDied as exc:
+            what = self._child.last_beat[0] if self._child.last_beat else doing
+            self._output.settle()
+            tail = list(self._output.tail)
+            last = f"; it printed last: {' | '.join(tail)}" if tail else ""
+            raise PlantFailed(f"{self.name} crashed in {what}: {exc}{last}") from None
+        except RemoteError as exc:
+            if exc.exit_code == USAGE:
+                raise InputError(exc.message) from None
+            if exc.kind in ("PlantFailed", "StepFailed"):
+                raise PlantFailed(exc.message) from None
+            if exc.exit_code is not None:
+                raise CannotFinish(exc.message) from None
+            fmu_log.debug("%s", exc.trace)
+            raise CannotFinish(f"{self.name}: internal error in the plant's process while "
+                               f"{doing}: {exc.kind}: {exc.message} (run with -v for the "
+                               "traceback)") from None
+
+    def against(self, log_path: str, fmu: str, **kwargs: Any) -> dict[str, Any]:
+        """``replay --against`` here: the model driven open loop by the log's u(t)."""
+        return self.call("against", (log_path, fmu, kwargs), "driving the FMU open loop")
+
+    def drain(self) -> list[str]:
+        """What the FMU printed since the last call (control characters escaped)."""
+        return self._output.drain()
+
+    def close(self) -> None:
+        self._child.close()
+        shutil.rmtree(self._folder, ignore_errors=True)
+
+    def __enter__(self) -> PlantProcess:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class ChildRunner(PlantProcess):
+    """The runner of :func:`open_plant` (whose keyword arguments it takes), in a
+    :class:`PlantProcess`: every experiment runs in the child, and its trace comes back
+    through shared memory."""
+
+    def __init__(self, fmu_timeout: float = FMU_TIMEOUT, **kwargs: Any):
+        super().__init__(str(kwargs.get("fmu") or kwargs.get("model") or "the plant"),
+                         fmu_timeout)
+        try:
+            self.setup: PlantSetup
+            self.setup, self.name = self.call("open", (kwargs, str(self._folder)),
+                                              "opening the FMU")
+        except BaseException:
+            self.close()
+            raise
+
+    def run(self, experiment: Experiment, index: int, seed: int | None) -> Trace:
+        return _unship(self.call("run", (experiment, index, seed), f"experiment {index}"),
+                       experiment)
+
+
+def _ship(trace: Trace, folder: str) -> dict[str, Any]:
+    """The trace written once into a file in the shared folder; what :func:`_unship` needs."""
+    names = list(trace.channels)
+    n = trace.n
+    path = os.path.join(folder, f"trace-{trace.index}-{os.getpid()}.f64")
+    if n and names:
+        mm = np.memmap(path, dtype=np.float64, mode="w+", shape=(len(names), n))
+        for i, name in enumerate(names):
+            mm[i] = trace.channels[name]
+        del mm
+    else:
+        path = ""
+    return {"path": path, "names": names, "n": n, "dt": trace.dt, "aborted": trace.aborted,
+            "index": trace.index, "seed": trace.seed, "extras": trace.extras,
+            "fmu_failed": trace.fmu_failed}
+
+
+def _unship(meta: Mapping[str, Any], experiment: Experiment) -> Trace:
+    """The child's trace, mapped from its file (which is removed at once: the mapping keeps
+    the memory until the trace is gone)."""
+    names, n = meta["names"], meta["n"]
+    if meta["path"]:
+        mm = np.memmap(meta["path"], dtype=np.float64, mode="r", shape=(len(names), n))
+        os.unlink(meta["path"])
+        channels = {name: mm[i] for i, name in enumerate(names)}
+    else:
+        channels = {name: np.zeros(0) for name in names}
+    return Trace(experiment, meta["dt"], channels, meta["aborted"], meta["index"],
+                 meta["seed"], tuple(meta["extras"]), fmu_failed=meta["fmu_failed"])
+
+
+# -- the child's side ------------------------------------------------------------------------
+
+_STATE: dict[str, Any] = {}
+
+
+def _open(payload: tuple[dict[str, Any], str], beat: Any) -> tuple[PlantSetup, str]:
+    kwargs, folder = payload
+    with beat.doing("opening the FMU"):
+        runner, setup = open_plant(**kwargs)
+    _STATE.update(runner=runner, folder=folder)
+    return setup, runner.plant.info.path.name
+
+
+def _run(payload: tuple[Experiment, int, int | None], beat: Any) -> dict[str, Any]:
+    experiment, index, seed = payload
+    runner: FmuRunner = _STATE["runner"]
+    trace = simulate(runner.plant, experiment, runner.envelope, runner.wiring, seed, index,
+                     runner.path, watch=beat.doing)
+    return _ship(trace, _STATE["folder"])
+
+
+def _against(payload: tuple[str, str, dict[str, Any]], beat: Any) -> dict[str, Any]:
+    from .record import read_session
+    from .replay import against
+
+    log_path, fmu, kwargs = payload
+    with beat.doing("reading the log"):
+        log = read_session(log_path, warn=False)
+    return against(log, fmu, watch=beat.doing, **kwargs)
+
+
+def _child_setup() -> None:
+    from . import kernel, loop, plant  # noqa: F401  (numba, fmpy: before the first request)
+
+    # The FMU's log messages (its logger callback) join its prints on stderr, which the
+    # supervisor reads line by line into the session log.
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("FMU log %(levelname)s: %(message)s"))
+    plant_log = logging.getLogger("pilead_fmi.plant")
+    plant_log.addHandler(handler)
+    plant_log.setLevel(logging.DEBUG)
+    plant_log.propagate = False
+
+
+def serve_plant() -> None:
+    """The plant's child process: open the FMU, then run experiments until closed."""
+    serve({"open": _open, "run": _run, "against": _against}, setup=_child_setup)

@@ -96,7 +96,10 @@ class Session:
         index = len(self.runs)
         if self.progress:
             self.progress.started(index, experiment)
-        trace = self.runner.run(experiment, index, seed_for(self.seed, index))
+        try:
+            trace = self.runner.run(experiment, index, seed_for(self.seed, index))
+        finally:
+            self._fmu_output()
         response = analyze(trace, self.analysis, self.setup.u_range)
         run = Run(experiment, trace, response)
         self.runs.append(run)
@@ -107,6 +110,14 @@ class Session:
         if trace.fmu_failed:  # not the loop's instability: the plant itself failed
             raise PlantFailed(f"{self.setup.name}: {trace.aborted} (experiment {index})")
         return run
+
+    def _fmu_output(self) -> None:
+        """What the FMU printed during the experiment: into the session log (/log), not the
+        decisions and not the terminal (OpenModelica prints a banner at every reset)."""
+        drain = getattr(self.runner, "drain", None)
+        for line in drain() if drain else ():
+            for r in self.recorders:
+                r.note(f"FMU output: {line}", logging.INFO)
 
     def note(self, message: str, level: int = logging.INFO) -> None:
         """A decision or a finding of the procedure, for the log and the display."""

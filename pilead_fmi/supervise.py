@@ -72,11 +72,13 @@ class ChildTimeout(Exception):
 class RemoteError(Exception):
     """A request raised in the child: ``kind`` is the exception's class name."""
 
-    def __init__(self, kind: str, message: str, trace: str = ""):
+    def __init__(self, kind: str, message: str, trace: str = "", exit_code: int | None = None):
         super().__init__(f"{kind}: {message}" + (f"\n{trace}" if trace else ""))
         self.kind = kind
         self.message = message
         self.trace = trace
+        self.exit_code = exit_code
+        """The exit code of one of our errors (PileadError), else None (a bug)."""
 
 
 def _read_exact(fd: int, n: int, deadline: float | None) -> bytes:
@@ -150,6 +152,8 @@ class Heartbeat:
         """Label the work in hand while it runs."""
         before = self.what, self.progress
         self.what, self.progress = what, progress or (lambda: None)
+        with self._lock:  # at once: a crash before the next beat still names the work
+            send(self._out, ("beat", what, None))
         try:
             yield
         finally:
@@ -311,7 +315,7 @@ class Child:
         status, *rest = frame
         if status == "ok":
             return rest[0]
-        raise RemoteError(rest[0], rest[1], rest[2])
+        raise RemoteError(*rest)
 
     def kill(self, dump: bool = False) -> None:
         """Kill the child; with ``dump``, first SIGABRT, on which faulthandler writes where

@@ -150,9 +150,11 @@ def run_scenario(spec: ScenarioSpec) -> dict[str, Any]:
                 contact=spec.contact)
             settings = api.settings_from(dict(spec.settings) | {"seed": spec.seed},
                                          dict(spec.analysis) or None)
+            # The scenario's own process is the supervised one (the slot's child): the FMU
+            # runs in it, and a crash or hang costs this scenario alone.
             session = api.run_session(plant, settings, command=_command(spec), log=spec.log,
                                       log_dir=out, session_id=spec.id, plots=spec.plots,
-                                      progress=False)
+                                      progress=False, isolate=False)
             result = session.result
             checks = [evaluate(c, result) for c in spec.criteria]
             failed = [c for c in checks if not c["passed"]]

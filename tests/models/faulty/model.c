@@ -20,7 +20,11 @@
     X(crash_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Segfault from here")       \
     X(hang_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Loop forever from here")    \
     X(min_step, REAL, PARAMETER, FIXED, "s", 0.0, NAN, NAN,                                   \
-      "Refuse communication steps shorter than this")
+      "Refuse communication steps shorter than this")                                         \
+    X(chatter, REAL, PARAMETER, FIXED, "1", 0.0, NAN, NAN,                                    \
+      "Print a banner to stdout and stderr at every initialisation, as some exporters do")
+
+#include <stdio.h>
 
 #include "pilead_model.h"
 
@@ -28,6 +32,13 @@ PILEAD_DEFINE_MODEL
 
 Status model_initialize(Instance *inst) {
     V(y) = 0.0;
+    if (V(chatter) != 0.0) {
+        /* An exporter's banner, with the colour codes some of them use. */
+        printf("\033[1;32mfaulty solver\033[0m: initialised\n");
+        printf("faulty solver: tolerance 1e-6\n");
+        fflush(stdout);
+        fprintf(stderr, "faulty solver: a word on stderr\n");
+    }
     return ST_OK;
 }
 

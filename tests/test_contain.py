@@ -1,0 +1,151 @@
+"""The FMU is contained in every command: a crash or a hang of the faulty test model ends
+the work with one line and exit 3, keeps every finished experiment, and never takes the
+tool with it; what the FMU prints goes to the session log, not to our stdout."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pilead_fmi.control import Controller
+from pilead_fmi.errors import PlantFailed
+from pilead_fmi.loop import Experiment
+from pilead_fmi.record import SessionRecorder, read_session
+from pilead_fmi.runners import ChildRunner, open_plant
+from pilead_fmi.session import Session
+
+
+def wiring(faulty: Path, **params: float) -> list[str]:
+    args = ["--fmu", str(faulty), "--input", "u", "--output", "y", "--kp0", "300"]
+    for k, v in params.items():
+        args += ["--param", f"{k}={v}"]
+    return args
+
+
+def pilead(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pilead_fmi.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def one_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def test_a_crash_costs_the_experiment_and_keeps_the_ones_before(faulty, tmp_path):
+    runner = ChildRunner(fmu=str(faulty), input="u", output="y",
+                         params={"crash_time": 0.5})
+    setup = runner.setup
+    recorder = SessionRecorder(tmp_path / "session.mcap", level="full", metadata={})
+    session = Session(runner, setup, recorders=[recorder])
+    try:
+        ok = session.run(Experiment(Controller.p(100.0), 0.005, 0.3))
+        with pytest.raises(PlantFailed) as exc:
+            session.run(Experiment(Controller.p(100.0), 0.005, 1.0))
+    finally:
+        recorder.close()
+        runner.close()
+    msg = str(exc.value)
+    assert "faulty-fmi2.fmu crashed in doStep in experiment 1" in msg and "SIGSEGV" in msg
+    log = read_session(tmp_path / "session.mcap")
+    assert [e.index for e in log.experiments] == [0]
+    assert np.array_equal(log.experiments[0].trace.y_measured, ok.trace.y_measured)
+    # The crash report (faulthandler's stack of the child) is in the log, not the error.
+    assert any("Fatal Python error" in m for _, m in log.notes)
+
+
+def test_a_crash_ends_tune_with_one_line_and_the_result_kept(faulty, tmp_path):
+    done = pilead("tune", *wiring(faulty, crash_time=0.5), "--log-dir", str(tmp_path),
+                  "--no-plots")
+    assert done.returncode == 3
+    line = one_line(done.stderr)
+    assert "faulty-fmi2.fmu crashed in doStep in experiment 0" in line
+    kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
+    assert kept["completed"] is False and "crashed" in kept["error"]
+    assert read_session(next(tmp_path.glob("*/session.mcap"))).truncated is False
+
+
+def test_a_hang_is_killed_after_the_fmu_timeout(faulty, tmp_path):
+    t0 = time.monotonic()
+    done = pilead("zn", *wiring(faulty, hang_time=0.2), "--fmu-timeout", "1",
+                  "--log-dir", str(tmp_path), "--no-plots")
+    assert done.returncode == 3
+    line = one_line(done.stderr)
+    assert "hung in doStep in experiment 0: no progress for 1 s" in line
+    assert time.monotonic() - t0 < 60
+    assert json.loads(next(tmp_path.glob("*/result.json")).read_text())["completed"] is False
+
+
+def test_ctrl_c_ends_a_hung_session_and_keeps_it(faulty, tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "pilead_fmi.cli", "tune",
+                             *wiring(faulty, hang_time=0.2), "--log-dir", str(tmp_path),
+                             "--no-plots"], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob("*/session.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(3.0)  # the child is inside the hung doStep by now
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
+    assert kept["completed"] is False
+    read_session(next(tmp_path.glob("*/session.mcap")))  # finished properly
+
+
+def test_replay_against_a_crashing_fmu(faulty, tmp_path):
+    runner, setup = open_plant(str(faulty), input="u", output="y")
+    recorder = SessionRecorder(tmp_path / "session.mcap", level="full",
+                               metadata={"plant": {"fmu": str(faulty), "input": "u",
+                                                   "output": "y"}})
+    with runner.plant:
+        Session(runner, setup, recorders=[recorder]).run(
+            Experiment(Controller.p(100.0), 0.005, 0.3))
+    recorder.close()
+    done = pilead("replay", str(tmp_path / "session.mcap"), "--against", str(faulty),
+                  "--param", "crash_time=0.1")
+    assert done.returncode == 3
+    assert "faulty-fmi2.fmu crashed in doStep, open loop" in one_line(done.stderr)
+    done = pilead("replay", str(tmp_path / "session.mcap"), "--against", str(faulty),
+                  "--json", "-")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["rms_error"] == 0.0
+
+
+def test_what_the_fmu_prints_goes_to_the_log_not_stdout(faulty, tmp_path):
+    # The FMU fails its first experiment at 0.5 s: a short session, with an FMU error too.
+    done = pilead("zn", *wiring(faulty, chatter=1, fail_time=0.5), "--log-dir", str(tmp_path),
+                  "--no-plots", "--json", "-", "--log", "summary")
+    data = json.loads(done.stdout)  # valid JSON: nothing of the FMU's in it
+    assert "faulty solver" not in done.stdout and "faulty solver" not in done.stderr
+    assert done.returncode == 3 and data["experiments"] == 1
+    assert "simulated failure at t = 0.5" in one_line(done.stderr)
+    notes = [m for _, m in read_session(next(tmp_path.glob("*/session.mcap"))).notes]
+    printed = [m for m in notes if m.startswith("FMU output: ")]
+    # at least once per experiment (every reset initialises), stdout and stderr alike, escaped
+    assert sum("initialised" in m for m in printed) >= data["experiments"]
+    assert any("a word on stderr" in m for m in printed)
+    assert all("\033" not in m for m in printed)
+    assert any("\\x1b[1;32m" in m for m in printed)
+
+
+def test_in_process_is_still_there(faulty, tmp_path):
+    done = pilead("zn", *wiring(faulty, fail_time=0.5), "--in-process", "--log", "off",
+                  "--no-plots", "--log-dir", str(tmp_path))
+    assert done.returncode == 3
+    assert "simulated failure at t = 0.5" in one_line(done.stderr)
+    assert os.listdir(tmp_path)
