@@ -87,3 +87,106 @@ def result_schema(procedure: str) -> dict[str, Any]:
     schema["controllers"] = {n: CONTROLLERS[n] for n in names}
     schema["evaluation"] = [EVALUATION_KEYS]
     return schema
+
+
+# -- checking what comes in: the same language, read the other way ---------------------------
+
+INT = "integer"
+
+
+def check(value: Any, schema: Any, path: str = "") -> list[str]:
+    """What in ``value`` breaks ``schema`` (this module's language; ``integer`` too), as
+    ``path: what is wrong`` lines; empty when it fits. A leaf may always be null (the
+    writers store a non-finite number as null); keys the schema does not know are left for
+    the reader to ignore."""
+    where = path or "the value"
+    if value is None or schema == ANY:
+        return []
+    if isinstance(schema, dict):
+        if not isinstance(value, dict):
+            return [f"{where}: {_kind(value)} where a table belongs"]
+        out = []
+        for key, sub in schema.items():
+            if key in value:
+                out += check(value[key], sub, f"{path}.{key}" if path else key)
+        return out
+    if isinstance(schema, list):
+        if not isinstance(value, list):
+            return [f"{where}: {_kind(value)} where a list belongs"]
+        out = []
+        for i, item in enumerate(value):
+            out += check(item, schema[0], f"{path}[{i}]")
+        return out
+    if isinstance(schema, tuple):  # one of several
+        problems = [check(value, alt, path) for alt in schema]
+        return [] if any(not p for p in problems) else problems[0]
+    ok = {N: isinstance(value, int | float) and not isinstance(value, bool),
+          INT: isinstance(value, int) and not isinstance(value, bool),
+          S: isinstance(value, str), B: isinstance(value, bool)}[schema]
+    return [] if ok else [f"{where}: {_kind(value)} where a{'n' if schema == INT else ''} "
+                          f"{schema} belongs"]
+
+
+def _kind(value: Any) -> str:
+    return {dict: "a table", list: "a list", str: f"the string {str(value)[:40]!r}",
+            bool: f"the boolean {value}"}.get(type(value), f"the {type(value).__name__} "
+                                                          f"{str(value)[:40]}")
+
+
+def missing(value: Any, required: tuple[str, ...], path: str = "") -> list[str]:
+    """The required keys ``value`` (a table) lacks or holds as null."""
+    if not isinstance(value, dict):
+        return []
+    return [f"{path + '.' if path else ''}{k}: missing" for k in required
+            if value.get(k) is None]
+
+
+# What a session log holds (docs/mcap-schema.md), for the reader: the experiment messages
+# on /experiments and the metadata record "pilead-fmi".
+PULSE = {"start": N, "hold": N, "ramp": N, "amplitude": N}
+EXPERIMENT_SPEC = {
+    "controller": {"kind": S, "Kp": N, "Ti": N, "Td": N, "tau": N, "alpha": N, "K_L": N,
+                   "filter_order": INT, "filter_hz": N, "u_min": N, "u_max": N},
+    "x_ref": N, "x0": N, "duration": N, "step_time": N, "u_ff": N, "disturbance": PULSE,
+    "step": S,
+}
+EXPERIMENT_MESSAGE = {
+    "index": INT, "step": S, "experiment": EXPERIMENT_SPEC, "seed": INT, "dt": N, "ticks": INT,
+    "start_ns": INT, "aborted": S, "verdict": S, "metrics": ANY, "response": ANY,
+    "extras": [S],
+}
+EXPERIMENT_REQUIRED = ("index",)
+SETUP = {"name": S, "x0": N, "u_ff": N, "u_range": [N], "weight": N, "kp0": N,
+         "envelope": {"y_min": N, "y_max": N, "u_abs_max": N, "stop_on_contact": B},
+         "info": ANY}
+LOG_METADATA = {"command": S, "tool_version": S, "started": S, "log_level": S,
+                "settings": ANY, "setup": SETUP, "plant": ANY, "format_version": INT}
+
+
+def schema_of(cls: type) -> dict[str, Any]:
+    """The schema of a settings dataclass's ``to_json()``, from its fields' type hints
+    (so that a log's recorded settings are checked against what the code declares)."""
+    import collections.abc
+    import dataclasses
+    import types
+    import typing
+
+    hints = typing.get_type_hints(cls)
+
+    def leaf(t: Any) -> Any:
+        if dataclasses.is_dataclass(t):
+            return schema_of(t)
+        origin = typing.get_origin(t)
+        if origin in (typing.Union, types.UnionType):
+            alts = tuple(leaf(a) for a in typing.get_args(t) if a is not type(None))
+            return alts[0] if len(alts) == 1 else alts
+        if origin in (tuple, list):
+            args = [a for a in typing.get_args(t) if a is not Ellipsis]
+            return [leaf(args[0]) if args else ANY]
+        if origin in (dict, collections.abc.Mapping):
+            return {}  # a table of any keys
+        if origin is typing.Literal:
+            return S
+        return {float: N, int: INT, str: S, bool: B}.get(t, ANY)
+
+    return {f.name: leaf(hints[f.name]) for f in dataclasses.fields(cls)}

@@ -711,7 +711,8 @@ def _part(session: Session, result: TuningResult, name: str, fn: Callable[[], An
         raise
     except CannotFinish as exc:
         result.errors[name] = str(exc)
-        session.note(f"{name}: {exc}", logging.ERROR)
+        # INFO: the error that ends the procedure names it; the log keeps it in its place.
+        session.note(f"{name} did not finish: {exc}", logging.INFO)
         return False
     result.parts[name] = True
     return True

@@ -13,8 +13,10 @@ import io
 import json
 import logging
 import math
+import os
 import struct
 import warnings
+import zlib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -24,6 +26,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 
+from .. import schema
 from ..errors import InputError
 from ..loop import CHANNELS, Envelope, Experiment, Trace
 from ..plant import DT
@@ -96,6 +99,9 @@ class SessionLog:
 
 def setup_from_json(d: Mapping[str, Any]) -> PlantSetup:
     """A PlantSetup from its ``to_json()`` (null envelope bounds are infinite)."""
+    problems = schema.missing(d, ("name",), "setup") + schema.check(d, schema.SETUP, "setup")
+    if problems:
+        raise InputError(f"the recorded plant setup is unusable: {problems[0]}")
     env = dict(d.get("envelope") or {})
     inf = math.inf
     envelope = Envelope(
@@ -104,26 +110,51 @@ def setup_from_json(d: Mapping[str, Any]) -> PlantSetup:
         u_abs_max=inf if env.get("u_abs_max") is None else float(env["u_abs_max"]),
         stop_on_contact=bool(env.get("stop_on_contact", True)))
     u_range = d.get("u_range")
-    return PlantSetup(name=d["name"], x0=d.get("x0", 0.0), u_ff=d.get("u_ff", 0.0),
+    return PlantSetup(name=d["name"], x0=d.get("x0") or 0.0, u_ff=d.get("u_ff") or 0.0,
                       u_range=tuple(u_range) if u_range is not None else None,
                       envelope=envelope, weight=d.get("weight"), kp0=d.get("kp0"),
                       info=dict(d.get("info") or {}))
 
 
-def read_session(path: str | Path, *, warn: bool = True) -> SessionLog:
+MAX_CHUNK_BYTES = 256 << 20
+"""The largest uncompressed chunk a log may declare: our writer's are 4 MiB, other writers'
+a few MiB; a chunk that claims more is refused before anything is decompressed."""
+
+MAX_LOG_BYTES = 8 << 30
+"""What a log may decompress to in all, by default (``$PILEAD_FMI_MAX_LOG_BYTES`` sets it):
+a full default session is about 0.1 GiB; a small file that claims much more is a bomb."""
+
+
+def max_log_bytes() -> int:
+    value = os.environ.get("PILEAD_FMI_MAX_LOG_BYTES")
+    if value is None:
+        return MAX_LOG_BYTES
+    try:
+        return max(int(value), 0)
+    except ValueError:
+        raise InputError(f"PILEAD_FMI_MAX_LOG_BYTES={value!r} is not a number of bytes") from None
+
+
+def read_session(path: str | Path, *, warn: bool = True,
+                 max_bytes: int | None = None) -> SessionLog:
     """Read a session log back: metadata, experiments with their traces (bit-identical to
     what was recorded), decisions and the result attachment.
 
     A file without footer (a session killed mid-way) is scanned as far as it goes; every
     experiment whose experiment message was reached is kept, and ``truncated`` and
-    ``warning`` say so (``warn`` also issues a Python warning).
+    ``warning`` say so (``warn`` also issues a Python warning). A damaged file is refused in
+    one line naming where: a chunk whose CRC fails, a chunk that claims more than
+    MAX_CHUNK_BYTES or decompresses to another size than it claims, more than ``max_bytes``
+    in all, or metadata and messages that break the log's schema (:mod:`pilead_fmi.schema`).
     """
     p = Path(path)
     if not p.exists():
         raise InputError(f"session log {p} not found: check the path")
     if p.is_dir():
         raise InputError(f"{p} is a folder: give its session.mcap")
-    scan = _Scan(p)
+    if not p.is_file():
+        raise InputError(f"{p} is not a regular file (a FIFO or a device): give a session.mcap")
+    scan = _Scan(p, max_bytes if max_bytes is not None else max_log_bytes())
     truncated = None
     with open(p, "rb") as f:
         if f.read(8) != MAGIC:
@@ -131,6 +162,7 @@ def read_session(path: str | Path, *, warn: bool = True) -> SessionLog:
                              "session.mcap written by `pilead-fmi tune`")
         try:
             for op, body in _records(f, p.stat().st_size):
+                scan.position = f.tell() - len(body) - 9
                 scan.record(op, ReadDataStream(io.BytesIO(body)), len(body))
         except _Truncated as exc:
             truncated = str(exc)
@@ -144,6 +176,11 @@ def read_session(path: str | Path, *, warn: bool = True) -> SessionLog:
                              "nothing to read")
         raise InputError(f"{p.name} has no {EXPERIMENT_TOPIC} topic: it is not a pilead-fmi "
                          "session log (see docs/mcap-schema.md)")
+    problems = schema.check(scan.metadata, _metadata_schema()) + \
+        schema.missing(scan.metadata.get("setup"), ("name",), "setup")
+    if problems:
+        raise InputError(f"{p.name}: its {METADATA_NAME} metadata breaks the log's schema: "
+                         f"{problems[0]} (see docs/mcap-schema.md)")
     sl = _session_log(scan, truncated is not None)
     if truncated:
         sl.warning = (f"{p.name} is truncated ({truncated}; the session was killed or is still "
@@ -154,6 +191,15 @@ def read_session(path: str | Path, *, warn: bool = True) -> SessionLog:
         if warn:
             warnings.warn(sl.warning, TruncatedLogWarning, stacklevel=2)
     return sl
+
+
+def _metadata_schema() -> dict[str, Any]:
+    """The metadata's schema, with the settings and the plant as the code declares them."""
+    from ..api import PlantSpec
+    from ..tuning import TuningSettings
+
+    return {**schema.LOG_METADATA, "settings": schema.schema_of(TuningSettings),
+            "plant": schema.schema_of(PlantSpec)}
 
 
 class TruncatedLogWarning(UserWarning):
@@ -196,8 +242,11 @@ _IN_CHUNK = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE)
 class _Scan:
     """What a linear pass over a session file collects."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, max_bytes: int = MAX_LOG_BYTES):
         self.path = path
+        self.position = 0  # of the record being read, for the errors
+        self.max_bytes = max_bytes
+        self.decompressed = 0
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, Any] = {}
@@ -238,11 +287,15 @@ class _Scan:
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise InputError(f"{self.path.name}: a {ch.topic} message is not JSON") from None
         if ch.topic == LOG_TOPIC:
-            self.logs.append(msg)
+            if isinstance(msg, dict):  # a note of another shape is passed over
+                self.logs.append(msg)
             return
-        if not isinstance(msg, dict) or not isinstance(msg.get("index"), int):
-            raise InputError(f"{self.path.name}: an {EXPERIMENT_TOPIC} message has no integer "
-                             "index (see docs/mcap-schema.md)")
+        problems = schema.missing(msg, schema.EXPERIMENT_REQUIRED) + \
+            schema.check(msg, schema.EXPERIMENT_MESSAGE)
+        if problems:
+            raise InputError(f"{self.path.name}: an {EXPERIMENT_TOPIC} message breaks the "
+                             f"log's schema at byte {self.position}: {problems[0]} (see "
+                             "docs/mcap-schema.md)")
         self._claim(msg["index"])
         self.committed.append(msg)
 
@@ -274,10 +327,30 @@ class _Scan:
         s.read8()  # message start time
         s.read8()  # message end time
         size = s.read8()
-        s.read4()  # crc of the uncompressed records
+        crc = s.read4()  # of the uncompressed records; 0: not computed
         compression = s.read_prefixed_string()
         length = s.read8()
-        data = _decompress(compression, s.read(length), size)
+        where = f"{self.path.name} is damaged: the chunk at byte {self.position}"
+        if size > MAX_CHUNK_BYTES:
+            raise InputError(f"{where} claims {size} bytes uncompressed, more than the "
+                             f"{MAX_CHUNK_BYTES >> 20} MiB a chunk may hold: refusing it")
+        self.decompressed += size
+        if self.decompressed > self.max_bytes:
+            raise InputError(f"{self.path.name} decompresses to more than {self.max_bytes} "
+                             "bytes: refusing it (set PILEAD_FMI_MAX_LOG_BYTES to read a "
+                             "larger log)")
+        try:
+            data = _decompress(compression, s.read(length), size)
+        except InputError:
+            raise
+        except Exception as exc:  # the codec's own error: the compressed bytes are broken
+            raise InputError(f"{where} does not decompress ({exc})") from None
+        if len(data) != size:
+            raise InputError(f"{where} decompresses to {len(data)} bytes, not the {size} it "
+                             "claims")
+        if crc and zlib.crc32(data) != crc:
+            raise InputError(f"{where} fails its CRC check: the file was altered or "
+                             "corrupted; refusing it")
         rt = self.record_type
         if rt is not None and len(data) % rt.itemsize == 0 and data:
             rows = np.frombuffer(data, rt)
@@ -319,6 +392,7 @@ class _Scan:
 
 
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    """Decompress into at most ``size`` bytes: a chunk never allocates more than it claims."""
     if compression == "zstd":
         import zstandard
 
@@ -326,7 +400,7 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     if compression == "lz4":
         import lz4.frame
 
-        return lz4.frame.decompress(data)
+        return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size)
     if compression == "":
         return data
     raise InputError(f"unsupported chunk compression {compression!r}: use zstd, lz4 or none")

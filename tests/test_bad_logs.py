@@ -1,0 +1,233 @@
+"""A session log is input like any other: a tampered, damaged or oversized log is refused
+in one line naming where (exit 2), never read into a traceback or into memory without
+bound. The bad logs are made in the test from a real one, with the mcap library."""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from pilead_fmi.errors import InputError
+from pilead_fmi.record import read_session
+
+
+@pytest.fixture(scope="module")
+def real_log(tmp_path_factory) -> Path:
+    """A short real session on the linear servo: three experiments, every tick recorded,
+    with the metadata `pilead-fmi zn` writes (so that replay takes it for one of its own)."""
+    from pilead_fmi import api
+    from pilead_fmi.control import Controller
+    from pilead_fmi.loop import Experiment
+    from pilead_fmi.record import SessionRecorder
+    from pilead_fmi.runners import open_plant
+    from pilead_fmi.session import Session
+    from pilead_fmi.tuning import TuningSettings
+
+    path = tmp_path_factory.mktemp("logs") / "session.mcap"
+    spec = api.PlantSpec(model="linear_servo")
+    runner, setup = open_plant(model="linear_servo")
+    meta = api.metadata(spec, setup, TuningSettings(kp0=300.0), "zn", "full", "2026-12-16")
+    recorder = SessionRecorder(path, level="full", metadata=meta)
+    with runner.plant:
+        session = Session(runner, setup, recorders=[recorder])
+        for kp in (300.0, 600.0, 1200.0):
+            session.run(Experiment(Controller.p(kp), 0.005, 0.25, x0=setup.x0))
+    recorder.close()
+    return path
+
+
+def rewrite(src: Path, dst: Path, *, metadata: Callable[[dict], dict] | None = None,
+            message: Callable[[dict], dict] | None = None) -> Path:
+    """``src`` written again with its pilead-fmi metadata (decoded JSON values) and its
+    /experiments messages passed through the given edits."""
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        r = make_reader(f)
+        summary = r.get_summary()
+        w = Writer(g, compression=CompressionType.ZSTD)
+        w.start()
+        sids = {i: w.register_schema(s.name, s.encoding, s.data)
+                for i, s in summary.schemas.items()}
+        cids = {i: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id],
+                                      c.metadata) for i, c in summary.channels.items()}
+        for _, channel, msg in r.iter_messages(log_time_order=False):
+            data = msg.data
+            if channel.topic == "/experiments" and message:
+                data = json.dumps(message(json.loads(data))).encode()
+            w.add_message(cids[channel.id], msg.log_time, data, msg.publish_time)
+        for md in r.iter_metadata():
+            values = dict(md.metadata)
+            if metadata and md.name == "pilead-fmi":
+                keys = set(json.loads(values.get("json_keys", "[]")))
+                decoded = {k: json.loads(v) if k in keys else v for k, v in values.items()
+                           if k != "json_keys"}
+                decoded = metadata(decoded)
+                values = {k: v if isinstance(v, str) else json.dumps(v)
+                          for k, v in decoded.items()}
+                values["json_keys"] = json.dumps([k for k, v in decoded.items()
+                                                  if not isinstance(v, str)])
+            w.add_metadata(md.name, values)
+        for a in r.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        w.finish()
+    return dst
+
+
+def replay(path: Path, *args: str) -> tuple[int, str]:
+    done = subprocess.run([sys.executable, "-m", "pilead_fmi.cli", "replay", str(path),
+                           "--log", "off", "--no-plots", *args], capture_output=True, text=True,
+                          timeout=300)
+    return done.returncode, done.stderr
+
+
+def put(path: str, value: Any) -> Callable[[dict], dict]:
+    """An edit that sets (or, with value DELETE, removes) the dotted ``path``."""
+    def edit(d: dict) -> dict:
+        node = d
+        *head, last = path.split(".")
+        for k in head:
+            node = node[k]
+        if value is DELETE:
+            del node[last]
+        else:
+            node[last] = value
+        return d
+
+    return edit
+
+
+DELETE = object()
+
+METADATA_CASES = [
+    ("settings.ti0", "0.1", "settings.ti0: the string '0.1' where a number belongs"),
+    ("settings.kp_range", 5, "settings.kp_range: the int 5 where a list belongs"),
+    ("settings.analysis.permanent_band", "wide", "settings.analysis.permanent_band"),
+    ("setup.name", DELETE, "setup.name: missing"),
+    ("setup.x0", "abc", "setup.x0: the string 'abc' where a number belongs"),
+    ("setup.envelope", [1, 2], "setup.envelope: a list where a table belongs"),
+    ("plant.params", 3, "plant.params: the int 3 where"),
+    ("command", 7, "command: the int 7 where a string belongs"),
+]
+
+
+@pytest.mark.parametrize("path,value,needle", METADATA_CASES,
+                         ids=[c[0] + "-" + str(c[1])[:8] for c in METADATA_CASES])
+def test_tampered_metadata_is_refused_naming_the_field(real_log, tmp_path, path, value, needle):
+    bad = rewrite(real_log, tmp_path / "bad.mcap", metadata=put(path, value))
+    with pytest.raises(InputError) as exc:
+        read_session(bad)
+    assert needle in str(exc.value)
+
+
+def test_a_tampered_log_is_one_line_and_exit_2(real_log, tmp_path):
+    for i, edit in enumerate([dict(metadata=put("settings.ti0", "0.1")),
+                              dict(message=put("seed", "x")),
+                              dict(metadata=put("settings.ti0", 1e308))]):
+        code, err = replay(rewrite(real_log, tmp_path / f"bad{i}.mcap", **edit))
+        assert code in (2, 3) and "Traceback" not in err, err
+        assert len(err.strip().splitlines()) == 1
+
+
+MESSAGE_CASES = [
+    ("index", "3", "index: the string '3' where an integer belongs"),
+    ("index", DELETE, "index: missing"),
+    ("seed", "x", "seed: the string 'x' where an integer belongs"),
+    ("dt", "0.0001", "dt: the string '0.0001' where a number belongs"),
+    ("extras", 5, "extras: the int 5 where a list belongs"),
+    ("experiment.x_ref", "0.01", "experiment.x_ref: the string '0.01' where a number"),
+    ("experiment.controller", [], "experiment.controller: a list where a table belongs"),
+    ("ticks", 1.5, "ticks: the float 1.5 where an integer belongs"),
+]
+
+
+@pytest.mark.parametrize("path,value,needle", MESSAGE_CASES,
+                         ids=[c[0] + "-" + str(c[1])[:8] for c in MESSAGE_CASES])
+def test_tampered_experiment_messages_are_refused(real_log, tmp_path, path, value, needle):
+    first = {"done": False}
+
+    def edit(msg: dict) -> dict:
+        if first["done"]:
+            return msg
+        first["done"] = True
+        return put(path, value)(msg)
+
+    bad = rewrite(real_log, tmp_path / "bad.mcap", message=edit)
+    with pytest.raises(InputError, match="breaks the log's schema") as exc:
+        read_session(bad)
+    assert needle in str(exc.value)
+
+
+def chunks(data: bytes) -> list[int]:
+    """Byte offsets of the top-level chunk records of an MCAP file."""
+    out, pos = [], 8
+    while pos + 9 <= len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op == 0x06:
+            out.append(pos)
+        if op == 0x02:  # footer
+            break
+        pos += 9 + length
+    return out
+
+
+def test_a_flipped_byte_is_refused_by_the_crc(real_log, tmp_path):
+    data = bytearray(real_log.read_bytes())
+    at = chunks(bytes(data))[1]
+    # Inside the compressed records, well past the chunk's header: one bit flips.
+    data[at + 200] ^= 0x01
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(InputError, match=f"the chunk at byte {at}"):
+        read_session(bad)
+    code, err = replay(bad)
+    assert code == 2 and "Traceback" not in err
+    assert f"the chunk at byte {at}" in err and ("CRC" in err or "decompress" in err)
+
+
+def test_a_chunk_that_claims_a_gigabyte_is_refused_before_decompressing(real_log, tmp_path):
+    data = bytearray(real_log.read_bytes())
+    at = chunks(bytes(data))[0]
+    struct.pack_into("<Q", data, at + 9 + 16, 1 << 30)  # the uncompressed size field
+    bad = tmp_path / "bomb.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="claims 1073741824 bytes uncompressed"):
+        read_session(bad)
+
+
+def test_a_log_larger_than_the_limit_is_refused(real_log, monkeypatch):
+    monkeypatch.setenv("PILEAD_FMI_MAX_LOG_BYTES", "100000")
+    with pytest.raises(InputError, match="decompresses to more than 100000 bytes"):
+        read_session(real_log)
+
+
+def test_lz4_logs_read_within_their_declared_sizes(real_log, tmp_path):
+    from pilead_fmi.record import SessionRecorder
+
+    log = read_session(real_log)
+    rec = SessionRecorder(tmp_path / "lz4.mcap", level="full", metadata={},
+                          compression="lz4")
+    from pilead_fmi.analysis import analyze
+    from pilead_fmi.session import Run
+
+    for e in log.experiments[:3]:
+        rec.experiment(Run(e.experiment, e.trace, analyze(e.trace)))
+    rec.close()
+    back = read_session(tmp_path / "lz4.mcap")
+    assert [e.trace.n for e in back.experiments] == [e.trace.n for e in log.experiments[:3]]
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
+def test_a_fifo_is_no_log(tmp_path):
+    fifo = tmp_path / "log.mcap"
+    os.mkfifo(fifo)
+    code, err = replay(fifo)
+    assert code == 2 and "not a regular file" in err
