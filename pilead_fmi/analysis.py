@@ -16,8 +16,11 @@ from numba import njit
 from scipy.signal import butter, sosfiltfilt
 
 from .errors import InputError
+from .vocabulary import VERDICTS, Verdict
 
-VERDICTS = ("none", "decaying", "permanent", "diverging", "hunting", "aborted")
+__all__ = ["VERDICTS", "AnalysisSettings", "Response", "analyze", "lowpass", "noise_sigma",
+           "oscillation", "phase_margin_deg", "spectral_peak", "turning_points",
+           "zeta_from_overshoot"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,12 +85,18 @@ class AnalysisSettings:
     def __post_init__(self) -> None:
         lo, hi = self.permanent_band
         if not 0 < lo <= 1 <= hi:
-            raise InputError(f"permanent band {self.permanent_band} must satisfy 0 < lo <= 1 <= hi")
-        if self.min_fit_cycles < 2 or self.skip_cycles < 0:
-            raise InputError("min_fit_cycles must be >= 2 and skip_cycles >= 0")
-        if not 0 < self.max_frequency_fraction <= 0.5 or self.frequency_tolerance <= 0:
-            raise InputError("max_frequency_fraction must lie in (0, 0.5] and "
-                             "frequency_tolerance be positive")
+            raise InputError(f"must satisfy 0 < LO <= 1 <= HI (got {lo:g}, {hi:g})",
+                             "permanent_band")
+        if self.min_fit_cycles < 2:
+            raise InputError(f"must be 2 or more (got {self.min_fit_cycles})", "min_fit_cycles")
+        if self.skip_cycles < 0:
+            raise InputError(f"must be 0 or more (got {self.skip_cycles})", "skip_cycles")
+        if not 0 < self.max_frequency_fraction <= 0.5:
+            raise InputError(f"must lie in (0, 0.5] (got {self.max_frequency_fraction})",
+                             "max_frequency_fraction")
+        if self.frequency_tolerance <= 0:
+            raise InputError(f"must be positive (got {self.frequency_tolerance})",
+                             "frequency_tolerance")
 
     def to_json(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v
@@ -98,7 +107,7 @@ class AnalysisSettings:
 class Oscillation:
     """What the turning points of a response say about its oscillation."""
 
-    verdict: str
+    verdict: Verdict
     omega: float  # rad/s, 0 where none
     growth: float | None  # amplitude ratio per cycle
     cycles: float  # cycles seen after the first peak
@@ -111,7 +120,7 @@ class Oscillation:
 class Response:
     """The reading of one experiment (SI units; overshoot in percent)."""
 
-    verdict: str
+    verdict: Verdict
     reason: str | None
     omega_osc: float
     growth: float | None
@@ -499,9 +508,13 @@ def _disturbance(exp: Any, t: np.ndarray, ys: np.ndarray, sigma: float,
 
 
 def _empty(trace: Any, sigma: float) -> Response:
-    return Response("aborted" if trace.aborted else "none", trace.aborted, 0.0, None, 0.0,
-                    False, sigma, 0.0, None, None, None, None, math.nan, 0.0, math.nan, 0.0,
-                    math.nan, None)
+    """The reading of a run too short to read (stopped within its first ticks)."""
+    return Response(
+        verdict="aborted" if trace.aborted else "none", reason=trace.aborted, omega_osc=0.0,
+        growth=None, cycles=0.0, needs_longer=False, noise=sigma, overshoot=0.0,
+        peak_time=None, rise_time=None, settling_time_2=None, settling_time_5=None,
+        steady_state_error=math.nan, iae=0.0, u_peak=math.nan, u_tv=0.0, u_noise=math.nan,
+        sat_fraction=None)
 
 
 def zeta_from_overshoot(M: float) -> float:

@@ -25,14 +25,12 @@ from . import __version__, report
 from .analysis import AnalysisSettings
 from .errors import InputError
 from .report import TerminalProgress
-from .runners import FmuRunner, open_plant
+from .runners import open_plant
 from .session import PlantSetup, Session
 from .tuning import TuningResult, TuningSettings, zn_only
 from .tuning import tune as _tune
-
-LOG_LEVELS = ("full", "summary", "off")
-COMMANDS = ("tune", "pilead", "zn")
-"""tune: steps 1-3, ZN and the comparison; pilead: the same without ZN; zn: ZN alone."""
+from .vocabulary import COMMANDS, LOG_LEVELS, Command, LogLevel
+from .wiring import PlantSpec
 
 
 @dataclasses.dataclass
@@ -45,31 +43,6 @@ class SessionOutput:
     folder: Path | None
     files: list[Path]
     text: str
-
-
-@dataclasses.dataclass(frozen=True)
-class PlantSpec:
-    """Which plant: a built-in model (``fmu=None``) or an FMU with its wiring."""
-
-    fmu: str | None = None
-    model: str = "vcm_actuator"
-    fmi_version: int = 2
-    input: str | None = None
-    output: str | None = None
-    disturbance: str | None = None
-    extras: tuple[str, ...] = ()
-    params: Mapping[str, float] = dataclasses.field(default_factory=dict)
-    u_ff: float | None = None
-    travel: tuple[float, float] | None = None
-    x0: float | None = None
-    contact: str | None = None
-
-    def open(self, largest_step: float) -> tuple[FmuRunner, PlantSetup]:
-        return open_plant(self.fmu, model=self.model, fmi_version=self.fmi_version,
-                          input=self.input, output=self.output, disturbance=self.disturbance,
-                          extras=self.extras, params=self.params, u_ff=self.u_ff,
-                          travel=self.travel, x0=self.x0, largest_step=largest_step,
-                          contact=self.contact)
 
 
 def new_session_id(kind: str = "tune") -> str:
@@ -92,7 +65,7 @@ def metadata(plant: PlantSpec, setup: PlantSetup, settings: TuningSettings, comm
         "tool": "pilead-fmi", "tool_version": __version__, "command": command,
         "fmpy_version": fmpy.__version__, "numba_version": numba.__version__,
         "compiler": cc, "started": started, "log_level": log,
-        "plant": dataclasses.asdict(plant) | {"params": dict(plant.params)},
+        "plant": plant.to_json(),
         "setup": setup.to_json(), "settings": settings.to_json(),
         "fmu": {k: setup.info.get(k) for k in ("path", "sha256", "token", "fmi_version",
                                                "model_name")},
@@ -100,7 +73,8 @@ def metadata(plant: PlantSpec, setup: PlantSetup, settings: TuningSettings, comm
 
 
 def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = TuningSettings(),
-                *, command: str = "tune", log: str = "full", log_dir: str | os.PathLike = "logs",
+                *, command: Command = "tune", log: LogLevel = "full",
+                log_dir: str | os.PathLike = "logs",
                 session_id: str | None = None, plots: bool = True,
                 progress: bool | None = None, json_path: str | os.PathLike | None = None,
                 runner: Any = None, setup: PlantSetup | None = None,
@@ -112,15 +86,15 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     partial result written before the error propagates.
     """
     if log not in LOG_LEVELS:
-        raise InputError(f"unknown --log {log!r}: use one of {', '.join(LOG_LEVELS)}")
+        raise InputError(f"unknown log level {log!r}: use one of {', '.join(LOG_LEVELS)}",
+                         "log")
     if command not in COMMANDS:
         raise InputError(f"unknown command {command!r}: use one of {', '.join(COMMANDS)}")
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
-    largest = max([settings.x_ref, settings.zn_step, *settings.compare_steps], key=abs)
     own_runner = runner is None
     if own_runner:
-        runner, setup = plant.open(largest)
+        runner, setup = open_plant(plant, references=settings.references)
     assert setup is not None
     sid = session_id or new_session_id(command)
     folder = Path(log_dir) / sid
@@ -218,8 +192,11 @@ def settings_from(options: Mapping[str, Any], analysis: Mapping[str, Any] | None
         if bad:
             raise InputError(f"unknown analysis setting {bad[0]!r}: known are "
                              f"{', '.join(sorted(afields))}")
-        an = dataclasses.replace(an, **{k: tuple(v) if isinstance(v, list) else v
-                                        for k, v in analysis.items()})
+        try:
+            an = dataclasses.replace(an, **{k: tuple(v) if isinstance(v, list) else v
+                                            for k, v in analysis.items()})
+        except InputError as exc:
+            raise exc.within("analysis") from None
     opts = {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
     return dataclasses.replace(base, analysis=an, **opts)
 

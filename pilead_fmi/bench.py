@@ -29,7 +29,6 @@ machine's load during the bench shifts all three alike and leaves ``fast_over_c`
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
 import math
@@ -55,6 +54,7 @@ from .loop import Envelope, Experiment, LoopCall, Trace, Wiring, simulate
 from .plant import Plant
 from .runners import FmuRunner, open_plant
 from .session import PlantSetup
+from .wiring import PlantSpec
 
 log = logging.getLogger(__name__)
 
@@ -364,11 +364,11 @@ def compare(trace: Trace, c: CLoopRun, layout: LoopCall,
 def run(seconds: float = 10.0, repeat: int = 5) -> BenchResult:
     """Run the bench: ``seconds`` s of simulated time per path, the median of ``repeat``."""
     if not (math.isfinite(seconds) and seconds > STEP_TIME):
-        raise InputError(f"--seconds must be more than {STEP_TIME:g} (the step comes at "
-                         f"{STEP_TIME:g} s); got {seconds:g}")
+        raise InputError(f"must be more than {STEP_TIME:g} (the step comes at {STEP_TIME:g} s); "
+                         f"got {seconds:g}", "seconds")
     if repeat < 1:
-        raise InputError(f"--repeat must be at least 1; got {repeat}")
-    runner, setup = open_plant(model="vcm_actuator", fmi_version=2)
+        raise InputError(f"must be at least 1; got {repeat}", "repeat")
+    runner, setup = open_plant(PlantSpec(model="vcm_actuator", fmi=2))
     try:
         plant = runner.plant
         exp = bench_experiment(setup, seconds)
@@ -450,12 +450,14 @@ def text(res: BenchResult) -> str:
     return "\n".join(out) + "\n"
 
 
-def main(args: argparse.Namespace) -> int:
-    """``pilead-fmi bench [--json PATH] [--repeat N] [--seconds S]``."""
-    res = run(seconds=args.seconds, repeat=args.repeat)
-    if args.json is not None:
-        report.write_json(res.to_json(), args.json)
-    if args.json != "-":
+def main(*, json: str | os.PathLike | None = None, repeat: int = 5,
+         seconds: float = 10.0) -> int:
+    """``pilead-fmi bench``: run, print the table (unless ``json`` is "-", stdout) and write
+    the JSON to ``json``; returns the exit code."""
+    res = run(seconds=seconds, repeat=repeat)
+    if json is not None:
+        report.write_json(res.to_json(), json)
+    if json != "-":
         sys.stdout.write(text(res))
     if not res.c_loop_reproduces_fast:
         # A warning, not a failure: the numbers stand, but they no longer compare like work.

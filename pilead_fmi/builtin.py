@@ -46,9 +46,13 @@ PROFILES = {
 }
 
 
+MODELS = tuple(PROFILES)
+"""The built-in plants: the folders of ``models/`` that have a profile here."""
+
+
 def profile(model: str) -> Profile:
     try:
         return PROFILES[model]
     except KeyError:
         raise InputError(f"unknown built-in plant {model!r}: use one of "
-                         f"{', '.join(PROFILES)}") from None
+                         f"{', '.join(MODELS)}") from None

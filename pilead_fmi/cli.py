@@ -7,15 +7,17 @@ input error; 3 the work could not finish (the procedure cannot conclude, the FMU
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from . import __version__
 from .errors import CANNOT_FINISH, USAGE, InputError, PileadError
+from .vocabulary import KP_SCANS, LOG_LEVELS
 
 EPILOG = """exit codes: 0 success, 1 batch criteria failed, 2 usage or input error,
 3 the work could not finish (procedure cannot conclude, FMU failed or crashed)"""
@@ -40,14 +42,17 @@ def _gain(text: str) -> float | str:
         raise argparse.ArgumentTypeError(f"{text!r} is neither a number nor auto") from None
 
 
-def _param(text: str) -> tuple[str, float]:
+def _param(text: str) -> tuple[str, float | bool]:
     name, sep, value = text.partition("=")
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    if value.lower() in ("true", "false"):  # a Boolean parameter
+        return name, value.lower() == "true"
     try:
         return name, float(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: the value must be a number") from None
+        raise argparse.ArgumentTypeError(f"{text!r}: the value must be a number, or true or "
+                                         "false") from None
 
 
 class Parser(argparse.ArgumentParser):
@@ -58,26 +63,30 @@ class Parser(argparse.ArgumentParser):
 
 
 def _plant_options(p: argparse.ArgumentParser) -> None:
+    """The fields of :class:`~pilead_fmi.wiring.PlantSpec`, one option each (dest = field);
+    no defaults here: the spec has them."""
     g = p.add_argument_group("plant (default: the built-in voice-coil actuator)")
-    g.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+    g.add_argument("--fmi", type=int, choices=(2, 3),
                    help="FMI version of the built-in plant's FMU (default 2)")
-    g.add_argument("--model", default="vcm_actuator",
+    g.add_argument("--model",
                    help="built-in model: vcm_actuator (default) or linear_servo")
     g.add_argument("--fmu", help="a co-simulation FMU (FMI 2.0 or 3.0) instead of the built-in")
-    g.add_argument("--input", help="the FMU's control input u (V)")
-    g.add_argument("--output", help="the FMU's measured position output x (m)")
-    g.add_argument("--disturbance", help="the FMU's disturbance force input (N)")
-    g.add_argument("--record", action="append", default=[], metavar="NAME",
+    g.add_argument("--input", help="the FMU's control input u")
+    g.add_argument("--output", help="the FMU's measured position output y")
+    g.add_argument("--disturbance", help="the FMU's disturbance force input")
+    g.add_argument("--record", action="append", metavar="NAME",
                    help="a further FMU output to record (repeatable)")
     g.add_argument("--contact", help="a Boolean output that flags end-stop contact")
-    g.add_argument("--param", action="append", type=_param, default=[], metavar="NAME=VALUE",
-                   help="start value of an FMU parameter (repeatable)")
-    g.add_argument("--u-ff", type=float, metavar="VOLTS",
-                   help="constant feed-forward voltage (default: the built-in plant's gravity "
+    g.add_argument("--param", dest="params", action="append", type=_param,
+                   metavar="NAME=VALUE",
+                   help="start value of an FMU parameter, dotted names as they are (motor.J); "
+                        "true or false for a Boolean (repeatable)")
+    g.add_argument("--u-ff", type=float, metavar="U",
+                   help="constant feed-forward u (default: the built-in plant's gravity "
                         "compensation; 0 for another FMU)")
     g.add_argument("--travel", type=_pair, metavar="MIN,MAX",
-                   help="travel range in m for the safety envelope (default: the plant's stroke "
-                        "or its output's declared min/max)")
+                   help="travel range of the output, for the safety envelope (default: the "
+                        "plant's stroke or its output's declared min/max)")
 
 
 def _tuning_options(p: argparse.ArgumentParser) -> None:
@@ -93,11 +102,14 @@ def _tuning_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--kp-factor", type=float, help="Kp step factor of step 2 (default 1.15)")
     g.add_argument("--kp-range", type=_pair, metavar="LO,HI",
                    help="step 2 scans Kp_bar x [LO, HI] (default 0.1,10)")
-    g.add_argument("--kp-scan", choices=("auto", "full"),
+    g.add_argument("--kp-scan", choices=KP_SCANS,
                    help="step 2 stops scanning down once the choice is certain (auto, "
                         "default) or scans the whole of Fig. 7 (full)")
-    g.add_argument("--x-ref", type=float, help="step of the tuning runs in m (default 0.009)")
-    g.add_argument("--zn-x-ref", type=float, help="step of the ZN runs in m (default --x-ref)")
+    g.add_argument("--x-ref", type=float, metavar="X",
+                   help="the reference position x_ref of the tuning runs, absolute: each step "
+                        "goes from the rest position x0 to it (default 0.009 m)")
+    g.add_argument("--zn-x-ref", type=float, metavar="X",
+                   help="the reference position of the ZN runs (default --x-ref)")
     g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0)")
     g.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="growth per cycle read as a permanent oscillation (default 0.95,1.05)")
@@ -106,7 +118,7 @@ def _tuning_options(p: argparse.ArgumentParser) -> None:
 def _output_options(p: argparse.ArgumentParser, log: bool = True) -> None:
     g = p.add_argument_group("output")
     if log:
-        g.add_argument("--log", choices=("full", "summary", "off"), default="full",
+        g.add_argument("--log", choices=LOG_LEVELS, default="full",
                        help="MCAP session log: every tick (full, default), experiments and "
                             "decisions only (summary), or none")
     g.add_argument("--log-dir", default="logs", help="folder of the session folders (logs)")
@@ -145,11 +157,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "with --against drive an FMU open loop with the recorded u(t) "
                                    "and compare its output with the log.")
     r.add_argument("log_file", metavar="LOG.mcap")
-    r.add_argument("--against", metavar="FMU", help="check this plant FMU against the log")
+    r.add_argument("--against", dest="fmu", metavar="FMU",
+                   help="check this plant FMU against the log")
     r.add_argument("--input", help="input of the --against FMU (default: the log's)")
     r.add_argument("--output", help="output of the --against FMU (default: the log's)")
     r.add_argument("--disturbance", help="disturbance input of the --against FMU")
-    r.add_argument("--param", action="append", type=_param, default=[], metavar="NAME=VALUE",
+    r.add_argument("--param", dest="params", action="append", type=_param,
+                   metavar="NAME=VALUE",
                    help="start value of an --against FMU parameter (repeatable)")
     r.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="re-analyse with another permanent-oscillation band")
@@ -198,32 +212,32 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--out", default="batch-out", help="output folder (default batch-out)")
     m.add_argument("--timeout", type=float, default=600.0,
                    help="seconds per scenario before its process is killed (default 600)")
-    m.add_argument("--log", choices=("full", "summary", "off"),
+    m.add_argument("--log", choices=LOG_LEVELS,
                    help="the session log of every scenario, overriding the matrix")
     m.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
     return p
 
 
+TUNING_OPTIONS = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref",
+                  "zn_x_ref", "seed")
+"""The TuningSettings fields that are options of tune and zn (dest = field)."""
+
+
+def _given(args: argparse.Namespace, names: Sequence[str]) -> dict[str, Any]:
+    return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
+
+
 def _tuning_settings(args: argparse.Namespace) -> Any:
     from .api import settings_from
 
-    names = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref", "zn_x_ref",
-             "seed")
-    opts = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
     analysis = {"permanent_band": args.permanent_band} if args.permanent_band else None
-    return settings_from(opts, analysis)
+    return settings_from(_given(args, TUNING_OPTIONS), analysis)
 
 
 def _plant_spec(args: argparse.Namespace) -> Any:
-    from .api import PlantSpec
+    from .wiring import PlantSpec
 
-    if args.fmu is None and (args.input or args.output or args.disturbance):
-        raise InputError("--input/--output/--disturbance need --fmu PATH")
-    return PlantSpec(fmu=args.fmu, model=args.model, fmi_version=args.fmi, input=args.input,
-                     output=args.output, disturbance=args.disturbance,
-                     extras=tuple(args.record) + ((args.contact,) if args.contact else ()),
-                     params=dict(args.param), u_ff=args.u_ff, travel=args.travel,
-                     contact=args.contact)
+    return PlantSpec(**_given(args, [f.name for f in dataclasses.fields(PlantSpec)]))
 
 
 def cmd_session(args: argparse.Namespace) -> int:
@@ -280,24 +294,47 @@ def cmd_build(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import main as bench_main
 
-    return bench_main(args)
+    return bench_main(json=args.json, repeat=args.repeat, seconds=args.seconds)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from .replay import main as replay_main
 
-    return replay_main(args)
+    return replay_main(args.log_file, against=args.fmu, input=args.input, output=args.output,
+                       disturbance=args.disturbance, params=dict(args.params or ()),
+                       permanent_band=args.permanent_band, json=args.json, log=args.log,
+                       log_dir=args.log_dir, plots=not args.no_plots)
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
     from .batch import main as batch_main
 
-    return batch_main(args)
+    return batch_main(args.matrix, jobs=args.jobs, scheduler=args.scheduler, out=args.out,
+                      timeout=args.timeout, log=args.log, json=args.json)
+
+
+def spelling(parser: argparse.ArgumentParser) -> Callable[[str], str]:
+    """How this command's line names a field of an InputError: by the option whose dest it
+    is (``kp_range`` -> ``--kp-range``, ``params.m`` -> ``--param m``), else as it is."""
+    options = {a.dest: a.option_strings[-1] for a in parser._actions if a.option_strings}
+
+    def spell(field: str) -> str:
+        head, _, rest = field.partition(".")
+        if head == "params" and rest and head in options:
+            return f"{options[head]} {rest}"
+        return options.get(field.rpartition(".")[2], field)
+
+    return spell
 
 
 COMMANDS = {"tune": cmd_session, "zn": cmd_session, "inspect": cmd_inspect,
             "build-fmu": cmd_build, "bench": cmd_bench, "replay": cmd_replay,
             "batch": cmd_batch}
+
+
+def _subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser:
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[name]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -311,7 +348,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args)
     except PileadError as exc:
-        print(f"pilead-fmi {args.command}: error: {exc}", file=sys.stderr)
+        text = exc.spelled(spelling(_subparser(parser, args.command))) if isinstance(
+            exc, InputError) else str(exc)
+        print(f"pilead-fmi {args.command}: error: {text}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"pilead-fmi {args.command}: interrupted; what ran so far is kept",

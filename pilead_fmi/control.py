@@ -21,8 +21,9 @@ import control as ct
 import numpy as np
 
 from .errors import InputError
+from .vocabulary import KINDS, ControllerKind
 
-KINDS = ("P", "PI", "PI-Lead", "PID")
+__all__ = ["KINDS", "Controller", "Discrete"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +55,7 @@ class Controller:
         in the paper's assumption iv).
     """
 
-    kind: str
+    kind: ControllerKind
     Kp: float
     Ti: float | None = None
     Td: float | None = None

@@ -6,6 +6,11 @@ library raises it wherever a user's input or a plant stops the work.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+__all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "USAGE", "CannotFinish", "InputError",
+           "PileadError", "PlantFailed"]
+
 USAGE = 2
 """Exit code of a usage or input error: missing or broken file, unknown variable, bad setting."""
 CANNOT_FINISH = 3
@@ -22,11 +27,46 @@ class PileadError(Exception):
         self.exit_code = exit_code
 
 
-class InputError(PileadError):
-    """Bad input: a file, a variable name, a setting (exit code 2)."""
+class InputError(PileadError, ValueError):
+    """Bad input: a file, a variable name, a setting (exit code 2).
 
-    def __init__(self, message: str):
-        super().__init__(message, USAGE)
+    A ValueError too, so that a library caller's ``except ValueError`` holds.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong and the fix, without naming the input at fault where ``field`` does.
+    field : str, optional
+        The input at fault by its Python name: a field of
+        :class:`~pilead_fmi.wiring.PlantSpec` or :class:`~pilead_fmi.tuning.TuningSettings`,
+        ``analysis.NAME`` for an analysis setting, ``params.NAME`` for a start value. Each
+        front end spells it its own way (:meth:`spelled`): the command line ``--kp-range``,
+        a matrix file ``settings.kp_range``.
+
+    Examples
+    --------
+    >>> err = InputError("must contain 1, e.g. (0.1, 10)", field="kp_range")
+    >>> str(err)
+    'kp_range: must contain 1, e.g. (0.1, 10)'
+    >>> err.spelled(lambda f: "--" + f.replace("_", "-"))
+    '--kp-range: must contain 1, e.g. (0.1, 10)'
+    """
+
+    def __init__(self, message: str, field: str | None = None):
+        self.message = message
+        self.field = field
+        super().__init__(self.spelled(), USAGE)
+
+    def spelled(self, spell: Callable[[str], str] = str) -> str:
+        """The one-line message with the field named by ``spell``."""
+        return f"{spell(self.field)}: {self.message}" if self.field else self.message
+
+    def within(self, prefix: str) -> InputError:
+        """The same error about a field of the part called ``prefix`` (``analysis``)."""
+        return InputError(self.message, f"{prefix}.{self.field}" if self.field else prefix)
+
+    def __reduce__(self) -> tuple:  # the field survives a trip to a child process
+        return InputError, (self.message, self.field)
 
 
 class CannotFinish(PileadError):

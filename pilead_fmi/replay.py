@@ -14,11 +14,10 @@ Two jobs:
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import datetime as _dt
 import math
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -28,32 +27,51 @@ from . import __version__
 from .errors import InputError
 from .loop import play
 from .record import SessionLog, read_session
+from .vocabulary import COMMANDS, LogLevel
+from .wiring import PlantSpec, check_wiring
 
-COMMANDS = ("tune", "zn")
+__all__ = ["main", "model_fit", "model_fit_text", "replay"]
 
 
-def main(args: argparse.Namespace) -> int:
-    """The ``replay`` command; returns the exit code (errors raise PileadError)."""
-    log = read_session(args.log_file, warn=False)
-    if log.warning:
-        print(f"pilead-fmi replay: warning: {log.warning}", file=sys.stderr)
-    if args.against:
-        if args.permanent_band:
-            raise InputError("--permanent-band re-analyses the procedure: leave out --against")
-        data = against(log, args.against, input=args.input, output=args.output,
-                       disturbance=args.disturbance, params=dict(args.param or []))
-        if args.json:
+
+def main(log_file: str | Path, *, against: str | Path | None = None,
+         input: str | None = None, output: str | None = None,
+         disturbance: str | None = None, params: Mapping[str, float | bool] | None = None,
+         permanent_band: tuple[float, float] | None = None, json: str | Path | None = None,
+         log: LogLevel = "summary", log_dir: str | Path = "logs", plots: bool = True,
+         progress: bool | None = None) -> int:
+    """The ``replay`` command: print the report, write the files; returns the exit code
+    (errors raise PileadError).
+
+    ``against`` checks that FMU against the log (with its ``input``, ``output``,
+    ``disturbance`` and ``params``); else the procedure runs again on the log, optionally
+    with another ``permanent_band``. ``json`` also writes the result JSON there ("-":
+    stdout, and no tables).
+    """
+    session_log = read_session(log_file, warn=False)
+    if session_log.warning:
+        print(f"pilead-fmi replay: warning: {session_log.warning}", file=sys.stderr)
+    if against:
+        if permanent_band:
+            raise InputError("re-analyses the procedure: leave out the FMU to check against",
+                             "permanent_band")
+        data = model_fit(session_log, against, input=input, output=output,
+                         disturbance=disturbance, params=dict(params or {}))
+        if json:
             from .report import write_json
 
-            write_json(data, args.json)
-        if args.json != "-":
-            sys.stdout.write(against_text(data))
+            write_json(data, json)
+        if json != "-":
+            sys.stdout.write(model_fit_text(data))
         return 0
-    if args.input or args.output or args.disturbance or args.param:
-        raise InputError("--input/--output/--disturbance/--param need --against FMU")
-    out = replay(log, permanent_band=args.permanent_band, log_level=getattr(args, "log", "summary"),
-                 log_dir=args.log_dir, plots=not args.no_plots, json_path=args.json)
-    if args.json != "-":
+    wired = next((n for n, v in (("input", input), ("output", output),
+                                 ("disturbance", disturbance), ("params", params)) if v), None)
+    if wired:
+        raise InputError("is for the model checked against the log: give that FMU too",
+                         wired)
+    out = replay(session_log, permanent_band=permanent_band, log_level=log, log_dir=log_dir,
+                 plots=plots, json_path=json, progress=progress)
+    if json != "-":
         sys.stdout.write(out.text)
     print(f"replay written to {out.folder}", file=sys.stderr)
     return 0
@@ -63,7 +81,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def replay(log: SessionLog, *, permanent_band: tuple[float, float] | None = None,
-           analysis: dict[str, Any] | None = None, log_level: str = "summary",
+           analysis: dict[str, Any] | None = None, log_level: LogLevel = "summary",
            log_dir: str | Path = "logs", plots: bool = True,
            json_path: str | Path | None = None, progress: bool | None = None) -> Any:
     """Run the log's procedure again on the log (no FMU): an ``api.SessionOutput``.
@@ -78,9 +96,9 @@ def replay(log: SessionLog, *, permanent_band: tuple[float, float] | None = None
     meta = log.metadata
     command = meta.get("command")
     if command not in COMMANDS:
-        raise InputError(f"{log.path.name} has no pilead-fmi command metadata (tune or zn): it "
-                         "was not written by `pilead-fmi tune`; check a model against it with "
-                         "`pilead-fmi replay LOG --against FMU`")
+        raise InputError(f"{log.path.name} has no pilead-fmi command metadata (tune, pilead or "
+                         "zn): it was not written by `pilead-fmi tune`; check a model against it "
+                         "with `pilead-fmi replay LOG --against FMU`")
     recorded = meta.get("settings")
     if not isinstance(recorded, dict):
         raise InputError(f"{log.path.name} has no recorded settings: it cannot be replayed")
@@ -91,7 +109,7 @@ def replay(log: SessionLog, *, permanent_band: tuple[float, float] | None = None
     an = {**dict(recorded.get("analysis") or {}), **overrides}
     settings = api.settings_from(options, an)
     setup = log.setup()
-    plant = plant_spec(meta.get("plant") or {})
+    plant = PlantSpec.from_json(meta.get("plant") or {})
     runner = LogRunner(log)
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     replay_meta = {**meta, "started": started, "log_level": log_level,
@@ -107,68 +125,71 @@ def replay(log: SessionLog, *, permanent_band: tuple[float, float] | None = None
                            log_metadata=replay_meta)
 
 
-def plant_spec(d: dict[str, Any]) -> Any:
-    """The api.PlantSpec recorded in the metadata ``plant`` (lists back to tuples)."""
-    from .api import PlantSpec
-
-    fields = {f.name for f in dataclasses.fields(PlantSpec)}
-    kw = {k: v for k, v in d.items() if k in fields}
-    for k in ("extras", "travel"):
-        if kw.get(k) is not None:
-            kw[k] = tuple(kw[k])
-    kw["params"] = dict(kw.get("params") or {})
-    return PlantSpec(**kw)
-
-
 # -- a model against the log -----------------------------------------------------------------
 
 
-def _names(log: SessionLog, input: str | None, output: str | None,
-           disturbance: str | None) -> tuple[str, str, str | None, str | None]:
-    """The --against FMU's wiring: the options, else the log's plant, else its built-in
-    profile; and the noise-seed parameter of a built-in plant."""
-    from . import builtin
-
-    p = log.metadata.get("plant") if isinstance(log.metadata.get("plant"), dict) else {}
-    prof = None
-    if p and p.get("fmu") is None and p.get("model") in builtin.PROFILES:
-        prof = builtin.profile(p["model"])
-    inp = input or p.get("input") or (prof.input if prof else None)
-    out = output or p.get("output") or (prof.output if prof else None)
-    dist = disturbance or p.get("disturbance") or (prof.disturbance if prof else None)
+def _against_spec(log: SessionLog, info: Any, input: str | None, output: str | None,
+                  disturbance: str | None, params: Mapping[str, float | bool]) -> PlantSpec:
+    """The FMU's wiring: the options, else the log's plant's names; the log's start values
+    where the FMU has such parameters, then ``params``; the seed where the log's plant took
+    it and the FMU has that parameter, so that the same FMU reproduces the recorded noise."""
+    meta = log.metadata.get("plant")
+    roles = PlantSpec.from_json(meta).roles() if isinstance(meta, dict) and meta else None
+    inp = input or (roles.input if roles else None)
+    out = output or (roles.output if roles else None)
     if not inp or not out:
         raise InputError(f"{log.path.name} does not name its plant's input and output: give "
-                         "--input NAME and --output NAME of the --against FMU")
-    return inp, out, dist, prof.seed_parameter if prof else None
+                         "those of the FMU to check against", "input" if not inp else "output")
+    have = {v.name for v in info.variables}
+    dist = disturbance or (roles.disturbance if roles else None)
+    if disturbance is None and dist not in have:
+        dist = None  # the log's disturbance input: this model has none
+    settable = {v.name for v in info.variables if v.causality == "parameter"
+                and v.variability != "constant"}
+    recorded = (meta.get("params") or {}) if isinstance(meta, dict) else {}
+    start = {k: v for k, v in recorded.items() if k in settable} | dict(params)
+    seed = roles.seed_param if roles and roles.seed_param in settable else None
+    spec = PlantSpec(fmu=str(info.path), input=inp, output=out, disturbance=dist,
+                     seed_param=seed, params=start)
+    problems = check_wiring(spec, info)
+    if problems:
+        raise problems[0]
+    return spec
 
 
-def against(log: SessionLog, fmu: str | Path, *, input: str | None = None,
-            output: str | None = None, disturbance: str | None = None,
-            params: dict[str, float] | None = None) -> dict[str, Any]:
-    """Drive ``fmu`` open loop with each recorded experiment's u(t) and d(t); per experiment
-    the rms and peak of (FMU output - recorded y_measured), m. Returns the report's JSON.
+def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
+              output: str | None = None, disturbance: str | None = None,
+              params: Mapping[str, float | bool] | None = None) -> dict[str, Any]:
+    """Drive ``fmu`` open loop with each recorded experiment's u(t) and d(t), and compare its
+    output with the recorded y_measured: the way to check a model against a log.
 
-    Start values: the log's plant start values where the FMU has such parameters, then
-    ``params``. A built-in plant's log also sets each run's noise seed, so that the same FMU
-    reproduces the recorded measurement.
+    Parameters
+    ----------
+    log : SessionLog
+        A session log with ticks (``--log full``), from :func:`pilead_fmi.record.read_session`.
+    fmu : str or Path
+        The model to check.
+    input, output, disturbance : str, optional
+        Its variables (default: the names the log's plant had).
+    params : mapping, optional
+        Start values, after the log's own where the FMU has such parameters.
+
+    Returns
+    -------
+    dict
+        The report's JSON: per experiment ``rms_error`` and ``peak_error`` of (FMU output -
+        recorded y_measured) in the output's unit, and both over all experiments.
     """
     from .plant import Plant, inspect_fmu
     from .schema import clean
 
     if not log.has_ticks:
         raise InputError(f"{log.path.name} holds no ticks (recorded with --log summary): "
-                         "--against needs a log recorded with --log full")
-    inp, out, dist, seed_param = _names(log, input, output, disturbance)
+                         "checking a model needs a log recorded with --log full")
     info = inspect_fmu(fmu)
-    have = {v.name for v in info.variables}
-    if disturbance is None and dist and dist not in have:
-        dist = None  # the log's disturbance input: this model has none
-    recorded = (log.metadata.get("plant") or {}).get("params") or {}
-    settable = {v.name for v in info.variables if v.causality == "parameter"
-                and v.variability != "constant"}
-    start = {k: v for k, v in recorded.items() if k in settable}
-    start.update(params or {})
-    seed_param = seed_param if seed_param in settable else None
+    spec = _against_spec(log, info, input, output, disturbance, params or {})
+    inp, out, dist, seed_param = spec.input, spec.output, spec.disturbance, spec.seed_param
+    start = dict(spec.params)
     rows = []
     skipped_d = False
     with Plant(fmu, inp, out, dist, (), start) as plant:
@@ -210,7 +231,7 @@ def against(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     })
 
 
-def against_text(data: dict[str, Any]) -> str:
+def model_fit_text(data: dict[str, Any]) -> str:
     """The --against report as a table."""
     from .report import table
 

@@ -10,20 +10,20 @@ derives its setup (envelope, feed-forward, rest position), and the log standing 
 from __future__ import annotations
 
 import dataclasses
-import math
-import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
-from . import builtin
 from .build import build_fmu
 from .errors import CannotFinish, InputError
 from .loop import Envelope, Experiment, Trace, Wiring, simulate
-from .plant import DT, Plant
+from .plant import DT, Plant, inspect_fmu
 from .session import PlantSetup
+from .wiring import PlantSpec, check_wiring, input_range
 
 if TYPE_CHECKING:
     from .record import RecordedExperiment, SessionLog
+
+__all__ = ["DEFAULT_TRAVEL_STEPS", "TRAVEL_MARGIN", "FmuRunner", "LogRunner", "open_plant"]
 
 
 class FmuRunner:
@@ -43,15 +43,6 @@ class FmuRunner:
         self.plant.close()
 
 
-def _parse_travel(travel: tuple[float, float] | None, what: str) -> tuple[float, float] | None:
-    if travel is None:
-        return None
-    lo, hi = travel
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise InputError(f"{what} must be two finite numbers MIN,MAX with MIN < MAX")
-    return lo, hi
-
-
 TRAVEL_MARGIN = 0.1
 """The envelope lies this fraction of the travel range beyond the travel on either side:
 the measured output is noisy, and the procedure drives loops into large oscillations."""
@@ -61,82 +52,92 @@ DEFAULT_TRAVEL_STEPS = 3.0
 step of the session."""
 
 
-def open_plant(fmu: str | os.PathLike | None = None, *, model: str = "vcm_actuator",
-               fmi_version: int = 2, input: str | None = None, output: str | None = None,
-               disturbance: str | None = None, extras: Sequence[str] = (),
-               params: Mapping[str, float] | None = None, u_ff: float | None = None,
-               travel: tuple[float, float] | None = None, x0: float | None = None,
-               largest_step: float = 0.015, contact: str | None = None,
-               u_abs_max: float = 1e4, path: str = "fast",
-               ) -> tuple[FmuRunner, PlantSetup]:
-    """Open a built-in plant (``fmu=None``) or any co-simulation FMU, ready for a session.
+def open_plant(spec: PlantSpec = PlantSpec(), *, references: Sequence[float] = (0.015,),
+               u_abs_max: float = 1e4, path: str = "fast") -> tuple[FmuRunner, PlantSetup]:
+    """Open a plant, wired as ``spec`` says, ready for a session.
 
-    For a built-in plant the wiring and the setup come from its profile and parameters;
-    for another FMU ``input`` and ``output`` are required, the feed-forward is ``u_ff``
-    (default 0 V), and the envelope comes from the output's declared min/max, else from
-    ``travel``, else x0 +- DEFAULT_TRAVEL_STEPS x ``largest_step``.
+    The wiring is checked against the FMU's model description first (:func:`check_wiring`,
+    the rules a matrix is checked by). The setup comes from the spec where it gives a value,
+    else from the plant: a built-in plant's profile and parameters, an FMU file's declared
+    ranges and units (see :class:`~pilead_fmi.session.PlantSetup`).
+
+    Parameters
+    ----------
+    spec : PlantSpec
+        Which plant and how it is wired (default: the built-in actuator, FMI 2.0).
+    references : sequence of float
+        The reference positions the session will command, in the output's unit: where
+        neither the spec nor the plant gives a travel, the envelope is x0 +-
+        DEFAULT_TRAVEL_STEPS times the largest step to one of them.
+    u_abs_max : float
+        The envelope's limit on abs(u) (a safety stop, not the drive's range).
+    path : {"fast", "reference"}
+        The loop's path: the compiled kernel, or fmpy's plain API.
+
+    Returns
+    -------
+    runner : FmuRunner
+        Runs experiments on the plant; close it (or ``runner.plant``) when done.
+    setup : PlantSetup
+        What the procedure knows of the plant before its first experiment.
+
+    Examples
+    --------
+    >>> runner, setup = open_plant(PlantSpec(model="linear_servo"), references=[0.06])
+    >>> setup.envelope.y_max > 0.06
+    True
+    >>> runner.close()
     """
-    params = dict(params or {})
-    travel = _parse_travel(travel, "--travel")
-    if fmu is None:
-        prof = builtin.profile(model)
-        path_ = build_fmu(model, fmi_version).path
-        plant = Plant(path_, prof.input, prof.output, prof.disturbance, prof.extras, params)
-        return _builtin_setup(plant, prof, u_ff, travel, x0, u_abs_max, path)
-    if not input or not output:
-        raise InputError("a plant FMU needs --input NAME and --output NAME: see "
-                         "`pilead-fmi inspect FMU` for its variables")
-    plant = Plant(fmu, input, output, disturbance, extras, params)
+    file = spec.fmu or build_fmu(spec.model, spec.fmi).path
+    info = inspect_fmu(file)
+    problems = check_wiring(spec, info)
+    if problems:
+        raise problems[0]
+    roles = spec.roles()
+    plant = Plant(file, roles.input, roles.output, roles.disturbance, roles.extras, spec.params)
     try:
-        rest = x0 if x0 is not None else plant.get([output])[0]
-        declared = (plant.output.min, plant.output.max)
-        if travel is None and None not in declared:
-            travel = declared
-        if travel is None:
-            span = DEFAULT_TRAVEL_STEPS * largest_step
-            travel = (rest - span, rest + span)
-        setup = PlantSetup(name=plant.info.path.name, x0=rest, u_ff=u_ff or 0.0,
-                           envelope=_envelope(travel, u_abs_max), info=plant.info.to_json())
+        setup = _setup(plant, spec, references, u_abs_max)
     except BaseException:
         plant.close()
         raise
-    wiring = Wiring(contact=contact)
+    wiring = Wiring(roles.true_output, roles.contact, roles.seed_param)
     return FmuRunner(plant, wiring, setup.envelope, path), setup
+
+
+def _setup(plant: Plant, spec: PlantSpec, references: Sequence[float],
+           u_abs_max: float) -> PlantSetup:
+    """The spec's values where it gives them, else the built-in profile's, else what the
+    FMU declares, else the defaults."""
+    get: Callable[[str], float] = lambda name: plant.get([name])[0]  # noqa: E731
+    prof, roles = spec.profile, spec.roles()
+    if prof is not None and spec.x0 is not None:  # a built-in plant starts where it is told
+        plant.start_values[prof.rest_parameter] = spec.x0
+        plant.reset()
+    if spec.x0 is not None and prof is None:
+        rest = spec.x0
+    else:
+        rest = get(prof.rest_parameter if prof else roles.output)
+    u_ff = spec.u_ff if spec.u_ff is not None else \
+        get(prof.u_ff_variable) if prof and prof.u_ff_variable else 0.0
+    travel = spec.travel
+    if travel is None and prof and prof.travel_parameters:
+        travel = (get(prof.travel_parameters[0]), get(prof.travel_parameters[1]))
+    out = plant.output
+    if travel is None and out.min is not None and out.max is not None:
+        travel = (out.min, out.max)
+    if travel is None:
+        span = DEFAULT_TRAVEL_STEPS * max(abs(x - rest) for x in references)
+        travel = (rest - span, rest + span)
+    weight = get(prof.mass_parameter) * get(prof.gravity_parameter) \
+        if prof and prof.mass_parameter and prof.gravity_parameter else None
+    return PlantSetup(name=prof.model if prof else plant.info.path.name, x0=rest, u_ff=u_ff,
+                      u_range=input_range(spec, plant.info), envelope=_envelope(travel, u_abs_max),
+                      weight=weight, kp0=prof.kp0 if prof else None, info=plant.info.to_json())
 
 
 def _envelope(travel: tuple[float, float], u_abs_max: float) -> Envelope:
     margin = TRAVEL_MARGIN * (travel[1] - travel[0])
     return Envelope(travel[0] - margin, travel[1] + margin, u_abs_max)
-
-
-def _builtin_setup(plant: Plant, prof: builtin.Profile, u_ff: float | None,
-                   travel: tuple[float, float] | None, x0: float | None, u_abs_max: float,
-                   path: str) -> tuple[FmuRunner, PlantSetup]:
-    get: Callable[[str], float] = lambda name: plant.get([name])[0]  # noqa: E731
-    try:
-        if x0 is not None:
-            plant.start_values[prof.rest_parameter] = x0
-            plant.reset()
-        rest = get(prof.rest_parameter)
-        ff = u_ff if u_ff is not None else (get(prof.u_ff_variable) if prof.u_ff_variable else 0.0)
-        if travel is None and prof.travel_parameters:
-            travel = (get(prof.travel_parameters[0]), get(prof.travel_parameters[1]))
-        if travel is None:
-            out = plant.output
-            travel = (out.min, out.max) if None not in (out.min, out.max) else \
-                (rest - DEFAULT_TRAVEL_STEPS * 0.015, rest + DEFAULT_TRAVEL_STEPS * 0.015)
-        u_range = (get(prof.u_range_parameters[0]), get(prof.u_range_parameters[1])) \
-            if prof.u_range_parameters else None
-        weight = get(prof.mass_parameter) * get(prof.gravity_parameter) \
-            if prof.mass_parameter else None
-    except BaseException:
-        plant.close()
-        raise
-    setup = PlantSetup(name=prof.model, x0=rest, u_ff=ff, u_range=u_range,
-                       envelope=_envelope(travel, u_abs_max), weight=weight, kp0=prof.kp0,
-                       info=plant.info.to_json())
-    wiring = Wiring(prof.true_output, prof.contact, prof.seed_parameter)
-    return FmuRunner(plant, wiring, setup.envelope, path), setup
 
 
 class LogRunner:

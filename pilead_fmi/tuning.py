@@ -18,6 +18,7 @@ from .control import Controller
 from .errors import CannotFinish, InputError, PlantFailed
 from .loop import Experiment, Pulse
 from .session import Run, Session
+from .vocabulary import KP_SCANS, KpScan
 
 WARNING = logging.WARNING
 
@@ -80,7 +81,7 @@ class TuningSettings:
     ti_factor: float = 1.25
     kp_factor: float = 1.15
     kp_range: tuple[float, float] = (0.1, 10.0)
-    kp_scan: str = "auto"
+    kp_scan: KpScan = "auto"
     x_ref: float = 0.009
     zn_x_ref: float | None = None
     zn_factor: float = 1.25
@@ -109,45 +110,65 @@ class TuningSettings:
     analysis: AnalysisSettings = AnalysisSettings()
 
     def __post_init__(self) -> None:
-        positive = ("ti0", "x_ref", "refine", "periods", "min_duration", "max_duration",
-                    "step_duration", "pid_filter_hz", "disturbance_hold",
-                    "disturbance_duration")
-        for name in positive:
+        # Each problem names its field; the command line and a matrix spell it their way.
+        for name in ("ti0", "refine", "periods", "min_duration", "max_duration",
+                     "step_duration", "pid_filter_hz", "disturbance_hold",
+                     "disturbance_duration"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise InputError(f"--{name.replace('_', '-')} must be a positive number "
-                                 f"(got {v})")
+                raise InputError(f"must be a positive number (got {v})", name)
+        for name, v in (("x_ref", self.x_ref), ("zn_x_ref", self.zn_x_ref),
+                        ("compare_x_ref", self.compare_x_ref),
+                        *(("compare_steps", x) for x in self.compare_steps)):
+            if v is not None and not (isinstance(v, int | float) and math.isfinite(v)):
+                raise InputError(f"must be a reference position, a finite number (got {v})",
+                                 name)
         if self.kp0 is not None and self.kp0 != "auto" and not (
                 isinstance(self.kp0, int | float) and math.isfinite(self.kp0) and self.kp0 > 0):
-            raise InputError(f"--kp0 must be a positive number or auto (got {self.kp0})")
-        if not (0 < self.k_overshoot < 100 and 0 < self.k_start <= 1):
-            raise InputError("k_overshoot must lie in (0, 100) % and k_start in (0, 1]")
-        if self.kp_scan not in ("auto", "full"):
-            raise InputError(f"--kp-scan must be auto or full (got {self.kp_scan!r})")
+            raise InputError(f"must be a positive number or auto (got {self.kp0})", "kp0")
+        if not 0 < self.k_overshoot < 100:
+            raise InputError(f"must lie in (0, 100) % (got {self.k_overshoot})", "k_overshoot")
+        if not 0 < self.k_start <= 1:
+            raise InputError(f"must lie in (0, 1] (got {self.k_start})", "k_start")
+        if self.kp_scan not in KP_SCANS:
+            raise InputError(f"must be auto or full (got {self.kp_scan!r})", "kp_scan")
         if self.k_retries < 0:
-            raise InputError(f"k_retries must be 0 or more (got {self.k_retries})")
+            raise InputError(f"must be 0 or more (got {self.k_retries})", "k_retries")
         for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 1):
-                raise InputError(f"--{name.replace('_', '-')} must be greater than 1 (got {v})")
+                raise InputError(f"must be greater than 1 (got {v})", name)
         lo, hi = self.kp_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= 1 <= hi and lo < hi):
-            raise InputError(f"--kp-range {lo},{hi} is empty or does not contain 1: give "
-                             "LO,HI with 0 < LO <= 1 <= HI, e.g. 0.1,10")
+            raise InputError(f"{lo:g} to {hi:g} is empty or does not contain 1: step 2 scans "
+                             "Kp_bar times LO to HI, with 0 < LO <= 1 <= HI, e.g. 0.1 to 10",
+                             "kp_range")
         blo, bhi = self.overshoot_band
         if not blo <= self.overshoot_target <= bhi:
-            raise InputError("the overshoot target must lie inside the overshoot band")
+            raise InputError(f"must lie inside the overshoot band {blo:g} to {bhi:g} %",
+                             "overshoot_target")
         if not 0 < self.alpha < 1:
-            raise InputError(f"alpha must lie in (0, 1) (got {self.alpha})")
+            raise InputError(f"must lie in (0, 1) (got {self.alpha})", "alpha")
         if self.min_duration > self.max_duration:
-            raise InputError("--min-duration must not exceed --max-duration")
+            raise InputError(f"must not exceed max_duration ({self.max_duration:g} s)",
+                             "min_duration")
+        if self.disturbance_force is not None and not math.isfinite(self.disturbance_force):
+            raise InputError(f"must be a finite number (got {self.disturbance_force})",
+                             "disturbance_force")
         if self.disturbance_start + 2 * self.disturbance_ramp + self.disturbance_hold >= \
                 self.disturbance_duration:
-            raise InputError("the disturbance must end before the disturbance run does")
+            raise InputError("must leave room for the press: disturbance_start + 2 "
+                             "disturbance_ramp + disturbance_hold is not less",
+                             "disturbance_duration")
 
     @property
     def zn_step(self) -> float:
         return self.zn_x_ref if self.zn_x_ref is not None else self.x_ref
+
+    @property
+    def references(self) -> tuple[float, ...]:
+        """Every reference position the procedure commands (each must lie in the travel)."""
+        return (self.x_ref, self.zn_step, *self.compare_steps, self.compare_x_ref)
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -621,9 +642,9 @@ def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
     if given is not None:
         return LoopGain(float(given), "given")
     if setup.u_range is None:
-        raise InputError(f"{setup.name}: finding the loop gain k needs the input's range, which "
-                         "the FMU does not declare: give --u-range LO,HI (the drive's limits) "
-                         "or --kp0 K")
+        raise InputError(f"{setup.name} declares no range for its input, which finding the "
+                         "loop gain k needs: give the drive's limits LO, HI (or give kp0)",
+                         "u_range")
     span = setup.u_range[1] - setup.u_range[0]
     step = abs(st.x_ref - setup.x0)
     k = st.k_start * span / step
@@ -781,10 +802,13 @@ def zn_only(session: Session, st: TuningSettings,
 
 
 def _check_steps(session: Session, st: TuningSettings) -> None:
-    env = session.setup.envelope
-    for name, x in (("--x-ref", st.x_ref), ("--zn-x-ref", st.zn_step),
-                    *(("a comparison step", x) for x in st.compare_steps)):
-        if not env.y_min < x < env.y_max or x == session.setup.x0:
-            raise InputError(f"{name} = {x:g} m lies outside the travel "
-                             f"[{env.y_min:.4g}, {env.y_max:.4g}] m or at the rest position: "
-                             "choose a step inside the stroke")
+    env, x0 = session.setup.envelope, session.setup.x0
+    unit = "m"
+    for name, x in (("x_ref", st.x_ref), ("zn_x_ref", st.zn_step),
+                    *(("compare_steps", x) for x in st.compare_steps),
+                    ("compare_x_ref", st.compare_x_ref)):
+        if not env.y_min < x < env.y_max or x == x0:
+            raise InputError(f"the reference position {x:g} {unit} lies outside the travel "
+                             f"[{env.y_min:.4g}, {env.y_max:.4g}] {unit} or at the rest "
+                             f"position {x0:g} {unit}: choose a position inside the stroke",
+                             name)

@@ -22,8 +22,9 @@ import pytest
 from test_matrix import BASE, bad
 
 from pilead_fmi import batch
-from pilead_fmi.batch import criteria, executors, matrix, reports, scenario
+from pilead_fmi.batch import criteria, executors, matrix, reports, scenario, validate
 from pilead_fmi.errors import CannotFinish
+from pilead_fmi.wiring import PlantSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "matrix.toml"
@@ -353,6 +354,28 @@ def test_bad_matrix_from_the_command_line_runs_nothing(tmp_path):
     assert not out.exists()
 
 
+def test_the_wiring_the_plant_refuses_is_refused_before_anything_runs(actuator, tmp_path):
+    """The matrix check and the plant share one rule set (wiring.check_wiring): a Boolean
+    output used to pass the check, then fail in its scenario with exit 3."""
+    path = tmp_path / "m.toml"
+    path.write_text(f'[scenario]\nfmu = "{actuator}"\ninput = "u"\noutput = "contact"\n'
+                    'procedure = "zn"\n[scenario.settings]\nkp0 = 300.0\n'
+                    'kp_range = [2.0, 1.0]\n')
+    found = {field: message for _, field, message, _ in
+             validate.check_specs(matrix.load(path).scenarios)}
+    assert found["settings.kp_range"].startswith("2 to 1 is empty or does not contain 1")
+    assert found["output"].endswith("'contact' is Boolean, but the output must be Float64 "
+                                    "(Real): pick another variable")
+    out = tmp_path / "out"
+    done = pilead("batch", str(path), "--out", str(out))
+    assert done.returncode == 2, done.stderr
+    (line,) = done.stderr.splitlines()
+    assert line == ("pilead-fmi batch: error: m.toml:4: scenario.output: vcm_actuator-fmi2.fmu: "
+                    "'contact' is Boolean, but the output must be Float64 (Real): pick another "
+                    "variable (and 1 more problem after it)")
+    assert not out.exists()
+
+
 # -- the pieces ----------------------------------------------------------------------------
 
 
@@ -372,16 +395,18 @@ def test_vendor_fmu_travels_by_content(faulty, tmp_path, monkeypatch):
 
     monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path / "worker-cache"))  # a fresh worker
     sha = sha256_file(faulty)
-    spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn", fmu_path=str(tmp_path / "gone"),
-                               fmu_sha256=sha, fmu_name="drive.fmu")
+    gone = PlantSpec(fmu=str(tmp_path / "gone"), input="u", output="y")
+    spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn", plant=gone, fmu_sha256=sha,
+                               fmu_name="drive.fmu")
     with pytest.raises(CannotFinish, match="not on this machine"):
         scenario.materialize(spec, None)
     with pytest.raises(CannotFinish, match="damaged"):
         scenario.materialize(spec, b"not the FMU")
     local = scenario.materialize(spec, faulty.read_bytes())
-    assert Path(local.fmu_path).name == "drive.fmu" and sha256_file(Path(local.fmu_path)) == sha
-    assert scenario.materialize(spec, None).fmu_path == local.fmu_path  # the cache answers now
-    here = dataclasses.replace(spec, fmu_path=str(faulty))
+    there = Path(local.plant.fmu)
+    assert there.name == "drive.fmu" and sha256_file(there) == sha
+    assert scenario.materialize(spec, None).plant.fmu == local.plant.fmu  # the cache answers
+    here = dataclasses.replace(spec, plant=dataclasses.replace(gone, fmu=str(faulty)))
     assert scenario.materialize(here, None) == here  # the same file where it is: used as it is
 
 

@@ -21,8 +21,8 @@ def test_example_matrix_has_eight_scenarios_of_mass_and_seed():
     assert [s.id for s in m.scenarios] == [f"m={m_},seed={s}" for m_ in (0.35, 0.49, 0.65, 0.8)
                                            for s in (1, 2)]
     assert {s.seed for s in m.scenarios} == {1, 2}
-    assert all(s.procedure == "both" and s.model == "vcm_actuator" for s in m.scenarios)
-    heavy = [s for s in m.scenarios if dict(s.params)["m"] == 0.8]
+    assert all(s.procedure == "both" and s.plant.model == "vcm_actuator" for s in m.scenarios)
+    heavy = [s for s in m.scenarios if s.plant.params["m"] == 0.8]
     assert all(len(s.criteria) == len(m.scenarios[0].criteria) + 1 for s in heavy)
 
 
@@ -131,10 +131,10 @@ settings.zn_factor = 1.1
     by = {s.id: s for s in m.scenarios}
     assert [c.text for c in by["m=0.4,plant=vcm"].criteria] == ["zn.Ku > 0"]
     assert by["m=0.4,plant=faulty"].criteria == ()
-    assert by["m=0.4,plant=faulty"].fmu_sha256 and by["m=0.4,plant=faulty"].input == "u"
+    assert by["m=0.4,plant=faulty"].fmu_sha256 and by["m=0.4,plant=faulty"].plant.input == "u"
     assert dict(by["m=0.4,plant=faulty"].settings) == {"zn_factor": 1.3, "kp0": 100.0}
-    assert (by["m=0.9"].seed, dict(by["m=0.9"].params)) == (7, {"m": 0.9})
-    assert dict(by["slow-zn"].settings) == {"zn_factor": 1.1} and by["slow-zn"].params == ()
+    assert (by["m=0.9"].seed, by["m=0.9"].plant.params) == (7, {"m": 0.9})
+    assert dict(by["slow-zn"].settings) == {"zn_factor": 1.1} and by["slow-zn"].plant.params == {}
     assert m.fmus == {by["m=0.4,plant=faulty"].fmu_sha256: faulty.resolve()}
     # where each field came from, for the errors found where the scenarios run
     assert m.lines.line_of(m.place(4, "settings.zn_factor")) == path.read_text().splitlines(

@@ -505,7 +505,7 @@ def test_bad_inputs_give_one_line_and_exit_2(tmp_path, capsys, small, actuator):
     code, _, err = run_cli(capsys, "replay", small.path, "--against", tmp_path / "no.fmu")
     assert code == 2 and "not found" in one_line(err)
     code, _, err = run_cli(capsys, "replay", small.path, "--input", "u")
-    assert code == 2 and "need --against" in one_line(err)
+    assert code == 2 and "--input: is for the model checked against" in one_line(err)
     code, _, err = run_cli(capsys, "replay", small.path, "--against", actuator,
                            "--permanent-band", "0.9,1.1")
     assert code == 2 and "--permanent-band" in one_line(err)

@@ -18,6 +18,7 @@ from pilead_fmi.paper import comparison
 from pilead_fmi.runners import open_plant
 from pilead_fmi.session import Session
 from pilead_fmi.tuning import TuningSettings, gain, integrator_time, lead, ziegler_nichols
+from pilead_fmi.wiring import PlantSpec
 
 
 @pytest.fixture(scope="module")
@@ -84,8 +85,8 @@ LINEAR = [(0.07, 0.016, 0.012, 300.0), (0.04, 0.01, 0.02, 400.0)]
 
 @pytest.mark.parametrize("K,T,tau,kp0", LINEAR)
 def test_ground_truth_on_the_linear_servo(K, T, tau, kp0):
-    runner, setup = open_plant(model="linear_servo", params={"gain": K, "lag": T,
-                                                              "dead_time": tau})
+    runner, setup = open_plant(PlantSpec(model="linear_servo",
+                                         params={"gain": K, "lag": T, "dead_time": tau}))
     with runner.plant:
         s = Session(runner, setup)
         st = TuningSettings(kp0=kp0)
@@ -128,10 +129,11 @@ def run(args, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["--ti0", "-0.1"], "--ti0 must be a positive number"),
-    (["--kp-range", "2,1"], "--kp-range 2.0,1.0 is empty"),
-    (["--x-ref", "0.05"], "--x-ref = 0.05 m lies outside the travel"),
-    (["--ti-factor", "0.9"], "--ti-factor must be greater than 1"),
+    (["--ti0", "-0.1"], "--ti0: must be a positive number"),
+    (["--kp-range", "2,1"], "--kp-range: 2 to 1 is empty"),
+    (["--x-ref", "0.05"], "--x-ref: the reference position 0.05 m lies outside the travel"),
+    (["--ti-factor", "0.9"], "--ti-factor: must be greater than 1"),
+    (["--permanent-band", "1.1,1.2"], "--permanent-band: must satisfy 0 < LO <= 1 <= HI"),
 ])
 def test_bad_settings_are_usage_errors(args, needle, tmp_path, capsys):
     code, err = run(["tune", *args], tmp_path, capsys)

@@ -9,9 +9,8 @@ timed out or raised, 1 a criterion failed, 0 all passed.
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
-import json
+import json as _json
 import math
 import sys
 import threading
@@ -20,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from ..vocabulary import LogLevel
 from .executors import BatchProgress, DaskExecutor, Executor, LocalExecutor
 from .matrix import Matrix, load
 from .reports import batch_summary, write_reports
@@ -59,27 +59,30 @@ def run_matrix(matrix: Matrix, executor: Executor, where: str,
                          executor.slots, timeout)
 
 
-def main(args: argparse.Namespace) -> int:
-    """``pilead-fmi batch MATRIX.toml [--jobs N] [--scheduler ADDRESS] [--out DIR]
-    [--timeout S] [--log LEVEL] [--json]``; returns the exit code."""
-    if args.jobs < 1:
-        raise InputError(f"--jobs {args.jobs}: give at least 1 slot")
-    if not (math.isfinite(args.timeout) and args.timeout > 0):
-        raise InputError(f"--timeout {args.timeout:g}: give a positive number of seconds")
-    if args.scheduler and args.jobs != 1:
-        raise InputError("--jobs counts slots on this machine; with --scheduler the cluster's "
-                         "worker threads are the slots: drop --jobs")
-    out = Path(args.out)
-    matrix = load(args.matrix, out=out, timeout=args.timeout, log=getattr(args, "log", None))
+def main(matrix: str | Path, *, jobs: int = 1, scheduler: str | None = None,
+         out: str | Path = "batch-out", timeout: float = 600.0, log: LogLevel | None = None,
+         json: bool = False) -> int:
+    """``pilead-fmi batch``: run the matrix file on ``jobs`` local slots or the Dask cluster
+    at ``scheduler``, write the reports to ``out``, print the summary JSON with ``json``;
+    returns the exit code. ``log`` overrides every scenario's session log."""
+    if jobs < 1:
+        raise InputError(f"{jobs}: give at least 1 slot", "jobs")
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise InputError(f"{timeout:g}: give a positive number of seconds", "timeout")
+    if scheduler and jobs != 1:
+        raise InputError("counts slots on this machine; with a scheduler the cluster's worker "
+                         "threads are the slots: leave it out", "jobs")
+    out = Path(out)
+    loaded = load(matrix, out=out, timeout=timeout, log=log)
     executor: Executor
-    if args.scheduler:
-        executor = DaskExecutor(args.scheduler, matrix.fmus)
-        where = f"Dask {args.scheduler}"
+    if scheduler:
+        executor = DaskExecutor(scheduler, loaded.fmus)
+        where = f"Dask {scheduler}"
     else:
-        executor = LocalExecutor(min(args.jobs, len(matrix.scenarios)))
+        executor = LocalExecutor(min(jobs, len(loaded.scenarios)))
         where = "this machine"
     try:
-        report = run_matrix(matrix, executor, where)
+        report = run_matrix(loaded, executor, where)
     finally:
         executor.close()
     files = write_reports(report, out)
@@ -90,6 +93,6 @@ def main(args: argparse.Namespace) -> int:
     for s in report["scenarios"]:
         if s["status"] != "pass":
             print(f"  {s['status']}: {s['id']}: {s['reason']}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(report, indent=2))
+    if json:
+        print(_json.dumps(report, indent=2))
     return int(report["exit_code"])

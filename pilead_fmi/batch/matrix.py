@@ -40,13 +40,15 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ..builtin import PROFILES
+from ..builtin import MODELS
 from ..cache import sha256_file
 from ..errors import InputError
+from ..vocabulary import COMMAND_OF, LOG_LEVELS, Command, LogLevel, Procedure
+from ..wiring import PlantSpec
 from .criteria import Criterion, CriterionError, check_criterion, parse_criterion, show
 from .toml_lines import MatrixErrors, TomlLines, TomlPath
 from .validate import (
-    LOG_LEVELS,
+    PLANT_FIELDS,
     check_string,
     check_strings,
     field_check,
@@ -54,10 +56,6 @@ from .validate import (
     same,
     unknown_field,
 )
-
-BUILTIN_MODELS = tuple(PROFILES)
-"""The built-in plants (taken from their profiles, which keep the batch command light: it
-imports neither fmpy nor numpy, the scenarios' processes do)."""
 
 DEFAULTS: dict[str, Any] = {"fmu": "vcm_actuator", "fmi": 2, "procedure": "both",
                             "log": "summary", "plots": False, "seed": 0}
@@ -200,10 +198,19 @@ def _axes(table: Mapping[str, Any], errors: MatrixErrors) -> list[Axis]:
                 errors.add(path + (i,), f"the value {v!r} is repeated on this axis")
                 ok = False
         if ok:
-            axes.append(Axis(field, field.split(".")[-1], tuple(values), path))
+            axes.append(Axis(field, _label(field), tuple(values), path))
     labels = [a.label for a in axes]
     return [dataclasses.replace(a, label=a.name) if labels.count(a.label) > 1 else a
             for a in axes]
+
+
+def _label(field: str) -> str:
+    """An axis's name in scenario ids: the parameter's or setting's own name (``m``,
+    ``motor.J``, ``zn_factor``), the field's otherwise."""
+    head, _, rest = field.partition(".")
+    if head == "settings" and rest.startswith("analysis."):
+        return rest.partition(".")[2]
+    return rest if head in ("params", "settings") and rest else field
 
 
 def _group_axis(name: str, values: list[dict], path: TomlPath, errors: MatrixErrors) -> Axis:
@@ -232,31 +239,21 @@ def _group_axis(name: str, values: list[dict], path: TomlPath, errors: MatrixErr
 class ScenarioSpec:
     """One scenario, as it travels to a worker: small, picklable, everything it needs.
 
-    ``fmu_path`` is None for a built-in plant (``model``), which each worker builds from its
-    installed package; a vendor FMU is known by ``fmu_sha256`` and travels by content.
+    ``plant`` is the scenario's :class:`~pilead_fmi.wiring.PlantSpec`, as ``tune`` takes it:
+    a built-in plant (``plant.fmu`` None), which each worker builds from its installed
+    package, or a vendor FMU, known by ``fmu_sha256``, which travels by content.
     """
 
     id: str
     index: int
-    procedure: str
-    model: str = "vcm_actuator"
-    fmi: int = 2
-    fmu_path: str | None = None
+    procedure: Procedure
+    plant: PlantSpec = PlantSpec()
     fmu_sha256: str | None = None
     fmu_name: str | None = None
-    input: str | None = None
-    output: str | None = None
-    disturbance: str | None = None
-    record: tuple[str, ...] = ()
-    contact: str | None = None
-    params: tuple[tuple[str, float], ...] = ()
-    u_ff: float | None = None
-    x0: float | None = None
-    travel: tuple[float, float] | None = None
     settings: tuple[tuple[str, Any], ...] = ()
     analysis: tuple[tuple[str, Any], ...] = ()
     seed: int = 0
-    log: str = "summary"
+    log: LogLevel = "summary"
     plots: bool = False
     criteria: tuple[Criterion, ...] = ()
     axes: tuple[tuple[str, Any], ...] = ()
@@ -264,13 +261,13 @@ class ScenarioSpec:
     timeout: float = 600.0
 
     @property
-    def command(self) -> str:
-        """The session command: ``zn`` alone, else ``tune`` (see :mod:`.scenario`)."""
-        return "zn" if self.procedure == "zn" else "tune"
+    def command(self) -> Command:
+        """The session command that runs the procedure."""
+        return COMMAND_OF[self.procedure]
 
     @property
     def plant_label(self) -> str:
-        return self.fmu_name or f"{self.model} (FMI {self.fmi})"
+        return self.fmu_name or f"{self.plant.model} (FMI {self.plant.fmi})"
 
 
 @dataclasses.dataclass
@@ -346,7 +343,8 @@ def load(path: str | Path, out: str | Path = "batch-out", timeout: float = 600.0
                    "the matrix has no scenarios left: check [[exclude]]")
         errors.raise_any()
     if log is not None and log not in LOG_LEVELS:
-        raise InputError(f"unknown --log {log!r}: use one of {', '.join(LOG_LEVELS)}")
+        raise InputError(f"unknown log level {log!r}: use one of {', '.join(LOG_LEVELS)}",
+                         "log")
     specs, origins, wheres, fmus = [], [], [], {}
     out_dir = str(Path(out).resolve())
     for i, d in enumerate(drafts):
@@ -487,13 +485,11 @@ def _spec(i: int, d: Draft, root: Path, errors: MatrixErrors, fmus: dict[str, Pa
         errors.add(where("settings.seed"), "the noise seed is the scenario field seed: write "
                    "seed = N (it can be a [matrix] axis)")
     fmu = f["fmu"]
-    model, fmu_path, sha, name = "vcm_actuator", None, None, None
-    if fmu in BUILTIN_MODELS:
-        model = fmu
-        for key in ("input", "output", "disturbance"):
-            if key in f:
-                errors.add(where(key), f"{fmu} is a built-in plant with its own wiring: "
-                           f"{key} is for an FMU file (fmu = \"path/to/drive.fmu\")")
+    wiring = {k: f[k] for k in PLANT_FIELDS if k in f}
+    wiring["params"] = {k.split(".", 1)[1]: v for k, v in f.items() if k.startswith("params.")}
+    sha = name = None
+    if fmu in MODELS:
+        wiring["model"] = fmu
     elif fmu.endswith(".fmu") or "/" in fmu:
         p = (root / fmu).resolve()
         if not p.is_file():
@@ -502,14 +498,17 @@ def _spec(i: int, d: Draft, root: Path, errors: MatrixErrors, fmus: dict[str, Pa
         else:
             sha = sha256_file(p)
             fmus[sha] = p
-            fmu_path, name = str(p), p.name
-        for key in ("input", "output"):
-            if key not in f:
-                errors.add(where("fmu"), f"the FMU {fmu!r} needs {key} = \"NAME\": see "
-                           "`pilead-fmi inspect FMU` for its variables")
+            wiring["fmu"], name = str(p), p.name
     else:
         errors.add(where("fmu"), f"unknown plant {fmu!r}: use a built-in "
-                   f"({', '.join(BUILTIN_MODELS)}) or the path of a .fmu file")
+                   f"({', '.join(MODELS)}) or the path of a .fmu file")
+    plant = None
+    if len(errors.items) == start:
+        try:
+            plant = PlantSpec(**wiring)
+        except InputError as exc:  # placed on the line of the field at fault
+            field = exc.field if exc.field in d.origin else "fmu"
+            errors.add(where(field), exc.message)
     procedure = f["procedure"]
     criteria = []
     for text, cpath in d.criteria:
@@ -519,20 +518,14 @@ def _spec(i: int, d: Draft, root: Path, errors: MatrixErrors, fmus: dict[str, Pa
             criteria.append(c)
         except CriterionError as exc:
             errors.add(cpath, str(exc))
-    if len(errors.items) > start:
+    if len(errors.items) > start or plant is None:
         return None
-    params = tuple((k.split(".", 1)[1], v) for k, v in f.items() if k.startswith("params."))
     settings = tuple((k.split(".", 1)[1], v) for k, v in f.items()
                      if k.startswith("settings.") and not k.startswith("settings.analysis."))
     analysis = tuple((k.split(".", 2)[2], v) for k, v in f.items()
                      if k.startswith("settings.analysis."))
     return ScenarioSpec(
-        id=d.id or f"scenario-{i + 1}", index=i, procedure=procedure, model=model,
-        fmi=f["fmi"], fmu_path=fmu_path, fmu_sha256=sha, fmu_name=name,
-        input=f.get("input"), output=f.get("output"), disturbance=f.get("disturbance"),
-        record=tuple(f.get("record", ())), contact=f.get("contact"), params=params,
-        u_ff=f.get("u_ff"), x0=f.get("x0"),
-        travel=tuple(f["travel"]) if "travel" in f else None,  # type: ignore[arg-type]
-        settings=settings, analysis=analysis, seed=f["seed"], log=log or f["log"],
-        plots=f["plots"], criteria=tuple(criteria), axes=tuple(d.axes.items()), out=out,
-        timeout=timeout)
+        id=d.id or f"scenario-{i + 1}", index=i, procedure=procedure, plant=plant,
+        fmu_sha256=sha, fmu_name=name, settings=settings, analysis=analysis, seed=f["seed"],
+        log=log or f["log"], plots=f["plots"], criteria=tuple(criteria),
+        axes=tuple(d.axes.items()), out=out, timeout=timeout)

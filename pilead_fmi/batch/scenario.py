@@ -142,15 +142,9 @@ def run_scenario(spec: ScenarioSpec) -> dict[str, Any]:
     result: dict[str, Any] | None = None
     with _output_to(folder / STDERR_LOG):
         try:
-            plant = api.PlantSpec(
-                fmu=spec.fmu_path, model=spec.model, fmi_version=spec.fmi, input=spec.input,
-                output=spec.output, disturbance=spec.disturbance,
-                extras=spec.record + ((spec.contact,) if spec.contact else ()),
-                params=dict(spec.params), u_ff=spec.u_ff, travel=spec.travel, x0=spec.x0,
-                contact=spec.contact)
             settings = api.settings_from(dict(spec.settings) | {"seed": spec.seed},
                                          dict(spec.analysis) or None)
-            session = api.run_session(plant, settings, command=_command(spec), log=spec.log,
+            session = api.run_session(spec.plant, settings, command=spec.command, log=spec.log,
                                       log_dir=out, session_id=spec.id, plots=spec.plots,
                                       progress=False)
             result = session.result
@@ -175,20 +169,6 @@ def run_scenario(spec: ScenarioSpec) -> dict[str, Any]:
     summary.update(_files(folder, out))
     summary["wall_time"] = time.monotonic() - t0
     return clean(summary)
-
-
-def _command(spec: ScenarioSpec) -> str:
-    """The session command of a procedure.
-
-    ``pilead`` alone needs a session command without the ZN baseline; until
-    :mod:`pilead_fmi.api` offers one (``api.COMMANDS`` holding "pilead") it runs ``tune``,
-    whose result also holds the baseline. Criteria are checked against the procedure named.
-    """
-    from .. import api
-
-    if spec.procedure == "pilead" and "pilead" in getattr(api, "COMMANDS", ()):
-        return "pilead"
-    return spec.command
 
 
 @contextlib.contextmanager
@@ -232,12 +212,13 @@ def materialize(spec: ScenarioSpec, blob: bytes | None) -> ScenarioSpec:
     sha, name = spec.fmu_sha256, spec.fmu_name
     if sha is None or name is None:
         return spec
-    if spec.fmu_path and Path(spec.fmu_path).is_file() and _sha256_of(Path(spec.fmu_path)) == sha:
+    here = spec.plant.fmu
+    if here and Path(here).is_file() and _sha256_of(Path(here)) == sha:
         return spec
 
     target = cache_root() / "content" / sha[:24] / name
     if target.is_file():
-        return dataclasses.replace(spec, fmu_path=str(target))
+        return _at(spec, target)
     if blob is None:
         raise CannotFinish(f"the FMU {name} (sha256 {sha[:12]}) is not on this machine and was "
                            "not sent with the scenario")
@@ -247,4 +228,8 @@ def materialize(spec: ScenarioSpec, blob: bytes | None) -> ScenarioSpec:
     tmp = target.with_name(f".{name}.{uuid.uuid4().hex}")
     tmp.write_bytes(blob)
     os.replace(tmp, target)
-    return dataclasses.replace(spec, fmu_path=str(target))
+    return _at(spec, target)
+
+
+def _at(spec: ScenarioSpec, fmu: Path) -> ScenarioSpec:
+    return dataclasses.replace(spec, plant=dataclasses.replace(spec.plant, fmu=str(fmu)))

@@ -10,25 +10,20 @@ lines of the matrix file.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
-import re
 import types
 import typing
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from ..errors import InputError
+from ..vocabulary import LOG_LEVELS, PROCEDURES
+from ..wiring import PlantSpec, check_wiring, input_range
 
 if TYPE_CHECKING:
     from .matrix import ScenarioSpec
-
-PROCEDURES = ("pilead", "zn", "both")
-"""pilead: the paper's steps 1-3 and the comparison; zn: the Ziegler-Nichols baseline
-alone; both: the two with the PI-Lead against ZN-PID comparison (``pilead-fmi tune``)."""
-
-LOG_LEVELS = ("full", "summary", "off")
-"""A scenario's session log: the levels of ``pilead-fmi tune --log``."""
 
 
 # -- TOML values ------------------------------------------------------------------------------
@@ -82,10 +77,6 @@ def check_string(v: Any) -> str | None:
     return f"expected a non-empty string, got {kind_of(v)}"
 
 
-def _number(v: Any) -> str | None:
-    return None if is_number(v) else f"expected a finite number, got {kind_of(v)}"
-
-
 def _seed(v: Any) -> str | None:
     if isinstance(v, int) and not isinstance(v, bool) and v >= 0:
         return None
@@ -111,12 +102,6 @@ def check_strings(v: Any) -> str | None:
     return None if bad is None else f"expected an array of strings, it holds {kind_of(bad)}"
 
 
-def _travel(v: Any) -> str | None:
-    if not (isinstance(v, list) and len(v) == 2 and all(is_number(x) for x in v) and v[0] < v[1]):
-        return "expected [MIN, MAX] in m with MIN < MAX"
-    return None
-
-
 def _param(v: Any) -> str | None:
     return None if is_number(v) or isinstance(v, bool) else \
         f"expected a number or a boolean start value, got {kind_of(v)}"
@@ -130,13 +115,24 @@ def _setting(v: Any) -> str | None:
     return f"expected a number or an array of numbers, got {kind_of(v)}"
 
 
+PLANT_FIELDS = tuple(f.name for f in dataclasses.fields(PlantSpec)
+                     if f.name not in ("fmu", "model", "params"))
+"""The fields of :class:`~pilead_fmi.wiring.PlantSpec` a scenario has under their own names
+(``fmu`` names a built-in plant or a file, ``params.NAME`` the start values)."""
+
+
+def _typed(hint: Any) -> Check:
+    return lambda v: _type_problem(v, hint)
+
+
 FIELDS: dict[str, Check] = {
-    "fmu": check_string, "fmi": _choice(2, 3), "input": check_string, "output": check_string,
-    "disturbance": check_string, "contact": check_string, "record": check_strings,
-    "u_ff": _number, "x0": _number, "travel": _travel, "procedure": _choice(*PROCEDURES),
-    "seed": _seed, "log": _choice(*LOG_LEVELS), "plots": _boolean,
+    "fmu": check_string,
+    **{name: _typed(typing.get_type_hints(PlantSpec)[name]) for name in PLANT_FIELDS},
+    "procedure": _choice(*PROCEDURES), "seed": _seed, "log": _choice(*LOG_LEVELS),
+    "plots": _boolean,
 }
-"""The plain fields of a scenario and their checks; ``params``, ``settings`` (with
+"""The plain fields of a scenario and their type checks (a PlantSpec field's from its type;
+what the value means PlantSpec checks itself); ``params``, ``settings`` (with
 ``settings.analysis``) and ``criteria`` are handled apart."""
 
 ALL_FIELDS = (*FIELDS, "params", "settings", "criteria")
@@ -147,7 +143,7 @@ def field_check(field: str) -> Check | None:
     parts = field.split(".")
     if len(parts) == 1:
         return FIELDS.get(field)
-    if parts[0] == "params" and len(parts) == 2:
+    if parts[0] == "params":  # the rest is the parameter's name, dots and all (motor.J)
         return _param
     if parts[0] == "settings" and (len(parts) == 2 and parts[1] != "analysis"
                                    or len(parts) == 3 and parts[1] == "analysis"):
@@ -173,6 +169,10 @@ def unknown_field(field: str, allow: Sequence[str] = ()) -> str:
 def _type_problem(value: Any, hint: Any) -> str | None:
     """Why a TOML value does not fit a settings field's type (None: it fits)."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is str:
+        return check_string(value)
+    if origin is typing.Literal:
+        return _choice(*args)(value)
     if hint is float:
         return None if is_number(value) else f"expected a number, got {kind_of(value)}"
     if hint is int:
@@ -226,11 +226,9 @@ def _settings_problems(spec: ScenarioSpec) -> list[Problem]:
     try:
         settings_from(dict(spec.settings) | {"seed": spec.seed}, dict(spec.analysis) or None)
     except InputError as exc:
-        # The settings name the command-line option (--kp-range); point at that key.
-        m = re.search(r"--([a-z0-9-]+)", str(exc))
-        name = m.group(1).replace("-", "_") if m else ""
-        field = f"settings.{name}" if name in dict(spec.settings) else "settings"
-        out.append((field, str(exc), False))
+        given = dict(spec.settings) | {f"analysis.{k}": v for k, v in spec.analysis}
+        field = f"settings.{exc.field}" if exc.field in given else "settings"
+        out.append((field, exc.message, False))
     return out
 
 
@@ -238,43 +236,23 @@ def _fmu_problems(spec: ScenarioSpec) -> list[Problem]:
     from ..build import build_fmu
     from ..plant import inspect_fmu
 
+    plant = spec.plant
     try:
-        path = spec.fmu_path or build_fmu(spec.model, spec.fmi).path
-        info = inspect_fmu(path)
+        info = inspect_fmu(plant.fmu or build_fmu(plant.model, plant.fmi).path)
     except InputError as exc:
-        return [("fmu", str(exc), False)]
-    out: list[Problem] = []
-    settable = [v.name for v in info.variables
-                if v.causality == "parameter" and v.variability != "constant"]
-    for name, _ in spec.params:
-        if name not in settable:
-            close = difflib.get_close_matches(name, settable, n=2, cutoff=0.5)
-            hint = f"did you mean {' or '.join(close)}? " if close else ""
-            out.append((f"params.{name}", f"{info.path.name} has no parameter {name!r} to set: "
-                        f"{hint}its parameters are {', '.join(settable)}", True))
-    roles = (("input", spec.input, ("input",)), ("output", spec.output, ("output",)),
-             ("disturbance", spec.disturbance, ("input",)),
-             ("contact", spec.contact, ("output", "local")))
-    for field, name, causality in roles:
-        if name is None:
-            continue
-        try:
-            v = info.variable(name, field)
-        except InputError as exc:
-            out.append((field, str(exc), False))
-            continue
-        if v.causality not in causality:
-            out.append((field, f"{info.path.name}: {name!r} has causality {v.causality}, but "
-                        f"the {field} must be an {causality[0]}: pick another variable", False))
-    for name in spec.record:
-        try:
-            info.variable(name, "output")
-        except InputError as exc:
-            out.append(("record", str(exc), False))
-    if spec.fmu_path and "kp0" not in dict(spec.settings):
-        out.append(("fmu", f"{info.path.name} is not a built-in plant: give settings.kp0, the "
-                    "initial loop gain k in V/m at which the P loop responds without "
-                    "oscillating (Section 2)", False))
+        return [("fmu", exc.message, False)]
+    names = {v.name for v in info.variables}
+    # A start value of a parameter the FMU does not have is about the key, not its value.
+    out: list[Problem] = [(e.field or "fmu", e.message, bool(
+        e.field and e.field.startswith("params.") and e.field[7:] not in names))
+        for e in check_wiring(plant, info)]
+    kp0 = dict(spec.settings).get("kp0")
+    known = plant.profile is not None and plant.profile.kp0 is not None
+    if not out and kp0 in (None, "auto") and not known and input_range(plant, info) is None:
+        out.append(("fmu", f"{info.path.name} declares no range for its input "
+                    f"{plant.roles().input!r}, from which the loop gain k is found: give "
+                    "u_range = [LO, HI] (the drive's limits) or settings.kp0, the loop gain k "
+                    "at which the P loop responds without oscillating (Section 2)", False))
     return out
 
 
@@ -289,10 +267,8 @@ def check_specs(specs: Sequence[ScenarioSpec]) -> list[Found]:
     memo: dict[str, list[Problem]] = {}
     for spec in specs:
         for what, fn in (("s", _settings_problems), ("f", _fmu_problems)):
-            key = repr((what, spec.settings, spec.analysis, spec.seed) if what == "s" else (
-                what, spec.model, spec.fmi, spec.fmu_path, spec.input, spec.output,
-                spec.disturbance, spec.contact, spec.record, [n for n, _ in spec.params],
-                "kp0" in dict(spec.settings)))
+            key = repr((what, spec.settings, spec.analysis, spec.seed) if what == "s" else
+                       (what, spec.plant, dict(spec.settings).get("kp0")))
             if key not in memo:
                 memo[key] = fn(spec)
             out += [(spec.index, *p) for p in memo[key]]

@@ -1,0 +1,59 @@
+"""The closed sets of words the tool speaks in, each defined once.
+
+A verdict, a controller kind, a procedure or a log level is a plain string wherever it
+travels (the result JSON, the session log, a matrix file, the command line), so each set is
+a :data:`typing.Literal` for type checkers and a tuple of its words for checks and messages.
+None of them carries behaviour of its own that would ask for an Enum: what a verdict means
+to the searches is :attr:`pilead_fmi.analysis.Response.decays`, next to the reading.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, get_args
+
+__all__ = [
+    "COMMANDS",
+    "COMMAND_OF",
+    "KINDS",
+    "KP_SCANS",
+    "LOG_LEVELS",
+    "PROCEDURES",
+    "VERDICTS",
+    "Command",
+    "ControllerKind",
+    "KpScan",
+    "LogLevel",
+    "Procedure",
+    "Verdict",
+]
+
+Verdict = Literal["none", "decaying", "permanent", "diverging", "hunting", "aborted"]
+"""What a response shows: no oscillation, one that dies out, one that persists (growth per
+cycle inside the permanent band), one that grows, a friction limit cycle (hunting), or a run
+the safety envelope stopped (counts as diverging)."""
+VERDICTS: tuple[Verdict, ...] = get_args(Verdict)
+
+ControllerKind = Literal["P", "PI", "PI-Lead", "PID"]
+"""The paper's controllers: P, PI (eq. 3.1), PI-Lead (eqs. 3.1 and 3.6), ZN-PID (eq. 4.3)."""
+KINDS: tuple[ControllerKind, ...] = get_args(ControllerKind)
+
+Procedure = Literal["pilead", "zn", "both"]
+"""What a batch scenario runs: the paper's steps 1-3 and the comparison (pilead), the
+Ziegler-Nichols baseline alone (zn), or the two with PI-Lead against ZN-PID (both)."""
+PROCEDURES: tuple[Procedure, ...] = get_args(Procedure)
+
+Command = Literal["tune", "pilead", "zn"]
+"""A session's command: steps 1-3, ZN and the comparison (tune), the same without ZN
+(pilead), ZN alone (zn)."""
+COMMANDS: tuple[Command, ...] = get_args(Command)
+
+COMMAND_OF: dict[Procedure, Command] = {"pilead": "pilead", "zn": "zn", "both": "tune"}
+"""The session command that runs a procedure."""
+
+LogLevel = Literal["full", "summary", "off"]
+"""The session log: every tick (full), experiments and decisions only (summary), or none."""
+LOG_LEVELS: tuple[LogLevel, ...] = get_args(LogLevel)
+
+KpScan = Literal["auto", "full"]
+"""Step 2's scan down: stop once the choice is certain (auto) or scan all of Fig. 7 (full)."""
+KP_SCANS: tuple[KpScan, ...] = get_args(KpScan)
