@@ -1,3 +1,71 @@
-"""pilead-fmi: model-free PI-Lead tuning by the ultimate sensitivity principle, on FMUs."""
+"""pilead-fmi: model-free PI-Lead tuning by the ultimate sensitivity principle, on FMUs.
+
+The public API, from the top: a whole session in one call, and the layers under it.
+
+>>> from pilead_fmi import PlantSpec, TuningSettings, tune
+>>> out = tune(PlantSpec(), TuningSettings(seed=1), log="off", plots=False)  # doctest: +SKIP
+
+Each name is imported from its module on first use, so that ``import pilead_fmi.batch`` (a
+batch client, a Dask client) loads neither numpy nor fmpy.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    # a whole session
+    "tune": "api", "zn": "api", "run_session": "api", "SessionOutput": "api",
+    "settings_from": "api",
+    # what to run it on, and how
+    "PlantSpec": "wiring", "check_wiring": "wiring",
+    "TuningSettings": "tuning", "TuningResult": "tuning",
+    "AnalysisSettings": "analysis", "Response": "analysis", "analyze": "analysis",
+    # the layers
+    "Controller": "control",
+    "Experiment": "loop", "Pulse": "loop", "Envelope": "loop", "Trace": "loop",
+    "Wiring": "loop", "simulate": "loop",
+    "Session": "session", "PlantSetup": "session", "Run": "session",
+    "open_plant": "runners", "FmuRunner": "runners", "LogRunner": "runners",
+    "Plant": "plant", "inspect_fmu": "plant", "FmuInfo": "plant",
+    "build_fmu": "build",
+    "read_session": "record", "SessionLog": "record",
+    "model_fit": "replay",
+    "PileadError": "errors", "InputError": "errors", "CannotFinish": "errors",
+    "PlantFailed": "errors",
+}
+"""Every public name and the module it lives in."""
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'pilead_fmi' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # once imported, an attribute like any other
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})
+
+
+if TYPE_CHECKING:
+    from .analysis import AnalysisSettings, Response, analyze
+    from .api import SessionOutput, run_session, settings_from, tune, zn
+    from .build import build_fmu
+    from .control import Controller
+    from .errors import CannotFinish, InputError, PileadError, PlantFailed
+    from .loop import Envelope, Experiment, Pulse, Trace, Wiring, simulate
+    from .plant import FmuInfo, Plant, inspect_fmu
+    from .record import SessionLog, read_session
+    from .replay import model_fit
+    from .runners import FmuRunner, LogRunner, open_plant
+    from .session import PlantSetup, Run, Session
+    from .tuning import TuningResult, TuningSettings
+    from .wiring import PlantSpec, check_wiring

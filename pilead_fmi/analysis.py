@@ -348,7 +348,36 @@ def _settling(ys: np.ndarray, t: np.ndarray, x_ref: float, band: float) -> float
 
 def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
             u_range: tuple[float, float] | None = None) -> Response:
-    """Read one experiment's trace: verdict, oscillation, overshoot M (eq. 3.3) and metrics."""
+    """Read one experiment's trace as an engineer reads a scope: the verdict, the
+    oscillation, the overshoot M (eq. 3.3) and the metrics of Section 4.
+
+    Parameters
+    ----------
+    trace : Trace
+        One experiment's record (:func:`pilead_fmi.loop.simulate`, a runner, a log).
+    settings : AnalysisSettings
+        The thresholds that decide what the response shows.
+    u_range : (float, float), optional
+        The drive's range: the saturated fraction counts u beyond it, and a permanent
+        oscillation during which u leaves it is the saturated loop's limit cycle.
+
+    Returns
+    -------
+    Response
+        ``verdict`` (none, decaying, permanent, diverging, hunting or aborted),
+        ``omega_osc`` in rad/s, ``growth`` per cycle, ``overshoot`` M in percent, rise and
+        settling times, IAE, and the control effort.
+
+    Examples
+    --------
+    >>> from pilead_fmi import Controller, Experiment, open_plant
+    >>> runner, setup = open_plant()
+    >>> run = Experiment(Controller.pi_lead(450, 0.31, 0.031), 0.01, 2.0, u_ff=setup.u_ff)
+    >>> r = analyze(runner.run(run, index=0, seed=1), u_range=setup.u_range)
+    >>> r.verdict, 5 < r.overshoot < 15         # the PI-Lead of eq. (4.2), Fig. 8
+    ('none', True)
+    >>> runner.close()
+    """
     s = settings
     exp = trace.experiment
     dt = trace.dt

@@ -1,8 +1,8 @@
-"""The Python API behind the commands: a whole tuning session in one call.
+"""The Python API behind the commands: a whole tuning session in one call::
 
->>> from pilead_fmi import api
->>> out = api.tune()                      # the built-in voice-coil actuator, FMI 2.0
->>> out.result["Kp"], out.result["Ti"]    # the tuned PI, eqs. (3.2) and (3.3a)
+    from pilead_fmi import tune
+    out = tune()                          # the built-in voice-coil actuator, FMI 2.0
+    out.result["Kp"], out.result["Ti"]    # the tuned PI, eqs. (3.2) and (3.3a)
 
 Each call opens the plant, runs the procedure through a :class:`Session`, records it
 to ``<log_dir>/<session>/session.mcap`` (``log="full" | "summary" | "off"``), and writes
@@ -17,7 +17,7 @@ import functools
 import os
 import secrets
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -32,10 +32,28 @@ from .tuning import tune as _tune
 from .vocabulary import COMMANDS, LOG_LEVELS, Command, LogLevel
 from .wiring import PlantSpec
 
+__all__ = ["PlantSpec", "SessionOutput", "run_session", "settings_from", "tune", "zn"]
+
 
 @dataclasses.dataclass
 class SessionOutput:
-    """What a session produced: the result JSON, the procedure's objects, and its files."""
+    """What a session produced: the result JSON, the procedure's objects, and its files.
+
+    Attributes
+    ----------
+    result : dict
+        The result JSON (README, "The result JSON"; :mod:`pilead_fmi.schema`).
+    tuning : TuningResult or None
+        The procedure's objects: the runs behind Table 1, M(Kp), the controllers.
+    session : Session
+        Every experiment as the procedure saw it (``session.runs``) and its decisions.
+    folder : Path or None
+        The session folder ``<log_dir>/<session id>``.
+    files : list of Path
+        What the session wrote there: result.json, session.mcap, the plots.
+    text : str
+        The tables ``pilead-fmi tune`` prints.
+    """
 
     result: dict[str, Any]
     tuning: TuningResult | None
@@ -46,6 +64,7 @@ class SessionOutput:
 
 
 def new_session_id(kind: str = "tune") -> str:
+    """A session folder's name: the wall-clock start, the command, 4 random hex digits."""
     return f"{_dt.datetime.now():%Y%m%d-%H%M%S}-{kind}-{secrets.token_hex(2)}"
 
 
@@ -79,11 +98,47 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 progress: bool | None = None, json_path: str | os.PathLike | None = None,
                 runner: Any = None, setup: PlantSetup | None = None,
                 log_metadata: dict[str, Any] | None = None) -> SessionOutput:
-    """Run ``command`` (``tune``, ``pilead`` or ``zn``) on a plant, or on ``runner`` and
-    ``setup`` (replay).
+    """Run a session: open the plant, run the procedure, record and report it.
 
-    What already ran is kept when the procedure stops: the log is finished and the
-    partial result written before the error propagates.
+    What already ran is kept when the procedure stops: the log is finished and the partial
+    result written (``"completed": false``) before the error propagates.
+
+    Parameters
+    ----------
+    plant : PlantSpec
+        Which plant and its wiring (default: the built-in actuator, FMI 2.0).
+    settings : TuningSettings
+        The procedure's settings.
+    command : {"tune", "pilead", "zn"}
+        Steps 1-3, ZN and the comparison; the same without ZN; the ZN baseline alone.
+    log : {"full", "summary", "off"}
+        The session log: every tick, experiments and decisions only, or none.
+    log_dir : str or PathLike
+        Where the session folder goes.
+    session_id : str, optional
+        The session folder's name (default: :func:`new_session_id`).
+    plots : bool
+        Write the PNGs of Figs. 6-10 (matplotlib figures of their own: no pyplot state).
+    progress : bool, optional
+        The progress display on stderr: None (default) shows a status line on a terminal
+        and a line per experiment elsewhere; False is silent.
+    json_path : str or PathLike, optional
+        Also write the result JSON here ("-": stdout).
+    runner, setup : optional
+        Run on this runner with this setup instead of opening ``plant`` (replay).
+    log_metadata : dict, optional
+        The session log's metadata instead of :func:`metadata`'s (replay).
+
+    Returns
+    -------
+    SessionOutput
+
+    Raises
+    ------
+    InputError
+        Bad input (exit 2 on the command line), with ``field`` naming it.
+    CannotFinish
+        The procedure could not conclude or the plant failed (exit 3).
     """
     if log not in LOG_LEVELS:
         raise InputError(f"unknown log level {log!r}: use one of {', '.join(LOG_LEVELS)}",
@@ -168,19 +223,89 @@ def _partial_ti_search(result: TuningResult, session: Session) -> None:
 
 def tune(plant: PlantSpec = PlantSpec(), settings: TuningSettings = TuningSettings(),
          **kwargs: Any) -> SessionOutput:
-    """Steps 1-3, the ZN baseline and the comparison on a plant: ``pilead-fmi tune``."""
+    """The paper's procedure on a plant, as ``pilead-fmi tune``: the loop gain k, step 1
+    (the ultimate integrator time, eq. 3.2), step 2 (the gain with M = 35 %, eq. 3.3a),
+    step 3 (the Lead, eq. 3.7), the Ziegler-Nichols PID (eq. 4.3), and the comparison of
+    Section 4.
+
+    Parameters
+    ----------
+    plant : PlantSpec
+        Which plant and its wiring (default: the built-in actuator, FMI 2.0).
+    settings : TuningSettings
+        The procedure's settings.
+    **kwargs
+        As :func:`run_session` takes them: ``log``, ``log_dir``, ``plots``, ``progress``,
+        ``json_path``, ``session_id``.
+
+    Returns
+    -------
+    SessionOutput
+        ``result["Ti"]``, ``result["Kp"]``, ``result["lead"]["tau"]``, ``result["zn"]``:
+        the tuned controllers; ``result["evaluation"]``: the metrics of Section 4.
+
+    Examples
+    --------
+    >>> from pilead_fmi import PlantSpec, TuningSettings, tune
+    >>> out = tune(PlantSpec(), TuningSettings(seed=1), log="off", plots=False)
+    >>> 30 <= out.result["M"] <= 40
+    True
+    """
     return run_session(plant, settings, command="tune", **kwargs)
 
 
 def zn(plant: PlantSpec = PlantSpec(), settings: TuningSettings = TuningSettings(),
        **kwargs: Any) -> SessionOutput:
-    """The Ziegler-Nichols baseline alone: ``pilead-fmi zn``."""
+    """The Ziegler-Nichols baseline alone, as ``pilead-fmi zn``: P control raised to the
+    ultimate gain Ku with its period Tu, the PID of eq. (4.3), and its step response.
+
+    Parameters
+    ----------
+    plant : PlantSpec
+        Which plant and its wiring.
+    settings : TuningSettings
+        The procedure's settings (``kp0``, ``zn_x_ref``, ``zn_factor``, ...).
+    **kwargs
+        As :func:`run_session` takes them.
+
+    Returns
+    -------
+    SessionOutput
+        ``result["zn"]``: ``Ku``, ``Tu`` and the PID's ``Kp``, ``Ti``, ``Td``.
+
+    Examples
+    --------
+    >>> from pilead_fmi import zn
+    >>> out = zn(log="off", plots=False)
+    >>> out.result["zn"]["Kp"] == 0.6 * out.result["zn"]["Ku"]
+    True
+    """
     return run_session(plant, settings, command="zn", **kwargs)
 
 
 def settings_from(options: Mapping[str, Any], analysis: Mapping[str, Any] | None = None,
                   base: TuningSettings = TuningSettings()) -> TuningSettings:
-    """TuningSettings from option names (unknown names are an error)."""
+    """TuningSettings from their field names, as a matrix, a log or the command line give
+    them (lists become tuples; an unknown name is an error).
+
+    Parameters
+    ----------
+    options : mapping
+        TuningSettings fields by name.
+    analysis : mapping, optional
+        AnalysisSettings fields by name; an error about one has ``field`` ``analysis.NAME``.
+    base : TuningSettings
+        The settings the given ones replace.
+
+    Returns
+    -------
+    TuningSettings
+
+    Examples
+    --------
+    >>> settings_from({"kp_range": [0.5, 2]}, {"permanent_band": [0.9, 1.1]}).kp_range
+    (0.5, 2)
+    """
     fields = {f.name for f in dataclasses.fields(TuningSettings)}
     unknown = sorted(set(options) - fields)
     if unknown:
@@ -199,7 +324,3 @@ def settings_from(options: Mapping[str, Any], analysis: Mapping[str, Any] | None
             raise exc.within("analysis") from None
     opts = {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
     return dataclasses.replace(base, analysis=an, **opts)
-
-
-def sequence_of(values: Sequence[float]) -> tuple[float, ...]:
-    return tuple(float(v) for v in values)

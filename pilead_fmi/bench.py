@@ -56,6 +56,8 @@ from .runners import FmuRunner, open_plant
 from .session import PlantSetup
 from .wiring import PlantSpec
 
+__all__ = ["BenchResult", "main", "run", "text"]
+
 log = logging.getLogger(__name__)
 
 KP = 300.0

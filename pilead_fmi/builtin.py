@@ -6,6 +6,8 @@ import dataclasses
 
 from .errors import InputError
 
+__all__ = ["MODELS", "PROFILES", "Profile", "profile"]
+
 
 @dataclasses.dataclass(frozen=True)
 class Profile:

@@ -10,6 +10,8 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
+__all__ = ["cache_root", "locked", "sha256_file"]
+
 
 def cache_root() -> Path:
     """``$PILEAD_FMI_CACHE``, else ``$XDG_CACHE_HOME/pilead-fmi``, else ``~/.cache/pilead-fmi``."""

@@ -41,18 +41,33 @@ class Discrete:
 
 @dataclasses.dataclass(frozen=True)
 class Controller:
-    """A controller in the paper's symbols.
+    """A controller in the paper's symbols: data, discretised once by Tustin for the loop.
 
     Parameters
     ----------
-    kind : ``P``, ``PI`` (eq. 3.1), ``PI-Lead`` (eqs. 3.1 and 3.6) or ``PID`` (eq. 4.3).
-    Kp : proportional gain, V/m.
-    Ti : integrator time, s.
-    Td : derivative time of the PID, s.
-    tau, alpha, K_L : the Lead L(s) = K_L (tau s + 1) / (alpha tau s + 1), eq. (3.6).
-    filter_order, filter_hz : the PID's Butterworth low-pass F(s): order and cutoff in Hz.
-    u_min, u_max : optional controller output limits with anti-windup (off by default, as
-        in the paper's assumption iv).
+    kind : {"P", "PI", "PI-Lead", "PID"}
+        P, PI (eq. 3.1), PI-Lead (eqs. 3.1 and 3.6) or the ZN-PID (eq. 4.3).
+    Kp : float
+        Proportional gain, in the input's unit per output unit (V/m).
+    Ti : float, optional
+        Integrator time, s.
+    Td : float, optional
+        Derivative time of the PID, s.
+    tau, alpha, K_L : float, optional
+        The Lead L(s) = K_L (tau s + 1) / (alpha tau s + 1), eq. (3.6).
+    filter_order, filter_hz : int, float, optional
+        The PID's Butterworth low-pass F(s): its order and cutoff in Hz.
+    u_min, u_max : float, optional
+        Controller output limits with anti-windup (off by default, as in the paper's
+        assumption iv).
+
+    Examples
+    --------
+    >>> c = Controller.pi_lead(450, 0.31, 0.031)      # the paper's eq. (4.2)
+    >>> c.equation()
+    'C(s) = (139.5 s + 450) / (0.31 s),  L(s) = (0.031 s + 1) / (0.0031 s + 1)'
+    >>> Controller.pid(774, 0.049, 0.012).params()["filter_hz"]
+    1000.0
     """
 
     kind: ControllerKind
@@ -83,6 +98,7 @@ class Controller:
 
     @classmethod
     def p(cls, Kp: float) -> Controller:
+        """C(s) = Kp: the P control of Section 2 and of the Ziegler-Nichols search."""
         return cls("P", Kp)
 
     @classmethod

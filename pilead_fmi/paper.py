@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
+__all__ = ["OVERSHOOT_BAND", "REPORTED", "comparison"]
+
 # (result JSON path, label, the paper's value, relative tolerance)
 REPORTED: tuple[tuple[str, str, float, float], ...] = (
     ("omega_pi_bar", "ultimate 1/Ti_bar [rad/s] (Table 1)", 32.26, 0.10),

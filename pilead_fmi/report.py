@@ -21,6 +21,9 @@ from .schema import SCHEMA_VERSION, clean
 from .session import PlantSetup, Run, Session
 from .tuning import TuningResult
 
+__all__ = ["NON_REPRODUCIBLE", "TerminalProgress", "figure", "lead_noise", "plant_json", "plots",
+           "result_json", "table", "text_report", "write_json"]
+
 NON_REPRODUCIBLE = ("session",)
 """Result fields that differ between a live session and its replay: the session block
 (id, wall-clock start, wall time, the tool version that ran it)."""
@@ -224,13 +227,16 @@ def text_report(data: dict[str, Any]) -> str:
 # -- plots ---------------------------------------------------------------------------------
 
 
-def _pyplot():
-    import matplotlib
+def figure(**kwargs: Any) -> Any:
+    """A matplotlib Figure that belongs to nobody: drawn by the Agg canvas, not registered
+    with pyplot, so that plotting from a notebook neither switches the user's backend nor
+    touches their figures."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def _label(run: Run) -> str:
@@ -242,14 +248,12 @@ def _label(run: Run) -> str:
 
 def plots(result: TuningResult, folder: Path) -> list[Path]:
     """PNGs that match the paper's Figs. 6-10 in content."""
-    plt = _pyplot()
     out: list[Path] = []
 
     def save(fig: Any, name: str) -> None:
         p = folder / name
         fig.tight_layout()
         fig.savefig(p, dpi=110)
-        plt.close(fig)
         out.append(p)
 
     if result.ti_search and result.ti_search.runs:
@@ -257,7 +261,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         decaying = [r for r in runs if r.response.decays]
         picks = [runs[0]] + ([max(decaying, key=lambda r: 1 / r.experiment.controller.Ti)]
                              if decaying else [])
-        fig, ax = plt.subplots(figsize=(8, 4))
+        fig = figure(figsize=(8, 4))
+        ax = fig.subplots()
         for r in picks:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=_label(r))
         ax.plot(picks[0].trace.t, picks[0].trace.r, "k--", lw=0.8, label="x_ref")
@@ -268,7 +273,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         save(fig, "fig6_ti_search.png")
     if result.gain:
         pts = sorted((kp, r.response.overshoot) for kp, r in result.gain.points)
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig = figure(figsize=(6, 4))
+        ax = fig.subplots()
         ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=4)
         ax.axhspan(*result.settings.overshoot_band, color="g", alpha=0.15, label="M band")
         kp0 = result.gain.points[0][0]
@@ -281,7 +287,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
     steps = [(n, r) for n, r in result.evaluation
              if r.experiment.disturbance is None and n in ("PI", "PI-Lead")]
     if steps:
-        fig, ax = plt.subplots(figsize=(8, 4))
+        fig = figure(figsize=(8, 4))
+        ax = fig.subplots()
         for name, r in steps:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8,
                     color="C0" if name == "PI" else "C1",
@@ -293,8 +300,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         save(fig, "fig8_steps.png")
     dist = [(n, r) for n, r in result.evaluation if r.experiment.disturbance is not None]
     if dist:
-        fig, (ax, axd) = plt.subplots(2, 1, figsize=(8, 5), sharex=True,
-                                      gridspec_kw={"height_ratios": [3, 1]})
+        fig = figure(figsize=(8, 5))
+        ax, axd = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1]})
         for name, r in dist:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
         ax.plot(dist[0][1].trace.t, dist[0][1].trace.r, "k--", lw=0.5)
@@ -310,7 +317,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         x = pid[0][1].experiment.x_ref
         pair = [(n, r) for n, r in result.evaluation if n == "PI-Lead" and
                 r.experiment.disturbance is None and r.experiment.x_ref == x] + pid
-        fig, (ax, axu) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        fig = figure(figsize=(8, 6))
+        ax, axu = fig.subplots(2, 1, sharex=True)
         for name, r in pair:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
             axu.plot(r.trace.t, r.trace.u, lw=0.6, label=name)

@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+__all__ = ["SCHEMA_VERSION", "clean", "result_schema"]
+
 SCHEMA_VERSION = 1
 """Raised when a key changes meaning or goes away; new keys keep it."""
 

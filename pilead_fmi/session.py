@@ -16,6 +16,8 @@ from .analysis import AnalysisSettings, Response, analyze
 from .errors import PlantFailed
 from .loop import Envelope, Experiment, Runner, Trace
 
+__all__ = ["PlantSetup", "Progress", "Recorder", "Run", "Session", "seed_for"]
+
 log = logging.getLogger(__name__)
 
 
@@ -23,12 +25,25 @@ log = logging.getLogger(__name__)
 class PlantSetup:
     """What the procedure knows of its plant before the first experiment.
 
-    x0 : rest position, m (the reference before the step).
-    u_ff : constant feed-forward voltage, V (gravity compensation).
-    u_range : the amplifier's voltage range, V, where known (for the saturated fraction).
-    envelope : the safety envelope of every run.
-    weight : weight of the moving part, N, where known (the default disturbance is half of it).
-    kp0 : the plant's default initial loop gain k (Section 2), V/m, where known.
+    Parameters
+    ----------
+    name : str
+        The plant's name in reports: the built-in model's, or the FMU file's.
+    x0 : float
+        The rest position, from which every step starts.
+    u_ff : float
+        Constant feed-forward u (the built-in actuator's gravity compensation).
+    u_range : (float, float), optional
+        The drive's range, where known: the saturated fraction counts u beyond it, and the
+        loop gain k is found from it.
+    envelope : Envelope
+        The safety envelope of every run.
+    weight : float, optional
+        Weight of the moving part, where known: the default press of Fig. 9 is half of it.
+    kp0 : float, optional
+        The plant's own initial loop gain k (Section 2), where known.
+    info : dict
+        The FMU's identity and model description (``FmuInfo.to_json()``).
     """
 
     name: str
@@ -78,7 +93,31 @@ def seed_for(session_seed: int, index: int) -> int:
 
 
 class Session:
-    """Runs experiments, reads them and keeps them; records and reports as it goes."""
+    """Runs experiments, reads them and keeps them; records and reports as it goes.
+
+    Parameters
+    ----------
+    runner : Runner
+        What answers "run this experiment": an FMU, a log (see :mod:`pilead_fmi.runners`).
+    setup : PlantSetup
+        What the procedure knows of the plant.
+    analysis : AnalysisSettings
+        The thresholds that read each trace.
+    seed : int
+        The session seed; experiment i gets ``seed_for(seed, i)``.
+    recorders, progress : optional
+        Who hears of every run and decision: the session log, the progress display.
+
+    Examples
+    --------
+    >>> from pilead_fmi import Controller, Experiment, Session, open_plant
+    >>> runner, setup = open_plant()
+    >>> s = Session(runner, setup, seed=1)
+    >>> run = s.run(Experiment(Controller.pi(300, 0.1), 0.009, 1.0, u_ff=setup.u_ff))
+    >>> run.response.verdict                       # Table 1: 1/Ti = 10 rad/s
+    'none'
+    >>> runner.close()
+    """
 
     def __init__(self, runner: Runner, setup: PlantSetup,
                  analysis: AnalysisSettings = AnalysisSettings(), seed: int = 0,

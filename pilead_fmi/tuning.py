@@ -20,55 +20,108 @@ from .loop import Experiment, Pulse
 from .session import Run, Session
 from .vocabulary import KP_SCANS, KpScan
 
+__all__ = ["PARTS", "GainScan", "LoopGain", "TuningResult", "TuningSettings", "Ultimate",
+           "compare", "gain", "integrator_time", "lead", "loop_gain", "pilead", "tune",
+           "ultimate_search", "ziegler_nichols", "zn_only"]
+
 WARNING = logging.WARNING
 
 
 @dataclasses.dataclass(frozen=True)
 class TuningSettings:
-    """The procedure's settings (the options of ``pilead-fmi tune``), SI units.
+    """The procedure's settings, in the paper's symbols and SI units (the output's and the
+    input's own units where the plant declares others).
 
-    kp0 : the initial loop gain k = Kp_bar of Section 2 (V/m): a number, ``"auto"`` to find
-        it from the plant (see :func:`loop_gain`), or None for the plant's own (the built-in
-        actuator's is the paper's 300; every other plant finds it).
-    k_overshoot : the P step's overshoot, %, at which the found k stands. 10 %: the paper's
-        k = 300 gives 9 % on our actuator, a P loop with about 58 deg of phase margin.
-    k_start : the found k starts where the whole step error asks for this fraction of the
-        input's range: small enough that no plant's first run saturates the drive or leaves
-        the travel, and the target is then a few runs of ``k_factor`` away.
-    k_factor : the search for k raises (or lowers) the P gain by this factor a run.
-    k_retries, k_backoff : where step 2 finds the band unreachable, k is divided by
-        ``k_backoff`` and steps 1 and 2 redone, at most ``k_retries`` times: a lag-dominated
-        plant reaches the band only from a k with more phase margin.
-    ti0 : the first integrator time of step 1, s (the paper's 0.1).
-    ti_factor : step 1 divides Ti by this factor from run to run. 1.25 reaches the paper's
-        ultimate point from 0.1 s in six runs and leaves a 25 % bracket for the refinement.
-    kp_factor : step 2 multiplies (then divides) Kp by this factor from run to run.
-    kp_range : the gain scan stays within Kp_bar x [lo, hi] (delta_Kp of eq. 3.3).
-    kp_scan : ``"auto"`` stops the scan down once the choice is certain (the target is
-        bracketed on the rising branch with the band behind it, or M has passed its minimum
-        and risen again); ``"full"`` scans the whole of Fig. 7.
-    x_ref : the step of the tuning experiments, m (0.009 m in the paper).
-    zn_x_ref : the step of the Ziegler-Nichols experiments, m (default x_ref).
-    zn_factor : the ZN search multiplies the P gain by this factor from run to run.
-    refine : the ultimate points are refined until known to this fraction.
-    overshoot_band, overshoot_target : eq. (3.3a); the gain is chosen where the interpolated
-        M(Kp) on the high-gain branch crosses the target, in percent.
-    alpha, lead_decades, K_L : the Lead of Section 3.3: omega_max = 10**lead_decades / Ti.
-    periods : a search run lasts this many periods of the expected oscillation.
-    min_duration, max_duration : bounds of a run's duration, s.
-    step_duration : duration of the gain scan's and the comparison's step runs, s.
-    backoffs : times step 1 doubles Ti0 when the first run already oscillates.
-    max_runs : the most runs a search may take before it gives up.
-    compare_steps : the references of Fig. 8, m.
-    compare_x_ref : the reference of Figs. 9 and 10, m.
-    disturbance_force : the press of Fig. 9, N (negative: down); default half the weight.
-    disturbance_start, disturbance_hold, disturbance_ramp : when it comes at the earliest
-        (later when the step responses settle later), how long it is held, how fast it is
-        applied and released, s.
-    disturbance_duration : duration of the disturbance runs with the earliest press, s (a
-        later press extends them by as much).
-    pid_filter_order, pid_filter_hz : the Butterworth F(s) of eq. (4.3).
-    seed : the session seed of the sensor noise.
+    Parameters
+    ----------
+    kp0 : float or "auto" or None
+        The initial loop gain k = Kp_bar of Section 2: a number, ``"auto"`` to find it from
+        the plant (see :func:`loop_gain`), or None for the plant's own (the built-in
+        actuator's is the paper's 300 V/m; every other plant finds it).
+    k_overshoot : float
+        The P step's overshoot, %, at which the found k stands. 10 %: the paper's k = 300
+        gives 9 % on our actuator, a P loop with about 58 deg of phase margin.
+    k_start : float
+        The found k starts where the whole step error asks for this fraction of the input's
+        range: small enough that no plant's first run saturates the drive or leaves the
+        travel, and the target is then a few runs of ``k_factor`` away.
+    k_factor : float
+        The search for k raises (or lowers) the P gain by this factor a run.
+    k_retries, k_backoff : int, float
+        Where step 2 finds the band unreachable, k is divided by ``k_backoff`` and steps 1
+        and 2 redone, at most ``k_retries`` times: a lag-dominated plant reaches the band
+        only from a k with more phase margin.
+    ti0 : float
+        The first integrator time Ti0 of step 1, s (the paper's 0.1).
+    ti_factor : float
+        Step 1 divides Ti by this factor from run to run. 1.25 reaches the paper's ultimate
+        point from 0.1 s in six runs and leaves a 25 % bracket for the refinement.
+    kp_factor : float
+        Step 2 multiplies (then divides) Kp by this factor from run to run.
+    kp_range : (float, float)
+        The gain scan stays within Kp_bar x [lo, hi] (delta_Kp of eq. 3.3).
+    kp_scan : {"auto", "full"}
+        ``"auto"`` stops the scan down once the choice is certain (the target is bracketed
+        on the rising branch with the band behind it, or M has passed its minimum and risen
+        again); ``"full"`` scans the whole of Fig. 7.
+    x_ref : float
+        The reference position of the tuning experiments, absolute: each step goes from the
+        rest position x0 to it (0.009 m in the paper, from x0 = 0).
+    zn_x_ref : float, optional
+        The reference position of the Ziegler-Nichols experiments (default ``x_ref``).
+    zn_factor : float
+        The ZN search multiplies the P gain by this factor from run to run.
+    refine : float
+        The ultimate points are refined until known to this fraction.
+    overshoot_band, overshoot_target : (float, float), float
+        Eq. (3.3a): the gain is chosen where the interpolated M(Kp) on the high-gain branch
+        crosses the target, in percent.
+    alpha, lead_decades, K_L : float
+        The Lead of Section 3.3: omega_max = 10**lead_decades / Ti (eq. 3.7).
+    periods : float
+        A search run lasts this many periods of the expected oscillation.
+    min_duration, max_duration : float
+        Bounds of a run's duration, s.
+    step_duration : float
+        Duration of the gain scan's and the comparison's step runs, s.
+    backoffs : int
+        Times step 1 doubles Ti0 when the first run already oscillates.
+    max_runs : int
+        The most runs a search may take before it gives up.
+    compare_steps : tuple of float
+        The reference positions of Fig. 8.
+    compare_x_ref : float
+        The reference position of Figs. 9 and 10.
+    disturbance_force : float, optional
+        The press of Fig. 9, in the disturbance input's unit (N; negative: down). Default
+        half the weight where the plant's is known (the built-in actuator's), else no press.
+    disturbance_start, disturbance_hold, disturbance_ramp : float
+        When the press comes at the earliest (later when the step responses settle later),
+        how long it is held, how fast it is applied and released, s.
+    disturbance_duration : float
+        Duration of the disturbance runs with the earliest press, s (a later press extends
+        them by as much).
+    pid_filter_order, pid_filter_hz : int, float
+        The Butterworth F(s) of eq. (4.3).
+    seed : int
+        The session seed of the sensor noise.
+    analysis : AnalysisSettings
+        The thresholds that read a response.
+
+    Raises
+    ------
+    InputError
+        A setting out of its range, with ``field`` naming it.
+
+    Examples
+    --------
+    >>> st = TuningSettings(kp0="auto", x_ref=0.01, seed=3)
+    >>> st.zn_step, st.kp_range
+    (0.01, (0.1, 10.0))
+    >>> TuningSettings(ti_factor=0.9)
+    Traceback (most recent call last):
+    ...
+    pilead_fmi.errors.InputError: ti_factor: must be greater than 1 (got 0.9)
     """
 
     kp0: float | str | None = None

@@ -9,7 +9,7 @@ import math
 import pytest
 from groundtruth import phase_margin, ultimate
 
-from pilead_fmi import api
+from pilead_fmi import api, report
 from pilead_fmi.analysis import phase_margin_deg, zeta_from_overshoot
 from pilead_fmi.cli import main
 from pilead_fmi.control import Controller
@@ -78,6 +78,27 @@ def test_result_json_has_the_documented_fields(paper_session):
     names = {p.name for p in paper_session.files}
     assert {"fig6_ti_search.png", "fig7_overshoot.png", "fig8_steps.png",
             "fig9_disturbance.png", "fig10_pid.png", "result.json"} <= names
+
+
+def test_plots_leave_the_users_matplotlib_alone(paper_session, tmp_path):
+    """From a notebook: the figures are Figures of their own, drawn by Agg, never pyplot's,
+    so the user's backend stays and their figures stay open."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    backend = matplotlib.get_backend()
+    matplotlib.use("svg")  # a backend of the user's that is not Agg
+    try:
+        mine = plt.figure()
+        files = report.plots(paper_session.tuning, tmp_path)
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == [mine.number]
+        plt.close(mine)
+    finally:
+        matplotlib.use(backend)
+    assert [f.name for f in files] == ["fig6_ti_search.png", "fig7_overshoot.png",
+                                       "fig8_steps.png", "fig9_disturbance.png",
+                                       "fig10_pid.png"]
+    assert all(f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in files)
 
 
 LINEAR = [(0.07, 0.016, 0.012, 300.0), (0.04, 0.01, 0.02, 400.0)]
