@@ -72,13 +72,16 @@ class ChildTimeout(Exception):
 class RemoteError(Exception):
     """A request raised in the child: ``kind`` is the exception's class name."""
 
-    def __init__(self, kind: str, message: str, trace: str = "", exit_code: int | None = None):
+    def __init__(self, kind: str, message: str, trace: str = "", exit_code: int | None = None,
+                 error: BaseException | None = None):
         super().__init__(f"{kind}: {message}" + (f"\n{trace}" if trace else ""))
         self.kind = kind
         self.message = message
         self.trace = trace
         self.exit_code = exit_code
         """The exit code of one of our errors (PileadError), else None (a bug)."""
+        self.error = error
+        """The exception as raised in the child, where it could be pickled."""
 
 
 def _read_exact(fd: int, n: int, deadline: float | None) -> bytes:
@@ -173,6 +176,15 @@ def _watch_parent() -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
+def _portable(exc: BaseException) -> BaseException | None:
+    """The exception itself where it survives pickling (ours do, with their fields)."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+    except Exception:
+        return None
+    return exc
+
+
 def serve(handlers: Mapping[str, Callable[..., Any]], setup: Callable[[], Any] | None = None,
           output: int | None = None) -> None:
     """The child's main loop: answer requests until the supervisor closes the input.
@@ -214,7 +226,7 @@ def serve(handlers: Mapping[str, Callable[..., Any]], setup: Callable[[], Any] |
             answer: tuple = ("ok", handlers[kind](payload, beat))
         except BaseException as exc:  # the supervisor reports it; the child lives on
             answer = ("raised", type(exc).__name__, str(exc), traceback.format_exc(limit=8),
-                      getattr(exc, "exit_code", None))
+                      getattr(exc, "exit_code", None), _portable(exc))
         with lock:
             beat.busy = False
             send(proto_out, answer)

@@ -35,7 +35,7 @@ def real_log(tmp_path_factory) -> Path:
 
     path = tmp_path_factory.mktemp("logs") / "session.mcap"
     spec = api.PlantSpec(model="linear_servo")
-    runner, setup = open_plant(model="linear_servo")
+    runner, setup = open_plant(spec)
     meta = api.metadata(spec, setup, TuningSettings(kp0=300.0), "zn", "full", "2026-12-16")
     recorder = SessionRecorder(path, level="full", metadata=meta)
     with runner.plant:

@@ -21,6 +21,7 @@ from pilead_fmi.loop import Experiment
 from pilead_fmi.record import SessionRecorder, read_session
 from pilead_fmi.runners import ChildRunner, open_plant
 from pilead_fmi.session import Session
+from pilead_fmi.wiring import PlantSpec
 
 
 def wiring(faulty: Path, **params: float) -> list[str]:
@@ -43,8 +44,8 @@ def one_line(err: str) -> str:
 
 
 def test_a_crash_costs_the_experiment_and_keeps_the_ones_before(faulty, tmp_path):
-    runner = ChildRunner(fmu=str(faulty), input="u", output="y",
-                         params={"crash_time": 0.5})
+    runner = ChildRunner(PlantSpec(fmu=str(faulty), input="u", output="y",
+                                   params={"crash_time": 0.5}))
     setup = runner.setup
     recorder = SessionRecorder(tmp_path / "session.mcap", level="full", metadata={})
     session = Session(runner, setup, recorders=[recorder])
@@ -108,7 +109,7 @@ def test_ctrl_c_ends_a_hung_session_and_keeps_it(faulty, tmp_path):
 
 
 def test_replay_against_a_crashing_fmu(faulty, tmp_path):
-    runner, setup = open_plant(str(faulty), input="u", output="y")
+    runner, setup = open_plant(PlantSpec(fmu=str(faulty), input="u", output="y"))
     recorder = SessionRecorder(tmp_path / "session.mcap", level="full",
                                metadata={"plant": {"fmu": str(faulty), "input": "u",
                                                    "output": "y"}})

@@ -9,7 +9,7 @@ import math
 import pytest
 from groundtruth import phase_margin, ultimate
 
-from pilead_fmi import api
+from pilead_fmi import api, report
 from pilead_fmi.analysis import phase_margin_deg, zeta_from_overshoot
 from pilead_fmi.cli import main
 from pilead_fmi.control import Controller
@@ -18,6 +18,7 @@ from pilead_fmi.paper import comparison
 from pilead_fmi.runners import open_plant
 from pilead_fmi.session import Session
 from pilead_fmi.tuning import TuningSettings, gain, integrator_time, lead, ziegler_nichols
+from pilead_fmi.wiring import PlantSpec
 
 
 @pytest.fixture(scope="module")
@@ -79,13 +80,34 @@ def test_result_json_has_the_documented_fields(paper_session):
             "fig9_disturbance.png", "fig10_pid.png", "result.json"} <= names
 
 
+def test_plots_leave_the_users_matplotlib_alone(paper_session, tmp_path):
+    """From a notebook: the figures are Figures of their own, drawn by Agg, never pyplot's,
+    so the user's backend stays and their figures stay open."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    backend = matplotlib.get_backend()
+    matplotlib.use("svg")  # a backend of the user's that is not Agg
+    try:
+        mine = plt.figure()
+        files = report.plots(paper_session.tuning, tmp_path)
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == [mine.number]
+        plt.close(mine)
+    finally:
+        matplotlib.use(backend)
+    assert [f.name for f in files] == ["fig6_ti_search.png", "fig7_overshoot.png",
+                                       "fig8_steps.png", "fig9_disturbance.png",
+                                       "fig10_pid.png"]
+    assert all(f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in files)
+
+
 LINEAR = [(0.07, 0.016, 0.012, 300.0), (0.04, 0.01, 0.02, 400.0)]
 
 
 @pytest.mark.parametrize("K,T,tau,kp0", LINEAR)
 def test_ground_truth_on_the_linear_servo(K, T, tau, kp0):
-    runner, setup = open_plant(model="linear_servo", params={"gain": K, "lag": T,
-                                                              "dead_time": tau})
+    runner, setup = open_plant(PlantSpec(model="linear_servo",
+                                         params={"gain": K, "lag": T, "dead_time": tau}))
     with runner.plant:
         s = Session(runner, setup)
         st = TuningSettings(kp0=kp0)
@@ -128,10 +150,11 @@ def run(args, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["--ti0", "-0.1"], "--ti0 must be a positive number"),
-    (["--kp-range", "2,1"], "--kp-range 2.0,1.0 is empty"),
-    (["--x-ref", "0.05"], "--x-ref = 0.05 m lies outside the travel"),
-    (["--ti-factor", "0.9"], "--ti-factor must be greater than 1"),
+    (["--ti0", "-0.1"], "--ti0: must be a positive number"),
+    (["--kp-range", "2,1"], "--kp-range: 2 to 1 is empty"),
+    (["--x-ref", "0.05"], "--x-ref: the reference position 0.05 m lies outside the travel"),
+    (["--ti-factor", "0.9"], "--ti-factor: must be greater than 1"),
+    (["--permanent-band", "1.1,1.2"], "--permanent-band: must satisfy 0 < LO <= 1 <= HI"),
 ])
 def test_bad_settings_are_usage_errors(args, needle, tmp_path, capsys):
     code, err = run(["tune", *args], tmp_path, capsys)

@@ -195,8 +195,8 @@ def read_session(path: str | Path, *, warn: bool = True,
 
 def _metadata_schema() -> dict[str, Any]:
     """The metadata's schema, with the settings and the plant as the code declares them."""
-    from ..api import PlantSpec
     from ..tuning import TuningSettings
+    from ..wiring import PlantSpec
 
     return {**schema.LOG_METADATA, "settings": schema.schema_of(TuningSettings),
             "plant": schema.schema_of(PlantSpec)}
