@@ -23,7 +23,7 @@ from typing import Any
 
 from . import __version__, report
 from .analysis import AnalysisSettings
-from .errors import InputError
+from .errors import InputError, uninterrupted
 from .report import TerminalProgress
 from .runners import FMU_TIMEOUT, ChildRunner, open_plant
 from .session import PlantSetup, Session
@@ -191,19 +191,21 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     finally:
         prog.close()
         data = _result(result, session, setup, plant, sid, started, t0, error)
-        try:
-            write_target = folder / "result.json"
-            report.write_json(data, write_target)
-            files.append(write_target)
-            if json_path is not None:
-                report.write_json(data, json_path)
-            if plots and error is None:
-                files += report.plots(result, folder)
-        finally:
-            if recorder is not None:
-                recorder.close(data)
-            if own_runner:
-                runner.close()
+        # A second Ctrl-C (or a SIGTERM) must not cut the result or the log's footer.
+        with uninterrupted():
+            try:
+                write_target = folder / "result.json"
+                report.write_json(data, write_target)
+                files.append(write_target)
+                if json_path is not None:
+                    report.write_json(data, json_path)
+            finally:
+                if recorder is not None:
+                    recorder.close(data)
+                if own_runner:
+                    runner.close()
+        if plots and error is None:
+            files += report.plots(result, folder)
     if error is not None:
         raise error
     return SessionOutput(data, result, session, folder, files, report.text_report(data))

@@ -16,7 +16,16 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from . import __version__
-from .errors import CANNOT_FINISH, USAGE, InputError, PileadError
+from .errors import (
+    CANNOT_FINISH,
+    INTERRUPTED,
+    TERMINATED,
+    USAGE,
+    InputError,
+    PileadError,
+    Terminated,
+    terminate_raises,
+)
 from .vocabulary import KP_SCANS, LOG_LEVELS
 
 EPILOG = """exit codes: 0 success, 1 batch criteria failed, 2 usage or input error,
@@ -367,6 +376,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return USAGE
+    terminate_raises()  # SIGTERM (a CI cancel) keeps what ran, as Ctrl-C does
     try:
         return COMMANDS[args.command](args)
     except PileadError as exc:
@@ -377,7 +387,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"pilead-fmi {args.command}: interrupted; what ran so far is kept",
               file=sys.stderr)
-        return 130
+        return INTERRUPTED
+    except Terminated:
+        print(f"pilead-fmi {args.command}: terminated; what ran so far is kept",
+              file=sys.stderr)
+        return TERMINATED
     except OSError as exc:
         print(f"pilead-fmi {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}",
               file=sys.stderr)

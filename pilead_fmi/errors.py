@@ -6,10 +6,15 @@ library raises it wherever a user's input or a plant stops the work.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from typing import Any
 
-__all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "USAGE", "CannotFinish", "InputError",
-           "PileadError", "PlantFailed"]
+__all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "INTERRUPTED", "TERMINATED", "USAGE",
+           "CannotFinish", "InputError", "PileadError", "PlantFailed", "Terminated",
+           "printable", "terminate_raises", "uninterrupted"]
 
 USAGE = 2
 """Exit code of a usage or input error: missing or broken file, unknown variable, bad setting."""
@@ -17,6 +22,50 @@ CANNOT_FINISH = 3
 """Exit code when the work could not finish: the procedure cannot conclude, the FMU failed."""
 CRITERIA_FAILED = 1
 """Exit code of `batch` when a scenario's criteria failed."""
+INTERRUPTED = 130
+"""Exit code after Ctrl-C (128 + SIGINT), what finished kept."""
+TERMINATED = 143
+"""Exit code after SIGTERM (128 + SIGTERM: what CI sends on cancel), what finished kept."""
+
+
+def printable(text: str) -> str:
+    """``text`` with control characters escaped (tabs and newlines stay): an FMU's colour
+    codes must not reach a terminal raw, nor make a JUnit report invalid XML."""
+    return "".join(c if c.isprintable() or c in "\t\n" else repr(c)[1:-1] for c in text)
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived (raised by :func:`terminate_raises`'s handler): unwinds like Ctrl-C."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
+def terminate_raises() -> Any:
+    """From now on SIGTERM (what CI sends on cancel) unwinds like Ctrl-C, so that what ran
+    is kept; returns the handler it replaced (None off the main thread, where it does
+    nothing)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+@contextlib.contextmanager
+def uninterrupted() -> Iterator[None]:
+    """Ctrl-C and SIGTERM are ignored inside: what finishes the files of an interrupted
+    session (the log's footer, the result, a batch's reports) must not be cut by a second
+    one. Off the main thread it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN), signal.signal(signal.SIGTERM,
+                                                                       signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old[0])
+        signal.signal(signal.SIGTERM, old[1])
 
 
 class PileadError(Exception):

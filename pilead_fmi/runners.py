@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .build import build_fmu
-from .errors import USAGE, CannotFinish, InputError, PlantFailed
+from .errors import USAGE, CannotFinish, InputError, PlantFailed, printable
 from .loop import Envelope, Experiment, Trace, Wiring, simulate
 from .plant import DT, Plant, inspect_fmu
 from .session import PlantSetup
@@ -245,12 +245,6 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def printable(text: str) -> str:
-    """Control characters escaped (an FMU's colour codes must not reach a terminal raw or
-    make a JUnit report invalid XML); tabs stay."""
-    return "".join(c if c.isprintable() or c == "\t" else repr(c)[1:-1] for c in text)
-
-
 class _Output:
     """Collects what the child process writes to its stdout and stderr (the FMU's own
     prints, and faulthandler's report of a crash), line by line, in a thread."""
@@ -269,7 +263,7 @@ class _Output:
     def _pump(self) -> None:
         with open(self.read_fd, "rb", closefd=True) as f:
             for raw in f:
-                line = printable(raw.decode(errors="replace").rstrip("\n"))
+                line = printable(raw.decode(errors="replace").rstrip("\r\n"))
                 fmu_log.info("%s", line)
                 with self._lock:
                     if len(self._lines) == self._lines.maxlen:

@@ -13,6 +13,7 @@ import dataclasses
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -203,6 +204,9 @@ def _junit_matches(out: Path) -> None:
     for case, s in zip(cases, data["scenarios"], strict=True):
         kinds = [type(r) for r in case.result]
         assert kinds == {"pass": [], "fail": [Failure], "error": [Error]}[s["status"]]
+        if s["error_kind"] == "interrupted" and not (s["stderr_log"] or s["log_file"]
+                                                     or s["result_json"]):
+            continue  # stopped before it began: nothing to attach
         assert "[[ATTACHMENT|" in case.system_out
         attached = Path(case.system_out.split("[[ATTACHMENT|")[1].split("]]")[0])
         assert (attached if attached.is_absolute() else ROOT / attached).is_file()
@@ -446,3 +450,54 @@ def test_dask_vendor_fmu_travels_by_content(dask_cluster, faulty, tmp_path):
     assert "simulated failure at t = 0.2 s" in s["reason"]  # the FMU ran on the worker
     sha = m.scenarios[0].fmu_sha256
     assert (cache_root() / "content" / sha[:24] / "drive.fmu").is_file()
+
+
+# -- an interrupted batch keeps what finished -------------------------------------------------
+
+
+def stop_matrix(folder: Path, faulty: Path) -> Path:
+    """Three scenarios in one slot: an FMU error (quick), then two that hang."""
+    wiring = (f'fmu = "{faulty}", input = "u", output = "y", travel = [-1.0, 1.0], '
+              'settings = {kp0 = 100.0}')
+    path = folder / "stop.toml"
+    path.write_text(f"""
+[scenario]
+procedure = "zn"
+log = "summary"
+
+[matrix]
+case = [
+  {{name = "fail", {wiring}, params = {{fail_time = 0.2, chatter = 1}}}},
+  {{name = "hang1", {wiring}, params = {{hang_time = 0.2}}}},
+  {{name = "hang2", {wiring}, params = {{hang_time = 0.2}}}},
+]
+""")
+    return path
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_batch_writes_its_reports(faulty, tmp_path, sig, code):
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "pilead_fmi.cli", "batch",
+                             str(stop_matrix(tmp_path, faulty)), "--jobs", "1", "--out",
+                             str(out), "--timeout", "300"], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "case=hang1").is_dir() and time.monotonic() < deadline \
+            and proc.poll() is None:
+        time.sleep(0.2)
+    time.sleep(1.0)  # hang1 is inside its hung doStep
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    data = summary(out)
+    s = {x["id"].split("=")[1]: x for x in data["scenarios"]}
+    assert (s["fail"]["status"], s["fail"]["error_kind"]) == ("error", "exception")
+    for name in ("hang1", "hang2"):
+        assert (s[name]["status"], s[name]["error_kind"]) == ("error", "interrupted")
+    assert data["interrupted"] is True and data["exit_code"] == code
+    _junit_matches(out)  # valid XML, though the FMU printed colour codes

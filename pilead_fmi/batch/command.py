@@ -18,9 +18,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..errors import InputError
+from ..errors import INTERRUPTED, TERMINATED, InputError, Terminated, uninterrupted
 from ..vocabulary import LogLevel
-from .executors import BatchProgress, DaskExecutor, Executor, LocalExecutor
+from .executors import (
+    BatchProgress,
+    DaskExecutor,
+    Executor,
+    LocalExecutor,
+    interrupted_summary,
+)
 from .matrix import Matrix, load
 from .reports import batch_summary, write_reports
 
@@ -50,13 +56,25 @@ def run_matrix(matrix: Matrix, executor: Executor, where: str,
             summaries.append(summary)
         progress.finished(summary)
 
+    stopped = None
     try:
         executor.run(matrix.scenarios, progress.started, done)
+    except KeyboardInterrupt:
+        stopped = INTERRUPTED
+    except Terminated:
+        stopped = TERMINATED
     finally:
         progress.close()
+    if stopped:  # the reports tell what finished; the rest are interrupted
+        finished = {s["index"] for s in summaries}
+        summaries += [interrupted_summary(s) for s in matrix.scenarios
+                      if s.index not in finished]
     timeout = matrix.scenarios[0].timeout if matrix.scenarios else 0.0
-    return batch_summary(matrix, summaries, started, time.monotonic() - t0, where,
-                         executor.slots, timeout)
+    report = batch_summary(matrix, summaries, started, time.monotonic() - t0, where,
+                           executor.slots, timeout)
+    if stopped:
+        report["exit_code"] = stopped
+    return report
 
 
 def main(matrix: str | Path, *, jobs: int = 1, scheduler: str | None = None,
@@ -84,8 +102,10 @@ def main(matrix: str | Path, *, jobs: int = 1, scheduler: str | None = None,
     try:
         report = run_matrix(loaded, executor, where)
     finally:
-        executor.close()
-    files = write_reports(report, out)
+        with uninterrupted():
+            executor.close()
+    with uninterrupted():  # a second Ctrl-C must not cost the reports of the first
+        files = write_reports(report, out)
     c = report["counts"]
     print(f"pilead-fmi batch: {c['scenarios']} scenarios, {c['passed']} passed, {c['failed']} "
           f"failed, {c['errors']} errors in {report['wall_time']:.1f} s; reports in "

@@ -68,6 +68,12 @@ def execute(spec: ScenarioSpec, blob: bytes | None = None) -> dict[str, Any]:
     return summary
 
 
+def interrupted_summary(spec: ScenarioSpec) -> dict[str, Any]:
+    """A scenario the batch was stopped before it finished (Ctrl-C, SIGTERM)."""
+    return error_summary(spec, "interrupted", "the batch was interrupted before this scenario "
+                         "finished")
+
+
 def check_remote(specs: Sequence[ScenarioSpec],
                  blobs: Mapping[str, bytes] | None = None) -> list[Found]:
     """:func:`.validate.check_specs` in a slot of this process, after the FMUs have arrived."""
@@ -107,6 +113,7 @@ class LocalExecutor:
 
     def __init__(self, jobs: int):
         self.slots = jobs
+        self._stopping = False
         POOL.prestart(jobs)
 
     def check(self, specs: Sequence[ScenarioSpec]) -> list[Found]:
@@ -116,14 +123,18 @@ class LocalExecutor:
             done: Callable[[dict[str, Any]], None]) -> None:
         def one(spec: ScenarioSpec) -> None:
             started(spec)
-            done(execute(spec))  # before this thread takes the next: the counts stay true
+            summary = execute(spec)
+            if self._stopping:  # its child was killed because the batch was stopped
+                summary = interrupted_summary(spec)
+            done(summary)  # before this thread takes the next: the counts stay true
 
         pool = concurrent.futures.ThreadPoolExecutor(self.slots, "pilead-slot")
         futures = [pool.submit(one, s) for s in specs]
         try:
             for f in concurrent.futures.as_completed(futures):
                 f.result()
-        except BaseException:  # Ctrl-C: nothing new starts, the running children end now
+        except BaseException:  # Ctrl-C or SIGTERM: nothing new starts, the children end now
+            self._stopping = True
             for f in futures:
                 f.cancel()
             POOL.kill_all()

@@ -18,7 +18,7 @@ from typing import Any
 from xml.etree import ElementTree as ET
 
 from .. import __version__
-from ..errors import CANNOT_FINISH, CRITERIA_FAILED
+from ..errors import CANNOT_FINISH, CRITERIA_FAILED, printable
 from .matrix import Matrix
 
 SUMMARY_SCHEMA = 1
@@ -42,6 +42,8 @@ def batch_summary(matrix: Matrix, summaries: Sequence[dict[str, Any]], started: 
               **{k: sum(s["status"] == v for s in ordered)
                  for k, v in (("passed", "pass"), ("failed", "fail"), ("errors", "error"))}}
     return {"schema_version": SUMMARY_SCHEMA, "tool_version": __version__,
+            "interrupted": next((s["reason"] for s in ordered
+                                 if s["error_kind"] == "interrupted"), None) is not None,
             "matrix": str(matrix.path), "matrix_sha256": matrix.sha256,
             "out": str(Path(matrix.scenarios[0].out)) if matrix.scenarios else "",
             "started": started, "wall_time": wall_time, "executor": where, "slots": slots,
@@ -163,6 +165,10 @@ def junit(report: Mapping[str, Any]) -> ET.ElementTree:
         if log:
             text.append(f"[[ATTACHMENT|{_attachment(out, log)}]]")
         ET.SubElement(case, "system-out").text = "\n".join(text)
+    for el in root.iter():  # what an FMU wrote may hold characters XML cannot carry
+        el.text = printable(el.text) if el.text else el.text
+        for k, v in el.attrib.items():
+            el.set(k, printable(v))
     tree = ET.ElementTree(root)
     ET.indent(tree)
     return tree
