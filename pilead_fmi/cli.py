@@ -239,6 +239,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds per scenario before its process is killed (default 600)")
     m.add_argument("--log", choices=LOG_LEVELS,
                    help="the session log of every scenario, overriding the matrix")
+    m.add_argument("--max-scenarios", type=int, default=10_000, metavar="N",
+                   help="refuse a matrix that expands to more scenarios (default 10000)")
+    m.add_argument("--connect-timeout", type=float, default=30.0, metavar="SECONDS",
+                   help="with --scheduler: how long the scheduler may take to answer and to "
+                        "show a worker (default 30)")
     m.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
     return p
 
@@ -337,7 +342,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
     from .batch import main as batch_main
 
     return batch_main(args.matrix, jobs=args.jobs, scheduler=args.scheduler, out=args.out,
-                      timeout=args.timeout, log=args.log, json=args.json)
+                      timeout=args.timeout, log=args.log, json=args.json,
+                      max_scenarios=args.max_scenarios, connect_timeout=args.connect_timeout)
 
 
 def spelling(parser: argparse.ArgumentParser) -> Callable[[str], str]:

@@ -501,3 +501,25 @@ def test_an_interrupted_batch_writes_its_reports(faulty, tmp_path, sig, code):
         assert (s[name]["status"], s[name]["error_kind"]) == ("error", "interrupted")
     assert data["interrupted"] is True and data["exit_code"] == code
     _junit_matches(out)  # valid XML, though the FMU printed colour codes
+
+
+def test_a_scheduler_address_is_checked_and_a_silent_one_times_out(tmp_path):
+    import socket
+    import threading
+
+    done = pilead("batch", str(EXAMPLE), "--scheduler", "not-an-address")
+    assert done.returncode == 2 and "no scheduler address" in done.stderr
+    # A server that accepts and never answers (an HTTP server on the port does so to dask).
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    held = []
+    threading.Thread(target=lambda: held.append(server.accept()), daemon=True).start()
+    t0 = time.monotonic()
+    done = pilead("batch", str(EXAMPLE), "--scheduler",
+                  f"tcp://127.0.0.1:{server.getsockname()[1]}", "--connect-timeout", "2",
+                  "--out", str(tmp_path / "out"))
+    server.close()
+    assert done.returncode == 3 and "cannot reach the Dask scheduler" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert time.monotonic() - t0 < 60

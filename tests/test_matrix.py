@@ -199,3 +199,32 @@ def test_criteria_select_and_compare():
     assert ev("evaluation[-1].metrics.overshoot == 30")["passed"]
     assert not ev("evaluation[controller=PID].metrics.overshoot < 100")["passed"]
     assert ev("zn.Ku >= 1300")["passed"] and not ev("zn.Ku > 1300")["passed"]
+
+
+# -- bounded and contained -------------------------------------------------------------------
+
+
+def test_a_matrix_of_too_many_scenarios_is_refused_before_it_expands(tmp_path):
+    axes = "\n".join(f"params.p{i} = [{', '.join(str(v) for v in range(10))}]"
+                     for i in range(9))  # a thousand million scenarios
+    path = tmp_path / "huge.toml"
+    path.write_text(f'[scenario]\nprocedure = "zn"\n[matrix]\n{axes}\n')
+    with pytest.raises(InputError, match="expand to 1000000000 scenarios, more than the 10000"):
+        matrix.load(path)
+    small = tmp_path / "small.toml"
+    small.write_text('[scenario]\nprocedure = "zn"\n[matrix]\nseed = [1, 2, 3]\n')
+    with pytest.raises(InputError, match="expand to 3 scenarios, more than the 2"):
+        matrix.load(small, max_scenarios=2)
+
+
+def test_scenario_folders_stay_inside_out(tmp_path):
+    # An axis over a parameter whose name is a path: its label and values are both cleaned.
+    path = tmp_path / "paths.toml"
+    path.write_text('[scenario]\nprocedure = "zn"\n[matrix]\n'
+                    '"params./tmp/evil" = [1.0, 2.0]\n'
+                    'fmu = ["vcm_actuator"]\n')
+    out = tmp_path / "out"
+    m = matrix.load(path, out=out)
+    for s in m.scenarios:
+        assert "/" not in s.id and not s.id.startswith(".")
+        assert (out / s.id).resolve().parent == out.resolve()

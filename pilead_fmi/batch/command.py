@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime as _dt
 import json as _json
 import math
+import os
 import sys
 import threading
 import time
@@ -25,10 +26,15 @@ from .executors import (
     DaskExecutor,
     Executor,
     LocalExecutor,
+    check_address,
     interrupted_summary,
 )
-from .matrix import Matrix, load
+from .matrix import MAX_SCENARIOS, Matrix, load
 from .reports import batch_summary, write_reports
+
+MAX_JOBS = 256
+"""The most local slots: each is a process with its own FMU and numba runtime (~150 MB);
+more than the cores only queue."""
 
 
 def run_matrix(matrix: Matrix, executor: Executor, where: str,
@@ -79,22 +85,31 @@ def run_matrix(matrix: Matrix, executor: Executor, where: str,
 
 def main(matrix: str | Path, *, jobs: int = 1, scheduler: str | None = None,
          out: str | Path = "batch-out", timeout: float = 600.0, log: LogLevel | None = None,
-         json: bool = False) -> int:
+         json: bool = False, max_scenarios: int = MAX_SCENARIOS,
+         connect_timeout: float = 30.0) -> int:
     """``pilead-fmi batch``: run the matrix file on ``jobs`` local slots or the Dask cluster
     at ``scheduler``, write the reports to ``out``, print the summary JSON with ``json``;
     returns the exit code. ``log`` overrides every scenario's session log."""
-    if jobs < 1:
-        raise InputError(f"{jobs}: give at least 1 slot", "jobs")
+    if not isinstance(jobs, int) or not 1 <= jobs <= MAX_JOBS:
+        raise InputError(f"{jobs}: give 1 to {MAX_JOBS} slots (this machine has "
+                         f"{os.cpu_count()} cores)", "jobs")
+    if not isinstance(max_scenarios, int) or max_scenarios < 1:
+        raise InputError(f"{max_scenarios}: give a positive number", "max_scenarios")
+    if not (math.isfinite(connect_timeout) and connect_timeout > 0):
+        raise InputError(f"{connect_timeout:g}: give a positive number of seconds",
+                         "connect_timeout")
+    if scheduler is not None:
+        check_address(scheduler)
     if not (math.isfinite(timeout) and timeout > 0):
         raise InputError(f"{timeout:g}: give a positive number of seconds", "timeout")
     if scheduler and jobs != 1:
         raise InputError("counts slots on this machine; with a scheduler the cluster's worker "
                          "threads are the slots: leave it out", "jobs")
     out = Path(out)
-    loaded = load(matrix, out=out, timeout=timeout, log=log)
+    loaded = load(matrix, out=out, timeout=timeout, log=log, max_scenarios=max_scenarios)
     executor: Executor
     if scheduler:
-        executor = DaskExecutor(scheduler, loaded.fmus)
+        executor = DaskExecutor(scheduler, loaded.fmus, connect_timeout)
         where = f"Dask {scheduler}"
     else:
         executor = LocalExecutor(min(jobs, len(loaded.scenarios)))

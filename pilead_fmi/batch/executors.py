@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import re
 import sys
 import threading
 import time
@@ -146,6 +147,41 @@ class LocalExecutor:
         POOL.close()
 
 
+_ADDRESS = re.compile(r"(?:(tcp|tls|ucx)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})")
+
+
+def check_address(address: str) -> None:
+    """A scheduler address as dask takes it: ``tcp://HOST:PORT`` (tls:// and ucx:// too, or
+    HOST:PORT), checked before anything connects."""
+    m = _ADDRESS.fullmatch(address)
+    if not m or not 0 < int(m.group(3)) < 65536:
+        raise InputError(f"{address!r} is no scheduler address: give tcp://HOST:PORT, e.g. "
+                         "tcp://127.0.0.1:8786", "scheduler")
+
+
+def _connect(distributed: Any, address: str, timeout: float) -> Any:
+    """A client of the scheduler at ``address``, or CannotFinish after ``timeout`` s. The
+    connection is made in a thread of its own: a server that accepts but never answers
+    (an HTTP server on the port) holds dask's handshake past its own timeout."""
+    box: dict[str, Any] = {}
+
+    def connect() -> None:
+        try:
+            box["client"] = distributed.Client(address, timeout=timeout, set_as_default=False)
+        except BaseException as exc:
+            box["error"] = exc
+
+    thread = threading.Thread(target=connect, daemon=True, name="dask-connect")
+    thread.start()
+    thread.join(timeout + 1.0)
+    if "client" in box:
+        return box["client"]
+    why = f"({type(box['error']).__name__}: {box['error']})" if "error" in box else \
+        f"(no answer in {timeout:g} s)"
+    raise CannotFinish(f"cannot reach the Dask scheduler at {address} {why}: start it, or "
+                       "check the address and --connect-timeout")
+
+
 class DaskExecutor:
     """``--scheduler ADDRESS``: the scenarios as tasks of an existing dask.distributed cluster.
 
@@ -160,18 +196,14 @@ class DaskExecutor:
             raise InputError("--scheduler needs dask.distributed: pip install "
                              "'pilead-fmi[batch]'") from None
         self._distributed = distributed
-        try:
-            self.client = distributed.Client(address, timeout=connect_timeout,
-                                             set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise InputError(f"cannot reach the Dask scheduler at {address} ({exc}): start it "
-                             "or check --scheduler") from None
+        self.client = _connect(distributed, address, connect_timeout)
         try:
             self.client.wait_for_workers(1, timeout=connect_timeout)
         except (TimeoutError, OSError):
             self.client.close()
-            raise InputError(f"the Dask cluster at {address} has no workers: start one with "
-                             f"`dask worker {address}`") from None
+            raise CannotFinish(f"the Dask cluster at {address} has no workers after "
+                               f"{connect_timeout:g} s: start one with `dask worker "
+                               f"{address}`") from None
         self.slots = max(1, sum(self.client.nthreads().values()))
         self.blobs = {sha: self.client.scatter(p.read_bytes(), hash=True)
                       for sha, p in fmus.items()}

@@ -34,6 +34,7 @@ import dataclasses
 import difflib
 import hashlib
 import itertools
+import math
 import re
 import tomllib
 from collections.abc import Iterator, Mapping, Sequence
@@ -164,7 +165,9 @@ def id_part(value: Any) -> str:
         text = Path(value).stem
     else:
         text = str(value)
-    return re.sub(r"[^A-Za-z0-9._+-]", "_", text)
+    text = re.sub(r"[^A-Za-z0-9._+-]", "_", text)
+    # A part is a piece of a folder name: never a hidden name, never ".." on its own.
+    return "_" + text[1:] if text.startswith(".") else text
 
 
 def _axes(table: Mapping[str, Any], errors: MatrixErrors) -> list[Axis]:
@@ -299,11 +302,18 @@ class Matrix:
 TOP_LEVEL = ("scenario", "matrix", "include", "exclude")
 
 
+MAX_SCENARIOS = 10_000
+"""The most scenarios a matrix may expand to unless told otherwise (``--max-scenarios``):
+ten thousand is days of plant time; a matrix past it is almost surely a mistake, and its
+expansion alone would fill the memory."""
+
+
 def load(path: str | Path, out: str | Path = "batch-out", timeout: float = 600.0,
-         log: str | None = None) -> Matrix:
+         log: str | None = None, max_scenarios: int = MAX_SCENARIOS) -> Matrix:
     """Read, expand and check a matrix file; InputError names the first problem and its line.
 
-    ``log`` overrides every scenario's log level (``--log``).
+    ``log`` overrides every scenario's log level (``--log``). A matrix whose axes would
+    expand to more than ``max_scenarios`` is refused before it is expanded.
     """
     path = Path(path)
     try:
@@ -336,6 +346,12 @@ def load(path: str | Path, out: str | Path = "batch-out", timeout: float = 600.0
     base, _ = _fields(data.get("scenario", {}), ("scenario",), errors)
     axes = _axes(data.get("matrix", {}), errors)
     errors.raise_any()
+    count = math.prod(len(a.values) for a in axes) + len(data.get("include", []))
+    if count > max_scenarios:
+        errors.add(("matrix",), f"the axes expand to {count} scenarios, more than the "
+                   f"{max_scenarios} a batch runs at most: narrow an axis (or raise "
+                   "--max-scenarios)")
+        errors.raise_any()
     drafts = _expand(base, axes, data, errors)
     errors.raise_any()
     if not drafts:
@@ -348,6 +364,10 @@ def load(path: str | Path, out: str | Path = "batch-out", timeout: float = 600.0
     specs, origins, wheres, fmus = [], [], [], {}
     out_dir = str(Path(out).resolve())
     for i, d in enumerate(drafts):
+        if Path(out_dir, d.id).resolve().parent != Path(out_dir):
+            errors.add(d.where, f"the scenario id {d.id!r} would put its folder outside "
+                       f"{out}: give it an id of letters, digits and . _ + = , -")
+            continue
         spec = _spec(i, d, path.parent, errors, fmus, out_dir, timeout, log)
         if spec is not None:
             specs.append(spec)
@@ -381,7 +401,7 @@ def _expand(base: Draft, axes: list[Axis], data: Mapping[str, Any],
 
     drafts = [d for _, d in combos]
     for d in drafts:
-        d.id = ",".join(f"{k}={id_part(v)}" for k, v in d.axes.items()) or "scenario"
+        d.id = ",".join(f"{id_part(k)}={id_part(v)}" for k, v in d.axes.items()) or "scenario"
     for n, table in enumerate(data.get("include", [])):
         where = ("include", n)
         leaves = list(_leaves(table, where))
@@ -406,7 +426,7 @@ def _expand(base: Draft, axes: list[Axis], data: Mapping[str, Any],
         for name, (k, value, at) in want.items():
             _apply(d, names[name], k, value, origin=at)
         d.merge(extra)
-        d.id = idv[0] if idv else (",".join(f"{names[k].label}={id_part(v)}"
+        d.id = idv[0] if idv else (",".join(f"{id_part(names[k].label)}={id_part(v)}"
                                             for k, (_, v, _) in want.items())
                                    or f"include-{n + 1}")
         if any(o.id == d.id for o in drafts):
