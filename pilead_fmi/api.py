@@ -153,6 +153,8 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                          "log")
     if command not in COMMANDS:
         raise InputError(f"unknown command {command!r}: use one of {', '.join(COMMANDS)}")
+    if json_path is not None:
+        report.check_writable(json_path)
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
     own_runner = runner is None

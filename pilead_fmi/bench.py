@@ -50,7 +50,7 @@ from .build import CFLAGS, _compiler_version, _digest, _run, compiler, models_ro
 from .cache import cache_root, locked
 from .control import Controller
 from .errors import CannotFinish, InputError
-from .loop import Envelope, Experiment, LoopCall, Trace, Wiring, simulate
+from .loop import MAX_EXPERIMENT_SECONDS, Envelope, Experiment, LoopCall, Trace, Wiring, simulate
 from .plant import Plant
 from .runners import FmuRunner, open_plant
 from .session import PlantSetup
@@ -361,13 +361,17 @@ def compare(trace: Trace, c: CLoopRun, layout: LoopCall,
 # -- the bench -----------------------------------------------------------------------------
 
 
-def run(seconds: float = 10.0, repeat: int = 5) -> BenchResult:
+def run(seconds: float = 10.0, repeat: int = 5,
+        json: str | os.PathLike | None = None) -> BenchResult:
     """Run the bench: ``seconds`` s of simulated time per path, the median of ``repeat``."""
-    if not (math.isfinite(seconds) and seconds > STEP_TIME):
-        raise InputError(f"must be more than {STEP_TIME:g} (the step comes at {STEP_TIME:g} s); "
+    if not (math.isfinite(seconds) and STEP_TIME < seconds <= MAX_EXPERIMENT_SECONDS):
+        raise InputError(f"must be more than {STEP_TIME:g} (the step comes at {STEP_TIME:g} s) "
+                         f"and at most {MAX_EXPERIMENT_SECONDS:g} (the longest experiment); "
                          f"got {seconds:g}", "seconds")
-    if repeat < 1:
-        raise InputError(f"must be at least 1; got {repeat}", "repeat")
+    if not 1 <= repeat <= 1000:
+        raise InputError(f"must be 1 to 1000; got {repeat}", "repeat")
+    if json is not None:
+        report.check_writable(json)
     runner, setup = open_plant(PlantSpec(model="vcm_actuator", fmi=2))
     try:
         plant = runner.plant
@@ -454,7 +458,7 @@ def main(*, json: str | os.PathLike | None = None, repeat: int = 5,
          seconds: float = 10.0) -> int:
     """``pilead-fmi bench``: run, print the table (unless ``json`` is "-", stdout) and write
     the JSON to ``json``; returns the exit code."""
-    res = run(seconds=seconds, repeat=repeat)
+    res = run(seconds=seconds, repeat=repeat, json=json)
     if json is not None:
         report.write_json(res.to_json(), json)
     if json != "-":

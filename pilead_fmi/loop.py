@@ -63,6 +63,11 @@ class Pulse:
         return self.amplitude * np.minimum(up, down)
 
 
+MAX_EXPERIMENT_SECONDS = 600.0
+"""The longest experiment, s: its ticks (a row of every channel, about 1 MB a second at
+10 kHz) are allocated before it runs; ten minutes is 0.6 GB."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Experiment:
     """What to run: a controller, a step from ``x0`` to ``x_ref`` at ``step_time``, an
@@ -84,6 +89,9 @@ class Experiment:
                 raise InputError(f"experiment {name} must be finite")
         if self.duration <= 0 or self.step_time < 0 or self.step_time >= self.duration:
             raise InputError("an experiment needs duration > step_time >= 0")
+        if self.duration > MAX_EXPERIMENT_SECONDS:
+            raise InputError(f"an experiment lasts at most {MAX_EXPERIMENT_SECONDS:g} s (got "
+                             f"{self.duration:g}): its ticks are allocated before it runs")
 
     @property
     def step_size(self) -> float:

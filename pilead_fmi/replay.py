@@ -48,6 +48,10 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
     with another ``permanent_band``. ``json`` also writes the result JSON there ("-":
     stdout, and no tables).
     """
+    if json is not None:
+        from .report import check_writable
+
+        check_writable(json)
     session_log = read_session(log_file, warn=False)
     if session_log.warning:
         print(f"pilead-fmi replay: warning: {session_log.warning}", file=sys.stderr)

@@ -148,6 +148,11 @@ class Session:
             self.progress.finished(run)
         if trace.fmu_failed:  # not the loop's instability: the plant itself failed
             raise PlantFailed(f"{self.setup.name}: {trace.aborted} (experiment {index})")
+        if trace.n and not math.isfinite(float(trace.y_measured[0])):
+            # Before the controller has acted: no gain is to blame, the plant's start is.
+            raise PlantFailed(f"{self.setup.name}: its output is {trace.y_measured[0]} at the "
+                              f"start of experiment {index}, before the controller acted: the "
+                              "FMU's initialisation is broken; check its parameters")
         return run
 
     def _fmu_output(self) -> None:

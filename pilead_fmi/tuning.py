@@ -16,7 +16,7 @@ from typing import Any
 from .analysis import AnalysisSettings, phase_margin_deg, zeta_from_overshoot
 from .control import Controller
 from .errors import CannotFinish, InputError, PlantFailed
-from .loop import Experiment, Pulse
+from .loop import MAX_EXPERIMENT_SECONDS, Experiment, Pulse
 from .session import Run, Session
 from .vocabulary import KP_SCANS, KpScan
 
@@ -25,6 +25,10 @@ __all__ = ["PARTS", "GainScan", "LoopGain", "TuningResult", "TuningSettings", "U
            "ultimate_search", "ziegler_nichols", "zn_only"]
 
 WARNING = logging.WARNING
+
+
+MAX_TI = 1000.0
+"""The largest first integrator time, s: a PI whose integrator acts over hours is a P."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,6 +174,20 @@ class TuningSettings:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InputError(f"must be a positive number (got {v})", name)
+        # Bounds to what the loop can run: a run's ticks are allocated before it starts.
+        for name, top, why in (("ti0", MAX_TI, "s"), ("max_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("step_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("disturbance_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("periods", 1000.0, "periods"), ("refine", 0.5, "")):
+            if getattr(self, name) > top:
+                unit = f" {why}" if why else ""
+                raise InputError(f"must be at most {top:g}{unit} (got {getattr(self, name):g})",
+                                 name)
+        for name in ("max_runs", "backoffs", "k_retries", "pid_filter_order", "seed"):
+            v = getattr(self, name)
+            low = 1 if name in ("max_runs", "pid_filter_order") else 0
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise InputError(f"must be a whole number of at least {low} (got {v!r})", name)
         for name, v in (("x_ref", self.x_ref), ("zn_x_ref", self.zn_x_ref),
                         ("compare_x_ref", self.compare_x_ref),
                         *(("compare_steps", x) for x in self.compare_steps)):
@@ -185,12 +203,10 @@ class TuningSettings:
             raise InputError(f"must lie in (0, 1] (got {self.k_start})", "k_start")
         if self.kp_scan not in KP_SCANS:
             raise InputError(f"must be auto or full (got {self.kp_scan!r})", "kp_scan")
-        if self.k_retries < 0:
-            raise InputError(f"must be 0 or more (got {self.k_retries})", "k_retries")
         for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff"):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 1):
-                raise InputError(f"must be greater than 1 (got {v})", name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and 1 < v <= 100):
+                raise InputError(f"must be greater than 1 and at most 100 (got {v})", name)
         lo, hi = self.kp_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= 1 <= hi and lo < hi):
             raise InputError(f"{lo:g} to {hi:g} is empty or does not contain 1: step 2 scans "

@@ -173,6 +173,10 @@ class PlantSpec:
         for v in self.record:
             if not (isinstance(v, str) and v.strip()):
                 raise InputError(f"must name outputs, got {v!r}", "record")
+        if self.disturbance is not None and self.disturbance == self.input:
+            raise InputError(f"{self.disturbance!r} is the control input already: the "
+                             "disturbance needs an input of its own (or leave it out)",
+                             "disturbance")
         for name, value in self.params.items():
             if not (isinstance(name, str) and name.strip()):
                 raise InputError(f"a start value needs a parameter name, got {name!r}",
