@@ -89,7 +89,7 @@ def test_c_loop_follows_the_kernel(actuator, case):
 
 @pytest.mark.parametrize("argv, message", [
     (["--seconds", "0.01"], "--seconds: must be more than 0.05"),
-    (["--repeat", "0"], "--repeat: must be at least 1"),
+    (["--repeat", "0"], "--repeat: must be 1 to 1000"),
 ])
 def test_bad_settings_exit_2(argv, message, capsys):
     assert cli.main(["bench", *argv]) == 2
