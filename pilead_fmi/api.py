@@ -155,7 +155,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     folder = Path(log_dir) / sid
     files: list[Path] = []
     recorders: list[Any] = []
-    prog = TerminalProgress(enabled=progress)
+    prog = TerminalProgress(enabled=progress, unit=setup.units.get("output", "m"))
     recorder = None
     result = TuningResult(settings)  # filled as the procedure goes
     session = Session(runner, setup, settings.analysis, settings.seed, recorders, prog)
@@ -170,6 +170,8 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
             # The session keeps its own copy of the list it was given: add to that one.
             session.recorders.append(recorder)
             files.append(folder / "session.mcap")
+        for message in setup.notes:  # what opening the plant found
+            session.note(message)
         procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
                       "zn": zn_only}
         procedures[command](session, settings, result=result)
@@ -185,7 +187,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
             if json_path is not None:
                 report.write_json(data, json_path)
             if plots and error is None:
-                files += report.plots(result, folder)
+                files += report.plots(result, folder, setup.units)
         finally:
             if recorder is not None:
                 recorder.close(data)

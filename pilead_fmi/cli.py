@@ -71,12 +71,14 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--model",
                    help="built-in model: vcm_actuator (default) or linear_servo")
     g.add_argument("--fmu", help="a co-simulation FMU (FMI 2.0 or 3.0) instead of the built-in")
-    g.add_argument("--input", help="the FMU's control input u")
-    g.add_argument("--output", help="the FMU's measured position output y")
-    g.add_argument("--disturbance", help="the FMU's disturbance force input")
+    g.add_argument("--input", metavar="NAME", help="the FMU's control input u")
+    g.add_argument("--output", metavar="NAME", help="the FMU's measured position y")
+    g.add_argument("--disturbance", metavar="NAME",
+                   help="the FMU's disturbance force input, which the press of Fig. 9 drives")
     g.add_argument("--record", action="append", metavar="NAME",
                    help="a further FMU output to record (repeatable)")
-    g.add_argument("--contact", help="a Boolean output that flags end-stop contact")
+    g.add_argument("--contact", metavar="NAME",
+                   help="a Boolean output that flags end-stop contact")
     g.add_argument("--param", dest="params", action="append", type=_param,
                    metavar="NAME=VALUE",
                    help="start value of an FMU parameter, dotted names as they are (motor.J); "
@@ -87,6 +89,17 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--travel", type=_pair, metavar="MIN,MAX",
                    help="travel range of the output, for the safety envelope (default: the "
                         "plant's stroke or its output's declared min/max)")
+    g.add_argument("--x0", type=float, metavar="X",
+                   help="the rest position, from which every step starts (default: the "
+                        "built-in plant's; the output at the start for an FMU file)")
+    g.add_argument("--u-range", type=_pair, metavar="LO,HI",
+                   help="the drive's range of u (overrides the input's declared min/max): "
+                        "the effort table's saturated fraction and the loop gain found by "
+                        "--kp0 auto use it; u is not clipped (the drive does that)")
+    g.add_argument("--true-output", metavar="NAME",
+                   help="the FMU output that is the true position, recorded as y_true")
+    g.add_argument("--seed-param", metavar="NAME",
+                   help="the FMU parameter each experiment's noise seed goes to (--seed)")
 
 
 def _tuning_options(p: argparse.ArgumentParser) -> None:
@@ -110,7 +123,11 @@ def _tuning_options(p: argparse.ArgumentParser) -> None:
                         "goes from the rest position x0 to it (default 0.009 m)")
     g.add_argument("--zn-x-ref", type=float, metavar="X",
                    help="the reference position of the ZN runs (default --x-ref)")
-    g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0)")
+    g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0; on "
+                   "an FMU file it goes to --seed-param)")
+    g.add_argument("--disturbance-force", type=float, metavar="F",
+                   help="the press of Fig. 9 on the disturbance input, in its unit (negative: "
+                        "down; default half the weight on the built-in actuator, else none)")
     g.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="growth per cycle read as a permanent oscillation (default 0.95,1.05)")
 
@@ -125,6 +142,13 @@ def _output_options(p: argparse.ArgumentParser, log: bool = True) -> None:
     g.add_argument("--json", metavar="PATH", help="also write the result JSON here ('-': stdout, "
                    "and no tables)")
     g.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    _quiet(g)
+
+
+def _quiet(g: Any) -> None:
+    g.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress on stderr (default: a status line on a terminal, else a "
+                        "line per experiment)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -174,6 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "default) or none")
     r.add_argument("--log-dir", default="logs", help="where replay writes its session folder")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    _quiet(r)
 
     i = sub.add_parser("inspect", epilog=EPILOG, help="show an FMU's interface and variables",
                        description="FMI version, token or GUID, interfaces, inputs, outputs and "
@@ -219,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 TUNING_OPTIONS = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref",
-                  "zn_x_ref", "seed")
+                  "zn_x_ref", "seed", "disturbance_force")
 """The TuningSettings fields that are options of tune and zn (dest = field)."""
 
 
@@ -245,7 +270,7 @@ def cmd_session(args: argparse.Namespace) -> int:
 
     out = api.run_session(_plant_spec(args), _tuning_settings(args), command=args.command,
                           log=args.log, log_dir=args.log_dir, plots=not args.no_plots,
-                          json_path=args.json)
+                          json_path=args.json, progress=False if args.quiet else None)
     if args.json != "-":
         sys.stdout.write(out.text)
     print(f"session written to {out.folder}", file=sys.stderr)
@@ -303,7 +328,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return replay_main(args.log_file, against=args.fmu, input=args.input, output=args.output,
                        disturbance=args.disturbance, params=dict(args.params or ()),
                        permanent_band=args.permanent_band, json=args.json, log=args.log,
-                       log_dir=args.log_dir, plots=not args.no_plots)
+                       log_dir=args.log_dir, plots=not args.no_plots,
+                       progress=False if args.quiet else None)
 
 
 def cmd_batch(args: argparse.Namespace) -> int:

@@ -46,7 +46,8 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
     ``against`` checks that FMU against the log (with its ``input``, ``output``,
     ``disturbance`` and ``params``); else the procedure runs again on the log, optionally
     with another ``permanent_band``. ``json`` also writes the result JSON there ("-":
-    stdout, and no tables).
+    stdout, and no tables). ``progress``: None shows a status line on a terminal only,
+    False nothing.
     """
     session_log = read_session(log_file, warn=False)
     if session_log.warning:
@@ -64,6 +65,8 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
         if json != "-":
             sys.stdout.write(model_fit_text(data))
         return 0
+    if progress is None:  # replay reads, it does not simulate: a status line on a terminal only
+        progress = sys.stderr.isatty()
     wired = next((n for n, v in (("input", input), ("output", output),
                                  ("disturbance", disturbance), ("params", params)) if v), None)
     if wired:

@@ -9,7 +9,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -21,8 +21,8 @@ from .schema import SCHEMA_VERSION, clean
 from .session import PlantSetup, Run, Session
 from .tuning import TuningResult
 
-__all__ = ["NON_REPRODUCIBLE", "TerminalProgress", "figure", "lead_noise", "plant_json", "plots",
-           "result_json", "table", "text_report", "write_json"]
+__all__ = ["NON_REPRODUCIBLE", "TerminalProgress", "figure", "figures", "lead_noise",
+           "plant_json", "plots", "result_json", "table", "text_report", "write_json"]
 
 NON_REPRODUCIBLE = ("session",)
 """Result fields that differ between a live session and its replay: the session block
@@ -115,11 +115,18 @@ def lead_noise(result: TuningResult) -> dict[str, float] | None:
 
 
 def plant_json(setup: PlantSetup, start_values: dict[str, float]) -> dict[str, Any]:
+    """The result JSON's ``plant``: the FMU's identity and the setup the session ran with."""
     info = setup.info
     return {"name": setup.name, "fmu": Path(info.get("path", "")).name,
             "sha256": info.get("sha256"), "fmi_version": info.get("fmi_version"),
             "token": info.get("token"), "start_values": start_values, **{
-                k: v for k, v in setup.to_json().items() if k not in ("info", "name")}}
+                k: v for k, v in setup.to_json().items() if k not in ("info", "name", "notes")}}
+
+
+def _units(plant: dict[str, Any] | None) -> tuple[str, str]:
+    """The input's and the output's unit of a result's plant (m and V where unknown)."""
+    units = (plant or {}).get("units") or {}
+    return units.get("input") or "V", units.get("output") or "m"
 
 
 def write_json(data: dict[str, Any], path: str | os.PathLike) -> None:
@@ -159,14 +166,17 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], title: str = ""
 
 
 def text_report(data: dict[str, Any]) -> str:
-    """Table 1, M(Kp), the controllers in the paper's notation and the metrics table."""
+    """Table 1, M(Kp), the controllers in the paper's notation and the metrics table, in
+    the plant's units."""
+    U, Y = _units(data.get("plant"))
+    gain = f"{U}/{Y}"
     parts = []
     if data.get("k_search"):
         rows = [(r["Kp"], r["M"], r["verdict"]) for r in data["k_search"]]
-        parts.append(table(("k [V/m]", "M [%]", "verdict"), rows,
+        parts.append(table((f"k [{gain}]", "M [%]", "verdict"), rows,
                            "Section 2: the loop gain k, P control"))
     if "Kp_bar" in data:
-        parts.append(f"loop gain k = Kp_bar = {data['Kp_bar']:.4g} V/m "
+        parts.append(f"loop gain k = Kp_bar = {data['Kp_bar']:.4g} {gain} "
                      f"({data['kp_bar_source']})")
     if "ti_search" in data:
         rows = [(r["omega_pi"], r["omega_osc"], r["verdict"], r["growth"])
@@ -178,16 +188,16 @@ def text_report(data: dict[str, Any]) -> str:
     if "kp_scan" in data:
         rows = [(r["Kp"], r["M"], r["verdict"], "yes" if r["settled"] else "no")
                 for r in sorted(data["kp_scan"], key=lambda r: r["Kp"])]
-        parts.append(table(("Kp [V/m]", "M [%]", "verdict", "settled"), rows,
+        parts.append(table((f"Kp [{gain}]", "M [%]", "verdict", "settled"), rows,
                            "Fig. 7: step 2, overshoot M(Kp)"))
-        parts.append(f"Kp = {data['Kp']:.4g} V/m with M = {data['M']:.3g} %  ->  zeta = "
+        parts.append(f"Kp = {data['Kp']:.4g} {gain} with M = {data['M']:.3g} %  ->  zeta = "
                      f"{data['zeta']:.3f}, phi_m = {data['phi_m_deg']:.1f} deg (paper's estimate, "
                      "eqs. 3.4-3.5)")
         if data.get("gain_note"):
             parts.append(f"note: {data['gain_note']}")
     if "zn" in data:
         z = data["zn"]
-        parts.append(f"Ziegler-Nichols: Ku = {z['Ku']:.4g} V/m, Tu = {z['Tu']:.4g} s")
+        parts.append(f"Ziegler-Nichols: Ku = {z['Ku']:.4g} {gain}, Tu = {z['Tu']:.4g} s")
     if data.get("controllers"):
         parts.append("\n".join(["Controllers:"] + [f"  {v['equation']}"
                                                    for v in data["controllers"].values()]))
@@ -202,12 +212,14 @@ def text_report(data: dict[str, Any]) -> str:
                               d.get("peak_pressed"), d.get("peak_released"),
                               d.get("recovery_time")))
             u_rows.append((*key, m["u_peak"], m["u_tv"], m["u_noise"], m["sat_fraction"]))
-        head = ("controller", "x_ref [m]", "dist")
-        parts.append(table((*head, "M [%]", "t_r [s]", "t_s2 [s]", "t_s5 [s]", "e_ss [m]",
-                            "IAE [m s]", "pressed [m]", "released [m]", "recovery [s]"),
+        head = ("controller", f"x_ref [{Y}]", "dist")
+        parts.append(table((*head, "M [%]", "t_r [s]", "t_s2 [s]", "t_s5 [s]", f"e_ss [{Y}]",
+                            f"IAE [{Y} s]", f"pressed [{Y}]", f"released [{Y}]",
+                            "recovery [s]"),
                            step_rows, "Section 4: the response (t_s '-': not settled; "
                            "disturbance: peak deviation while pressed and after release)"))
-        parts.append(table((*head, "|u| max [V]", "TV(u) [V]", "u noise [V]", "saturated"),
+        parts.append(table((*head, f"|u| max [{U}]", f"TV(u) [{U}]", f"u noise [{U}]",
+                            "saturated"),
                            u_rows, "Section 4: the control effort (Fig. 10)"))
     if data.get("plant", {}).get("name") == "vcm_actuator" and "Kp" in data:
         from .paper import comparison
@@ -216,8 +228,8 @@ def text_report(data: dict[str, Any]) -> str:
                            "The paper (Section 4) against this run"))
     if data.get("lead_noise"):
         n = data["lead_noise"]
-        parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} V (PI) -> "
-                     f"{n['u_noise_PI_Lead']:.3g} V (PI-Lead), x{n['ratio']:.3g}")
+        parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} {U} (PI) -> "
+                     f"{n['u_noise_PI_Lead']:.3g} {U} (PI-Lead), x{n['ratio']:.3g}")
     unfinished = [p for p, done in (data.get("completed_parts") or {}).items() if not done]
     if unfinished:
         parts.append(f"not finished: {', '.join(unfinished)} (see the error below)")
@@ -246,15 +258,30 @@ def _label(run: Run) -> str:
     return f"{c.kind}, Kp = {c.Kp:.4g}, Ti = {c.Ti:.4g} s"
 
 
-def plots(result: TuningResult, folder: Path) -> list[Path]:
-    """PNGs that match the paper's Figs. 6-10 in content."""
-    out: list[Path] = []
+def plots(result: TuningResult, folder: Path,
+          units: Mapping[str, str] | None = None) -> list[Path]:
+    """The PNGs of :func:`figures` in ``folder``; their paths."""
+    out = []
+    for name, fig in figures(result, units).items():
+        fig.savefig(folder / name, dpi=110)
+        out.append(folder / name)
+    return out
 
-    def save(fig: Any, name: str) -> None:
-        p = folder / name
+
+def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """Figures that match the paper's Figs. 6-10 in content, by file name, in the plant's
+    ``units`` (those of ``PlantSetup.units``; m, V and N where not given).
+
+    Each is a Figure of its own drawn by Agg (:func:`figure`): pyplot's state, and with it
+    a notebook's backend and figures, is never touched.
+    """
+    U, Y = _units({"units": units})
+    F = (units or {}).get("disturbance") or "N"
+    out: dict[str, Any] = {}
+
+    def keep(fig: Any, name: str) -> None:
         fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        out.append(p)
+        out[name] = fig
 
     if result.ti_search and result.ti_search.runs:
         runs = result.ti_search.runs
@@ -266,11 +293,11 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         for r in picks:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=_label(r))
         ax.plot(picks[0].trace.t, picks[0].trace.r, "k--", lw=0.8, label="x_ref")
-        ax.set(xlabel="t [s]", ylabel="x [m]",
+        ax.set(xlabel="t [s]", ylabel=f"x [{Y}]",
                title="Fig. 6: PI step response, initial and penultimate Ti")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-        save(fig, "fig6_ti_search.png")
+        keep(fig, "fig6_ti_search.png")
     if result.gain:
         pts = sorted((kp, r.response.overshoot) for kp, r in result.gain.points)
         fig = figure(figsize=(6, 4))
@@ -280,10 +307,10 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         kp0 = result.gain.points[0][0]
         ax.axvline(kp0, color="gray", ls=":", label=f"Kp_bar = {kp0:.4g}")
         ax.axvline(result.gain.Kp, color="r", ls="--", label=f"Kp = {result.gain.Kp:.4g}")
-        ax.set(xlabel="Kp [V/m]", ylabel="M [%]", title="Fig. 7: overshoot M over Kp")
+        ax.set(xlabel=f"Kp [{U}/{Y}]", ylabel="M [%]", title="Fig. 7: overshoot M over Kp")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-        save(fig, "fig7_overshoot.png")
+        keep(fig, "fig7_overshoot.png")
     steps = [(n, r) for n, r in result.evaluation
              if r.experiment.disturbance is None and n in ("PI", "PI-Lead")]
     if steps:
@@ -292,12 +319,13 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         for name, r in steps:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8,
                     color="C0" if name == "PI" else "C1",
-                    label=f"{name}, x_ref = {r.experiment.x_ref:g} m")
+                    label=f"{name}, x_ref = {r.experiment.x_ref:g} {Y}")
             ax.plot(r.trace.t, r.trace.r, "k--", lw=0.5)
-        ax.set(xlabel="t [s]", ylabel="x [m]", title="Fig. 8: PI C(s) against PI-Lead C(s)L(s)")
+        ax.set(xlabel="t [s]", ylabel=f"x [{Y}]",
+               title="Fig. 8: PI C(s) against PI-Lead C(s)L(s)")
         ax.legend(fontsize=7, ncol=2)
         ax.grid(alpha=0.3)
-        save(fig, "fig8_steps.png")
+        keep(fig, "fig8_steps.png")
     dist = [(n, r) for n, r in result.evaluation if r.experiment.disturbance is not None]
     if dist:
         fig = figure(figsize=(8, 5))
@@ -306,12 +334,12 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
         ax.plot(dist[0][1].trace.t, dist[0][1].trace.r, "k--", lw=0.5)
         axd.plot(dist[0][1].trace.t, dist[0][1].trace.d, "k", lw=0.8)
-        ax.set(ylabel="x [m]", title="Fig. 9: response to the external disturbance")
-        axd.set(xlabel="t [s]", ylabel="F_d [N]")
+        ax.set(ylabel=f"x [{Y}]", title="Fig. 9: response to the external disturbance")
+        axd.set(xlabel="t [s]", ylabel=f"F_d [{F}]")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         axd.grid(alpha=0.3)
-        save(fig, "fig9_disturbance.png")
+        keep(fig, "fig9_disturbance.png")
     pid = [(n, r) for n, r in result.evaluation if n == "PID"]
     if pid:
         x = pid[0][1].experiment.x_ref
@@ -323,20 +351,20 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
             axu.plot(r.trace.t, r.trace.u, lw=0.6, label=name)
         ax.plot(pair[0][1].trace.t, pair[0][1].trace.r, "k--", lw=0.5)
-        ax.set(ylabel="x [m]", title="Fig. 10: PI-Lead against ZN-PID")
-        axu.set(xlabel="t [s]", ylabel="u [V]")
+        ax.set(ylabel=f"x [{Y}]", title="Fig. 10: PI-Lead against ZN-PID")
+        axu.set(xlabel="t [s]", ylabel=f"u [{U}]")
         # The derivative kick is a single tick of hundreds of volts: show the dither beside it.
         u_all = np.concatenate([r.trace.u[np.isfinite(r.trace.u)] for _, r in pair])
         lo, hi = np.percentile(u_all, [0.5, 99.5])
         pad = 0.2 * (hi - lo) + 0.5
         if u_all.max() > hi + pad or u_all.min() < lo - pad:
             axu.set_ylim(lo - pad, hi + pad)
-            axu.text(0.99, 0.95, f"peak u = {u_all.max():.3g} V, min {u_all.min():.3g} V "
-                     "(clipped)", transform=axu.transAxes, ha="right", va="top", fontsize=8)
+            axu.text(0.99, 0.95, f"peak u = {u_all.max():.3g} {U}, min {u_all.min():.3g} "
+                     f"{U} (clipped)", transform=axu.transAxes, ha="right", va="top", fontsize=8)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         axu.grid(alpha=0.3)
-        save(fig, "fig10_pid.png")
+        keep(fig, "fig10_pid.png")
     return out
 
 
@@ -344,48 +372,68 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
 
 
 class TerminalProgress:
-    """One status line on a terminal, rewritten as experiments run; decisions as lines.
-    Off (silent) when the stream is not a terminal."""
+    """A session's progress on stderr, so that a slow plant never runs in silence.
 
-    def __init__(self, stream: TextIO | None = None, enabled: bool | None = None):
+    On a terminal one status line, rewritten as experiments run; elsewhere (CI, a pipe, ``|
+    tee``) one line per experiment as it ends. Decisions are lines on either.
+
+    Parameters
+    ----------
+    stream : text stream, optional
+        Where to write (default stderr).
+    enabled : bool, optional
+        False is silent (``--quiet``); None or True show the progress.
+    unit : str
+        The output's unit, for the reference positions.
+    """
+
+    WIDTH = 110
+
+    def __init__(self, stream: TextIO | None = None, enabled: bool | None = None,
+                 unit: str = "m"):
         self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.enabled = enabled is not False
+        self.live = self.enabled and self.stream.isatty()
+        self.unit = unit
         self.start = time.monotonic()
         self._line = ""
 
-    def _status(self, text: str) -> None:
-        if not self.enabled:
-            return
-        width = 110
-        self.stream.write("\r" + text[:width].ljust(len(self._line[:width])))
+    def _write(self, text: str) -> None:
+        self.stream.write(text)
         self.stream.flush()
+
+    def _status(self, text: str) -> None:
+        if self.live:
+            self._write("\r" + text[:self.WIDTH].ljust(len(self._line[:self.WIDTH])))
         self._line = text
 
     def _clear(self) -> None:
-        if self.enabled and self._line:
-            self.stream.write("\r" + " " * min(len(self._line), 110) + "\r")
+        if self.live and self._line:
+            self._write("\r" + " " * min(len(self._line), self.WIDTH) + "\r")
             self._line = ""
 
     def started(self, index: int, experiment: Experiment) -> None:
         c = experiment.controller
         what = f"{c.kind} Kp {c.Kp:.4g}" + (f" Ti {c.Ti:.4g} s" if c.Ti else "")
         self._status(f"[{time.monotonic() - self.start:5.1f} s] #{index} "
-                     f"{experiment.step or 'run'}: {what}, x_ref {experiment.x_ref:g} m, "
-                     f"{experiment.duration:.3g} s ...")
+                     f"{experiment.step or 'run'}: {what}, x_ref {experiment.x_ref:g} "
+                     f"{self.unit}, {experiment.duration:.3g} s ...")
 
     def finished(self, run: Run) -> None:
         r = run.response
         self._status(self._line.rstrip(". ") + f" -> {r.verdict}"
                      + (f" {r.omega_osc:.3g} rad/s" if r.omega_osc else "")
                      + f", M {r.overshoot:.3g} %")
+        if self.enabled and not self.live:  # off a terminal: the finished line, once
+            self._write(self._line + "\n")
+            self._line = ""
 
     def note(self, message: str, level: int) -> None:
         if not self.enabled:
             return
         self._clear()
         mark = "!" if level >= logging.WARNING else "-"
-        self.stream.write(f"{mark} {message}\n")
-        self.stream.flush()
+        self._write(f"{mark} {message}\n")
 
     def close(self) -> None:
         self._clear()

@@ -18,7 +18,7 @@ from .errors import CannotFinish, InputError
 from .loop import Envelope, Experiment, Trace, Wiring, simulate
 from .plant import DT, Plant, inspect_fmu
 from .session import PlantSetup
-from .wiring import PlantSpec, check_wiring, input_range
+from .wiring import PlantSpec, Roles, check_wiring, input_range, units
 
 if TYPE_CHECKING:
     from .record import RecordedExperiment, SessionLog
@@ -132,7 +132,16 @@ def _setup(plant: Plant, spec: PlantSpec, references: Sequence[float],
         if prof and prof.mass_parameter and prof.gravity_parameter else None
     return PlantSetup(name=prof.model if prof else plant.info.path.name, x0=rest, u_ff=u_ff,
                       u_range=input_range(spec, plant.info), envelope=_envelope(travel, u_abs_max),
-                      weight=weight, kp0=prof.kp0 if prof else None, info=plant.info.to_json())
+                      weight=weight, kp0=prof.kp0 if prof else None,
+                      units=units(spec, plant.info), disturbance=roles.disturbance,
+                      notes=_notes(plant, roles), info=plant.info.to_json())
+
+
+def _notes(plant: Plant, roles: Roles) -> tuple[str, ...]:
+    if roles.seed_param is None:
+        return (f"the seed (--seed) has no effect on {plant.info.path.name}: name the FMU "
+                "parameter it goes to with --seed-param NAME (seed_param in a matrix)",)
+    return ()
 
 
 def _envelope(travel: tuple[float, float], u_abs_max: float) -> Envelope:

@@ -12,6 +12,8 @@ import math
 from collections.abc import Sequence
 from typing import Any, Protocol
 
+import numpy as np
+
 from .analysis import AnalysisSettings, Response, analyze
 from .errors import PlantFailed
 from .loop import Envelope, Experiment, Runner, Trace
@@ -42,6 +44,14 @@ class PlantSetup:
         Weight of the moving part, where known: the default press of Fig. 9 is half of it.
     kp0 : float, optional
         The plant's own initial loop gain k (Section 2), where known.
+    units : dict
+        The units of the ``input``, the ``output`` and (where wired) the ``disturbance``:
+        as the FMU declares them, else m, V and N.
+    disturbance : str, optional
+        The disturbance input, where the plant has one: the press of Fig. 9 needs it.
+    notes : tuple of str
+        What opening the plant found that the user should know; each becomes a session
+        note (so that a replay, from the recorded setup, notes the same).
     info : dict
         The FMU's identity and model description (``FmuInfo.to_json()``).
     """
@@ -53,6 +63,10 @@ class PlantSetup:
     envelope: Envelope = Envelope()
     weight: float | None = None
     kp0: float | None = None
+    units: dict[str, str] = dataclasses.field(
+        default_factory=lambda: {"input": "V", "output": "m"})
+    disturbance: str | None = None
+    notes: tuple[str, ...] = ()
     info: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
@@ -130,6 +144,7 @@ class Session:
         self.progress = progress
         self.runs: list[Run] = []
         self.notes: list[tuple[int, str]] = []
+        self._beyond_range = False
 
     def run(self, experiment: Experiment) -> Run:
         index = len(self.runs)
@@ -143,9 +158,24 @@ class Session:
             r.experiment(run)
         if self.progress:
             self.progress.finished(run)
+        if response.sat_fraction and not self._beyond_range:
+            self._note_beyond_range(run)
         if trace.fmu_failed:  # not the loop's instability: the plant itself failed
             raise PlantFailed(f"{self.setup.name}: {trace.aborted} (experiment {index})")
         return run
+
+    def _note_beyond_range(self, run: Run) -> None:
+        """Once a session: u went beyond the drive's range. The tool does not clip u (the
+        drive does, as the paper's amplifier does), but the user should know."""
+        self._beyond_range = True
+        lo, hi = self.setup.u_range or (math.nan, math.nan)
+        u = run.trace.u[np.isfinite(run.trace.u)]
+        unit = self.setup.units.get("input", "V")
+        self.note(f"experiment {run.index} commanded u from {u.min():.4g} to {u.max():.4g} "
+                  f"{unit}, beyond the drive's range [{lo:g}, {hi:g}] {unit} for "
+                  f"{100 * run.response.sat_fraction:.3g} % of its ticks: the tool does not "
+                  "clip u, the drive does (said once; the effort table has each run's "
+                  "saturated fraction)", logging.WARNING)
 
     def note(self, message: str, level: int = logging.INFO) -> None:
         """A decision or a finding of the procedure, for the log and the display."""

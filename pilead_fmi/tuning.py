@@ -622,9 +622,10 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
     for x in st.compare_steps:
         for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
             out.append((name, _once(session, c, x, st.step_duration, "comparison")))
+    setup = session.setup
     force = st.disturbance_force
-    if force is None and session.setup.weight is not None:
-        force = -0.5 * session.setup.weight
+    if force is None and setup.weight is not None:
+        force = -0.5 * setup.weight
     if force:
         start = _press_time(session, st, out)
         press = Pulse(start, st.disturbance_hold, st.disturbance_ramp, force)
@@ -634,9 +635,14 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
         for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
             out.append((name, _once(session, c, st.compare_x_ref, duration, "disturbance",
                                     press)))
+    elif setup.disturbance is None:
+        session.note(f"comparison: no disturbance run: {setup.name} has no disturbance input "
+                     "(name it with --disturbance NAME; disturbance in a matrix)", WARNING)
     else:
-        session.note("comparison: no disturbance run (no weight known; set the disturbance "
-                     "force)", WARNING)
+        session.note(f"comparison: no disturbance run: {setup.name} does not say what the "
+                     f"moving part weighs, and the press of Fig. 9 is half of it: give the "
+                     f"force on {setup.disturbance!r} (--disturbance-force N; "
+                     "settings.disturbance_force in a matrix)", WARNING)
     if pid is not None:
         if st.compare_x_ref not in st.compare_steps:
             out.append(("PI-Lead", _once(session, pi_lead, st.compare_x_ref, st.step_duration,
@@ -799,6 +805,7 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
     conclude, the other still runs, and the comparison takes what they gave; the procedure
     then ends with CannotFinish naming the parts that did not finish."""
     _check_steps(session, st)
+    _check_press(session, st)
     result = result if result is not None else TuningResult(st)
     result.loop_gain = loop_gain(session, st)
     kp0 = result.loop_gain.value
@@ -854,9 +861,16 @@ def zn_only(session: Session, st: TuningSettings,
     return result
 
 
+def _check_press(session: Session, st: TuningSettings) -> None:
+    if st.disturbance_force is not None and session.setup.disturbance is None:
+        raise InputError(f"{session.setup.name} has no disturbance input for the press of "
+                         "Fig. 9: name it (disturbance), or leave the force out",
+                         "disturbance_force")
+
+
 def _check_steps(session: Session, st: TuningSettings) -> None:
     env, x0 = session.setup.envelope, session.setup.x0
-    unit = "m"
+    unit = session.setup.units.get("output", "m")
     for name, x in (("x_ref", st.x_ref), ("zn_x_ref", st.zn_step),
                     *(("compare_steps", x) for x in st.compare_steps),
                     ("compare_x_ref", st.compare_x_ref)):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pilead_fmi.batch import criteria, matrix
+from pilead_fmi.batch import criteria, matrix, validate
 from pilead_fmi.batch.toml_lines import TomlLines
 from pilead_fmi.errors import InputError
 
@@ -199,3 +199,48 @@ def test_criteria_select_and_compare():
     assert ev("evaluation[-1].metrics.overshoot == 30")["passed"]
     assert not ev("evaluation[controller=PID].metrics.overshoot < 100")["passed"]
     assert ev("zn.Ku >= 1300")["passed"] and not ev("zn.Ku > 1300")["passed"]
+
+
+def test_modelica_names_booleans_and_the_wiring_fields(tmp_path, faulty):
+    """A parameter's name is the rest of its key, dots and all, quoted or not: Modelica
+    names (motor.J) can be set in CI; the wiring fields are PlantSpec's, by their names."""
+    path = tmp_path / "m.toml"
+    path.write_text(f'''
+[scenario]
+fmu = "{faulty}"
+input = "u"
+output = "y"
+true_output = "y"
+seed_param = "K"
+u_range = [-10, 10]
+procedure = "zn"
+[scenario.params]
+"plant.K" = 0.2
+flag = true
+
+[matrix]
+params.motor.J = [1e-5, 2e-5]
+''')
+    m = matrix.load(path)
+    assert [s.id for s in m.scenarios] == ["motor.J=1e-05", "motor.J=2e-05"]
+    plant = m.scenarios[0].plant
+    assert plant.params == {"plant.K": 0.2, "flag": True, "motor.J": 1e-5}
+    assert (plant.true_output, plant.seed_param, plant.u_range) == ("y", "K", (-10.0, 10.0))
+    found = validate.check_specs(m.scenarios)
+    keys = {(field, about_key) for _, field, _, about_key in found}
+    assert keys == {("params.plant.K", True), ("params.flag", True), ("params.motor.J", True)}
+    lines = path.read_text().splitlines()
+    assert m.lines.line_of(m.place(0, "params.plant.K")) == lines.index('"plant.K" = 0.2') + 1
+    assert m.lines.line_of(m.place(1, "params.motor.J")[:-1]) == lines.index(
+        "params.motor.J = [1e-5, 2e-5]") + 1
+
+
+def test_a_vendor_fmu_needs_its_drives_range_or_a_gain(tmp_path, faulty):
+    path = tmp_path / "m.toml"
+    path.write_text(f'[scenario]\nfmu = "{faulty}"\ninput = "u"\noutput = "y"\n'
+                    'procedure = "zn"\n')
+    (found,) = validate.check_specs(matrix.load(path).scenarios)
+    assert found[1] == "fmu" and "declares no range for its input 'u'" in found[2]
+    assert "give u_range = [LO, HI] (the drive's limits) or settings.kp0" in found[2]
+    path.write_text(path.read_text() + "u_range = [-10, 10]\n")
+    assert validate.check_specs(matrix.load(path).scenarios) == []

@@ -19,7 +19,7 @@ from pilead_fmi.loop import Envelope, Experiment, Wiring, simulate
 from pilead_fmi.plant import Plant
 
 TUNE = ["tune", "--input", "u", "--output", "y", "--kp0", "100", "--travel=-1,1",
-        "--log", "off", "--no-plots"]
+        "--log", "off", "--no-plots", "--quiet"]
 
 
 def repack(src: Path, dst: Path, drop=lambda name: False, xml=None, extra=None) -> Path:

@@ -159,7 +159,7 @@ def test_mcap_library_reads_and_decodes_the_file(small):
         topics = {c.id: c.topic for c in summary.channels.values()}
         counts = {topics[c]: n for c, n in stats.channel_message_counts.items()}
         ticks = sum(t.n for t in traces.values())
-        assert counts == {TICK_TOPIC: ticks, EXPERIMENT_TOPIC: 4, LOG_TOPIC: 3}
+        assert counts == {TICK_TOPIC: ticks, EXPERIMENT_TOPIC: 4, LOG_TOPIC: len(small.notes)}
         assert summary.schemas[next(c.schema_id for c in summary.channels.values()
                                     if c.topic == TICK_TOPIC)].encoding == "ros1msg"
         seen = 0
@@ -188,7 +188,8 @@ def test_mcap_library_reads_and_decodes_the_file(small):
     for t, m in logs:
         assert m["timestamp"] == {"sec": t // 10**9, "nsec": t % 10**9}
         assert set(m) >= {"level", "message", "name", "file", "line"}
-    assert [m["level"] for _, m in logs] == [2, 3, 4]
+    foxglove = {logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4}  # foxglove.Log levels
+    assert [m["level"] for _, m in logs] == [foxglove[level] for level, _ in small.notes]
     assert [m["message"] for _, m in logs] == [msg for _, msg in small.notes]
     assert json.loads(meta["pilead-fmi"]["setup"]) == json.loads(json.dumps(small.setup.to_json()))
     assert meta["pilead-fmi"]["plain"] == "a string"

@@ -4,12 +4,21 @@ errors that name their field, spelled by each front end its own way."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import pickle
+import re
+from pathlib import Path
 
+import numpy as np
 import pytest
+from test_plant import repack
 
+from pilead_fmi import api, report
 from pilead_fmi.cli import main
+from pilead_fmi.control import Controller
 from pilead_fmi.errors import InputError
+from pilead_fmi.loop import Experiment
 from pilead_fmi.plant import inspect_fmu
 from pilead_fmi.runners import open_plant
 from pilead_fmi.tuning import TuningSettings
@@ -98,3 +107,150 @@ def test_the_command_line_spells_the_field_as_its_option(actuator, tmp_path, cap
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line == ("pilead-fmi tune: error: --record: linear_servo is a built-in plant with "
                     "its own wiring; a variable name is for an FMU file")
+
+
+# -- the wiring options of a vendor FMU ----------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def vendor(fmus, tmp_path_factory) -> Path:
+    """The linear servo as a vendor would ship it: a current-commanded rotary axis whose
+    description declares its units (A in, rad out) and the drive's range of +-5 A."""
+    def declare(xml: str) -> str:
+        xml = xml.replace('<Unit name="V" />',
+                          '<Unit name="A" />\n    <Unit name="V" />\n    <Unit name="rad" />')
+        xml = re.sub(r'(name="command"[^>]*>\s*)<Real unit="V"',
+                     r'\1<Real unit="A" min="-5" max="5"', xml)
+        for name in ("position", "position_true"):
+            xml = re.sub(rf'(name="{name}"[^>]*>\s*)<Real unit="m"', r'\1<Real unit="rad"', xml)
+        return xml
+
+    return repack(fmus[("linear_servo", 2)], tmp_path_factory.mktemp("vendor") / "axis.fmu",
+                  xml=declare)
+
+
+AXIS = ["--input", "command", "--output", "position", "--disturbance", "load",
+        "--true-output", "position_true", "--seed-param", "seed"]
+
+
+def test_a_vendor_fmu_tunes_in_its_own_units_range_and_press(vendor, tmp_path, capsys):
+    code = main(["tune", "--fmu", str(vendor), *AXIS, "--disturbance-force", "0.5",
+                 "--param", "noise_amplitude=2e-5", "--log", "off", "--no-plots",
+                 "--log-dir", str(tmp_path), "--json", str(tmp_path / "r.json")])
+    assert code == 0
+    text = capsys.readouterr().out
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["plant"]["units"] == {"input": "A", "output": "rad", "disturbance": "V"}
+    assert r["plant"]["u_range"] == [-5.0, 5.0]  # declared: the loop gain k is found from it
+    assert r["kp_bar_source"] == "found"
+    for head in ("Kp [A/rad]", "x_ref [rad]", "e_ss [rad]", "|u| max [A]", "u noise [A]"):
+        assert head in text
+    assert " m]" not in text and " V]" not in text
+    pressed = [e for e in r["evaluation"] if e["disturbance"]]
+    assert [e["controller"] for e in pressed] == ["PI", "PI-Lead"]  # Fig. 9 on a vendor FMU
+    beyond = [d for d in r["decisions"] if "beyond the drive's range [-5, 5] A" in d]
+    assert len(beyond) == 1 and "does not clip u" in beyond[0]  # said once
+    assert not any("has no effect" in d for d in r["decisions"])  # the seed reached the FMU
+
+
+def test_the_true_output_and_the_seed_reach_the_fmu(vendor):
+    exp = Experiment(Controller.pi(300.0, 0.3), 0.01, 0.3)
+    wired = PlantSpec(fmu=str(vendor), input="command", output="position",
+                      true_output="position_true", seed_param="seed",
+                      params={"noise_amplitude": 1e-4})
+    runner, setup = open_plant(wired)
+    with runner.plant:
+        a, b, a2 = (runner.run(exp, 0, seed) for seed in (1, 2, 1))
+    assert setup.notes == () and setup.u_range == (-5.0, 5.0)
+    assert np.all(np.isfinite(a.y_true)) and not np.array_equal(a.y_true, a.y_measured)
+    assert np.array_equal(a.y_measured, a2.y_measured)
+    assert not np.array_equal(a.y_measured, b.y_measured)
+    runner, setup = open_plant(dataclasses.replace(wired, seed_param=None, u_range=(-1, 1)))
+    with runner.plant:
+        a, b = (runner.run(exp, 0, seed) for seed in (1, 2))
+    assert np.array_equal(a.y_measured, b.y_measured) and setup.u_range == (-1.0, 1.0)
+    (note,) = setup.notes
+    assert note.startswith("the seed (--seed) has no effect on axis.fmu")
+
+
+def test_the_press_needs_a_force_where_the_weight_is_unknown(tmp_path):
+    short = TuningSettings(kp0=300.0, periods=6, min_duration=0.4, max_duration=3.0,
+                           step_duration=0.6, compare_steps=(0.01,), refine=0.05,
+                           disturbance_start=0.3, disturbance_hold=0.3,
+                           disturbance_duration=1.0)
+    servo = PlantSpec(model="linear_servo")  # a disturbance input, no weight
+    out = api.tune(servo, short, log="off", log_dir=tmp_path, plots=False, progress=False)
+    assert not any(e["disturbance"] for e in out.result["evaluation"])
+    (skip,) = [d for d in out.result["decisions"] if "no disturbance run" in d]
+    assert "give the force on 'load' (--disturbance-force N" in skip
+    pressed = dataclasses.replace(short, disturbance_force=0.5)
+    out = api.tune(servo, pressed, log="off", log_dir=tmp_path, plots=False, progress=False)
+    assert [e["controller"] for e in out.result["evaluation"] if e["disturbance"]] == [
+        "PI", "PI-Lead"]
+
+
+def test_figures_are_labelled_in_the_plants_units(vendor, tmp_path):
+    short = TuningSettings(periods=6, min_duration=0.4, max_duration=3.0, step_duration=0.6,
+                           compare_steps=(0.01,), refine=0.05, disturbance_start=0.3,
+                           disturbance_hold=0.3, disturbance_duration=1.0,
+                           disturbance_force=0.5)
+    axis = PlantSpec(fmu=str(vendor), input="command", output="position", disturbance="load")
+    out = api.tune(axis, short, log="off", log_dir=tmp_path, plots=False, progress=False)
+    figs = report.figures(out.tuning, out.session.setup.units)
+    labels = {name: [(a.get_xlabel(), a.get_ylabel()) for a in f.axes]
+              for name, f in figs.items()}
+    assert labels["fig7_overshoot.png"] == [("Kp [A/rad]", "M [%]")]
+    assert labels["fig9_disturbance.png"] == [("", "x [rad]"), ("t [s]", "F_d [V]")]
+    assert labels["fig10_pid.png"] == [("", "x [rad]"), ("t [s]", "u [A]")]
+
+
+@pytest.mark.parametrize("args,line", [
+    (["--u-range", "2,1"], "--u-range: must be two finite numbers LO < HI (the drive's "
+                           "range), got 2, 1"),
+    (["--true-output", "angle"], "--true-output: axis.fmu has no true output 'angle'"),
+    (["--seed-param", "sed"], "--seed-param: axis.fmu has no numeric parameter 'sed' for the "
+                              "noise seed"),
+    (["--disturbance-force", "nan"], "--disturbance-force: must be a finite number"),
+    (["--param", "seed=true"], "--param seed: axis.fmu: 'seed' is Float64: give a number, not "
+                               "true"),
+    (["--x-ref", "0.06", "--travel=0,0.05"], "--x-ref: the reference position 0.06 rad lies "
+                                             "outside the travel"),
+])
+def test_bad_wiring_options_are_one_line_exit_2(vendor, tmp_path, capsys, args, line):
+    wiring = ["--input", "command", "--output", "position"]
+    code = main(["tune", "--fmu", str(vendor), *wiring, *args, "--log", "off", "--no-plots",
+                 "--quiet", "--log-dir", str(tmp_path)])
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err.startswith(f"pilead-fmi tune: error: {line}"), err
+
+
+def test_the_press_on_a_plant_without_a_disturbance_input_is_refused(vendor, tmp_path, capsys):
+    code = main(["tune", "--fmu", str(vendor), "--input", "command", "--output", "position",
+                 "--disturbance-force", "0.5", "--log", "off", "--quiet", "--log-dir",
+                 str(tmp_path)])
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err == ("pilead-fmi tune: error: --disturbance-force: axis.fmu has "
+                                 "no disturbance input for the press of Fig. 9: name it "
+                                 "(disturbance), or leave the force out")
+
+
+def test_no_range_and_no_gain_says_which_to_give(faulty, tmp_path, capsys):
+    code = main(["zn", "--fmu", str(faulty), "--input", "u", "--output", "y", "--log", "off",
+                 "--quiet", "--log-dir", str(tmp_path)])
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err.startswith("pilead-fmi zn: error: --u-range: faulty-fmi2.fmu "
+                                        "declares no range for its input")
+
+
+def test_progress_off_a_terminal_is_a_line_per_experiment(tmp_path, capsys):
+    args = ["zn", "--model", "linear_servo", "--kp0", "300", "--log", "off", "--no-plots",
+            "--log-dir", str(tmp_path)]
+    assert main(args) == 0
+    err = capsys.readouterr().err.splitlines()
+    runs = [ln for ln in err if " #" in ln and " -> " in ln]
+    result = json.loads(next(tmp_path.glob("*/result.json")).read_text())
+    assert len(runs) == result["experiments"] and "\r" not in "".join(err)
+    assert runs[0].split("] ", 1)[1].startswith("#0 Ziegler-Nichols: P Kp 300, x_ref 0.009 m")
+    assert main([*args, "--quiet"]) == 0
+    (quiet,) = capsys.readouterr().err.splitlines()
+    assert quiet.startswith("session written to")

@@ -107,6 +107,8 @@ def setup_from_json(d: Mapping[str, Any]) -> PlantSetup:
     return PlantSetup(name=d["name"], x0=d.get("x0", 0.0), u_ff=d.get("u_ff", 0.0),
                       u_range=tuple(u_range) if u_range is not None else None,
                       envelope=envelope, weight=d.get("weight"), kp0=d.get("kp0"),
+                      units=dict(d.get("units") or {"input": "V", "output": "m"}),
+                      disturbance=d.get("disturbance"), notes=tuple(d.get("notes") or ()),
                       info=dict(d.get("info") or {}))
 
 
