@@ -161,6 +161,18 @@ def test_bad_settings_are_usage_errors(args, needle, tmp_path, capsys):
     assert code == 2 and len(err) == 1 and needle in err[0]
 
 
+def test_a_built_in_plant_without_a_stroke_takes_any_reference(tmp_path, capsys):
+    """The envelope of a built-in plant without end stops comes from the session's reference
+    positions, as another FMU's does (it was x0 +- 3 x 0.015 m whatever they were)."""
+    code, err = run(["zn", "--model", "linear_servo", "--kp0", "300", "--x-ref", "0.06"],
+                    tmp_path, capsys)
+    assert code == 0, err
+    kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
+    assert {e["x_ref"] for e in kept["evaluation"]} == {0.01}
+    assert 0.06 in {r["x_ref"] for r in kept["runs"]}  # the ZN search, at 0.06 m
+    assert kept["plant"]["envelope"]["y_max"] > 0.06
+
+
 def test_plant_that_never_stops_decaying(tmp_path, capsys):
     code, err = run(["tune", "--model", "linear_servo", "--param", "dead_time=0",
                      "--param", "lag=0.001", "--kp0", "100", "--ti-factor", "1.05"],
