@@ -46,8 +46,8 @@ import fmpy
 import numpy as np
 
 from . import kernel, report
-from .build import CFLAGS, _compiler_version, _digest, _run, compiler, models_root
-from .cache import cache_root, locked
+from .build import CFLAGS, compiler, compiler_version, models_root
+from .cache import cache_root, digest, locked
 from .control import Controller
 from .errors import CannotFinish, InputError
 from .loop import Envelope, Experiment, LoopCall, Trace, Wiring, simulate
@@ -214,7 +214,7 @@ def c_loop_program() -> Path:
     cc = compiler()
     include = Path(fmpy.__file__).parent / "c-code"
     headers = sorted(include.glob("fmi2*.h"))
-    key = _digest([src, *headers], _compiler_version(tuple(cc)), " ".join(CFLAGS))
+    key = digest([src, *headers], compiler_version(), " ".join(CFLAGS))
     out = cache_root() / "bench" / f"closed_loop-{key[:16]}"
     exe = out / "closed_loop"
     if exe.is_file():
@@ -226,8 +226,12 @@ def c_loop_program() -> Path:
             staged = Path(tmp) / "closed_loop"
             # The FMU's own flags (no FMA contraction, no fast math): the bit-identical
             # comparison with the fast path depends on them. -ldl for glibc before 2.34.
-            _run([*cc, *CFLAGS, "-I", str(include), str(src), "-o", str(staged), "-ldl", "-lm"],
-                 "compiling the C bench loop", out)
+            done = subprocess.run([*cc, *CFLAGS, "-I", str(include), str(src), "-o",
+                                   str(staged), "-ldl", "-lm"], capture_output=True, text=True)
+            if done.returncode != 0:
+                first = next((ln for ln in done.stderr.splitlines() if "error" in ln),
+                             done.stderr.strip())
+                raise InputError(f"compiling the C bench loop failed: {first[:300]}")
             os.replace(staged, exe)
     log.info("built %s", exe)
     return exe

@@ -27,12 +27,13 @@ from xml.etree import ElementTree as ET
 
 import fmpy
 
+from .builtin import MODELS
 from .cache import cache_root, locked
 from .errors import InputError
 
 log = logging.getLogger(__name__)
 
-BUILTIN_MODELS = ("vcm_actuator", "linear_servo")
+BUILTIN_MODELS = MODELS  # one list: the built-in profiles name the built-in models
 FMI_VERSIONS = (2, 3)
 
 # Portable, deterministic code: no host-specific instructions, no fused multiply-add

@@ -7,10 +7,10 @@ import contextlib
 import fcntl
 import hashlib
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-__all__ = ["cache_root", "locked", "sha256_file"]
+__all__ = ["cache_root", "digest", "locked", "sha256_file"]
 
 
 def cache_root() -> Path:
@@ -27,6 +27,17 @@ def sha256_file(path: str | os.PathLike) -> str:
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
+    return h.hexdigest()
+
+
+def digest(paths: Sequence[Path], *extra: str) -> str:
+    """The sha256 of files' names and contents and of further strings: the cache key of
+    what is built from them (any change to one of them builds anew)."""
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    for e in extra:
+        h.update(e.encode() + b"\0")
     return h.hexdigest()
 
 

@@ -303,10 +303,11 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from .build import BUILTIN_MODELS, FMI_VERSIONS, build_fmu
+    from .build import FMI_VERSIONS, build_fmu
+    from .builtin import MODELS
 
     built = [build_fmu(m, v, force=args.force)
-             for m in (args.model or BUILTIN_MODELS) for v in (args.fmi or FMI_VERSIONS)]
+             for m in (args.model or MODELS) for v in (args.fmi or FMI_VERSIONS)]
     if args.json:
         print(json.dumps([{"model": b.model, "fmi_version": b.fmi_version, "path": str(b.path),
                            "built": b.built} for b in built], indent=2))
