@@ -7,12 +7,13 @@ input error; 3 the work could not finish (the procedure cannot conclude, the FMU
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from . import __version__
@@ -265,12 +266,32 @@ def _plant_spec(args: argparse.Namespace) -> Any:
     return PlantSpec(**_given(args, [f.name for f in dataclasses.fields(PlantSpec)]))
 
 
+def _not_a_session_note(record: logging.LogRecord) -> bool:
+    return record.name != "pilead_fmi.session"
+
+
+@contextlib.contextmanager
+def _notes_shown_by_progress(shown: bool) -> Iterator[None]:
+    """Where the progress display shows the session's decisions (warnings marked !),
+    logging leaves them to it, so that stderr says each once."""
+    handlers = logging.getLogger().handlers if shown else []
+    for handler in handlers:
+        handler.addFilter(_not_a_session_note)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            handler.removeFilter(_not_a_session_note)
+
+
 def cmd_session(args: argparse.Namespace) -> int:
     from . import api
 
-    out = api.run_session(_plant_spec(args), _tuning_settings(args), command=args.command,
-                          log=args.log, log_dir=args.log_dir, plots=not args.no_plots,
-                          json_path=args.json, progress=False if args.quiet else None)
+    with _notes_shown_by_progress(not args.quiet):
+        out = api.run_session(_plant_spec(args), _tuning_settings(args),
+                              command=args.command, log=args.log, log_dir=args.log_dir,
+                              plots=not args.no_plots, json_path=args.json,
+                              progress=False if args.quiet else None)
     if args.json != "-":
         sys.stdout.write(out.text)
     print(f"session written to {out.folder}", file=sys.stderr)
@@ -326,11 +347,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from .replay import main as replay_main
 
-    return replay_main(args.log_file, against=args.fmu, input=args.input, output=args.output,
-                       disturbance=args.disturbance, params=dict(args.params or ()),
-                       permanent_band=args.permanent_band, json=args.json, log=args.log,
-                       log_dir=args.log_dir, plots=not args.no_plots,
-                       progress=False if args.quiet else None)
+    with _notes_shown_by_progress(not args.quiet and sys.stderr.isatty()):
+        return replay_main(args.log_file, against=args.fmu, input=args.input,
+                           output=args.output, disturbance=args.disturbance,
+                           params=dict(args.params or ()), permanent_band=args.permanent_band,
+                           json=args.json, log=args.log, log_dir=args.log_dir,
+                           plots=not args.no_plots, progress=False if args.quiet else None)
 
 
 def cmd_batch(args: argparse.Namespace) -> int:

@@ -8,6 +8,8 @@ import dataclasses
 import json
 import pickle
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -243,14 +245,19 @@ def test_no_range_and_no_gain_says_which_to_give(faulty, tmp_path, capsys):
 
 
 def test_progress_off_a_terminal_is_a_line_per_experiment(tmp_path, capsys):
+    """As in CI: stderr is a pipe. A line per experiment as it ends, each decision once."""
     args = ["zn", "--model", "linear_servo", "--kp0", "300", "--log", "off", "--no-plots",
             "--log-dir", str(tmp_path)]
-    assert main(args) == 0
-    err = capsys.readouterr().err.splitlines()
+    done = subprocess.run([sys.executable, "-m", "pilead_fmi.cli", *args], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    err = done.stderr.splitlines()
     runs = [ln for ln in err if " #" in ln and " -> " in ln]
     result = json.loads(next(tmp_path.glob("*/result.json")).read_text())
-    assert len(runs) == result["experiments"] and "\r" not in "".join(err)
+    assert len(runs) == result["experiments"] and "\r" not in done.stderr
     assert runs[0].split("] ", 1)[1].startswith("#0 Ziegler-Nichols: P Kp 300, x_ref 0.009 m")
+    alone = [ln for ln in err if "the ZN-PID alone" in ln]
+    assert alone == ["! comparison: the ZN-PID alone (the PI-Lead steps did not finish)"]
     assert main([*args, "--quiet"]) == 0
     (quiet,) = capsys.readouterr().err.splitlines()
     assert quiet.startswith("session written to")
