@@ -233,9 +233,9 @@ def tune(plant: PlantSpec = PlantSpec(), settings: TuningSettings = TuningSettin
     Parameters
     ----------
     plant : PlantSpec
-        Which plant and its wiring (default: the built-in actuator, FMI 2.0).
+        The plant, e.g. ``PlantSpec(fmu="drive.fmu", input="u", output="x")``.
     settings : TuningSettings
-        The procedure's settings.
+        ``kp0``, ``ti0``, ``x_ref`` and the rest, in the paper's symbols.
     **kwargs
         As :func:`run_session` takes them: ``log``, ``log_dir``, ``plots``, ``progress``,
         ``json_path``, ``session_id``.

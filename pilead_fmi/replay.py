@@ -19,7 +19,7 @@ import math
 import sys
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from .loop import play
 from .record import SessionLog, read_session
 from .vocabulary import COMMANDS, LogLevel
 from .wiring import PlantSpec, check_wiring
+
+if TYPE_CHECKING:
+    from .api import SessionOutput
 
 __all__ = ["main", "model_fit", "model_fit_text", "replay"]
 
@@ -86,12 +89,34 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
 def replay(log: SessionLog, *, permanent_band: tuple[float, float] | None = None,
            analysis: dict[str, Any] | None = None, log_level: LogLevel = "summary",
            log_dir: str | Path = "logs", plots: bool = True,
-           json_path: str | Path | None = None, progress: bool | None = None) -> Any:
-    """Run the log's procedure again on the log (no FMU): an ``api.SessionOutput``.
+           json_path: str | Path | None = None, progress: bool | None = None
+           ) -> SessionOutput:
+    """Run the log's procedure again on the log, no FMU: the log answers each experiment
+    with the recorded trace of exactly that specification (:class:`~pilead_fmi.runners.
+    LogRunner`), and the same analysis reads it.
 
-    ``permanent_band`` and ``analysis`` (AnalysisSettings fields) override the recorded
-    analysis settings; the procedure then stops with CannotFinish where it needs an
-    experiment the log does not hold.
+    Parameters
+    ----------
+    log : SessionLog
+        A session log of ``tune``, ``pilead`` or ``zn`` with ticks
+        (:func:`pilead_fmi.record.read_session`).
+    permanent_band : (float, float), optional
+        Another band of growth per cycle read as a permanent oscillation.
+    analysis : dict, optional
+        Other AnalysisSettings fields by name.
+    log_level, log_dir, plots, json_path, progress
+        As :func:`pilead_fmi.api.run_session` takes them, for the replay's own session.
+
+    Returns
+    -------
+    SessionOutput
+        With the recorded settings, its result equals the live one except the fields of
+        :data:`pilead_fmi.report.NON_REPRODUCIBLE`.
+
+    Raises
+    ------
+    CannotFinish
+        Other settings need an experiment the log does not hold: which, and why.
     """
     from . import api
     from .runners import LogRunner
