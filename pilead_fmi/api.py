@@ -25,7 +25,7 @@ from . import __version__, report
 from .analysis import AnalysisSettings
 from .errors import InputError
 from .report import TerminalProgress
-from .runners import open_plant
+from .runners import FMU_TIMEOUT, ChildRunner, open_plant
 from .session import PlantSetup, Session
 from .tuning import TuningResult, TuningSettings, zn_only
 from .tuning import tune as _tune
@@ -97,7 +97,8 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 session_id: str | None = None, plots: bool = True,
                 progress: bool | None = None, json_path: str | os.PathLike | None = None,
                 runner: Any = None, setup: PlantSetup | None = None,
-                log_metadata: dict[str, Any] | None = None) -> SessionOutput:
+                log_metadata: dict[str, Any] | None = None, isolate: bool = True,
+                fmu_timeout: float = FMU_TIMEOUT) -> SessionOutput:
     """Run a session: open the plant, run the procedure, record and report it.
 
     What already ran is kept when the procedure stops: the log is finished and the partial
@@ -128,6 +129,13 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         Run on this runner with this setup instead of opening ``plant`` (replay).
     log_metadata : dict, optional
         The session log's metadata instead of :func:`metadata`'s (replay).
+    isolate : bool
+        Run the FMU in a supervised child process (default), so that a crash or a hang of
+        it ends the session with :class:`~pilead_fmi.errors.PlantFailed` and keeps what
+        ran; False runs it in this process (batch scenarios, already in a child of their own).
+    fmu_timeout : float
+        Seconds an FMU call, or the loop between two ticks, may go without progress before
+        the FMU counts as hung (with ``isolate``).
 
     Returns
     -------
@@ -149,7 +157,12 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     t0 = time.monotonic()
     own_runner = runner is None
     if own_runner:
-        runner, setup = open_plant(plant, references=settings.references)
+        if isolate:
+            runner = ChildRunner(plant, references=settings.references,
+                                 fmu_timeout=fmu_timeout)
+            setup = runner.setup
+        else:
+            runner, setup = open_plant(plant, references=settings.references)
     assert setup is not None
     sid = session_id or new_session_id(command)
     folder = Path(log_dir) / sid

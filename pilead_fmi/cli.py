@@ -103,6 +103,17 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
                    help="the FMU parameter each experiment's noise seed goes to (--seed)")
 
 
+def _process_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("the FMU's process")
+    g.add_argument("--fmu-timeout", type=float, metavar="SECONDS", default=60.0,
+                   help="an FMU call (or the loop between two ticks) that makes no progress "
+                        "for this long counts as hung: its process is killed and the session "
+                        "ends with what it finished (default 60)")
+    g.add_argument("--in-process", action="store_true",
+                   help="run the FMU in this process instead of a supervised child (a crash "
+                        "of the FMU then ends the tool, and its prints reach stdout)")
+
+
 def _tuning_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("procedure (SI units, the paper's symbols)")
     g.add_argument("--kp0", type=_gain, metavar="K|auto",
@@ -167,6 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "print Table 1, M(Kp), the controllers and the metrics; write "
                                    "logs/<session>/ with result.json, session.mcap and plots.")
     _plant_options(t)
+    _process_options(t)
     _tuning_options(t)
     _output_options(t)
 
@@ -174,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Find Ku and Tu with P control, build the ZN PID of eq. (4.3)"
                                    " and run its step response.")
     _plant_options(z)
+    _process_options(z)
     _tuning_options(z)
     _output_options(z)
 
@@ -190,6 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--param", dest="params", action="append", type=_param,
                    metavar="NAME=VALUE",
                    help="start value of an --against FMU parameter (repeatable)")
+    r.add_argument("--fmu-timeout", type=float, metavar="SECONDS", default=60.0,
+                   help="with --against: an FMU call that makes no progress for this long "
+                        "counts as hung (default 60)")
     r.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="re-analyse with another permanent-oscillation band")
     r.add_argument("--json", metavar="PATH", help="write the result JSON (with --against: the "
@@ -291,7 +307,8 @@ def cmd_session(args: argparse.Namespace) -> int:
         out = api.run_session(_plant_spec(args), _tuning_settings(args),
                               command=args.command, log=args.log, log_dir=args.log_dir,
                               plots=not args.no_plots, json_path=args.json,
-                              progress=False if args.quiet else None)
+                              progress=False if args.quiet else None,
+                              isolate=not args.in_process, fmu_timeout=args.fmu_timeout)
     if args.json != "-":
         sys.stdout.write(out.text)
     print(f"session written to {out.folder}", file=sys.stderr)
@@ -352,7 +369,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
                            output=args.output, disturbance=args.disturbance,
                            params=dict(args.params or ()), permanent_band=args.permanent_band,
                            json=args.json, log=args.log, log_dir=args.log_dir,
-                           plots=not args.no_plots, progress=False if args.quiet else None)
+                           plots=not args.no_plots, progress=False if args.quiet else None,
+                           fmu_timeout=args.fmu_timeout)
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
@@ -391,6 +409,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    # What the FMU logs and prints belongs in the session log; on the terminal only with -v
+    # (its last error is part of the one line that explains a failure anyway).
+    for name in ("pilead_fmi.plant", "pilead_fmi.fmu"):
+        logging.getLogger(name).setLevel(logging.INFO if args.verbose else logging.CRITICAL)
     if args.command is None:
         parser.print_help()
         return USAGE

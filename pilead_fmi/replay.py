@@ -42,7 +42,7 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
          disturbance: str | None = None, params: Mapping[str, float | bool] | None = None,
          permanent_band: tuple[float, float] | None = None, json: str | Path | None = None,
          log: LogLevel = "summary", log_dir: str | Path = "logs", plots: bool = True,
-         progress: bool | None = None) -> int:
+         progress: bool | None = None, fmu_timeout: float | None = None) -> int:
     """The ``replay`` command: print the report, write the files; returns the exit code
     (errors raise PileadError).
 
@@ -59,8 +59,9 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
         if permanent_band:
             raise InputError("re-analyses the procedure: leave out the FMU to check against",
                              "permanent_band")
-        data = model_fit(session_log, against, input=input, output=output,
-                         disturbance=disturbance, params=dict(params or {}))
+        data = model_fit_contained(session_log, against, input=input, output=output,
+                                   disturbance=disturbance, params=dict(params or {}),
+                                   fmu_timeout=fmu_timeout)
         if json:
             from .report import write_json
 
@@ -187,7 +188,8 @@ def _against_spec(log: SessionLog, info: Any, input: str | None, output: str | N
 
 def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
               output: str | None = None, disturbance: str | None = None,
-              params: Mapping[str, float | bool] | None = None) -> dict[str, Any]:
+              params: Mapping[str, float | bool] | None = None,
+              watch: Any = None) -> dict[str, Any]:
     """Drive ``fmu`` open loop with each recorded experiment's u(t) and d(t), and compare its
     output with the recorded y_measured: the way to check a model against a log.
 
@@ -231,7 +233,7 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
             d = np.ascontiguousarray(tr.d, dtype=np.float64)
             if plant.disturbance is None and np.any(d != 0):
                 skipped_d = True
-            y, done, status = play(plant, u, d)
+            y, done, status = play(plant, u, d, watch)
             plant.flush_log()
             err = y[:done] - tr.y_measured[:done]
             err = err[np.isfinite(err)]
@@ -257,6 +259,16 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
         "peak_error": max((r["peak_error"] for r in rows if r["peak_error"] is not None),
                           default=None),
     })
+
+
+def model_fit_contained(log: SessionLog, fmu: str | Path, *,
+                        fmu_timeout: float | None = None, **kwargs: Any) -> dict[str, Any]:
+    """:func:`model_fit` in a supervised child process: a crash or hang of the FMU is one
+    error (PlantFailed), not the end of this process."""
+    from .runners import FMU_TIMEOUT, PlantProcess
+
+    with PlantProcess(Path(fmu).name, fmu_timeout or FMU_TIMEOUT) as proc:
+        return proc.model_fit(str(log.path), str(fmu), **kwargs)
 
 
 def model_fit_text(data: dict[str, Any]) -> str:

@@ -150,7 +150,10 @@ class Session:
         index = len(self.runs)
         if self.progress:
             self.progress.started(index, experiment)
-        trace = self.runner.run(experiment, index, seed_for(self.seed, index))
+        try:
+            trace = self.runner.run(experiment, index, seed_for(self.seed, index))
+        finally:
+            self._fmu_output()
         response = analyze(trace, self.analysis, self.setup.u_range)
         run = Run(experiment, trace, response)
         self.runs.append(run)
@@ -176,6 +179,14 @@ class Session:
                   f"{100 * run.response.sat_fraction:.3g} % of its ticks: the tool does not "
                   "clip u, the drive does (said once; the effort table has each run's "
                   "saturated fraction)", logging.WARNING)
+
+    def _fmu_output(self) -> None:
+        """What the FMU printed during the experiment: into the session log (/log), not the
+        decisions and not the terminal (OpenModelica prints a banner at every reset)."""
+        drain = getattr(self.runner, "drain", None)
+        for line in drain() if drain else ():
+            for r in self.recorders:
+                r.note(f"FMU output: {line}", logging.INFO)
 
     def note(self, message: str, level: int = logging.INFO) -> None:
         """A decision or a finding of the procedure, for the log and the display."""
