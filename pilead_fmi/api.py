@@ -170,7 +170,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     folder = Path(log_dir) / sid
     files: list[Path] = []
     recorders: list[Any] = []
-    prog = TerminalProgress(enabled=progress)
+    prog = TerminalProgress(enabled=progress, unit=setup.units.get("output", "m"))
     recorder = None
     result = TuningResult(settings)  # filled as the procedure goes
     session = Session(runner, setup, settings.analysis, settings.seed, recorders, prog)
@@ -185,6 +185,8 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
             # The session keeps its own copy of the list it was given: add to that one.
             session.recorders.append(recorder)
             files.append(folder / "session.mcap")
+        for message in setup.notes:  # what opening the plant found
+            session.note(message)
         procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
                       "zn": zn_only}
         procedures[command](session, settings, result=result)
@@ -207,7 +209,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 if own_runner:
                     runner.close()
         if plots and error is None:
-            files += report.plots(result, folder)
+            files += report.plots(result, folder, setup.units)
     if error is not None:
         raise error
     return SessionOutput(data, result, session, folder, files, report.text_report(data))
@@ -248,9 +250,9 @@ def tune(plant: PlantSpec = PlantSpec(), settings: TuningSettings = TuningSettin
     Parameters
     ----------
     plant : PlantSpec
-        Which plant and its wiring (default: the built-in actuator, FMI 2.0).
+        The plant, e.g. ``PlantSpec(fmu="drive.fmu", input="u", output="x")``.
     settings : TuningSettings
-        The procedure's settings.
+        ``kp0``, ``ti0``, ``x_ref`` and the rest, in the paper's symbols.
     **kwargs
         As :func:`run_session` takes them: ``log``, ``log_dir``, ``plots``, ``progress``,
         ``json_path``, ``session_id``.

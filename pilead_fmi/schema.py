@@ -50,7 +50,8 @@ COMMON_SCHEMA: dict[str, Any] = {
     "plant": {"name": S, "fmu": S, "sha256": S, "fmi_version": S, "token": S,
               "start_values": ANY, "x0": N, "u_ff": N, "u_range": [N],
               "envelope": {"y_min": N, "y_max": N, "u_abs_max": N, "stop_on_contact": B},
-              "weight": N, "kp0": N},
+              "weight": N, "kp0": N, "units": {"input": S, "output": S, "disturbance": S},
+              "disturbance": S},
     "settings": ANY, "experiments": N,
     "Kp_bar": N, "kp_bar_source": S,
     "k_search": [{"Kp": N, "M": N, "verdict": S, "index": N}],
@@ -160,7 +161,8 @@ EXPERIMENT_MESSAGE = {
 EXPERIMENT_REQUIRED = ("index",)
 SETUP = {"name": S, "x0": N, "u_ff": N, "u_range": [N], "weight": N, "kp0": N,
          "envelope": {"y_min": N, "y_max": N, "u_abs_max": N, "stop_on_contact": B},
-         "info": ANY}
+         "units": {"input": S, "output": S, "disturbance": S}, "disturbance": S,
+         "notes": [S], "info": ANY}
 LOG_METADATA = {"command": S, "tool_version": S, "started": S, "log_level": S,
                 "settings": ANY, "setup": SETUP, "plant": ANY, "format_version": INT}
 

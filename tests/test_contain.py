@@ -25,7 +25,7 @@ from pilead_fmi.wiring import PlantSpec
 
 
 def wiring(faulty: Path, **params: float) -> list[str]:
-    args = ["--fmu", str(faulty), "--input", "u", "--output", "y", "--kp0", "300"]
+    args = ["--fmu", str(faulty), "--input", "u", "--output", "y", "--kp0", "300", "--quiet"]
     for k, v in params.items():
         args += ["--param", f"{k}={v}"]
     return args
