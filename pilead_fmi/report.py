@@ -18,7 +18,7 @@ import numpy as np
 from . import __version__
 from .errors import InputError
 from .loop import Experiment
-from .schema import SCHEMA_VERSION, clean
+from .schema import SCHEMA_VERSION, clean, step_key
 from .session import PlantSetup, Run, Session
 from .tuning import TuningResult
 
@@ -99,8 +99,21 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     out["completed_parts"] = dict(result.parts)
     out["experiments"] = len(session.runs)
     out["ticks"] = int(sum(r.trace.n for r in session.runs))
+    out["plant_time"], out["experiments_by_step"] = plant_time(session.runs)
     out["decisions"] = [msg for _, msg in session.notes]
     return clean(out)
+
+
+def plant_time(runs: Sequence[Run]) -> tuple[dict[str, float], dict[str, int]]:
+    """The plant's seconds and the experiments of each step of the procedure, in the order
+    the steps ran: what a slow FMU, or an engineer at a real axis, pays for."""
+    seconds: dict[str, float] = {}
+    count: dict[str, int] = {}
+    for r in runs:
+        step = step_key(r.experiment.step)
+        seconds[step] = seconds.get(step, 0.0) + r.trace.n * r.trace.dt
+        count[step] = count.get(step, 0) + 1
+    return seconds, count
 
 
 def lead_noise(result: TuningResult) -> dict[str, float] | None:
@@ -259,6 +272,12 @@ def text_report(data: dict[str, Any]) -> str:
         n = data["lead_noise"]
         parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} {U} (PI) -> "
                      f"{n['u_noise_PI_Lead']:.3g} {U} (PI-Lead), x{n['ratio']:.3g}")
+    if data.get("plant_time"):
+        rows = [(step, data["experiments_by_step"][step], sec)
+                for step, sec in data["plant_time"].items()]
+        rows.append(("all", data["experiments"], sum(data["plant_time"].values())))
+        parts.append(table(("step", "experiments", "plant time [s]"), rows,
+                           "Plant time (what a slow FMU or a real axis pays for)"))
     unfinished = [p for p, done in (data.get("completed_parts") or {}).items() if not done]
     if unfinished:
         parts.append(f"not finished: {', '.join(unfinished)} (see the error below)")

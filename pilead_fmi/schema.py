@@ -30,6 +30,16 @@ def clean(x: Any) -> Any:
 
 
 N, S, B, ANY = "number", "string", "boolean", "any"
+INT = "integer"
+STEPS = ("loop_gain", "step_1", "step_2", "zn", "comparison", "disturbance", "robustness")
+"""The steps of the procedure as the result JSON's keys (see :func:`step_key`)."""
+
+
+def step_key(step: str) -> str:
+    """The result JSON's key of an experiment's ``step`` label: "step 1 (refine)" is
+    ``step_1``, "Ziegler-Nichols" is ``zn``."""
+    head = step.split(" (")[0].strip()
+    return "zn" if head == "Ziegler-Nichols" else head.replace(" ", "_") or "run"
 _RUN = {"index": N, "verdict": S, "reason": S, "omega_osc": N, "growth": N}
 _METRICS = {**{k: N for k in ("overshoot", "rise_time", "settling_time_2", "settling_time_5",
                               "steady_state_error", "iae", "u_peak", "u_tv", "u_noise",
@@ -56,6 +66,7 @@ COMMON_SCHEMA: dict[str, Any] = {
     "Kp_bar": N, "kp_bar_source": S,
     "k_search": [{"Kp": N, "M": N, "verdict": S, "index": N}],
     "completed_parts": {"pilead": B, "zn": B, "comparison": B},
+    "plant_time": {k: N for k in STEPS}, "experiments_by_step": {k: N for k in STEPS},
     "runs": [{"index": N, "step": S, "controller": ANY, "x_ref": N, "duration": N,
               "disturbance": B, "verdict": S, "reason": S, "omega_osc": N, "growth": N,
               "overshoot": N}], "ticks": N, "decisions": [S], "completed": B,
@@ -93,9 +104,6 @@ def result_schema(procedure: str) -> dict[str, Any]:
 
 
 # -- checking what comes in: the same language, read the other way ---------------------------
-
-INT = "integer"
-
 
 def check(value: Any, schema: Any, path: str = "") -> list[str]:
     """What in ``value`` breaks ``schema`` (this module's language; ``integer`` too), as
