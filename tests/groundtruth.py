@@ -5,6 +5,7 @@ applied over [k dt, (k + 1) dt]), with the controller discretised as the loop do
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -16,6 +17,7 @@ from pilead_fmi.control import Controller
 DT = 1e-4
 
 
+@functools.lru_cache(maxsize=64)
 def zoh_plant(K: float, T: float, dt: float = DT) -> tuple[np.ndarray, np.ndarray]:
     """Exact ZOH discretisation of the lag and integrator (states: position, velocity)."""
     A = np.array([[0.0, 1.0], [0.0, -1.0 / T]])
@@ -58,15 +60,18 @@ def ultimate(make, lo: float, hi: float, K: float, T: float, tau: float) -> tupl
 
 
 def loop_response(c: Controller, K: float, T: float, tau: float, w: np.ndarray) -> np.ndarray:
+    """L(exp(j w dt)) = C(z) G(z) of the sampled loop at the frequencies ``w`` (rad/s)."""
     Ap, Bp = zoh_plant(K, T)
     d = c.discretize(DT)
-    z = np.exp(1j * w * DT)
-    I2 = np.eye(2)
-    G = np.array([(np.array([1.0, 0.0]) @ np.linalg.solve(zk * I2 - Ap, Bp)) for zk in z])
+    z = np.exp(1j * np.asarray(w, dtype=np.float64) * DT)
+    G = np.linalg.solve(z[:, None, None] * np.eye(2) - Ap, np.broadcast_to(
+        Bp.astype(complex)[:, None], (len(z), 2, 1)))[:, 0, 0]
     G *= z ** (-int(round(tau / DT)))
     n = len(d.B)
     if n:
-        C = np.array([d.C @ np.linalg.solve(zk * np.eye(n) - d.A, d.B) + d.D for zk in z])
+        x = np.linalg.solve(z[:, None, None] * np.eye(n) - d.A, np.broadcast_to(
+            d.B.astype(complex)[:, None], (len(z), n, 1)))[:, :, 0]
+        C = x @ d.C + d.D
     else:
         C = np.full(len(z), d.D)
     return C * G
@@ -82,3 +87,80 @@ def phase_margin(c: Controller, K: float, T: float, tau: float) -> float:
     wc = math.exp(brentq(f, math.log(w[i - 1]), math.log(w[i])))
     phase = np.unwrap(np.angle(loop_response(c, K, T, tau, np.linspace(w[0], wc, 20000))))
     return float(180.0 + math.degrees(phase[-1]))
+
+
+NYQUIST = math.pi / DT
+
+
+def _dense(c: Controller, K: float, T: float, tau: float, n: int = 20000
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """L on a logarithmic grid from 0.1 rad/s to just below the Nyquist frequency, fine
+    enough that the unwrapped phase of the dead time steps by well under 180 deg."""
+    w = np.logspace(-1, math.log10(0.999 * NYQUIST), n)
+    return w, loop_response(c, K, T, tau, w)
+
+
+def _at(c: Controller, K: float, T: float, tau: float, w: float) -> complex:
+    return complex(loop_response(c, K, T, tau, np.array([w]))[0])
+
+
+def gain_crossover(c: Controller, K: float, T: float, tau: float) -> tuple[float, float]:
+    """The (first) gain crossover omega_c (rad/s) and the phase margin there (deg)."""
+    w, L = _dense(c, K, T, tau)
+    i = int(np.flatnonzero(np.abs(L) < 1.0)[0])
+    wc = math.exp(brentq(lambda lw: abs(_at(c, K, T, tau, math.exp(lw))) - 1.0,
+                         math.log(w[i - 1]), math.log(w[i]), xtol=1e-14))
+    phase = np.unwrap(np.angle(np.append(L[:i], _at(c, K, T, tau, wc))))
+    return wc, float(180.0 + math.degrees(phase[-1]))
+
+
+def gain_margin_db(c: Controller, K: float, T: float, tau: float) -> float | None:
+    """The gain margin (dB): the smallest -20 log10 |L| where L crosses the negative real
+    axis with |L| < 1, up to the Nyquist frequency; None where it never does."""
+    w, L = _dense(c, K, T, tau)
+    ph = np.unwrap(np.angle(L))
+    band = np.floor((ph - math.pi) / (2 * math.pi))  # which odd multiple of pi lies below
+    cross = np.flatnonzero(band[:-1] != band[1:])
+    # Refine the three crossings of largest |L| (the dead time makes dozens up to Nyquist).
+    cross = cross[np.argsort(-np.abs(L[cross]))[:3]]
+    best = None
+    for i in cross:
+        level = math.pi + 2 * math.pi * max(band[i], band[i + 1])
+        shift = ph[i] - np.angle(L[i])  # the unwrapping offset at point i
+
+        def f(lw, level=level, shift=shift):
+            p = np.angle(_at(c, K, T, tau, math.exp(lw))) + shift
+            return math.remainder(p - level, 2 * math.pi)
+
+        w180 = math.exp(brentq(f, math.log(w[i]), math.log(w[i + 1]), xtol=1e-14))
+        g = -20.0 * math.log10(abs(_at(c, K, T, tau, w180)))
+        if g > 0 and (best is None or g < best):
+            best = g
+    return best
+
+
+def peak_sensitivity(c: Controller, K: float, T: float, tau: float) -> float:
+    """Ms = max |1 / (1 + L)| up to the Nyquist frequency."""
+    from scipy.optimize import minimize_scalar
+
+    w, L = _dense(c, K, T, tau)
+    s = np.abs(1.0 / (1.0 + L))
+    k = int(np.argmax(s))
+    lo, hi = math.log(w[max(k - 1, 0)]), math.log(w[min(k + 1, len(w) - 1)])
+    res = minimize_scalar(lambda lw: -abs(1.0 / (1.0 + _at(c, K, T, tau, math.exp(lw)))),
+                          bounds=(lo, hi), method="bounded", options={"xatol": 1e-12})
+    return float(max(-res.fun, s[k]))
+
+
+def delay_margin(c: Controller, K: float, T: float, tau: float) -> float:
+    """The extra delay (s) that closes the phase margin at the crossover: pm / omega_c."""
+    wc, pm = gain_crossover(c, K, T, tau)
+    return math.radians(pm) / wc
+
+
+def margins(c: Controller, K: float, T: float, tau: float) -> dict[str, float | None]:
+    """The exact pm (deg), gm (dB), Ms, delay margin (s) and omega_c (rad/s) of the loop."""
+    wc, pm = gain_crossover(c, K, T, tau)
+    return {"pm_deg": pm, "gm_db": gain_margin_db(c, K, T, tau),
+            "ms": peak_sensitivity(c, K, T, tau), "delay_margin_s": math.radians(pm) / wc,
+            "omega_c": wc}

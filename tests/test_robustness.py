@@ -1,0 +1,237 @@
+"""The robustness experiment: the excitation, the estimation of S and L on synthetic data
+with known answers, and the margins measured on the linear servo FMU against the exact
+margins of its sampled loop."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from groundtruth import DT, loop_response
+from groundtruth import margins as exact_margins
+
+from pilead_fmi import robustness as rb
+from pilead_fmi.control import Controller
+from pilead_fmi.errors import CannotFinish, InputError
+
+FULL = rb.MODES["full"]
+QUICK = rb.MODES["quick"]
+CORE = (0.07, 0.016, 0.012)  # the paper's linear core: K, T, tau
+PI = Controller.pi(434.0, 0.339)  # the core tuned by pilead-fmi (issue 9)
+
+
+def excitation(omega_c: float = 40.0, settings: rb.RobustnessSettings = FULL, start: int = 500,
+               amplitude: float = 0.05) -> rb.Multisine:
+    return rb.design(omega_c, DT, start, settings).scaled(amplitude)
+
+
+def synthetic_u(S: np.ndarray, exc: rb.Multisine, discard: int, periods: int,
+                noise: float = 0.0, seed: int = 0, cubic: float = 0.0) -> np.ndarray:
+    """The input of a loop whose input sensitivity at the tones is S, in periodic steady
+    state from the excitation's start (rest value 2 V), with white noise and optionally a
+    cubic distortion of the loop's answer."""
+    N = exc.period
+    W = np.fft.rfft(exc.one_period())
+    U = np.zeros_like(W)
+    U[list(exc.harmonics)] = S * W[list(exc.harmonics)]
+    one = np.fft.irfft(U, N)
+    one = one + cubic * one**3
+    n = exc.start + (discard + periods) * N
+    u = np.full(n, 2.0)
+    u[exc.start:] += np.tile(one, discard + periods)
+    if noise:
+        u += np.random.default_rng(seed).normal(0.0, noise, n)
+    return u
+
+
+def sensitivity(c: Controller, omega: np.ndarray, core=CORE) -> np.ndarray:
+    return 1.0 / (1.0 + loop_response(c, *core, omega))
+
+
+# -- the excitation --------------------------------------------------------------------------
+
+
+def test_multisine_is_periodic_and_lies_on_its_harmonics():
+    exc = excitation()
+    w = exc.profile(exc.start + 3 * exc.period + 17)
+    assert np.all(w[:exc.start] == 0)
+    one = w[exc.start:exc.start + exc.period]
+    assert np.array_equal(one, w[exc.start + exc.period:exc.start + 2 * exc.period])
+    spectrum = np.abs(np.fft.rfft(one)) * 2 / exc.period
+    on = np.zeros(len(spectrum), dtype=bool)
+    on[list(exc.harmonics)] = True
+    assert np.allclose(spectrum[on], exc.amplitude, rtol=1e-9)
+    assert np.max(spectrum[~on]) < 1e-12 * exc.amplitude  # no leakage
+    back = rb.Multisine.from_json(exc.to_json())
+    assert back == exc and np.array_equal(back.one_period(), exc.one_period())
+
+
+def test_grid_spans_a_tenth_of_the_crossover_to_a_quarter_of_the_sample_rate():
+    omega_c = 40.0
+    N, h = rb.tone_grid(omega_c, DT, FULL)
+    w = 2 * math.pi * h / (N * DT)
+    assert w[0] == pytest.approx(0.1 * omega_c, rel=1e-3)  # the fundamental
+    assert w[-1] <= 0.25 * 2 * math.pi / DT and w[-1] > 0.2 * 2 * math.pi / DT
+    ratio = w[1:] / w[:-1]
+    above = w[:-1] >= 0.8 * omega_c
+    # 20 a decade (12 % apart) from 0.8 omega_c on, within the rounding to harmonics
+    assert np.all(ratio[above] < 10 ** (1 / 20) * 1.06)
+    assert np.all(np.diff(h[w <= 0.8 * omega_c]) == 1)  # below it every harmonic
+    Nq, hq = rb.tone_grid(omega_c, DT, QUICK)
+    assert Nq == pytest.approx(N / 2, abs=1) and len(hq) < 0.6 * len(h)
+
+
+def test_random_phases_are_seeded_and_bad_designs_are_refused():
+    N, h = rb.tone_grid(40.0, DT, FULL)
+    assert np.array_equal(rb.random_phases(h, N, FULL), rb.random_phases(h, N, FULL))
+    other = dataclasses.replace(FULL, phase_seed=1)
+    assert not np.array_equal(rb.random_phases(h, N, FULL), rb.random_phases(h, N, other))
+    with pytest.raises(CannotFinish, match="too slow"):
+        rb.tone_grid(0.01, DT, FULL)
+    with pytest.raises(InputError):
+        rb.Multisine(0, 100, (3, 2), 1.0, (0.0, 0.0))
+    with pytest.raises(InputError):
+        rb.RobustnessSettings(periods=1)
+
+
+def test_amplitude_fills_the_room_to_the_nearer_limit():
+    unit = rb.design(40.0, DT, 0, FULL)
+    peak = float(np.max(np.abs(unit.one_period())))
+    a = rb.amplitude(unit, 2.0, (0.0, 10.0), 0.01, FULL)
+    # s_max x peak(w) + noise_sigmas x sigma_u = range_fraction x (u0 - u_min)
+    assert FULL.s_max * a.value * peak + FULL.noise_sigmas * 0.01 == pytest.approx(0.8 * 2.0)
+    assert "predicted SNR" in a.why
+    assert rb.amplitude(unit, 8.0, (0.0, 10.0), 0.01, FULL).value == pytest.approx(a.value)
+    with pytest.raises(CannotFinish, match="no room"):
+        rb.amplitude(unit, 0.02, (0.0, 10.0), 0.01, FULL)
+
+
+# -- the estimation on synthetic data ---------------------------------------------------------
+
+
+def test_estimate_of_a_known_loop_without_noise():
+    exc = excitation()
+    S = sensitivity(PI, exc.omegas(DT))
+    u = synthetic_u(S, exc, 1, FULL.periods)
+    m = rb.estimate(u, exc, 1, DT, FULL)
+    exact = exact_margins(PI, *CORE)
+    v = m.values
+    assert np.allclose(m.response.S, S, rtol=1e-9) and m.response.used.all()
+    assert v.pm_deg == pytest.approx(exact["pm_deg"], abs=0.01)
+    assert v.gm_db == pytest.approx(exact["gm_db"], abs=0.005)
+    assert v.ms == pytest.approx(exact["ms"], rel=1e-3)
+    assert v.delay_margin == pytest.approx(exact["delay_margin_s"], rel=1e-3)
+    assert v.omega_c == pytest.approx(exact["omega_c"], rel=1e-3)
+    assert max(m.sd.values()) < 1e-6  # no noise, no distortion: no spread
+    assert m.distortion < 1e-9
+
+
+def test_estimate_with_noise_lies_within_its_uncertainty():
+    exc = excitation()
+    S = sensitivity(PI, exc.omegas(DT))
+    on_grid = rb.margins(exc.omegas(DT), S)
+    for seed in (3, 4, 5):
+        u = synthetic_u(S, exc, 1, FULL.periods, noise=0.01, seed=seed)
+        m = rb.estimate(u, exc, 1, DT, FULL)
+        for k in rb.SD_KEYS:
+            assert abs(getattr(m.values, k) - getattr(on_grid, k)) <= 4 * m.sd[k], k
+            assert m.sd[k] > 0
+        point = m.to_json()["points"][10]
+        assert set(point) == {"omega", "re", "im", "coherence", "snr", "distortion", "used"}
+        assert 0 < point["coherence"] <= 1
+    # The same noise, twice as large: twice the uncertainty.
+    double = rb.estimate(synthetic_u(S, exc, 1, FULL.periods, noise=0.02, seed=5), exc, 1, DT,
+                         FULL)
+    for k in rb.SD_KEYS:
+        assert double.sd[k] / m.sd[k] == pytest.approx(2.0, rel=0.05), k
+
+
+def test_monte_carlo_is_reproducible():
+    exc = excitation()
+    u = synthetic_u(sensitivity(PI, exc.omegas(DT)), exc, 1, FULL.periods, noise=3e-4)
+    a = rb.estimate(u, exc, 1, DT, FULL)
+    b = rb.estimate(u.copy(), exc, 1, DT, FULL)
+    assert a.to_json() == b.to_json()
+    c = rb.estimate(u, exc, 1, DT, dataclasses.replace(FULL, mc_seed=7))
+    assert c.values == a.values and c.sd != a.sd
+    assert c.sd["pm_deg"] == pytest.approx(a.sd["pm_deg"], rel=0.3)
+
+
+def test_points_below_the_snr_threshold_are_left_out():
+    exc = excitation()
+    S = sensitivity(PI, exc.omegas(DT))
+    u = synthetic_u(S, exc, 1, FULL.periods)
+    # A disturbance at the three lowest tones, of another phase in every period.
+    rng = np.random.default_rng(1)
+    N = exc.period
+    k = np.arange(N)
+    for p in range(1 + FULL.periods):
+        seg = slice(exc.start + p * N, exc.start + (p + 1) * N)
+        for h in exc.harmonics[:3]:
+            u[seg] += 0.2 * np.cos(2 * math.pi * h * k / N + rng.uniform(0, 2 * math.pi))
+    m = rb.estimate(u, exc, 1, DT, FULL)
+    assert not m.response.used[:3].any() and m.response.used[5:].all()
+    points = m.to_json()["points"]
+    assert [p["used"] for p in points[:3]] == [False, False, False]
+    assert points[0]["snr"] < FULL.min_snr <= points[5]["snr"]
+    exact = exact_margins(PI, *CORE)
+    assert m.values.pm_deg == pytest.approx(exact["pm_deg"], abs=0.05)
+
+
+def test_gain_margin_is_null_where_the_phase_never_crosses():
+    # L = K / (s (T s + 1)): the phase tends to -180 deg and never crosses it.
+    K, T = 50.0, 0.01
+    N, h = rb.tone_grid(40.0, DT, FULL)
+    w = 2 * math.pi * h / (N * DT)
+    L = K / (1j * w * (1j * w * T + 1))
+    v = rb.margins(w, 1 / (1 + L))
+    wc = math.sqrt((-1 + math.sqrt(1 + 4 * K**2 * T**2)) / (2 * T**2))
+    pm = 90.0 - math.degrees(math.atan(wc * T))
+    assert v.gm_db is None and v.omega_180 is None
+    assert v.omega_c == pytest.approx(wc, rel=1e-4)
+    assert v.pm_deg == pytest.approx(pm, abs=0.01)
+    assert v.delay_margin == pytest.approx(math.radians(pm) / wc, rel=1e-4)
+    assert rb.Margins(v, dict.fromkeys(rb.SD_KEYS), rb.FrequencyResponse(
+        w, 1 / (1 + L), *(np.zeros(len(w)),) * 4, np.ones(len(w), bool)),
+        rb.Multisine(0, N, tuple(int(x) for x in h), 1.0, (0.0,) * len(h)), 1, 5
+    ).to_json()["gm_db"] is None
+
+
+def test_the_worst_of_several_crossovers():
+    # An integrator with an anti-resonance and a resonance above it (a collocated flexible
+    # axis): |L| crosses 1 three times.
+    def L(w):
+        s = 1j * w
+        return (60 / s * np.exp(-0.002 * s) * (s * s + 24 * s + 120**2) / 120**2
+                * 200**2 / (s * s + 40 * s + 200**2))
+
+    dense = np.logspace(0, 4, 400_000)
+    lm = np.log(np.abs(L(dense)))
+    ph = np.unwrap(np.angle(L(dense)))
+    i = np.flatnonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))
+    truth = [(dense[j], 180 + math.degrees(ph[j])) for j in i]
+    assert len(truth) == 3
+    N, h = rb.tone_grid(40.0, DT, FULL)
+    w = 2 * math.pi * h / (N * DT)
+    v = rb.margins(w, 1 / (1 + L(w)))
+    assert len(v.crossovers) == 3
+    for (w1, p1), (w2, p2) in zip(v.crossovers, truth, strict=True):
+        assert w1 == pytest.approx(w2, rel=2e-3) and p1 == pytest.approx(p2, abs=1.0)
+    worst = min(truth, key=lambda c: c[1])
+    assert v.pm_deg == pytest.approx(worst[1], abs=0.2) and v.omega_c == pytest.approx(
+        worst[0], rel=1e-3)
+    assert v.delay_margin == pytest.approx(min(math.radians(p) / w for w, p in truth), rel=3e-3)
+
+
+def test_distortion_is_read_between_the_tones():
+    exc = excitation()
+    S = sensitivity(PI, exc.omegas(DT))
+    linear = rb.estimate(synthetic_u(S, exc, 1, FULL.periods, noise=1e-3), exc, 1, DT, FULL)
+    bent = rb.estimate(synthetic_u(S, exc, 1, FULL.periods, noise=1e-3, cubic=0.3), exc, 1,
+                       DT, FULL)
+    # The noise alone leaves the free harmonics at the noise level; a cubic answer (2 % of
+    # S here) puts its products there, and S carries the distortion in its uncertainty.
+    assert linear.distortion < 0.001 < 0.01 < bent.distortion < 0.03
+    assert bent.sd["pm_deg"] > 20 * linear.sd["pm_deg"]
