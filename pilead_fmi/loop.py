@@ -23,6 +23,7 @@ from . import kernel
 from .control import Controller
 from .errors import CannotFinish, InputError
 from .plant import DT, Plant
+from .robustness import Multisine
 
 ABORT_REASONS = {
     kernel.NONFINITE: "the measured output is NaN or infinite",
@@ -65,7 +66,8 @@ class Pulse:
 class Experiment:
     """What to run: a controller, a step from ``x0`` to ``x_ref`` at ``step_time``, an
     optional disturbance pulse, for ``duration`` s. ``u_ff`` is the constant feed-forward
-    added to u (gravity compensation). ``step`` names the procedure step it belongs to."""
+    added to u (gravity compensation); ``excitation`` an optional multisine w added to u as
+    well (the robustness experiment). ``step`` names the procedure step it belongs to."""
 
     controller: Controller
     x_ref: float
@@ -75,6 +77,7 @@ class Experiment:
     u_ff: float = 0.0
     disturbance: Pulse | None = None
     step: str = ""
+    excitation: Multisine | None = None
 
     def __post_init__(self) -> None:
         for name in ("x_ref", "duration", "x0", "step_time", "u_ff"):
@@ -98,6 +101,8 @@ class Experiment:
              "duration": self.duration, "step_time": self.step_time, "u_ff": self.u_ff,
              "disturbance": dataclasses.asdict(self.disturbance) if self.disturbance else None,
              "step": self.step}
+        if self.excitation is not None:
+            d["excitation"] = self.excitation.to_json()
         return d
 
     @classmethod
@@ -106,7 +111,9 @@ class Experiment:
         return cls(controller=Controller.from_params(dict(d["controller"])),
                    x_ref=d["x_ref"], duration=d["duration"], x0=d.get("x0", 0.0),
                    step_time=d.get("step_time", 0.05), u_ff=d.get("u_ff", 0.0),
-                   disturbance=Pulse(**dist) if dist else None, step=d.get("step", ""))
+                   disturbance=Pulse(**dist) if dist else None, step=d.get("step", ""),
+                   excitation=Multisine.from_json(d["excitation"]) if d.get("excitation")
+                   else None)
 
     def key(self) -> str:
         """What identifies the experiment physically (all but its duration and step label):
@@ -204,6 +211,8 @@ class LoopCall:
         self.controller = exp.controller.discretize(plant.dt)
         self.t, self.r, self.d = _profiles(exp, plant.dt)
         self.ff = np.full(len(self.t), exp.u_ff)
+        if exp.excitation is not None:
+            self.ff += exp.excitation.profile(len(self.t))
         self.real_extras = [v for v in plant.extras if v.is_float64]
         self.flags = [v for v in plant.extras if not v.is_float64]
         self.vr_out = np.array([plant.output.vr] + [v.vr for v in self.real_extras],
