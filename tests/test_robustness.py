@@ -5,16 +5,28 @@ margins of its sampled loop."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
 import pytest
-from groundtruth import DT, loop_response
+from groundtruth import DT, loop_response, ultimate
 from groundtruth import margins as exact_margins
 
 from pilead_fmi import robustness as rb
 from pilead_fmi.control import Controller
 from pilead_fmi.errors import CannotFinish, InputError
+from pilead_fmi.loop import Experiment
+from pilead_fmi.runners import open_plant
+from pilead_fmi.session import Session
+from pilead_fmi.tuning import (
+    TuningSettings,
+    gain,
+    integrator_time,
+    lead,
+    loop_robustness,
+    ziegler_nichols,
+)
 
 FULL = rb.MODES["full"]
 QUICK = rb.MODES["quick"]
@@ -235,3 +247,114 @@ def test_distortion_is_read_between_the_tones():
     # S here) puts its products there, and S carries the distortion in its uncertainty.
     assert linear.distortion < 0.001 < 0.01 < bent.distortion < 0.03
     assert bent.sd["pm_deg"] > 20 * linear.sd["pm_deg"]
+
+
+# -- the experiment on the linear servo FMU ----------------------------------------------------
+
+
+def test_an_experiment_carries_its_excitation_to_the_plant_input():
+    exc = excitation(start=300)
+    exp = Experiment(Controller.p(200.0), 0.005, 0.3, u_ff=0.5, excitation=exc, step="x")
+    assert Experiment.from_json(json.loads(json.dumps(exp.to_json()))) == exp
+    assert exp.key() != dataclasses.replace(exp, excitation=None).key()
+    assert exp.key() != dataclasses.replace(exp, excitation=exc.scaled(0.5)).key()
+    runner, setup = open_plant(model="linear_servo")
+    with runner.plant:
+        tr = runner.run(exp, 0, None)
+    # u = Kp e + u_ff + w: the recorded u is what the plant got, the excitation included.
+    w = tr.u - 200.0 * tr.e - 0.5
+    assert np.allclose(w, exc.profile(tr.n), atol=1e-12)
+
+
+def _procedure_controllers(K, T, tau, kp0):
+    runner, setup = open_plant(model="linear_servo", params={"gain": K, "lag": T,
+                                                              "dead_time": tau})
+    with runner.plant:
+        s = Session(runner, setup)
+        st = TuningSettings(kp0=kp0)
+        ti, Ti = integrator_time(s, st, kp0)
+        g = gain(s, st, kp0, Ti, ti.omega)
+        _, pid = ziegler_nichols(s, st, kp0, ti.omega)
+    return {"PI": Controller.pi(g.Kp, Ti), "PI-Lead": lead(g.Kp, Ti, st), "PID": pid}
+
+
+def _fixed_controllers(K, T, tau):
+    ku, wu = ultimate(Controller.p, 10, 1e5, K, T, tau)
+    tu = 2 * math.pi / wu
+    return {"PI": PI, "PI-Lead": lead(PI.Kp, PI.Ti, TuningSettings()),
+            "PID": Controller.pid(0.6 * ku, 0.5 * tu, 0.125 * tu)}
+
+
+SERVOS = {"core": (*CORE, None), "slow": (0.04, 0.01, 0.02, 400.0)}
+
+
+@pytest.fixture(scope="module")
+def servo_controllers():
+    """The paper's core with the PI of issue 9 and the exact ZN-PID; a second plant with
+    the controllers the procedure tunes on it."""
+    return {"core": _fixed_controllers(*CORE),
+            "slow": _procedure_controllers(*SERVOS["slow"])}
+
+
+def _measure(servo, controllers, noise, settings=FULL, names=("PI", "PI-Lead", "PID")):
+    K, T, tau, _ = SERVOS[servo]
+    runner, setup = open_plant(model="linear_servo", params={
+        "gain": K, "lag": T, "dead_time": tau, "noise_amplitude": noise})
+    with runner.plant:
+        s = Session(runner, setup)
+        out = {n: loop_robustness(s, TuningSettings(), settings, n, controllers[n])
+               for n in names}
+    return out, s
+
+
+TOLERANCE = {"pm_deg": 2.0, "gm_db": 0.5}  # absolute, deg and dB
+RELATIVE = {"ms": 0.03, "delay_margin": 0.05}
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-5], ids=["noise-free", "noisy"])
+@pytest.mark.parametrize("servo", list(SERVOS))
+def test_margins_on_the_linear_servo(servo, noise, servo_controllers):
+    K, T, tau, _ = SERVOS[servo]
+    controllers = servo_controllers[servo]
+    measured, s = _measure(servo, controllers, noise)
+    for name, r in measured.items():
+        v, exact = r.margins.values, exact_margins(controllers[name], K, T, tau)
+        assert abs(v.pm_deg - exact["pm_deg"]) <= TOLERANCE["pm_deg"], name
+        assert abs(v.gm_db - exact["gm_db"]) <= TOLERANCE["gm_db"], name
+        assert abs(v.ms / exact["ms"] - 1) <= RELATIVE["ms"], name
+        assert abs(v.delay_margin / exact["delay_margin_s"] - 1) <= RELATIVE["delay_margin"], name
+        assert abs(v.omega_c / exact["omega_c"] - 1) <= 0.02, name
+        assert r.margins.response.used.all()  # at this noise every point is good
+        assert r.run.experiment.excitation == r.margins.excitation
+        assert r.margins.distortion < 0.005  # a linear plant
+    # Every experiment went through the session: a step and a robustness run per loop.
+    assert [run.experiment.step for run in s.runs] == ["robustness (step)", "robustness"] * 3
+
+
+def test_uncertainty_covers_the_error_at_ten_times_the_noise(servo_controllers):
+    K, T, tau, _ = SERVOS["core"]
+    controllers = servo_controllers["core"]
+    measured, _ = _measure("core", controllers, 1e-4, names=("PI", "PI-Lead"))
+    for name, r in measured.items():
+        m, exact = r.margins, exact_margins(controllers[name], K, T, tau)
+        fr = m.response
+        # What a noise-free reading on the same grid gives: the interpolation's own error.
+        grid = rb.margins(fr.omega[fr.used], sensitivity(controllers[name], fr.omega[fr.used]))
+        for key, ex in (("pm_deg", "pm_deg"), ("gm_db", "gm_db"), ("ms", "ms"),
+                        ("delay_margin", "delay_margin_s"), ("omega_c", "omega_c")):
+            bias = abs(getattr(grid, key) - exact[ex])
+            assert abs(getattr(m.values, key) - exact[ex]) <= 4 * m.sd[key] + bias, (name, key)
+        assert abs(m.values.pm_deg - exact["pm_deg"]) <= TOLERANCE["pm_deg"]
+
+
+def test_quick_margins_on_the_linear_servo(servo_controllers):
+    K, T, tau, _ = SERVOS["core"]
+    controllers = servo_controllers["core"]
+    quick, _ = _measure("core", controllers, 1e-5, settings=QUICK)
+    for name, r in quick.items():
+        v, exact = r.margins.values, exact_margins(controllers[name], K, T, tau)
+        assert abs(v.pm_deg - exact["pm_deg"]) <= TOLERANCE["pm_deg"], name
+        assert abs(v.gm_db - exact["gm_db"]) <= TOLERANCE["gm_db"], name
+        assert abs(v.ms / exact["ms"] - 1) <= RELATIVE["ms"], name
+        assert abs(v.delay_margin / exact["delay_margin_s"] - 1) <= RELATIVE["delay_margin"], name
+        assert len(r.margins.excitation.harmonics) <= 32
