@@ -16,10 +16,11 @@ from typing import Any, TextIO
 import numpy as np
 
 from . import __version__
+from .analysis import phase_margin_deg, zeta_from_overshoot
 from .loop import Experiment
 from .schema import SCHEMA_VERSION, clean
 from .session import PlantSetup, Run, Session
-from .tuning import TuningResult
+from .tuning import Robustness, TuningResult
 
 NON_REPRODUCIBLE = ("session",)
 """Result fields that differ between a live session and its replay: the session block
@@ -84,6 +85,9 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     noise = lead_noise(result)
     if noise:
         out["lead_noise"] = noise
+    if result.robustness:
+        out["robustness"] = {name: robustness_json(result, name, r)
+                             for name, r in result.robustness.items()}
     out["runs"] = [
         {"index": r.index, "step": r.experiment.step,
          "controller": r.experiment.controller.params(), "x_ref": r.experiment.x_ref,
@@ -97,6 +101,21 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     out["ticks"] = int(sum(r.trace.n for r in session.runs))
     out["decisions"] = [msg for _, msg in session.notes]
     return clean(out)
+
+
+def robustness_json(result: TuningResult, name: str, r: Robustness) -> dict[str, Any]:
+    """One loop's measured margins (README: the result JSON's ``robustness``), with the
+    paper's estimate from the overshoot beside them: for the PI the result's M and phi_m_deg
+    (step 2, eqs. 3.4-3.5), for the others eqs. (3.4)-(3.5) on their step's overshoot."""
+    d = r.margins.to_json()
+    if name == "PI" and result.gain is not None:
+        M, phi = result.gain.M, result.gain.phi_m_deg
+    else:
+        M = r.step.response.overshoot
+        phi = phase_margin_deg(zeta_from_overshoot(M / 100.0))
+    d.update({"duration": r.duration, "step_index": r.step.index, "M": M,
+              "phi_m_from_M_deg": phi})
+    return d
 
 
 def lead_noise(result: TuningResult) -> dict[str, float] | None:
@@ -211,6 +230,8 @@ def text_report(data: dict[str, Any]) -> str:
 
         parts.append(table(("", "paper", "pilead-fmi", "difference"), comparison(data),
                            "The paper (Section 4) against this run"))
+    if data.get("robustness"):
+        parts.append(robustness_text(data))
     if data.get("lead_noise"):
         n = data["lead_noise"]
         parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} V (PI) -> "
@@ -219,6 +240,36 @@ def text_report(data: dict[str, Any]) -> str:
     if unfinished:
         parts.append(f"not finished: {', '.join(unfinished)} (see the error below)")
     return "\n\n".join(parts) + "\n"
+
+
+def _pm(value: float | None, sd: float | None, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.{digits}g}" + (f" +- {sd:.2g}" if sd is not None else "")
+
+
+def robustness_text(data: dict[str, Any]) -> str:
+    """The measured margins beside the paper's estimate from the overshoot."""
+    rob = data["robustness"]
+    rows = [(name, _pm(m["pm_deg"], m["pm_deg_sd"]), _pm(m["gm_db"], m["gm_db_sd"]),
+             _pm(m["ms"], m["ms_sd"]), _pm(m["delay_margin_s"], m["delay_margin_s_sd"]),
+             _pm(m["omega_c"], m["omega_c_sd"]), f"{m['phi_m_from_M_deg']:.3g}",
+             f"{m['points_used']}/{len(m['points'])}", f"{100 * m['distortion']:.2g}")
+            for name, m in rob.items()]
+    out = [table(("loop", "pm [deg]", "gm [dB]", "Ms", "delay margin [s]", "omega_c [rad/s]",
+                  "phi_m(M) [deg]", "points", "distortion [%]"), rows,
+                 "Robustness, measured: a multisine w added to u at the operating point, "
+                 "L = 1/S - 1 from S = U/W\n(+- one standard deviation from noise and "
+                 "distortion; phi_m(M): the paper's estimate from the overshoot, eqs. 3.4-3.5)")]
+    out.append("excitation: " + ", ".join(f"{n} {m['amplitude']:.3g} V a tone" for n, m in
+                                          rob.items())
+               + f"; plant time {sum(m['duration'] for m in rob.values()):.3g} s")
+    pi = rob.get("PI")
+    if pi and pi["pm_deg"] is not None:
+        out.append(f"the paper (Section 3.2): M = {pi['M']:.3g} % in [30, 40] % stands for a "
+                   f"phase margin of {pi['phi_m_from_M_deg']:.3g} deg; measured on the PI loop: "
+                   f"{_pm(pi['pm_deg'], pi['pm_deg_sd'])} deg")
+    return "\n".join(out)
 
 
 # -- plots ---------------------------------------------------------------------------------
@@ -329,7 +380,70 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         axu.grid(alpha=0.3)
         save(fig, "fig10_pid.png")
+    fig = margins_figure(result)
+    if fig is not None:
+        p = folder / "fig11_margins.png"
+        fig.savefig(p, dpi=110)
+        out.append(p)
     return out
+
+
+COLOURS = {"PI": "C0", "PI-Lead": "C1", "PID": "C2"}
+
+
+def margins_figure(result: TuningResult) -> Any:
+    """Fig. 11: the measured L of every loop, as a Bode plot with the crossovers and the
+    phase crossing marked, and as a Nyquist plot with each loop's Ms circle (the points of
+    the Nyquist curve within 1 / Ms of -1). Points left out (below the SNR threshold) are
+    hollow. A ``matplotlib.figure.Figure`` (no pyplot state); None without measurements."""
+    if not result.robustness:
+        return None
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12, 6.5), layout="constrained")
+    grid = fig.add_gridspec(2, 2, width_ratios=(1.4, 1))
+    ax_mag = fig.add_subplot(grid[0, 0])
+    ax_ph = fig.add_subplot(grid[1, 0], sharex=ax_mag)
+    ax_nq = fig.add_subplot(grid[:, 1])
+    t = np.linspace(0, 2 * np.pi, 200)
+    for name, r in result.robustness.items():
+        fr, v = r.margins.response, r.margins.values
+        colour = COLOURS.get(name, "k")
+        L = fr.L
+        mag = 20 * np.log10(np.abs(L))
+        used = fr.used
+        phase = np.degrees(np.unwrap(np.angle(L[used])))
+        if v.omega_c is not None:  # the branch of the margins: arg L = pm - 180 at omega_c
+            at = np.interp(math.log(v.omega_c), np.log(fr.omega[used]), phase)
+            phase += 360.0 * round((v.pm_deg - 180.0 - at) / 360.0)
+        label = (f"{name}: pm {_pm(v.pm_deg, r.margins.sd['pm_deg'])} deg, gm "
+                 f"{_pm(v.gm_db, r.margins.sd['gm_db'])} dB, Ms {_pm(v.ms, r.margins.sd['ms'])}")
+        ax_mag.semilogx(fr.omega[used], mag[used], "o-", color=colour, ms=3, lw=1, label=label)
+        ax_mag.semilogx(fr.omega[~used], mag[~used], "o", color=colour, ms=4, mfc="none")
+        ax_ph.semilogx(fr.omega[used], phase, "o-", color=colour, ms=3, lw=1)
+        if v.omega_c is not None:
+            ax_ph.plot([v.omega_c] * 2, [-180, v.pm_deg - 180], color=colour, lw=2.5)
+        if v.omega_180 is not None:
+            ax_mag.plot([v.omega_180] * 2, [0, -v.gm_db], color=colour, lw=2.5)
+        near = used & (np.abs(L) < 4)
+        ax_nq.plot(L.real[near], L.imag[near], "o-", color=colour, ms=3, lw=1, label=name)
+        ax_nq.plot(-1 + np.cos(t) / v.ms, np.sin(t) / v.ms, "--", color=colour, lw=0.8)
+    ax_mag.axhline(0, color="k", lw=0.6)
+    ax_ph.axhline(-180, color="k", lw=0.6)
+    fig.suptitle("Fig. 11: the measured loop gain L = 1/S - 1 (bars: the phase margin at "
+                 "omega_c, the gain margin at the -180 deg crossing; hollow: left out)")
+    ax_mag.set(ylabel="|L| [dB]")
+    ax_ph.set(xlabel="omega [rad/s]", ylabel="arg L [deg]")
+    ax_mag.set_ylim(max(ax_mag.get_ylim()[0], -60), None)
+    ax_ph.set_ylim(max(ax_ph.get_ylim()[0], -400), None)
+    ax_nq.plot([-1], [0], "k+", ms=10)
+    ax_nq.set(xlim=(-3, 1), ylim=(-3, 1), aspect="equal", xlabel="Re L", ylabel="Im L",
+              title="Nyquist, with the circles |1 + L| = 1/Ms")
+    for ax in (ax_mag, ax_ph, ax_nq):
+        ax.grid(alpha=0.3, which="both")
+    ax_mag.legend(fontsize=7, loc="lower left")
+    ax_nq.legend(fontsize=8)
+    return fig
 
 
 # -- progress ------------------------------------------------------------------------------

@@ -52,7 +52,7 @@ COMMON_SCHEMA: dict[str, Any] = {
     "settings": ANY, "experiments": N,
     "Kp_bar": N, "kp_bar_source": S,
     "k_search": [{"Kp": N, "M": N, "verdict": S, "index": N}],
-    "completed_parts": {"pilead": B, "zn": B, "comparison": B},
+    "completed_parts": {"pilead": B, "zn": B, "comparison": B, "robustness": B},
     "runs": [{"index": N, "step": S, "controller": ANY, "x_ref": N, "duration": N,
               "disturbance": B, "verdict": S, "reason": S, "omega_osc": N, "growth": N,
               "overshoot": N}], "ticks": N, "decisions": [S], "completed": B,
@@ -70,6 +70,18 @@ ZN_SCHEMA: dict[str, Any] = {
     "zn": {"Ku": N, "Tu": N, "Kp": N, "Ti": N, "Td": N, "filter_order": N, "filter_hz": N,
            "search": [{"Kp": N, **_RUN}]},
 }
+MARGINS: dict[str, Any] = {
+    **{k: N for k in ("pm_deg", "pm_deg_sd", "gm_db", "gm_db_sd", "ms", "ms_sd",
+                      "delay_margin_s", "delay_margin_s_sd", "omega_c", "omega_c_sd",
+                      "omega_180", "omega_ms", "distortion", "amplitude", "period", "tones",
+                      "periods", "discarded", "points_used", "index", "duration", "step_index",
+                      "M", "phi_m_from_M_deg")},
+    "amplitude_why": S,
+    "crossovers": [{"omega": N, "pm_deg": N}],
+    "points": [{"omega": N, "re": N, "im": N, "coherence": N, "snr": N, "distortion": N,
+                "used": B}],
+}
+"""One loop's measured robustness (``robustness.<loop>``, README)."""
 EVALUATION_KEYS = {"controller": S, "x_ref": N, "disturbance": B, "index": N, "verdict": S,
                    "metrics": _METRICS}
 PROCEDURE_CONTROLLERS = {"pilead": ("PI", "PI-Lead"), "zn": ("PID",),
@@ -86,4 +98,5 @@ def result_schema(procedure: str) -> dict[str, Any]:
     names = PROCEDURE_CONTROLLERS[procedure]
     schema["controllers"] = {n: CONTROLLERS[n] for n in names}
     schema["evaluation"] = [EVALUATION_KEYS]
+    schema["robustness"] = {n: MARGINS for n in names}
     return schema
