@@ -101,6 +101,11 @@ def _tuning_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0)")
     g.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="growth per cycle read as a permanent oscillation (default 0.95,1.05)")
+    g.add_argument("--robustness", choices=("full", "quick", "off"),
+                   help="measure pm, gm, Ms and the delay margin of every final loop with a "
+                        "multisine at the plant input: full (default, about 30 s of plant "
+                        "time on the built-in actuator), quick (a coarser grid and fewer "
+                        "periods, for batch) or off")
 
 
 def _output_options(p: argparse.ArgumentParser, log: bool = True) -> None:
@@ -208,7 +213,7 @@ def _tuning_settings(args: argparse.Namespace) -> Any:
     from .api import settings_from
 
     names = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref", "zn_x_ref",
-             "seed")
+             "seed", "robustness")
     opts = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
     analysis = {"permanent_band": args.permanent_band} if args.permanent_band else None
     return settings_from(opts, analysis)

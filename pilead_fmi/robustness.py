@@ -62,16 +62,18 @@ class RobustnessSettings:
         room between the rest input and the nearer limit of the input's range.
     noise_sigmas : the controller's own noise on u is budgeted at this many of its standard
         deviations at rest.
-    min_snr : a point whose |S| is less than this many standard errors of S is left out: a
-        standard error of a tenth of |S| moves the phase of L at the crossover by 6 deg,
-        more than one point should decide.
+    min_snr : a point whose |L| is less than this many standard errors of L (from the noise)
+        is left out: a standard error of a tenth of |L| moves its phase by 6 deg, more than
+        one point should decide. High up, where |L| is far below 1, S is near 1 and L
+        drowns in the noise of S: those points go.
     pool : the noise variance of S at a tone is pooled with this many neighbours on either
         side: the noise spectrum is smooth, and (periods - 1) degrees of freedom alone would
         make the threshold itself random.
     max_halvings : a run that leaves the envelope or saturates the input is repeated with
         half the amplitude, at most this many times.
     mc_draws, mc_seed : the uncertainties come from this many Monte-Carlo draws of the
-        per-point noise, seeded (a replay gives the same numbers).
+        per-point noise, seeded (a replay gives the same numbers); 100 draws give each
+        standard deviation to about 7 %.
     max_period : the longest period, s: a crossover estimate so low that the period would be
         longer means the loop's step response is no guide.
     phase_seed, phase_draws : the tones' random phases (:func:`random_phases`).
@@ -93,7 +95,7 @@ class RobustnessSettings:
     min_snr: float = 10.0
     pool: int = 1
     max_halvings: int = 3
-    mc_draws: int = 200
+    mc_draws: int = 100
     mc_seed: int = 0
     max_period: float = 30.0
     phase_seed: int = 0
@@ -340,7 +342,7 @@ class FrequencyResponse:
     sd_nl : the standard deviation of S from the plant's nonlinear distortion, read on the
         harmonics between the tones (see :func:`frequency_response`).
     coherence : |mean U|^2 / mean |U|^2 over the periods, per tone (1: no noise).
-    snr : |S| / se.
+    snr : the signal-to-noise ratio of L: |L| / (se / |S|^2).
     used : the points at or above the SNR threshold.
     """
 
@@ -384,7 +386,8 @@ def frequency_response(u: np.ndarray, excitation: Multisine, discard: int, perio
     tone's neighbours that carry no tone (their mean |U|^2 less the noise's share), as for
     the best linear approximation of a nonlinear system (Pintelon and Schoukens); a tone
     with no free harmonic beside it (at the low end every harmonic carries one) takes the
-    level of the nearest tone that has one, relative to the excitation.
+    level of the nearest tone that has one, relative to |S| (the distortion is a disturbance
+    at the plant input, and reaches u through S).
     """
     N, h = excitation.period, np.asarray(excitation.harmonics)
     a = excitation.start + discard * N
@@ -416,18 +419,24 @@ def frequency_response(u: np.ndarray, excitation: Multisine, discard: int, perio
         j = np.flatnonzero(free[edges[k] + 1:edges[k + 2]]) + edges[k] + 1
         if len(j):
             nl[k] = float(np.mean(d2[j]))
-    known = np.flatnonzero(np.isfinite(nl))
-    if len(known):
-        nearest = known[np.argmin(np.abs(np.arange(len(h))[:, None] - known[None, :]), axis=1)]
-        nl = nl[nearest]
-    else:
-        nl = np.zeros(len(h))
     sd_nl = np.sqrt(nl) / np.abs(W)
+    known = np.flatnonzero(np.isfinite(sd_nl))
+    if len(known):
+        # The distortion reaches u through S like any input disturbance: carried to a tone
+        # without free neighbours relative to |S|.
+        nearest = known[np.argmin(np.abs(np.arange(len(h))[:, None] - known[None, :]), axis=1)]
+        sd_nl = np.abs(S) * sd_nl[nearest] / np.abs(S[nearest])
+    else:
+        sd_nl = np.zeros(len(h))
     power = np.mean(np.abs(U) ** 2, axis=0)
     coherence = np.where(power > 0, np.abs(U.mean(axis=0)) ** 2 / np.where(power > 0, power, 1),
                          0.0)
-    tiny = 1e-12 * np.abs(S)
-    snr = np.abs(S) / np.maximum(se, np.where(tiny > 0, tiny, 1e-300))
+    # The SNR of L = 1/S - 1: its standard error is se / |S|^2, and where |L| is small (high
+    # up, S near 1) L drowns in the noise of S long before S does.
+    L = 1.0 / S - 1.0
+    se_L = se / np.abs(S) ** 2
+    tiny = 1e-12 * np.abs(L)
+    snr = np.abs(L) / np.maximum(se_L, np.where(tiny > 0, tiny, 1e-300))
     used = snr >= settings.min_snr
     return FrequencyResponse(excitation.omegas(dt), S, se, sd_nl, coherence, snr, used)
 
@@ -457,17 +466,18 @@ class MarginValues:
     crossovers: tuple[tuple[float, float], ...]
 
 
-def margins(omega: np.ndarray, S: np.ndarray) -> MarginValues:
+def margins(omega: np.ndarray, S: np.ndarray,
+            phase_reference: np.ndarray | None = None) -> MarginValues:
     """The margins of L = 1 / S - 1 on a grid of increasing frequencies (rad/s).
 
     log |L| and the unwrapped phase of L (for the crossings), Re L and Im L (for Ms) are
     interpolated over log omega by cubic splines through the points (not-a-knot): where the
     loop's response is smooth over a few points, as a loop's is, this reads the margins of
     a 10-a-decade grid to within 0.01 deg and 0.2 % (a linear interpolation misses them by
-    0.3 deg and 1.7 %). The phase is unwrapped from the lowest point, where it is taken in
-    (-180, 180] deg (a type-one loop with integral action lies between -180 and -90 deg
-    there), in steps under 180 deg (which holds up to omega = pi / (0.12 tau) for a dead
-    time tau on a 20-a-decade grid).
+    0.3 deg and 1.7 %). The phase is unwrapped from the lowest point in steps under 180 deg
+    (which holds up to omega = pi / (0.12 tau) for a dead time tau on a 20-a-decade grid),
+    on the branch where arg L lies in (-360, 0] deg at the first gain crossover (the
+    convention of a phase margin in (-180, 180] deg there).
 
     - Gain crossovers: |L| = 1; pm = 180 deg + arg L there, with arg L unwrapped: the extra
       phase lag that would bring L onto -1 (a crossover on a resonance, above the -180 deg
@@ -479,9 +489,12 @@ def margins(omega: np.ndarray, S: np.ndarray) -> MarginValues:
       between the neighbours of the measured point nearest it.
     - The delay margin: the smallest pm / omega over the crossovers, the extra delay
       exp(-j omega D) that closes the phase margin (the loop's own sampling delay is in L).
+
+    ``phase_reference`` (an unwrapped phase of L at the same points, rad) fixes the branch:
+    the phase is then the reference plus the angle of L against it, so that a perturbed L
+    (the Monte-Carlo draws of :func:`uncertainty`) keeps the branch of the measured one.
     """
     from scipy.interpolate import CubicSpline
-    from scipy.optimize import brentq, minimize_scalar
 
     omega = np.asarray(omega, dtype=np.float64)
     S = np.asarray(S, dtype=np.complex128)
@@ -489,17 +502,32 @@ def margins(omega: np.ndarray, S: np.ndarray) -> MarginValues:
         raise CannotFinish(f"robustness: {len(omega)} usable points; the margins need at least 4")
     L = 1.0 / S - 1.0
     x = np.log(omega)
-    lm0, ph0 = np.log(np.abs(L)), np.unwrap(np.angle(L))
+    lm0 = np.log(np.abs(L))
+    ph0 = np.unwrap(np.angle(L)) if phase_reference is None else \
+        phase_reference + np.angle(L * np.exp(-1j * phase_reference))
     # One spline of the four curves: log |L|, the unwrapped phase, Re L, Im L.
     spline = CubicSpline(x, np.column_stack([lm0, ph0, L.real, L.imag]))
 
-    def at(t: float, j: int) -> float:
-        return float(spline(t)[j])
+    def root(i: int, j: int, level: float, y: np.ndarray) -> float:
+        """Where curve j (through the points y) takes ``level`` in [x_i, x_i+1]: the root
+        of its cubic piece there (the point values bracket the level)."""
+        c = spline.c[:, i, j].copy()
+        c[3] -= level
+        width = x[i + 1] - x[i]
+        t = [float(r.real) for r in np.roots(c) if abs(r.imag) <= 1e-9
+             and -1e-9 * width <= r.real <= width * (1 + 1e-9)]
+        if not t:  # rounding at an end of the piece: the chord
+            t = [width * (level - y[i]) / (y[i + 1] - y[i])]
+        return float(x[i] + min(max(min(t), 0.0), width))
 
-    crossovers = []
-    for i in np.flatnonzero((lm0[:-1] >= 0) != (lm0[1:] >= 0)):
-        xc = brentq(at, x[i], x[i + 1], args=(0,), xtol=1e-12)
-        crossovers.append((math.exp(xc), math.degrees(at(xc, 1)) + 180.0))
+    found = [root(i, 0, 0.0, lm0) for i in np.flatnonzero((lm0[:-1] >= 0) != (lm0[1:] >= 0))]
+    # The branch: arg L in (-360, 0] deg at the first gain crossover (else at the lowest
+    # point). A type-one loop with integral action starts near -180 deg, where arg alone
+    # would flip between -180 and +180 deg from one noise draw to the next.
+    first = float(spline(found[0])[1]) if found else ph0[0]
+    shift = -2.0 * math.pi * math.ceil(first / (2.0 * math.pi))
+    crossovers = [(math.exp(xc), math.degrees(float(spline(xc)[1]) + shift) + 180.0)
+                  for xc in found]
     pm_deg = omega_c = delay = None
     if crossovers:
         omega_c, pm_deg = min(crossovers, key=lambda c: c[1])
@@ -511,24 +539,20 @@ def margins(omega: np.ndarray, S: np.ndarray) -> MarginValues:
     # (a dead time makes dozens of crossings up to a quarter of the sample rate).
     mag = np.maximum(np.abs(L[cross]), np.abs(L[cross + 1]))
     for i in cross[np.argsort(-mag, kind="stable")[:3]]:
-        level = math.pi + 2 * math.pi * max(band[i], band[i + 1])
-        xp = brentq(lambda t, level=level: at(t, 1) - level, x[i], x[i + 1], xtol=1e-12)
-        g = -20.0 / math.log(10.0) * at(xp, 0)
+        xp = root(i, 1, math.pi + 2 * math.pi * max(band[i], band[i + 1]), ph0)
+        g = -20.0 / math.log(10.0) * float(spline(xp)[0])
         if g > 0 and (gm_db is None or g < gm_db):
             gm_db, omega_180 = g, math.exp(xp)
     # Ms: the point of the Nyquist curve nearest -1, on the splines of Re L and Im L
-    # (smoother through a peak than log |S| is: a tenth of the error on a 10-a-decade grid).
+    # (smoother through a peak than log |S| is: a tenth of the error on a 10-a-decade grid),
+    # between the neighbours of the measured point nearest it, on a fine grid (its step of
+    # a thousandth of the interval leaves an error far below a millionth).
     k = int(np.argmin(np.abs(1.0 + L)))
-    lo, hi = x[max(k - 1, 0)], x[min(k + 1, len(x) - 1)]
-
-    def distance2(t: float) -> float:
-        v = spline(t)
-        return (1.0 + float(v[2])) ** 2 + float(v[3]) ** 2
-
-    fit = minimize_scalar(distance2, bounds=(lo, hi), method="bounded",
-                          options={"xatol": 1e-10})
-    xm = float(fit.x) if fit.fun < abs(1.0 + L[k]) ** 2 else float(x[k])
-    ms, omega_ms = 1.0 / math.sqrt(distance2(xm)), math.exp(xm)
+    fine = np.linspace(x[max(k - 1, 0)], x[min(k + 1, len(x) - 1)], 2001)
+    v = spline(fine)
+    d2 = (1.0 + v[:, 2]) ** 2 + v[:, 3] ** 2
+    m = int(np.argmin(d2))
+    ms, omega_ms = 1.0 / math.sqrt(float(d2[m])), math.exp(float(fine[m]))
     return MarginValues(pm_deg, gm_db, ms, delay, omega_c, omega_180, omega_ms,
                         tuple(crossovers))
 
@@ -595,11 +619,13 @@ def uncertainty(response: FrequencyResponse,
     rng = np.random.default_rng(settings.mc_seed)
     u = response.used
     S, se, omega = response.S[u], response.sd[u], response.omega[u]
+    reference = np.unwrap(np.angle(1.0 / S - 1.0))
     xi = rng.standard_normal((settings.mc_draws, len(S), 2))
     draws: dict[str, list[float]] = {k: [] for k in SD_KEYS}
     for d in range(settings.mc_draws):
         try:
-            m = margins(omega, S + se * (xi[d, :, 0] + 1j * xi[d, :, 1]) / math.sqrt(2.0))
+            m = margins(omega, S + se * (xi[d, :, 0] + 1j * xi[d, :, 1]) / math.sqrt(2.0),
+                        reference)
         except CannotFinish:
             continue
         for k in SD_KEYS:

@@ -766,6 +766,7 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
         _part(session, result, "comparison", lambda: _compare_what_is_there(session, st, result))
     else:
         result.parts["comparison"] = False
+    _robustness_part(session, st, result)
     _finish(result)
     return result
 
@@ -800,6 +801,7 @@ def zn_only(session: Session, st: TuningSettings,
         _part(session, result, "comparison", lambda: _compare_what_is_there(session, st, result))
     else:
         result.parts["comparison"] = False
+    _robustness_part(session, st, result)
     _finish(result)
     return result
 
@@ -914,8 +916,8 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
         + (f"; {left} points below SNR {settings.min_snr:g} left out" if left else ""))
     if m.distortion > settings.distortion_note:
         session.note(f"robustness of {name}: the plant answers nonlinearly at this amplitude "
-                     f"(distortion {100 * m.distortion:.2g} % of |S| around the crossover, "
-                     "friction?): these are the margins of its best linear approximation at "
+                     f"(distortion {100 * m.distortion:.2g} % of |S| around the crossover, as "
+                     "friction makes): these are the margins of its best linear approximation at "
                      "this excitation, and they change with its amplitude; the uncertainties "
                      "include the distortion", WARNING)
     return Robustness(m, op, run, duration)

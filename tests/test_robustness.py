@@ -14,6 +14,7 @@ from groundtruth import DT, loop_response, ultimate
 from groundtruth import margins as exact_margins
 
 from pilead_fmi import robustness as rb
+from pilead_fmi.cli import main
 from pilead_fmi.control import Controller
 from pilead_fmi.errors import CannotFinish, InputError
 from pilead_fmi.loop import Experiment
@@ -153,11 +154,15 @@ def test_estimate_with_noise_lies_within_its_uncertainty():
         point = m.to_json()["points"][10]
         assert set(point) == {"omega", "re", "im", "coherence", "snr", "distortion", "used"}
         assert 0 < point["coherence"] <= 1
-    # The same noise, twice as large: twice the uncertainty.
-    double = rb.estimate(synthetic_u(S, exc, 1, FULL.periods, noise=0.02, seed=5), exc, 1, DT,
-                         FULL)
+    # The same noise twice as large: twice the standard error at every tone, and twice
+    # the uncertainty of the margins read from the same points.
+    double = rb.frequency_response(synthetic_u(S, exc, 1, FULL.periods, noise=0.02, seed=5),
+                                   exc, 1, FULL.periods, DT, FULL)
+    assert np.allclose(double.se, 2 * m.response.se, rtol=1e-6)
+    wider = rb.uncertainty(dataclasses.replace(m.response, se=2 * m.response.se,
+                                               sd_nl=2 * m.response.sd_nl), FULL)
     for k in rb.SD_KEYS:
-        assert double.sd[k] / m.sd[k] == pytest.approx(2.0, rel=0.05), k
+        assert wider[k] / m.sd[k] == pytest.approx(2.0, rel=0.1), k
 
 
 def test_monte_carlo_is_reproducible():
@@ -190,6 +195,21 @@ def test_points_below_the_snr_threshold_are_left_out():
     assert points[0]["snr"] < FULL.min_snr <= points[5]["snr"]
     exact = exact_margins(PI, *CORE)
     assert m.values.pm_deg == pytest.approx(exact["pm_deg"], abs=0.05)
+
+
+def test_a_low_frequency_phase_near_minus_180_deg_keeps_its_branch():
+    # A type-one loop with integral action starts near -180 deg (friction takes the
+    # actuator's PI loop there): arg L at the lowest point may read -179 or +179 deg.
+    exc = excitation()
+    w = exc.omegas(DT)
+    S = sensitivity(PI, w)
+    ref = rb.margins(w, S)
+    for deg in (-179.0, -181.0):
+        L = 1 / S - 1
+        L[0] = abs(L[0]) * np.exp(1j * math.radians(deg))
+        v = rb.margins(w, 1 / (1 + L))
+        assert v.pm_deg == pytest.approx(ref.pm_deg, abs=0.5) and v.gm_db == pytest.approx(
+            ref.gm_db, abs=0.05)
 
 
 def test_gain_margin_is_null_where_the_phase_never_crosses():
@@ -324,7 +344,8 @@ def test_margins_on_the_linear_servo(servo, noise, servo_controllers):
         assert abs(v.ms / exact["ms"] - 1) <= RELATIVE["ms"], name
         assert abs(v.delay_margin / exact["delay_margin_s"] - 1) <= RELATIVE["delay_margin"], name
         assert abs(v.omega_c / exact["omega_c"] - 1) <= 0.02, name
-        assert r.margins.response.used.all()  # at this noise every point is good
+        fr = r.margins.response  # every point where the margins are read is good
+        assert fr.used[fr.omega <= 3 * v.omega_180].all()
         assert r.run.experiment.excitation == r.margins.excitation
         assert r.margins.distortion < 0.005  # a linear plant
     # Every experiment went through the session: a step and a robustness run per loop.
@@ -358,3 +379,46 @@ def test_quick_margins_on_the_linear_servo(servo_controllers):
         assert abs(v.ms / exact["ms"] - 1) <= RELATIVE["ms"], name
         assert abs(v.delay_margin / exact["delay_margin_s"] - 1) <= RELATIVE["delay_margin"], name
         assert len(r.margins.excitation.harmonics) <= 32
+
+
+# -- the robustness part of the procedure -----------------------------------------------------
+
+
+def test_tune_measures_every_loop_on_the_linear_servo(tmp_path, capsys):
+    K, T, tau, _ = SERVOS["core"]
+    code = main(["tune", "--model", "linear_servo", "--kp0", "300", "--robustness", "quick",
+                 "--log", "off", "--no-plots", "--log-dir", str(tmp_path), "--json",
+                 str(tmp_path / "r.json")])
+    out = capsys.readouterr().out
+    assert code == 0 and "Robustness, measured" in out
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["settings"]["robustness"] == "quick"
+    c = {n: Controller.from_params({k: v for k, v in p.items() if k != "equation"})
+         for n, p in r["controllers"].items()}
+    for name, m in r["robustness"].items():
+        exact = exact_margins(c[name], K, T, tau)
+        assert abs(m["pm_deg"] - exact["pm_deg"]) <= TOLERANCE["pm_deg"], name
+        assert abs(m["gm_db"] - exact["gm_db"]) <= TOLERANCE["gm_db"], name
+        assert abs(m["ms"] / exact["ms"] - 1) <= RELATIVE["ms"], name
+        assert abs(m["delay_margin_s"] / exact["delay_margin_s"] - 1) <= RELATIVE["delay_margin"]
+        # No known range: the amplitude is bounded by the effort the P and PI steps used.
+        assert "the effort of the session's P and PI steps" in m["amplitude_why"]
+        assert m["step_index"] < m["index"] and m["duration"] > 0
+    steps = [run["step"] for run in r["runs"]]
+    assert steps.count("robustness") == 3 and "robustness (step)" not in steps
+
+
+def test_robustness_off_and_bad_values(tmp_path, capsys):
+    code = main(["zn", "--model", "linear_servo", "--kp0", "300", "--robustness", "off",
+                 "--log", "off", "--no-plots", "--log-dir", str(tmp_path), "--json",
+                 str(tmp_path / "r.json")])
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert code == 0 and "robustness" not in r and "robustness" not in r["completed_parts"]
+    assert all(run["step"] != "robustness" for run in r["runs"])
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as done:
+        main(["tune", "--robustness", "sometimes", "--log", "off"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert done.value.code == 2 and len(err) == 1 and "--robustness" in err[0]
+    with pytest.raises(InputError, match="--robustness must be one of full, quick, off"):
+        TuningSettings(robustness="slow")

@@ -76,7 +76,29 @@ def test_result_json_has_the_documented_fields(paper_session):
     assert r["ti_search"][0]["Ti"] == 0.1
     names = {p.name for p in paper_session.files}
     assert {"fig6_ti_search.png", "fig7_overshoot.png", "fig8_steps.png",
-            "fig9_disturbance.png", "fig10_pid.png", "result.json"} <= names
+            "fig9_disturbance.png", "fig10_pid.png", "fig11_margins.png",
+            "result.json"} <= names
+
+
+def test_robustness_of_the_tuned_loops(paper_session):
+    r = paper_session.result
+    assert list(r["robustness"]) == ["PI", "PI-Lead", "PID"]
+    assert r["completed_parts"]["robustness"] is True
+    for name, m in r["robustness"].items():
+        for key in ("pm_deg", "gm_db", "ms", "delay_margin_s", "omega_c"):
+            assert m[key] > 0 and m[f"{key}_sd"] > 0, (name, key)
+        assert set(m["points"][0]) >= {"omega", "re", "im", "coherence"}
+        assert m["points_used"] >= 20 and 0 < m["amplitude"] < 0.1
+        run = r["runs"][m["index"]]
+        assert run["step"] == "robustness" and run["controller"] == {
+            k: v for k, v in r["controllers"][name].items() if k != "equation"}
+        # The input stayed inside the amplifier's 0-10 V: the run was not repeated.
+        assert "halved" not in m["amplitude_why"]
+    pi, lead, pid = (r["robustness"][n] for n in ("PI", "PI-Lead", "PID"))
+    assert pi["phi_m_from_M_deg"] == r["phi_m_deg"] and pi["M"] == r["M"]
+    # The Lead adds phase at the crossover; the ZN-PID's 78 % overshoot is a small margin.
+    assert lead["pm_deg"] > pi["pm_deg"] + 10 and pid["pm_deg"] < pi["pm_deg"]
+    assert "Robustness, measured" in paper_session.text
 
 
 LINEAR = [(0.07, 0.016, 0.012, 300.0), (0.04, 0.01, 0.02, 400.0)]
@@ -164,7 +186,8 @@ def test_band_unreachable_lowers_k_and_redoes_steps_1_and_2(tmp_path, capsys):
     assert code == 0
     kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
     assert kept["completed"] is True
-    assert kept["completed_parts"] == {"pilead": True, "zn": True, "comparison": True}
+    assert kept["completed_parts"] == {"pilead": True, "zn": True, "comparison": True,
+                                       "robustness": True}
     assert kept["Kp_bar"] == pytest.approx(122.6 / 2) and kept["kp_bar_source"] == "given"
     assert any("lowering the loop gain k to 61.3" in d for d in kept["decisions"])
     assert 30 <= kept["M"] <= 40
@@ -184,9 +207,11 @@ def test_parts_are_independent(tmp_path):
     assert "pilead did not finish" in str(exc.value) and "give a lower --kp0" in str(exc.value)
     kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
     assert kept["completed"] is False
-    assert kept["completed_parts"] == {"pilead": False, "zn": True, "comparison": True}
+    assert kept["completed_parts"] == {"pilead": False, "zn": True, "comparison": True,
+                                       "robustness": True}
     assert within(kept["Ti"], 0.31, 0.10) and within(kept["zn"]["Ku"], 1290, 0.15)
     assert [e["controller"] for e in kept["evaluation"]] == ["PID"]
+    assert list(kept["robustness"]) == ["PID"]
     assert "Kp" not in kept
 
 
