@@ -141,6 +141,10 @@ FIELDS: dict[str, Check] = {
 
 ALL_FIELDS = (*FIELDS, "params", "settings", "criteria")
 
+WORD_SETTINGS = ("kp_scan", "robustness")
+"""Settings whose value is a word (``robustness = "quick"``); the words themselves are
+checked with the settings (:func:`_settings_problems`)."""
+
 
 def field_check(field: str) -> Check | None:
     """The check of a field path (``seed``, ``params.m``, ``settings.x_ref``), else None."""
@@ -149,6 +153,8 @@ def field_check(field: str) -> Check | None:
         return FIELDS.get(field)
     if parts[0] == "params" and len(parts) == 2:
         return _param
+    if parts[0] == "settings" and len(parts) == 2 and parts[1] in WORD_SETTINGS:
+        return check_string
     if parts[0] == "settings" and (len(parts) == 2 and parts[1] != "analysis"
                                    or len(parts) == 3 and parts[1] == "analysis"):
         return _setting
