@@ -111,6 +111,7 @@ class RobustnessSettings:
                              "tones_per_decade > 0")
 
     def to_json(self) -> dict[str, Any]:
+        """The settings as a JSON object."""
         return dataclasses.asdict(self)
 
 
@@ -177,15 +178,18 @@ class Multisine:
         return 2.0 * math.pi * np.asarray(self.harmonics, dtype=np.float64) / (self.period * dt)
 
     def scaled(self, factor: float) -> Multisine:
+        """The same multisine with every tone's amplitude times ``factor``."""
         return dataclasses.replace(self, amplitude=self.amplitude * factor)
 
     def to_json(self) -> dict[str, Any]:
+        """The multisine as a JSON object (``Experiment.to_json``'s ``excitation``)."""
         return {"kind": "multisine", "start": self.start, "period": self.period,
                 "harmonics": list(self.harmonics), "amplitude": self.amplitude,
                 "phases": list(self.phases)}
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> Multisine:
+        """The multisine of :meth:`to_json`; InputError names what is wrong."""
         try:
             return cls(int(d["start"]), int(d["period"]), tuple(int(h) for h in d["harmonics"]),
                        float(d["amplitude"]), tuple(float(p) for p in d["phases"]))
@@ -199,6 +203,15 @@ def crossover_estimate(rise_time: float, settings: RobustnessSettings) -> float:
 
     A step that saturates the input rises slower and gives a lower estimate: the grid then
     starts lower and is denser at the crossover, never coarser.
+
+    Parameters
+    ----------
+    rise_time : the 10-90 % rise time t_r of the loop's step response, s.
+    settings : ``rise_product`` is omega_c t_r.
+
+    Returns
+    -------
+    The estimate of omega_c, rad/s; CannotFinish without a rise time.
     """
     if not (rise_time and math.isfinite(rise_time) and rise_time > 0):
         raise CannotFinish("robustness: the loop's step response has no rise time to place the "
@@ -212,6 +225,16 @@ def tone_grid(omega_c: float, dt: float, settings: RobustnessSettings) -> tuple[
     The fundamental is ``lowest`` x omega_c; the tones lie on a logarithmic grid of
     ``tones_per_decade`` from it up to ``highest`` of the sample rate, each rounded to the
     nearest harmonic, and every harmonic once where the grid is denser than the harmonics.
+
+    Parameters
+    ----------
+    omega_c : the estimated crossover, rad/s.
+    dt : the tick, s.
+    settings : ``lowest``, ``highest``, ``tones_per_decade`` and ``max_period``.
+
+    Returns
+    -------
+    N, the period in ticks, and the increasing harmonic indices of the tones.
     """
     period_s = 2.0 * math.pi / (settings.lowest * omega_c)
     if period_s > settings.max_period:
@@ -241,6 +264,16 @@ def random_phases(harmonics: Sequence[int], period: int, settings: RobustnessSet
     on the built-in actuator: the PI's phase margin 1.5 standard deviations off the mean
     of eight random draws), and on a sparse logarithmic grid no lower crest factor (3.7
     against 3.5-3.8 for the best of eight random draws).
+
+    Parameters
+    ----------
+    harmonics : the tones' harmonic indices.
+    period : the period N, ticks.
+    settings : ``phase_seed`` and ``phase_draws``.
+
+    Returns
+    -------
+    The phases, rad, one per tone.
     """
     rng = np.random.default_rng(settings.phase_seed)
     best, best_crest = None, math.inf
@@ -315,8 +348,19 @@ def amplitude(unit: Multisine, u0: float, u_range: tuple[float, float], sigma_u:
 
 
 def design(omega_c: float, dt: float, start: int, settings: RobustnessSettings) -> Multisine:
-    """The multisine for a loop whose crossover is about ``omega_c`` (rad/s), starting at
-    tick ``start``, with amplitude 1 V a tone (scale it with :func:`amplitude`)."""
+    """The multisine for a loop whose crossover is about ``omega_c``, with 1 V a tone.
+
+    Parameters
+    ----------
+    omega_c : the estimated crossover, rad/s (:func:`crossover_estimate`).
+    dt : the tick, s.
+    start : the tick at which the excitation begins (the step has settled).
+    settings : the grid (:func:`tone_grid`) and the phases (:func:`random_phases`).
+
+    Returns
+    -------
+    The multisine at 1 V a tone: scale it by :func:`amplitude`'s value.
+    """
     N, h = tone_grid(omega_c, dt, settings)
     return Multisine(int(start), N, tuple(int(x) for x in h), 1.0,
                      tuple(float(p) for p in random_phases(h, N, settings)))
@@ -324,7 +368,14 @@ def design(omega_c: float, dt: float, start: int, settings: RobustnessSettings) 
 
 def discarded_periods(period: int, settling_ticks: float, settings: RobustnessSettings) -> int:
     """Periods left out as the transient: one, or as many as ``transient_settlings`` settling
-    times of the loop's step response need."""
+    times of the loop's step response need.
+
+    Parameters
+    ----------
+    period : the multisine's period N, ticks.
+    settling_ticks : the 2 % settling time of the loop's step response, ticks.
+    settings : ``transient_settlings``.
+    """
     return max(1, math.ceil(settings.transient_settlings * settling_ticks / period))
 
 
@@ -388,6 +439,18 @@ def frequency_response(u: np.ndarray, excitation: Multisine, discard: int, perio
     with no free harmonic beside it (at the low end every harmonic carries one) takes the
     level of the nearest tone that has one, relative to |S| (the distortion is a disturbance
     at the plant input, and reaches u through S).
+
+    Parameters
+    ----------
+    u : the recorded plant input, V, one sample a tick from the run's start.
+    excitation : the multisine the run added to u.
+    discard, periods : periods left out as the transient, and periods read after them.
+    dt : the tick, s.
+    settings : ``pool`` and ``min_snr``.
+
+    Returns
+    -------
+    The :class:`FrequencyResponse` at the tones; CannotFinish where u is too short.
     """
     N, h = excitation.period, np.asarray(excitation.harmonics)
     a = excitation.start + discard * N
@@ -493,6 +556,16 @@ def margins(omega: np.ndarray, S: np.ndarray,
     ``phase_reference`` (an unwrapped phase of L at the same points, rad) fixes the branch:
     the phase is then the reference plus the angle of L against it, so that a perturbed L
     (the Monte-Carlo draws of :func:`uncertainty`) keeps the branch of the measured one.
+
+    Parameters
+    ----------
+    omega : increasing frequencies, rad/s (at least 4).
+    S : the input sensitivity there.
+    phase_reference : optional unwrapped phase of L at the same points, rad.
+
+    Returns
+    -------
+    The :class:`MarginValues`.
     """
     from scipy.interpolate import CubicSpline
 
@@ -615,7 +688,17 @@ def uncertainty(response: FrequencyResponse,
     """Standard deviations of the margins from the per-point noise and distortion:
     ``mc_draws`` draws of S + sd (xi_1 + j xi_2) / sqrt 2 at the used points (sd of noise and
     distortion together, xi standard normal, seeded by ``mc_seed``), the margins of each,
-    their spread. None where fewer than two draws show the margin."""
+    their spread. None where fewer than two draws show the margin.
+
+    Parameters
+    ----------
+    response : the measured frequency response.
+    settings : ``mc_draws`` and ``mc_seed``.
+
+    Returns
+    -------
+    {``pm_deg``, ``gm_db``, ``ms``, ``delay_margin``, ``omega_c``: standard deviation or None}.
+    """
     rng = np.random.default_rng(settings.mc_seed)
     u = response.used
     S, se, omega = response.S[u], response.sd[u], response.omega[u]
@@ -649,10 +732,14 @@ def estimate(u: np.ndarray, excitation: Multisine, discard: int, dt: float,
     settings : the experiment's settings.
     periods : periods averaged (default ``settings.periods``).
     amplitude_why, run_index : carried into the result.
+
+    Returns
+    -------
+    The :class:`Margins`; CannotFinish where fewer than 4 points pass the SNR threshold.
     """
     P = periods or settings.periods
     fr = frequency_response(u, excitation, discard, P, dt, settings)
-    if int(np.sum(fr.used)) < 3:
+    if int(np.sum(fr.used)) < 4:
         raise CannotFinish(f"robustness: only {int(np.sum(fr.used))} of {len(fr.omega)} points "
                            f"reach an SNR of {settings.min_snr:g}: the excitation is too small "
                            "against the noise")
@@ -662,7 +749,17 @@ def estimate(u: np.ndarray, excitation: Multisine, discard: int, dt: float,
 
 
 def rest(u: np.ndarray, fraction: float) -> tuple[float, float]:
-    """The mean and standard deviation of u over its final ``fraction`` (the loop at rest)."""
+    """The input of a loop at rest: the rest value u0 and the controller's own noise.
+
+    Parameters
+    ----------
+    u : the input of a settled step response, V.
+    fraction : the final fraction of it taken as at rest.
+
+    Returns
+    -------
+    The mean and the standard deviation of u there, V.
+    """
     u = np.asarray(u, dtype=np.float64)
     tail = u[-max(int(fraction * len(u)), 2):]
     tail = tail[np.isfinite(tail)]

@@ -830,8 +830,15 @@ def _robustness_part(session: Session, st: TuningSettings, result: TuningResult)
 
 def robustness(session: Session, st: TuningSettings, result: TuningResult) -> None:
     """The margins of every final loop (PI, PI-Lead, ZN-PID), measured one after another
-    (:func:`loop_robustness`); a loop that cannot be measured is reported and the others
-    still are."""
+    (:func:`loop_robustness`) into ``result.robustness``; a loop that cannot be measured is
+    reported and the others still are (then CannotFinish names it).
+
+    Parameters
+    ----------
+    session : the session.
+    st : the procedure's settings; ``st.robustness`` picks the design.
+    result : the procedure's result so far: its controllers and comparison runs.
+    """
     settings = rb.MODES[st.robustness]
     assert settings is not None
     failed = []
@@ -859,6 +866,19 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
     The design reads the step response: omega_c from the shortest rise time among the
     loop's step responses, the transient from its 2 % settling time, the rest input u0 and
     the controller's own noise from its final part.
+
+    Parameters
+    ----------
+    session : the session the experiments run through (and are recorded by).
+    st : the procedure's settings (``compare_x_ref``, ``step_duration``).
+    settings : the robustness experiment's design (:data:`pilead_fmi.robustness.MODES`).
+    name : the loop's name in the result (``PI``, ``PI-Lead``, ``PID``).
+    controller : the loop's controller.
+    steps : the loop's step responses already run (the comparison's).
+
+    Returns
+    -------
+    The loop's :class:`Robustness`; CannotFinish where it cannot be measured.
     """
     setup = session.setup
     x_ref = st.compare_x_ref
