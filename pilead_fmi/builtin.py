@@ -6,6 +6,8 @@ import dataclasses
 
 from .errors import InputError
 
+__all__ = ["MODELS", "PROFILES", "Profile", "profile"]
+
 
 @dataclasses.dataclass(frozen=True)
 class Profile:
@@ -46,9 +48,13 @@ PROFILES = {
 }
 
 
+MODELS = tuple(PROFILES)
+"""The built-in plants: the folders of ``models/`` that have a profile here."""
+
+
 def profile(model: str) -> Profile:
     try:
         return PROFILES[model]
     except KeyError:
         raise InputError(f"unknown built-in plant {model!r}: use one of "
-                         f"{', '.join(PROFILES)}") from None
+                         f"{', '.join(MODELS)}") from None

@@ -6,12 +6,66 @@ library raises it wherever a user's input or a plant stops the work.
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from typing import Any
+
+__all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "INTERRUPTED", "TERMINATED", "USAGE",
+           "CannotFinish", "InputError", "PileadError", "PlantFailed", "Terminated",
+           "printable", "terminate_raises", "uninterrupted"]
+
 USAGE = 2
 """Exit code of a usage or input error: missing or broken file, unknown variable, bad setting."""
 CANNOT_FINISH = 3
 """Exit code when the work could not finish: the procedure cannot conclude, the FMU failed."""
 CRITERIA_FAILED = 1
 """Exit code of `batch` when a scenario's criteria failed."""
+INTERRUPTED = 130
+"""Exit code after Ctrl-C (128 + SIGINT), what finished kept."""
+TERMINATED = 143
+"""Exit code after SIGTERM (128 + SIGTERM: what CI sends on cancel), what finished kept."""
+
+
+def printable(text: str) -> str:
+    """``text`` with control characters escaped (tabs and newlines stay): an FMU's colour
+    codes must not reach a terminal raw, nor make a JUnit report invalid XML."""
+    return "".join(c if c.isprintable() or c in "\t\n" else repr(c)[1:-1] for c in text)
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived (raised by :func:`terminate_raises`'s handler): unwinds like Ctrl-C."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
+def terminate_raises() -> Any:
+    """From now on SIGTERM (what CI sends on cancel) unwinds like Ctrl-C, so that what ran
+    is kept; returns the handler it replaced (None off the main thread, where it does
+    nothing)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+@contextlib.contextmanager
+def uninterrupted() -> Iterator[None]:
+    """Ctrl-C and SIGTERM are ignored inside: what finishes the files of an interrupted
+    session (the log's footer, the result, a batch's reports) must not be cut by a second
+    one. Off the main thread it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN), signal.signal(signal.SIGTERM,
+                                                                       signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old[0])
+        signal.signal(signal.SIGTERM, old[1])
 
 
 class PileadError(Exception):
@@ -22,11 +76,46 @@ class PileadError(Exception):
         self.exit_code = exit_code
 
 
-class InputError(PileadError):
-    """Bad input: a file, a variable name, a setting (exit code 2)."""
+class InputError(PileadError, ValueError):
+    """Bad input: a file, a variable name, a setting (exit code 2).
 
-    def __init__(self, message: str):
-        super().__init__(message, USAGE)
+    A ValueError too, so that a library caller's ``except ValueError`` holds.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong and the fix, without naming the input at fault where ``field`` does.
+    field : str, optional
+        The input at fault by its Python name: a field of
+        :class:`~pilead_fmi.wiring.PlantSpec` or :class:`~pilead_fmi.tuning.TuningSettings`,
+        ``analysis.NAME`` for an analysis setting, ``params.NAME`` for a start value. Each
+        front end spells it its own way (:meth:`spelled`): the command line ``--kp-range``,
+        a matrix file ``settings.kp_range``.
+
+    Examples
+    --------
+    >>> err = InputError("must contain 1, e.g. (0.1, 10)", field="kp_range")
+    >>> str(err)
+    'kp_range: must contain 1, e.g. (0.1, 10)'
+    >>> err.spelled(lambda f: "--" + f.replace("_", "-"))
+    '--kp-range: must contain 1, e.g. (0.1, 10)'
+    """
+
+    def __init__(self, message: str, field: str | None = None):
+        self.message = message
+        self.field = field
+        super().__init__(self.spelled(), USAGE)
+
+    def spelled(self, spell: Callable[[str], str] = str) -> str:
+        """The one-line message with the field named by ``spell``."""
+        return f"{spell(self.field)}: {self.message}" if self.field else self.message
+
+    def within(self, prefix: str) -> InputError:
+        """The same error about a field of the part called ``prefix`` (``analysis``)."""
+        return InputError(self.message, f"{prefix}.{self.field}" if self.field else prefix)
+
+    def __reduce__(self) -> tuple:  # the field survives a trip to a child process
+        return InputError, (self.message, self.field)
 
 
 class CannotFinish(PileadError):

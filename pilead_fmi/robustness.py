@@ -31,6 +31,11 @@ import numpy as np
 
 from .errors import CannotFinish, InputError
 
+__all__ = ["MODES", "Amplitude", "FrequencyResponse", "MarginValues", "Margins", "Multisine",
+           "RobustnessSettings", "amplitude", "crossover_estimate", "design",
+           "discarded_periods", "estimate", "frequency_response", "margins", "random_phases",
+           "rest", "tone_grid", "uncertainty"]
+
 
 @dataclasses.dataclass(frozen=True)
 class RobustnessSettings:

@@ -21,59 +21,114 @@ from .control import Controller
 from .errors import CannotFinish, InputError, PlantFailed
 from .loop import Experiment, Pulse
 from .session import Run, Session
+from .vocabulary import KP_SCANS, ROBUSTNESS_MODES, KpScan, RobustnessMode
+
+__all__ = ["PARTS", "GainScan", "LoopGain", "Robustness", "TuningResult", "TuningSettings",
+           "Ultimate", "compare", "gain", "integrator_time", "lead", "loop_gain",
+           "loop_robustness", "pilead", "robustness", "tune", "ultimate_search",
+           "ziegler_nichols", "zn_only"]
 
 WARNING = logging.WARNING
 
 
 @dataclasses.dataclass(frozen=True)
 class TuningSettings:
-    """The procedure's settings (the options of ``pilead-fmi tune``), SI units.
+    """The procedure's settings, in the paper's symbols and SI units (the output's and the
+    input's own units where the plant declares others).
 
-    kp0 : the initial loop gain k = Kp_bar of Section 2 (V/m): a number, ``"auto"`` to find
-        it from the plant (see :func:`loop_gain`), or None for the plant's own (the built-in
-        actuator's is the paper's 300; every other plant finds it).
-    k_overshoot : the P step's overshoot, %, at which the found k stands. 10 %: the paper's
-        k = 300 gives 9 % on our actuator, a P loop with about 58 deg of phase margin.
-    k_start : the found k starts where the whole step error asks for this fraction of the
-        input's range: small enough that no plant's first run saturates the drive or leaves
-        the travel, and the target is then a few runs of ``k_factor`` away.
-    k_factor : the search for k raises (or lowers) the P gain by this factor a run.
-    k_retries, k_backoff : where step 2 finds the band unreachable, k is divided by
-        ``k_backoff`` and steps 1 and 2 redone, at most ``k_retries`` times: a lag-dominated
-        plant reaches the band only from a k with more phase margin.
-    ti0 : the first integrator time of step 1, s (the paper's 0.1).
-    ti_factor : step 1 divides Ti by this factor from run to run. 1.25 reaches the paper's
-        ultimate point from 0.1 s in six runs and leaves a 25 % bracket for the refinement.
-    kp_factor : step 2 multiplies (then divides) Kp by this factor from run to run.
-    kp_range : the gain scan stays within Kp_bar x [lo, hi] (delta_Kp of eq. 3.3).
-    kp_scan : ``"auto"`` stops the scan down once the choice is certain (the target is
-        bracketed on the rising branch with the band behind it, or M has passed its minimum
-        and risen again); ``"full"`` scans the whole of Fig. 7.
-    x_ref : the step of the tuning experiments, m (0.009 m in the paper).
-    zn_x_ref : the step of the Ziegler-Nichols experiments, m (default x_ref).
-    zn_factor : the ZN search multiplies the P gain by this factor from run to run.
-    refine : the ultimate points are refined until known to this fraction.
-    overshoot_band, overshoot_target : eq. (3.3a); the gain is chosen where the interpolated
-        M(Kp) on the high-gain branch crosses the target, in percent.
-    alpha, lead_decades, K_L : the Lead of Section 3.3: omega_max = 10**lead_decades / Ti.
-    periods : a search run lasts this many periods of the expected oscillation.
-    min_duration, max_duration : bounds of a run's duration, s.
-    step_duration : duration of the gain scan's and the comparison's step runs, s.
-    backoffs : times step 1 doubles Ti0 when the first run already oscillates.
-    max_runs : the most runs a search may take before it gives up.
-    compare_steps : the references of Fig. 8, m.
-    compare_x_ref : the reference of Figs. 9 and 10, m.
-    disturbance_force : the press of Fig. 9, N (negative: down); default half the weight.
-    disturbance_start, disturbance_hold, disturbance_ramp : when it comes at the earliest
-        (later when the step responses settle later), how long it is held, how fast it is
-        applied and released, s.
-    disturbance_duration : duration of the disturbance runs with the earliest press, s (a
-        later press extends them by as much).
-    pid_filter_order, pid_filter_hz : the Butterworth F(s) of eq. (4.3).
-    robustness : the robustness experiment on every final loop (see
-        :mod:`pilead_fmi.robustness`): ``full``, ``quick`` (a coarser grid and fewer
-        periods, for batch) or ``off``.
-    seed : the session seed of the sensor noise.
+    Parameters
+    ----------
+    kp0 : float or "auto" or None
+        The initial loop gain k = Kp_bar of Section 2: a number, ``"auto"`` to find it from
+        the plant (see :func:`loop_gain`), or None for the plant's own (the built-in
+        actuator's is the paper's 300 V/m; every other plant finds it).
+    k_overshoot : float
+        The P step's overshoot, %, at which the found k stands. 10 %: the paper's k = 300
+        gives 9 % on our actuator, a P loop with about 58 deg of phase margin.
+    k_start : float
+        The found k starts where the whole step error asks for this fraction of the input's
+        range: small enough that no plant's first run saturates the drive or leaves the
+        travel, and the target is then a few runs of ``k_factor`` away.
+    k_factor : float
+        The search for k raises (or lowers) the P gain by this factor a run.
+    k_retries, k_backoff : int, float
+        Where step 2 finds the band unreachable, k is divided by ``k_backoff`` and steps 1
+        and 2 redone, at most ``k_retries`` times: a lag-dominated plant reaches the band
+        only from a k with more phase margin.
+    ti0 : float
+        The first integrator time Ti0 of step 1, s (the paper's 0.1).
+    ti_factor : float
+        Step 1 divides Ti by this factor from run to run. 1.25 reaches the paper's ultimate
+        point from 0.1 s in six runs and leaves a 25 % bracket for the refinement.
+    kp_factor : float
+        Step 2 multiplies (then divides) Kp by this factor from run to run.
+    kp_range : (float, float)
+        The gain scan stays within Kp_bar x [lo, hi] (delta_Kp of eq. 3.3).
+    kp_scan : {"auto", "full"}
+        ``"auto"`` stops the scan down once the choice is certain (the target is bracketed
+        on the rising branch with the band behind it, or M has passed its minimum and risen
+        again); ``"full"`` scans the whole of Fig. 7.
+    x_ref : float
+        The reference position of the tuning experiments, absolute: each step goes from the
+        rest position x0 to it (0.009 m in the paper, from x0 = 0).
+    zn_x_ref : float, optional
+        The reference position of the Ziegler-Nichols experiments (default ``x_ref``).
+    zn_factor : float
+        The ZN search multiplies the P gain by this factor from run to run.
+    refine : float
+        The ultimate points are refined until known to this fraction.
+    overshoot_band, overshoot_target : (float, float), float
+        Eq. (3.3a): the gain is chosen where the interpolated M(Kp) on the high-gain branch
+        crosses the target, in percent.
+    alpha, lead_decades, K_L : float
+        The Lead of Section 3.3: omega_max = 10**lead_decades / Ti (eq. 3.7).
+    periods : float
+        A search run lasts this many periods of the expected oscillation.
+    min_duration, max_duration : float
+        Bounds of a run's duration, s.
+    step_duration : float
+        Duration of the gain scan's and the comparison's step runs, s.
+    backoffs : int
+        Times step 1 doubles Ti0 when the first run already oscillates.
+    max_runs : int
+        The most runs a search may take before it gives up.
+    compare_steps : tuple of float
+        The reference positions of Fig. 8.
+    compare_x_ref : float
+        The reference position of Figs. 9 and 10.
+    disturbance_force : float, optional
+        The press of Fig. 9, in the disturbance input's unit (N; negative: down). Default
+        half the weight where the plant's is known (the built-in actuator's), else no press.
+    disturbance_start, disturbance_hold, disturbance_ramp : float
+        When the press comes at the earliest (later when the step responses settle later),
+        how long it is held, how fast it is applied and released, s.
+    disturbance_duration : float
+        Duration of the disturbance runs with the earliest press, s (a later press extends
+        them by as much).
+    pid_filter_order, pid_filter_hz : int, float
+        The Butterworth F(s) of eq. (4.3).
+    robustness : {"full", "quick", "off"}
+        The robustness experiment on every final loop (:mod:`pilead_fmi.robustness`):
+        ``full``, ``quick`` (a coarser grid and fewer periods, for batch) or ``off``.
+    seed : int
+        The session seed of the sensor noise.
+    analysis : AnalysisSettings
+        The thresholds that read a response.
+
+    Raises
+    ------
+    InputError
+        A setting out of its range, with ``field`` naming it.
+
+    Examples
+    --------
+    >>> st = TuningSettings(kp0="auto", x_ref=0.01, seed=3)
+    >>> st.zn_step, st.kp_range
+    (0.01, (0.1, 10.0))
+    >>> TuningSettings(ti_factor=0.9)
+    Traceback (most recent call last):
+    ...
+    pilead_fmi.errors.InputError: ti_factor: must be greater than 1 (got 0.9)
     """
 
     kp0: float | str | None = None
@@ -86,7 +141,7 @@ class TuningSettings:
     ti_factor: float = 1.25
     kp_factor: float = 1.15
     kp_range: tuple[float, float] = (0.1, 10.0)
-    kp_scan: str = "auto"
+    kp_scan: KpScan = "auto"
     x_ref: float = 0.009
     zn_x_ref: float | None = None
     zn_factor: float = 1.25
@@ -111,53 +166,73 @@ class TuningSettings:
     disturbance_duration: float = 4.0
     pid_filter_order: int = 2
     pid_filter_hz: float = 1000.0
-    robustness: str = "full"
+    robustness: RobustnessMode = "full"
     seed: int = 0
     analysis: AnalysisSettings = AnalysisSettings()
 
     def __post_init__(self) -> None:
-        positive = ("ti0", "x_ref", "refine", "periods", "min_duration", "max_duration",
-                    "step_duration", "pid_filter_hz", "disturbance_hold",
-                    "disturbance_duration")
-        for name in positive:
+        # Each problem names its field; the command line and a matrix spell it their way.
+        for name in ("ti0", "refine", "periods", "min_duration", "max_duration",
+                     "step_duration", "pid_filter_hz", "disturbance_hold",
+                     "disturbance_duration"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise InputError(f"--{name.replace('_', '-')} must be a positive number "
-                                 f"(got {v})")
+                raise InputError(f"must be a positive number (got {v})", name)
+        for name, v in (("x_ref", self.x_ref), ("zn_x_ref", self.zn_x_ref),
+                        ("compare_x_ref", self.compare_x_ref),
+                        *(("compare_steps", x) for x in self.compare_steps)):
+            if v is not None and not (isinstance(v, int | float) and math.isfinite(v)):
+                raise InputError(f"must be a reference position, a finite number (got {v})",
+                                 name)
         if self.kp0 is not None and self.kp0 != "auto" and not (
                 isinstance(self.kp0, int | float) and math.isfinite(self.kp0) and self.kp0 > 0):
-            raise InputError(f"--kp0 must be a positive number or auto (got {self.kp0})")
-        if not (0 < self.k_overshoot < 100 and 0 < self.k_start <= 1):
-            raise InputError("k_overshoot must lie in (0, 100) % and k_start in (0, 1]")
-        if self.robustness not in rb.MODES:
-            raise InputError(f"--robustness must be one of {', '.join(rb.MODES)} "
-                             f"(got {self.robustness!r})")
-        if self.kp_scan not in ("auto", "full"):
-            raise InputError(f"--kp-scan must be auto or full (got {self.kp_scan!r})")
+            raise InputError(f"must be a positive number or auto (got {self.kp0})", "kp0")
+        if not 0 < self.k_overshoot < 100:
+            raise InputError(f"must lie in (0, 100) % (got {self.k_overshoot})", "k_overshoot")
+        if not 0 < self.k_start <= 1:
+            raise InputError(f"must lie in (0, 1] (got {self.k_start})", "k_start")
+        if self.kp_scan not in KP_SCANS:
+            raise InputError(f"must be auto or full (got {self.kp_scan!r})", "kp_scan")
+        if self.robustness not in ROBUSTNESS_MODES:
+            raise InputError(f"must be one of {', '.join(ROBUSTNESS_MODES)} "
+                             f"(got {self.robustness!r})", "robustness")
         if self.k_retries < 0:
-            raise InputError(f"k_retries must be 0 or more (got {self.k_retries})")
+            raise InputError(f"must be 0 or more (got {self.k_retries})", "k_retries")
         for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 1):
-                raise InputError(f"--{name.replace('_', '-')} must be greater than 1 (got {v})")
+                raise InputError(f"must be greater than 1 (got {v})", name)
         lo, hi = self.kp_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= 1 <= hi and lo < hi):
-            raise InputError(f"--kp-range {lo},{hi} is empty or does not contain 1: give "
-                             "LO,HI with 0 < LO <= 1 <= HI, e.g. 0.1,10")
+            raise InputError(f"{lo:g} to {hi:g} is empty or does not contain 1: step 2 scans "
+                             "Kp_bar times LO to HI, with 0 < LO <= 1 <= HI, e.g. 0.1 to 10",
+                             "kp_range")
         blo, bhi = self.overshoot_band
         if not blo <= self.overshoot_target <= bhi:
-            raise InputError("the overshoot target must lie inside the overshoot band")
+            raise InputError(f"must lie inside the overshoot band {blo:g} to {bhi:g} %",
+                             "overshoot_target")
         if not 0 < self.alpha < 1:
-            raise InputError(f"alpha must lie in (0, 1) (got {self.alpha})")
+            raise InputError(f"must lie in (0, 1) (got {self.alpha})", "alpha")
         if self.min_duration > self.max_duration:
-            raise InputError("--min-duration must not exceed --max-duration")
+            raise InputError(f"must not exceed max_duration ({self.max_duration:g} s)",
+                             "min_duration")
+        if self.disturbance_force is not None and not math.isfinite(self.disturbance_force):
+            raise InputError(f"must be a finite number (got {self.disturbance_force})",
+                             "disturbance_force")
         if self.disturbance_start + 2 * self.disturbance_ramp + self.disturbance_hold >= \
                 self.disturbance_duration:
-            raise InputError("the disturbance must end before the disturbance run does")
+            raise InputError("must leave room for the press: disturbance_start + 2 "
+                             "disturbance_ramp + disturbance_hold is not less",
+                             "disturbance_duration")
 
     @property
     def zn_step(self) -> float:
         return self.zn_x_ref if self.zn_x_ref is not None else self.x_ref
+
+    @property
+    def references(self) -> tuple[float, ...]:
+        """Every reference position the procedure commands (each must lie in the travel)."""
+        return (self.x_ref, self.zn_step, *self.compare_steps, self.compare_x_ref)
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -645,9 +720,9 @@ def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
     if given is not None:
         return LoopGain(float(given), "given")
     if setup.u_range is None:
-        raise InputError(f"{setup.name}: finding the loop gain k needs the input's range, which "
-                         "the FMU does not declare: give --u-range LO,HI (the drive's limits) "
-                         "or --kp0 K")
+        raise InputError(f"{setup.name} declares no range for its input, which finding the "
+                         "loop gain k needs: give the drive's limits LO, HI (or give kp0)",
+                         "u_range")
     span = setup.u_range[1] - setup.u_range[0]
     step = abs(st.x_ref - setup.x0)
     k = st.k_start * span / step
@@ -735,7 +810,8 @@ def _part(session: Session, result: TuningResult, name: str, fn: Callable[[], An
         raise
     except CannotFinish as exc:
         result.errors[name] = str(exc)
-        session.note(f"{name}: {exc}", logging.ERROR)
+        # INFO: the error that ends the procedure names it; the log keeps it in its place.
+        session.note(f"{name} did not finish: {exc}", logging.INFO)
         return False
     result.parts[name] = True
     return True
@@ -807,13 +883,16 @@ def zn_only(session: Session, st: TuningSettings,
 
 
 def _check_steps(session: Session, st: TuningSettings) -> None:
-    env = session.setup.envelope
-    for name, x in (("--x-ref", st.x_ref), ("--zn-x-ref", st.zn_step),
-                    *(("a comparison step", x) for x in st.compare_steps)):
-        if not env.y_min < x < env.y_max or x == session.setup.x0:
-            raise InputError(f"{name} = {x:g} m lies outside the travel "
-                             f"[{env.y_min:.4g}, {env.y_max:.4g}] m or at the rest position: "
-                             "choose a step inside the stroke")
+    env, x0 = session.setup.envelope, session.setup.x0
+    unit = "m"
+    for name, x in (("x_ref", st.x_ref), ("zn_x_ref", st.zn_step),
+                    *(("compare_steps", x) for x in st.compare_steps),
+                    ("compare_x_ref", st.compare_x_ref)):
+        if not env.y_min < x < env.y_max or x == x0:
+            raise InputError(f"the reference position {x:g} {unit} lies outside the travel "
+                             f"[{env.y_min:.4g}, {env.y_max:.4g}] {unit} or at the rest "
+                             f"position {x0:g} {unit}: choose a position inside the stroke",
+                             name)
 
 
 # -- the robustness of the final loops ------------------------------------------------------

@@ -13,6 +13,7 @@ import dataclasses
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -22,8 +23,9 @@ import pytest
 from test_matrix import BASE, bad
 
 from pilead_fmi import batch
-from pilead_fmi.batch import criteria, executors, matrix, reports, scenario
+from pilead_fmi.batch import criteria, executors, matrix, reports, scenario, validate
 from pilead_fmi.errors import CannotFinish
+from pilead_fmi.wiring import PlantSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "matrix.toml"
@@ -202,6 +204,9 @@ def _junit_matches(out: Path) -> None:
     for case, s in zip(cases, data["scenarios"], strict=True):
         kinds = [type(r) for r in case.result]
         assert kinds == {"pass": [], "fail": [Failure], "error": [Error]}[s["status"]]
+        if s["error_kind"] == "interrupted" and not (s["stderr_log"] or s["log_file"]
+                                                     or s["result_json"]):
+            continue  # stopped before it began: nothing to attach
         assert "[[ATTACHMENT|" in case.system_out
         attached = Path(case.system_out.split("[[ATTACHMENT|")[1].split("]]")[0])
         assert (attached if attached.is_absolute() else ROOT / attached).is_file()
@@ -353,6 +358,28 @@ def test_bad_matrix_from_the_command_line_runs_nothing(tmp_path):
     assert not out.exists()
 
 
+def test_the_wiring_the_plant_refuses_is_refused_before_anything_runs(actuator, tmp_path):
+    """The matrix check and the plant share one rule set (wiring.check_wiring): a Boolean
+    output used to pass the check, then fail in its scenario with exit 3."""
+    path = tmp_path / "m.toml"
+    path.write_text(f'[scenario]\nfmu = "{actuator}"\ninput = "u"\noutput = "contact"\n'
+                    'procedure = "zn"\n[scenario.settings]\nkp0 = 300.0\n'
+                    'kp_range = [2.0, 1.0]\n')
+    found = {field: message for _, field, message, _ in
+             validate.check_specs(matrix.load(path).scenarios)}
+    assert found["settings.kp_range"].startswith("2 to 1 is empty or does not contain 1")
+    assert found["output"].endswith("'contact' is Boolean, but the output must be Float64 "
+                                    "(Real): pick another variable")
+    out = tmp_path / "out"
+    done = pilead("batch", str(path), "--out", str(out))
+    assert done.returncode == 2, done.stderr
+    (line,) = done.stderr.splitlines()
+    assert line == ("pilead-fmi batch: error: m.toml:4: scenario.output: vcm_actuator-fmi2.fmu: "
+                    "'contact' is Boolean, but the output must be Float64 (Real): pick another "
+                    "variable (and 1 more problem after it)")
+    assert not out.exists()
+
+
 # -- the pieces ----------------------------------------------------------------------------
 
 
@@ -372,16 +399,18 @@ def test_vendor_fmu_travels_by_content(faulty, tmp_path, monkeypatch):
 
     monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path / "worker-cache"))  # a fresh worker
     sha = sha256_file(faulty)
-    spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn", fmu_path=str(tmp_path / "gone"),
-                               fmu_sha256=sha, fmu_name="drive.fmu")
+    gone = PlantSpec(fmu=str(tmp_path / "gone"), input="u", output="y")
+    spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn", plant=gone, fmu_sha256=sha,
+                               fmu_name="drive.fmu")
     with pytest.raises(CannotFinish, match="not on this machine"):
         scenario.materialize(spec, None)
     with pytest.raises(CannotFinish, match="damaged"):
         scenario.materialize(spec, b"not the FMU")
     local = scenario.materialize(spec, faulty.read_bytes())
-    assert Path(local.fmu_path).name == "drive.fmu" and sha256_file(Path(local.fmu_path)) == sha
-    assert scenario.materialize(spec, None).fmu_path == local.fmu_path  # the cache answers now
-    here = dataclasses.replace(spec, fmu_path=str(faulty))
+    there = Path(local.plant.fmu)
+    assert there.name == "drive.fmu" and sha256_file(there) == sha
+    assert scenario.materialize(spec, None).plant.fmu == local.plant.fmu  # the cache answers
+    here = dataclasses.replace(spec, plant=dataclasses.replace(gone, fmu=str(faulty)))
     assert scenario.materialize(here, None) == here  # the same file where it is: used as it is
 
 
@@ -421,3 +450,54 @@ def test_dask_vendor_fmu_travels_by_content(dask_cluster, faulty, tmp_path):
     assert "simulated failure at t = 0.2 s" in s["reason"]  # the FMU ran on the worker
     sha = m.scenarios[0].fmu_sha256
     assert (cache_root() / "content" / sha[:24] / "drive.fmu").is_file()
+
+
+# -- an interrupted batch keeps what finished -------------------------------------------------
+
+
+def stop_matrix(folder: Path, faulty: Path) -> Path:
+    """Three scenarios in one slot: an FMU error (quick), then two that hang."""
+    wiring = (f'fmu = "{faulty}", input = "u", output = "y", travel = [-1.0, 1.0], '
+              'settings = {kp0 = 100.0}')
+    path = folder / "stop.toml"
+    path.write_text(f"""
+[scenario]
+procedure = "zn"
+log = "summary"
+
+[matrix]
+case = [
+  {{name = "fail", {wiring}, params = {{fail_time = 0.2, chatter = 1}}}},
+  {{name = "hang1", {wiring}, params = {{hang_time = 0.2}}}},
+  {{name = "hang2", {wiring}, params = {{hang_time = 0.2}}}},
+]
+""")
+    return path
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_batch_writes_its_reports(faulty, tmp_path, sig, code):
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "pilead_fmi.cli", "batch",
+                             str(stop_matrix(tmp_path, faulty)), "--jobs", "1", "--out",
+                             str(out), "--timeout", "300"], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "case=hang1").is_dir() and time.monotonic() < deadline \
+            and proc.poll() is None:
+        time.sleep(0.2)
+    time.sleep(1.0)  # hang1 is inside its hung doStep
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    data = summary(out)
+    s = {x["id"].split("=")[1]: x for x in data["scenarios"]}
+    assert (s["fail"]["status"], s["fail"]["error_kind"]) == ("error", "exception")
+    for name in ("hang1", "hang2"):
+        assert (s[name]["status"], s[name]["error_kind"]) == ("error", "interrupted")
+    assert data["interrupted"] is True and data["exit_code"] == code
+    _junit_matches(out)  # valid XML, though the FMU printed colour codes

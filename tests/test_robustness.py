@@ -28,6 +28,7 @@ from pilead_fmi.tuning import (
     loop_robustness,
     ziegler_nichols,
 )
+from pilead_fmi.wiring import PlantSpec
 
 FULL = rb.MODES["full"]
 QUICK = rb.MODES["quick"]
@@ -278,7 +279,7 @@ def test_an_experiment_carries_its_excitation_to_the_plant_input():
     assert Experiment.from_json(json.loads(json.dumps(exp.to_json()))) == exp
     assert exp.key() != dataclasses.replace(exp, excitation=None).key()
     assert exp.key() != dataclasses.replace(exp, excitation=exc.scaled(0.5)).key()
-    runner, setup = open_plant(model="linear_servo")
+    runner, setup = open_plant(PlantSpec(model="linear_servo"))
     with runner.plant:
         tr = runner.run(exp, 0, None)
     # u = Kp e + u_ff + w: the recorded u is what the plant got, the excitation included.
@@ -287,8 +288,8 @@ def test_an_experiment_carries_its_excitation_to_the_plant_input():
 
 
 def _procedure_controllers(K, T, tau, kp0):
-    runner, setup = open_plant(model="linear_servo", params={"gain": K, "lag": T,
-                                                              "dead_time": tau})
+    runner, setup = open_plant(PlantSpec(model="linear_servo", params={
+        "gain": K, "lag": T, "dead_time": tau}))
     with runner.plant:
         s = Session(runner, setup)
         st = TuningSettings(kp0=kp0)
@@ -318,8 +319,8 @@ def servo_controllers():
 
 def _measure(servo, controllers, noise, settings=FULL, names=("PI", "PI-Lead", "PID")):
     K, T, tau, _ = SERVOS[servo]
-    runner, setup = open_plant(model="linear_servo", params={
-        "gain": K, "lag": T, "dead_time": tau, "noise_amplitude": noise})
+    runner, setup = open_plant(PlantSpec(model="linear_servo", params={
+        "gain": K, "lag": T, "dead_time": tau, "noise_amplitude": noise}))
     with runner.plant:
         s = Session(runner, setup)
         out = {n: loop_robustness(s, TuningSettings(), settings, n, controllers[n])
@@ -420,5 +421,5 @@ def test_robustness_off_and_bad_values(tmp_path, capsys):
         main(["tune", "--robustness", "sometimes", "--log", "off"])
     err = capsys.readouterr().err.strip().splitlines()
     assert done.value.code == 2 and len(err) == 1 and "--robustness" in err[0]
-    with pytest.raises(InputError, match="--robustness must be one of full, quick, off"):
+    with pytest.raises(InputError, match="robustness: must be one of full, quick, off"):
         TuningSettings(robustness="slow")
