@@ -19,7 +19,7 @@ from . import robustness as rb
 from .analysis import AnalysisSettings, phase_margin_deg, zeta_from_overshoot
 from .control import Controller
 from .errors import CannotFinish, InputError, PlantFailed
-from .loop import Experiment, Pulse
+from .loop import MAX_EXPERIMENT_SECONDS, Experiment, Pulse
 from .session import Run, Session
 from .vocabulary import KP_SCANS, ROBUSTNESS_MODES, KpScan, RobustnessMode
 
@@ -29,6 +29,10 @@ __all__ = ["PARTS", "GainScan", "LoopGain", "Robustness", "TuningResult", "Tunin
            "ziegler_nichols", "zn_only"]
 
 WARNING = logging.WARNING
+
+
+MAX_TI = 1000.0
+"""The largest first integrator time, s: a PI whose integrator acts over hours is a P."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,7 +132,7 @@ class TuningSettings:
     >>> TuningSettings(ti_factor=0.9)
     Traceback (most recent call last):
     ...
-    pilead_fmi.errors.InputError: ti_factor: must be greater than 1 (got 0.9)
+    pilead_fmi.errors.InputError: ti_factor: must be greater than 1 and at most 100 (got 0.9)
     """
 
     kp0: float | str | None = None
@@ -178,6 +182,20 @@ class TuningSettings:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InputError(f"must be a positive number (got {v})", name)
+        # Bounds to what the loop can run: a run's ticks are allocated before it starts.
+        for name, top, why in (("ti0", MAX_TI, "s"), ("max_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("step_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("disturbance_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("periods", 1000.0, "periods"), ("refine", 0.5, "")):
+            if getattr(self, name) > top:
+                unit = f" {why}" if why else ""
+                raise InputError(f"must be at most {top:g}{unit} (got {getattr(self, name):g})",
+                                 name)
+        for name in ("max_runs", "backoffs", "k_retries", "pid_filter_order", "seed"):
+            v = getattr(self, name)
+            low = 1 if name in ("max_runs", "pid_filter_order") else 0
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise InputError(f"must be a whole number of at least {low} (got {v!r})", name)
         for name, v in (("x_ref", self.x_ref), ("zn_x_ref", self.zn_x_ref),
                         ("compare_x_ref", self.compare_x_ref),
                         *(("compare_steps", x) for x in self.compare_steps)):
@@ -196,12 +214,10 @@ class TuningSettings:
         if self.robustness not in ROBUSTNESS_MODES:
             raise InputError(f"must be one of {', '.join(ROBUSTNESS_MODES)} "
                              f"(got {self.robustness!r})", "robustness")
-        if self.k_retries < 0:
-            raise InputError(f"must be 0 or more (got {self.k_retries})", "k_retries")
         for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff"):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 1):
-                raise InputError(f"must be greater than 1 (got {v})", name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and 1 < v <= 100):
+                raise InputError(f"must be greater than 1 and at most 100 (got {v})", name)
         lo, hi = self.kp_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= 1 <= hi and lo < hi):
             raise InputError(f"{lo:g} to {hi:g} is empty or does not contain 1: step 2 scans "
