@@ -7,12 +7,13 @@ input error; 3 the work could not finish (the procedure cannot conclude, the FMU
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from . import __version__
@@ -80,12 +81,14 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--model",
                    help="built-in model: vcm_actuator (default) or linear_servo")
     g.add_argument("--fmu", help="a co-simulation FMU (FMI 2.0 or 3.0) instead of the built-in")
-    g.add_argument("--input", help="the FMU's control input u")
-    g.add_argument("--output", help="the FMU's measured position output y")
-    g.add_argument("--disturbance", help="the FMU's disturbance force input")
+    g.add_argument("--input", metavar="NAME", help="the FMU's control input u")
+    g.add_argument("--output", metavar="NAME", help="the FMU's measured position y")
+    g.add_argument("--disturbance", metavar="NAME",
+                   help="the FMU's disturbance force input, which the press of Fig. 9 drives")
     g.add_argument("--record", action="append", metavar="NAME",
                    help="a further FMU output to record (repeatable)")
-    g.add_argument("--contact", help="a Boolean output that flags end-stop contact")
+    g.add_argument("--contact", metavar="NAME",
+                   help="a Boolean output that flags end-stop contact")
     g.add_argument("--param", dest="params", action="append", type=_param,
                    metavar="NAME=VALUE",
                    help="start value of an FMU parameter, dotted names as they are (motor.J); "
@@ -96,6 +99,17 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--travel", type=_pair, metavar="MIN,MAX",
                    help="travel range of the output, for the safety envelope (default: the "
                         "plant's stroke or its output's declared min/max)")
+    g.add_argument("--x0", type=float, metavar="X",
+                   help="the rest position, from which every step starts (default: the "
+                        "built-in plant's; the output at the start for an FMU file)")
+    g.add_argument("--u-range", type=_pair, metavar="LO,HI",
+                   help="the drive's range of u (overrides the input's declared min/max): "
+                        "the effort table's saturated fraction and the loop gain found by "
+                        "--kp0 auto use it; u is not clipped (the drive does that)")
+    g.add_argument("--true-output", metavar="NAME",
+                   help="the FMU output that is the true position, recorded as y_true")
+    g.add_argument("--seed-param", metavar="NAME",
+                   help="the FMU parameter each experiment's noise seed goes to (--seed)")
 
 
 def _process_options(p: argparse.ArgumentParser) -> None:
@@ -130,7 +144,11 @@ def _tuning_options(p: argparse.ArgumentParser) -> None:
                         "goes from the rest position x0 to it (default 0.009 m)")
     g.add_argument("--zn-x-ref", type=float, metavar="X",
                    help="the reference position of the ZN runs (default --x-ref)")
-    g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0)")
+    g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0; on "
+                   "an FMU file it goes to --seed-param)")
+    g.add_argument("--disturbance-force", type=float, metavar="F",
+                   help="the press of Fig. 9 on the disturbance input, in its unit (negative: "
+                        "down; default half the weight on the built-in actuator, else none)")
     g.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="growth per cycle read as a permanent oscillation (default 0.95,1.05)")
     g.add_argument("--robustness", choices=("full", "quick", "off"),
@@ -150,6 +168,13 @@ def _output_options(p: argparse.ArgumentParser, log: bool = True) -> None:
     g.add_argument("--json", metavar="PATH", help="also write the result JSON here ('-': stdout, "
                    "and no tables)")
     g.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    _quiet(g)
+
+
+def _quiet(g: Any) -> None:
+    g.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress on stderr (default: a status line on a terminal, else a "
+                        "line per experiment)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -204,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "default) or none")
     r.add_argument("--log-dir", default="logs", help="where replay writes its session folder")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    _quiet(r)
 
     i = sub.add_parser("inspect", epilog=EPILOG, help="show an FMU's interface and variables",
                        description="FMI version, token or GUID, interfaces, inputs, outputs and "
@@ -254,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 TUNING_OPTIONS = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref",
-                  "zn_x_ref", "seed", "robustness")
+                  "zn_x_ref", "seed", "disturbance_force", "robustness")
 """The TuningSettings fields that are options of tune and zn (dest = field)."""
 
 
@@ -275,13 +301,33 @@ def _plant_spec(args: argparse.Namespace) -> Any:
     return PlantSpec(**_given(args, [f.name for f in dataclasses.fields(PlantSpec)]))
 
 
+def _not_a_session_note(record: logging.LogRecord) -> bool:
+    return record.name != "pilead_fmi.session"
+
+
+@contextlib.contextmanager
+def _notes_shown_by_progress(shown: bool) -> Iterator[None]:
+    """Where the progress display shows the session's decisions (warnings marked !),
+    logging leaves them to it, so that stderr says each once."""
+    handlers = logging.getLogger().handlers if shown else []
+    for handler in handlers:
+        handler.addFilter(_not_a_session_note)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            handler.removeFilter(_not_a_session_note)
+
+
 def cmd_session(args: argparse.Namespace) -> int:
     from . import api
 
-    out = api.run_session(_plant_spec(args), _tuning_settings(args), command=args.command,
-                          log=args.log, log_dir=args.log_dir, plots=not args.no_plots,
-                          json_path=args.json, isolate=not args.in_process,
-                          fmu_timeout=args.fmu_timeout)
+    with _notes_shown_by_progress(not args.quiet):
+        out = api.run_session(_plant_spec(args), _tuning_settings(args),
+                              command=args.command, log=args.log, log_dir=args.log_dir,
+                              plots=not args.no_plots, json_path=args.json,
+                              progress=False if args.quiet else None,
+                              isolate=not args.in_process, fmu_timeout=args.fmu_timeout)
     if args.json != "-":
         sys.stdout.write(out.text)
     print(f"session written to {out.folder}", file=sys.stderr)
@@ -314,10 +360,11 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from .build import BUILTIN_MODELS, FMI_VERSIONS, build_fmu
+    from .build import FMI_VERSIONS, build_fmu
+    from .builtin import MODELS
 
     built = [build_fmu(m, v, force=args.force)
-             for m in (args.model or BUILTIN_MODELS) for v in (args.fmi or FMI_VERSIONS)]
+             for m in (args.model or MODELS) for v in (args.fmi or FMI_VERSIONS)]
     if args.json:
         print(json.dumps([{"model": b.model, "fmi_version": b.fmi_version, "path": str(b.path),
                            "built": b.built} for b in built], indent=2))
@@ -336,11 +383,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from .replay import main as replay_main
 
-    return replay_main(args.log_file, against=args.fmu, input=args.input, output=args.output,
-                       disturbance=args.disturbance, params=dict(args.params or ()),
-                       permanent_band=args.permanent_band, json=args.json, log=args.log,
-                       log_dir=args.log_dir, plots=not args.no_plots,
-                       fmu_timeout=args.fmu_timeout)
+    with _notes_shown_by_progress(not args.quiet and sys.stderr.isatty()):
+        return replay_main(args.log_file, against=args.fmu, input=args.input,
+                           output=args.output, disturbance=args.disturbance,
+                           params=dict(args.params or ()), permanent_band=args.permanent_band,
+                           json=args.json, log=args.log, log_dir=args.log_dir,
+                           plots=not args.no_plots, progress=False if args.quiet else None,
+                           fmu_timeout=args.fmu_timeout)
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
