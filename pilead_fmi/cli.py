@@ -151,6 +151,11 @@ def _tuning_options(p: argparse.ArgumentParser) -> None:
                         "down; default half the weight on the built-in actuator, else none)")
     g.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="growth per cycle read as a permanent oscillation (default 0.95,1.05)")
+    g.add_argument("--robustness", choices=("full", "quick", "off"),
+                   help="measure pm, gm, Ms and the delay margin of every final loop with a "
+                        "multisine at the plant input: full (default, about 30 s of plant "
+                        "time on the built-in actuator), quick (a coarser grid and fewer "
+                        "periods, for batch) or off")
 
 
 def _output_options(p: argparse.ArgumentParser, log: bool = True) -> None:
@@ -275,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 TUNING_OPTIONS = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref",
-                  "zn_x_ref", "seed", "disturbance_force")
+                  "zn_x_ref", "seed", "disturbance_force", "robustness")
 """The TuningSettings fields that are options of tune and zn (dest = field)."""
 
 

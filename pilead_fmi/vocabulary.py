@@ -18,12 +18,14 @@ __all__ = [
     "KP_SCANS",
     "LOG_LEVELS",
     "PROCEDURES",
+    "ROBUSTNESS_MODES",
     "VERDICTS",
     "Command",
     "ControllerKind",
     "KpScan",
     "LogLevel",
     "Procedure",
+    "RobustnessMode",
     "Verdict",
 ]
 
@@ -57,3 +59,8 @@ LOG_LEVELS: tuple[LogLevel, ...] = get_args(LogLevel)
 KpScan = Literal["auto", "full"]
 """Step 2's scan down: stop once the choice is certain (auto) or scan all of Fig. 7 (full)."""
 KP_SCANS: tuple[KpScan, ...] = get_args(KpScan)
+
+RobustnessMode = Literal["full", "quick", "off"]
+"""The robustness experiment on every final loop: the full grid, a quick one for batch, or
+none (:data:`pilead_fmi.robustness.MODES`)."""
+ROBUSTNESS_MODES: tuple[RobustnessMode, ...] = get_args(RobustnessMode)

@@ -137,6 +137,10 @@ what the value means PlantSpec checks itself); ``params``, ``settings`` (with
 
 ALL_FIELDS = (*FIELDS, "params", "settings", "criteria")
 
+WORD_SETTINGS = ("kp_scan", "robustness")
+"""Settings whose value is a word (``robustness = "quick"``); the words themselves are
+checked with the settings (:func:`_settings_problems`)."""
+
 
 def field_check(field: str) -> Check | None:
     """The check of a field path (``seed``, ``params.m``, ``settings.x_ref``), else None."""
@@ -145,6 +149,8 @@ def field_check(field: str) -> Check | None:
         return FIELDS.get(field)
     if parts[0] == "params":  # the rest is the parameter's name, dots and all (motor.J)
         return _param
+    if parts[0] == "settings" and len(parts) == 2 and parts[1] in WORD_SETTINGS:
+        return check_string
     if parts[0] == "settings" and (len(parts) == 2 and parts[1] != "analysis"
                                    or len(parts) == 3 and parts[1] == "analysis"):
         return _setting
