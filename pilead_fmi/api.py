@@ -62,13 +62,18 @@ class PlantSpec:
     travel: tuple[float, float] | None = None
     x0: float | None = None
     contact: str | None = None
+    interface: str = "auto"
+    """``auto`` (Co-Simulation where the FMU has it), ``cs`` or ``me``."""
+    me_substeps: int | None = None
+    """RK4 sub-steps per tick of a Model Exchange FMU (None: the plant's default)."""
 
     def open(self, largest_step: float) -> tuple[FmuRunner, PlantSetup]:
         return open_plant(self.fmu, model=self.model, fmi_version=self.fmi_version,
                           input=self.input, output=self.output, disturbance=self.disturbance,
                           extras=self.extras, params=self.params, u_ff=self.u_ff,
                           travel=self.travel, x0=self.x0, largest_step=largest_step,
-                          contact=self.contact)
+                          contact=self.contact, interface=self.interface,
+                          me_substeps=self.me_substeps)
 
 
 def new_session_id(kind: str = "tune") -> str:

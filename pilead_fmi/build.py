@@ -1,10 +1,15 @@
-"""Build co-simulation FMUs (FMI 2.0 and 3.0) from the C models in ``models/``.
+"""Build FMUs (FMI 2.0 and 3.0) from the C models in ``models/``.
 
 A model is a folder with ``model.c`` (its equations and its table of variables, see
 ``models/common/pilead_model.h``). The builder compiles a small describer against
 the model to read that table, writes each FMI version's ``modelDescription.xml``
 from it, and compiles the model with the shared glue into the FMU's binary. FMUs are
 cached under :func:`cache_root`, keyed by everything that goes into them.
+
+Every FMU has the Co-Simulation interface; a model that implements the Model Exchange
+part of the contract gets the Model Exchange interface too, in the same FMU and the same
+binary (one file per model and version, as the Reference FMUs ship them): the importer
+picks the interface, and an ME-only FMU is this one without its CoSimulation element.
 """
 
 from __future__ import annotations
@@ -182,6 +187,7 @@ def _build_in(tmp: Path, src: Path, name: str, fmi_version: int, cc: list[str],
           "-o", str(describer)], f"compiling the variable table of {name}", tmp)
     info = json.loads(_run([str(describer)], f"reading the variable table of {name}", tmp))
     _check_table(info, name)
+    info = _exported(info)
 
     token = model_token(src)
     root = tmp / "fmu"
@@ -217,6 +223,26 @@ def _check_table(info: dict, name: str) -> None:
     names = [v["name"] for v in variables]
     if len(set(names)) != len(names):
         raise InputError(f"model {name}: variable names must be unique")
+    for state, derivative in info["states"]:
+        s, d = variables[state], variables[derivative]
+        if d["name"] != "der_" + s["name"] or "real" not in (s["type"], d["type"]) or \
+                d["variability"] != "continuous":
+            raise InputError(f"model {name}: the derivative of state {s['name']} must be a "
+                             f"continuous REAL called der_{s['name']}")
+    for vr in info["event_indicators"]:
+        if variables[vr]["causality"] != "local" or variables[vr]["type"] != "real":
+            raise InputError(f"model {name}: event indicator {variables[vr]['name']} must be a "
+                             "REAL LOCAL")
+
+
+def _exported(info: dict) -> dict:
+    """The table as the FMU shows it: each derivative named der(<state>), as Modelica and
+    the FMI examples name them, and its state noted beside it."""
+    variables = [dict(v) for v in info["variables"]]
+    for state, derivative in info["states"]:
+        variables[derivative]["name"] = f"der({variables[state]['name']})"
+        variables[derivative]["derivative_of"] = state
+    return {**info, "variables": variables}
 
 
 def _write_xml(root: ET.Element, path: Path) -> None:
@@ -255,11 +281,16 @@ def _attrs(v: dict) -> dict[str, str]:
     return a
 
 
-def _type_attrs(v: dict) -> dict[str, str]:
+def _type_attrs(v: dict, derivative: str | None = None) -> dict[str, str]:
+    """The type element's attributes (FMI 2; in FMI 3 the variable's own): unit, range,
+    start and, for a state derivative, ``derivative``, which references its state by index
+    in FMI 2 and by value reference in FMI 3."""
     a: dict[str, str] = {}
     if v["type"] == "real":
         if v["unit"]:
             a["unit"] = v["unit"]
+        if derivative is not None:
+            a["derivative"] = derivative
         for bound in ("min", "max"):
             if v[bound] is not None:
                 a[bound] = _fmt(v[bound])
@@ -269,7 +300,15 @@ def _type_attrs(v: dict) -> dict[str, str]:
 
 
 def _initial_unknowns(info: dict) -> list[dict]:
-    return [v for v in info["variables"] if v["causality"] in ("output", "calculatedParameter")]
+    """Outputs, calculated parameters, and the derivatives (the states are outputs here)."""
+    return [v for v in info["variables"]
+            if v["causality"] in ("output", "calculatedParameter") or "derivative_of" in v]
+
+
+def _derivative_ref(v: dict, fmi_version: int) -> str | None:
+    if "derivative_of" not in v:
+        return None
+    return str(v["derivative_of"] + 1 if fmi_version == 2 else v["derivative_of"])
 
 
 def _header_attrs(info: dict) -> dict[str, str]:
@@ -286,24 +325,32 @@ def _default_experiment(info: dict) -> ET.Element:
 
 def _model_description_2(info: dict, token: str, c_files: list[str]) -> ET.Element:
     root = ET.Element("fmiModelDescription", fmiVersion="2.0", guid=token,
-                      numberOfEventIndicators="0", **_header_attrs(info))
-    cs = ET.SubElement(root, "CoSimulation", modelIdentifier=info["name"],
-                       canHandleVariableCommunicationStepSize="true",
-                       canNotUseMemoryManagementFunctions="true")
-    files = ET.SubElement(cs, "SourceFiles")
-    for f in c_files:
-        ET.SubElement(files, "File", name=f)
+                      numberOfEventIndicators=str(len(info["event_indicators"])),
+                      **_header_attrs(info))
+    interfaces = (("ModelExchange", {}),) if info["model_exchange"] else ()
+    interfaces += (("CoSimulation", {"canHandleVariableCommunicationStepSize": "true"}),)
+    for tag, attrs in interfaces:
+        element = ET.SubElement(root, tag, modelIdentifier=info["name"],
+                                canNotUseMemoryManagementFunctions="true", **attrs)
+        files = ET.SubElement(element, "SourceFiles")
+        for f in c_files:
+            ET.SubElement(files, "File", name=f)
     root.append(_units(info))
     root.append(_default_experiment(info))
     mv = ET.SubElement(root, "ModelVariables")
     for v in info["variables"]:
         sv = ET.SubElement(mv, "ScalarVariable", **_attrs(v))
-        ET.SubElement(sv, "Real" if v["type"] == "real" else "Boolean", **_type_attrs(v))
+        ET.SubElement(sv, "Real" if v["type"] == "real" else "Boolean",
+                      **_type_attrs(v, _derivative_ref(v, 2)))
     ms = ET.SubElement(root, "ModelStructure")
     outputs = ET.SubElement(ms, "Outputs")
     for v in info["variables"]:
         if v["causality"] == "output":
             ET.SubElement(outputs, "Unknown", index=str(v["vr"] + 1))  # 1-based in FMI 2
+    if info["states"]:
+        derivatives = ET.SubElement(ms, "Derivatives")
+        for _, derivative in info["states"]:
+            ET.SubElement(derivatives, "Unknown", index=str(derivative + 1))
     unknowns = ET.SubElement(ms, "InitialUnknowns")
     for v in _initial_unknowns(info):
         ET.SubElement(unknowns, "Unknown", index=str(v["vr"] + 1))
@@ -314,6 +361,10 @@ def _model_description_3(info: dict, token: str, c_files: list[str]) -> ET.Eleme
     del c_files  # FMI 3 lists them in sources/buildDescription.xml
     root = ET.Element("fmiModelDescription", fmiVersion="3.0", instantiationToken=token,
                       **_header_attrs(info))
+    if info["model_exchange"]:
+        # The glue checks at every completed integrator step that the states are finite.
+        ET.SubElement(root, "ModelExchange", modelIdentifier=info["name"],
+                      needsCompletedIntegratorStep="true")
     ET.SubElement(root, "CoSimulation", modelIdentifier=info["name"],
                   canHandleVariableCommunicationStepSize="true", hasEventMode="false",
                   providesIntermediateUpdate="false")
@@ -322,13 +373,17 @@ def _model_description_3(info: dict, token: str, c_files: list[str]) -> ET.Eleme
     mv = ET.SubElement(root, "ModelVariables")
     for v in info["variables"]:
         tag = "Float64" if v["type"] == "real" else "Boolean"
-        ET.SubElement(mv, tag, **_attrs(v), **_type_attrs(v))
+        ET.SubElement(mv, tag, **_attrs(v), **_type_attrs(v, _derivative_ref(v, 3)))
     ms = ET.SubElement(root, "ModelStructure")
     for v in info["variables"]:
         if v["causality"] == "output":
             ET.SubElement(ms, "Output", valueReference=str(v["vr"]))
+    for _, derivative in info["states"]:
+        ET.SubElement(ms, "ContinuousStateDerivative", valueReference=str(derivative))
     for v in _initial_unknowns(info):
         ET.SubElement(ms, "InitialUnknown", valueReference=str(v["vr"]))
+    for vr in info["event_indicators"]:
+        ET.SubElement(ms, "EventIndicator", valueReference=str(vr))
     return root
 
 

@@ -54,7 +54,13 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
                    help="FMI version of the built-in plant's FMU (default 2)")
     g.add_argument("--model", default="vcm_actuator",
                    help="built-in model: vcm_actuator (default) or linear_servo")
-    g.add_argument("--fmu", help="a co-simulation FMU (FMI 2.0 or 3.0) instead of the built-in")
+    g.add_argument("--fmu", help="an FMU (FMI 2.0 or 3.0, Co-Simulation or Model Exchange) "
+                   "instead of the built-in")
+    g.add_argument("--interface", choices=("cs", "me"),
+                   help="run the FMU's Co-Simulation or Model Exchange interface (default: "
+                        "Co-Simulation where it has one)")
+    g.add_argument("--me-substeps", type=int, metavar="N",
+                   help="RK4 sub-steps per 1e-4 s tick of a Model Exchange FMU (default 4)")
     g.add_argument("--input", help="the FMU's control input u (V)")
     g.add_argument("--output", help="the FMU's measured position output x (m)")
     g.add_argument("--disturbance", help="the FMU's disturbance force input (N)")
@@ -207,7 +213,8 @@ def _plant_spec(args: argparse.Namespace) -> Any:
                      output=args.output, disturbance=args.disturbance,
                      extras=tuple(args.record) + ((args.contact,) if args.contact else ()),
                      params=dict(args.param), u_ff=args.u_ff, travel=args.travel,
-                     contact=args.contact)
+                     contact=args.contact, interface=args.interface or "auto",
+                     me_substeps=args.me_substeps)
 
 
 def cmd_session(args: argparse.Namespace) -> int:

@@ -5,12 +5,14 @@ adapter here wraps one of them and speaks its version's API for what the plant n
 the life cycle (instantiate, reset, initialise), values by type, a step of the reference
 path, and the FMU's own C entry points, typed for the compiled kernel of its version and
 interface (:mod:`pilead_fmi.kernel`). Nothing outside this module asks which FMI version
-an FMU speaks.
+an FMU speaks. The compiled parts are imported where they are used, so that reading an FMU
+(``inspect``, batch's checks) does not load numba.
 """
 
 from __future__ import annotations
 
 import ctypes
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
@@ -18,9 +20,9 @@ from typing import Any, ClassVar
 import fmpy
 import fmpy.fmi2
 import fmpy.fmi3
+import numpy as np
 from fmpy.fmi1 import FMICallException
 
-from . import kernel
 from .errors import CannotFinish
 
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
@@ -86,11 +88,13 @@ def status_label(status: int) -> str:
 
 class StepFailed(CannotFinish):
     """A step of the plant failed: the FMU returned ``status`` (error, fatal or an illegal
-    value) or asked to terminate (``status`` 3)."""
+    value) or asked to terminate (``status`` 3), or its events did not settle
+    (``unsettled``: the loop's :data:`kernel.EVENTS`)."""
 
-    def __init__(self, message: str, status: int):
+    def __init__(self, message: str, status: int, unsettled: bool = False):
         super().__init__(message)
         self.status = status
+        self.unsettled = unsettled
 
 
 def _address(dll: Any, name: str) -> int:
@@ -122,9 +126,12 @@ class Fmi:
     platform: ClassVar[str]
     """The folder of this platform's binary under ``binaries/`` in this FMI version."""
 
-    def __init__(self, info: Any, folder: Path, identifier: str, logger: Logger):
+    def __init__(self, info: Any, folder: Path, identifier: str, logger: Logger,
+                 substeps: int = 1):
         self.info = info
         self.logger = logger
+        self.substeps = substeps
+        """Model Exchange: RK4 sub-steps per step (co-simulation FMUs integrate on their own)."""
         self.fmu = self.fmpy_class(guid=info.token, unzipDirectory=str(folder),
                                    modelIdentifier=identifier, instanceName="plant")
 
@@ -255,6 +262,8 @@ class Fmi2CoSimulation(Fmi2):
             raise StepFailed(str(exc), exc.status) from None
 
     def kernel(self) -> tuple[Callable[..., tuple[int, int, int]], tuple]:
+        from . import kernel
+
         do_step = ctypes.CFUNCTYPE(_I32, _VP, _F64, _F64, _I32)(
             _address(self.fmu.dll, "fmi2DoStep"))
         return kernel.run_fmi2, (do_step, *self._accessors(), _component(self.fmu))
@@ -316,12 +325,183 @@ class Fmi3CoSimulation(Fmi3):
             raise StepFailed("the FMU asked to terminate the simulation", 3)
 
     def kernel(self) -> tuple[Callable[..., tuple[int, int, int]], tuple]:
+        from . import kernel
+
         do_step = ctypes.CFUNCTYPE(_I32, _VP, _F64, _F64, ctypes.c_bool, _VP, _VP, _VP, _VP)(
             _address(self.fmu.dll, "fmi3DoStep"))
         return kernel.run_fmi3, (do_step, *self._accessors(), _component(self.fmu))
 
 
+# -- Model Exchange --------------------------------------------------------------------------
+
+
+class ModelExchange(Fmi):
+    """Model Exchange, either version: the FMU's equations integrated here by
+    :func:`pilead_fmi.integrator.integrate`, ``substeps`` RK4 sub-steps a step, with the FMI
+    event iteration at every event. The version-specific calls are the subclass's:
+    ``_update_discrete_states`` (fmpy returns the same six values for FMI 2's
+    newDiscreteStates and FMI 3's updateDiscreteStates) and the derivative getter."""
+
+    interface = "ModelExchange"
+    step_call = "Model Exchange integration"
+
+    def exit_initialization(self) -> None:
+        self.fmu.exitInitializationMode()
+        # The FMU leaves initialisation in event mode: the first event iteration at t = 0.
+        nx, nz = self._sizes()
+        self.x, self.z = np.zeros(nx), np.zeros(nz)
+        self._work, self._z1 = np.zeros((6, nx)), np.zeros(nz)
+        self._flags = np.zeros(2, dtype=np.uint8)
+        self.t = 0.0
+        self._event_iteration()
+        self.needs_completed = bool(self.info.description.modelExchange
+                                    .needsCompletedIntegratorStep)
+
+    def _sizes(self) -> tuple[int, int]:
+        md = self.info.description
+        return md.numberOfContinuousStates, md.numberOfEventIndicators
+
+    def _event_iteration(self) -> None:
+        """Update the discrete states until the FMU is settled, then back to continuous time
+        with the states and indicators read afresh."""
+        from . import kernel
+
+        for _ in range(kernel.MAX_EVENT_ITERATIONS):
+            need, terminate, _, _, defined, t_next = self._update_discrete_states()
+            if terminate:
+                raise StepFailed("the FMU asked to terminate the simulation", 3)
+            if not need:
+                break
+        else:
+            raise StepFailed(f"the FMU's discrete states did not settle in "
+                             f"{kernel.MAX_EVENT_ITERATIONS} iterations", 3)
+        self.t_event = t_next if defined else math.inf
+        self.fmu.enterContinuousTimeMode()
+        if len(self.x):
+            self.fmu.getContinuousStates(_f64(self.x), len(self.x))
+        if len(self.z):
+            self.fmu.getEventIndicators(_f64(self.z), len(self.z))
+
+    def _update_discrete_states(self) -> tuple:
+        raise NotImplementedError
+
+    def _get_derivatives(self, dx: Any, nx: int) -> int:
+        raise NotImplementedError
+
+    def _completed(self, comp: int, no_set_prior: bool, p_enter: int, p_terminate: int) -> int:
+        del comp, no_set_prior, p_enter, p_terminate  # the integrator reads self._flags
+        self._flags[0], self._flags[1] = self.fmu.completedIntegratorStep()
+        return 0
+
+    def step(self, t: float, h: float) -> None:
+        """One tick on the grid [k h, (k + 1) h] through fmpy's Model Exchange API, with the
+        integrator the compiled kernel runs (its source, interpreted)."""
+        from . import integrator, kernel
+
+        k = round(t / h)
+        j = 0
+        fmu = self.fmu
+        try:
+            for _ in range(kernel.MAX_EVENTS + 1):
+                self.t, j, why, _ = integrator.integrate.py_func(
+                    lambda comp, time: fmu.setTime(time),
+                    lambda comp, p, n: fmu.setContinuousStates(_f64(p), n),
+                    lambda comp, p, n: self._get_derivatives(_f64(p), n),
+                    lambda comp, p, n: fmu.getEventIndicators(_f64(p), n),
+                    self._completed, 0, self._flags, True, self.needs_completed, self.t,
+                    k * h, (k + 1) * h, self.substeps, j, self.t_event, self.x, self.z,
+                    self._work, self._z1)
+                if why == integrator.REACHED:
+                    return
+                if why == integrator.TERMINATE:
+                    raise StepFailed("the FMU asked to terminate the simulation", 3)
+                fmu.enterEventMode()
+                self._event_iteration()
+        except FMICallException as exc:
+            raise StepFailed(str(exc), exc.status) from None
+        raise StepFailed(f"the FMU's events did not settle ({kernel.MAX_EVENTS} in one step)", 0,
+                         unsettled=True)
+
+    def _me_entry_points(self, prefix: str, derivatives: str, boolean: type) -> tuple:
+        """The Model Exchange entry points both versions share in shape."""
+        dll = self.fmu.dll
+        array = ctypes.CFUNCTYPE(_I32, _VP, _VP, _SZ)
+        one = ctypes.CFUNCTYPE(_I32, _VP)
+        return (ctypes.CFUNCTYPE(_I32, _VP, _F64)(_address(dll, prefix + "SetTime")),
+                array(_address(dll, prefix + "SetContinuousStates")),
+                array(_address(dll, prefix + "GetContinuousStates")),
+                array(_address(dll, prefix + derivatives)),
+                array(_address(dll, prefix + "GetEventIndicators")),
+                ctypes.CFUNCTYPE(_I32, _VP, boolean, _VP, _VP)(
+                    _address(dll, prefix + "CompletedIntegratorStep")),
+                one(_address(dll, prefix + "EnterEventMode")))
+
+    def _me_tail(self, enter_ct: Any) -> tuple:
+        return (enter_ct, _component(self.fmu), len(self.x), len(self.z), self.substeps,
+                self.needs_completed, self.t_event)
+
+
+def _f64(address: Any) -> Any:
+    """A ctypes double pointer at an address (or to a numpy array), for fmpy's ME calls."""
+    if isinstance(address, np.ndarray):
+        address = address.ctypes.data
+    return ctypes.cast(address, ctypes.POINTER(ctypes.c_double))
+
+
+class Fmi2ModelExchange(ModelExchange, Fmi2):
+    functions = FMI2_ME
+    fmpy_class = fmpy.fmi2.FMU2Model
+
+    def _update_discrete_states(self) -> tuple:
+        return self.fmu.newDiscreteStates()
+
+    def _get_derivatives(self, dx: Any, nx: int) -> int:
+        return self.fmu.getDerivatives(dx, nx)
+
+    def kernel(self) -> tuple[Callable[..., tuple[int, int, int]], tuple]:
+        from . import kernel
+
+        dll = self.fmu.dll
+        (set_time, set_x, get_x, get_dx, get_z, completed,
+         enter_event) = self._me_entry_points("fmi2", "GetDerivatives", _I32)
+        new_discrete_states = ctypes.CFUNCTYPE(_I32, _VP, _VP)(
+            _address(dll, "fmi2NewDiscreteStates"))
+        enter_ct = ctypes.CFUNCTYPE(_I32, _VP)(_address(dll, "fmi2EnterContinuousTimeMode"))
+        return kernel.run_fmi2_me, (*self._accessors(), set_time, set_x, get_x, get_dx, get_z,
+                                    completed, enter_event, new_discrete_states,
+                                    *self._me_tail(enter_ct))
+
+
+class Fmi3ModelExchange(ModelExchange, Fmi3):
+    fmpy_class = fmpy.fmi3.FMU3Model
+
+    def _sizes(self) -> tuple[int, int]:
+        # FMI 3 sizes may follow structural parameters: ask the instance.
+        return self.fmu.getNumberOfContinuousStates(), self.fmu.getNumberOfEventIndicators()
+
+    def _update_discrete_states(self) -> tuple:
+        return self.fmu.updateDiscreteStates()
+
+    def _get_derivatives(self, dx: Any, nx: int) -> int:
+        return self.fmu.getContinuousStateDerivatives(dx, nx)
+
+    def kernel(self) -> tuple[Callable[..., tuple[int, int, int]], tuple]:
+        from . import kernel
+
+        dll = self.fmu.dll
+        (set_time, set_x, get_x, get_dx, get_z, completed,
+         enter_event) = self._me_entry_points("fmi3", "GetContinuousStateDerivatives",
+                                              ctypes.c_bool)
+        update_discrete_states = ctypes.CFUNCTYPE(_I32, _VP, _VP, _VP, _VP, _VP, _VP, _VP)(
+            _address(dll, "fmi3UpdateDiscreteStates"))
+        enter_ct = ctypes.CFUNCTYPE(_I32, _VP)(_address(dll, "fmi3EnterContinuousTimeMode"))
+        return kernel.run_fmi3_me, (*self._accessors(), set_time, set_x, get_x, get_dx, get_z,
+                                    completed, enter_event, update_discrete_states,
+                                    *self._me_tail(enter_ct))
+
+
 ADAPTERS: dict[tuple[int, str], type[Fmi]] = {
-    (cls.major, cls.interface): cls for cls in (Fmi2CoSimulation, Fmi3CoSimulation)
+    (cls.major, cls.interface): cls
+    for cls in (Fmi2CoSimulation, Fmi3CoSimulation, Fmi2ModelExchange, Fmi3ModelExchange)
 }
 """The adapter of each (FMI major version, interface)."""

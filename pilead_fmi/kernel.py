@@ -2,10 +2,13 @@
 
 The FMU's functions arrive as arguments (ctypes function objects), not as globals: a
 ctypes global is baked into the compiled code as an address, which defeats numba's
-on-disk cache, so every process would compile again. One kernel per FMI version, as
-their doStep and getter signatures differ. The tick between the FMI calls is written out in
-both: a call into a shared compiled function costs 110 ns a tick (measured by
-``pilead-fmi bench``), about 40 % of the whole tick.
+on-disk cache, so every process would compile again. One kernel per FMI version and
+interface, as their doStep, getter and event signatures differ. The tick between the FMI
+calls is written out in each: a call into a shared compiled function costs 110 ns a tick
+(measured by ``pilead-fmi bench``), about 40 % of a co-simulation tick. A Model Exchange
+tick is some twenty FMU calls per sub-step, so its kernels share the integrator
+(:func:`pilead_fmi.integrator.integrate`) and write out only the tick and the event
+iteration, which differ between FMI 2 and 3.
 """
 
 from __future__ import annotations
@@ -13,8 +16,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-OK, NONFINITE, TRAVEL, CONTACT, U_LIMIT, FMU_STATUS = range(6)
+from .integrator import REACHED, TERMINATE, integrate
+
+OK, NONFINITE, TRAVEL, CONTACT, U_LIMIT, FMU_STATUS, EVENTS = range(7)
 """Why a run stopped (0: it ran to the end)."""
+
+MAX_EVENTS = 1000
+"""Events one tick may take before the run stops (EVENTS): more means the FMU's events do
+not settle (chattering, or a time event that never advances). A servo takes a few per
+friction switch or stop contact, and at most one sample per sensor period."""
+
+MAX_EVENT_ITERATIONS = 100
+"""Discrete-state updates one event may ask for (discreteStatesNeedUpdate) before the run
+stops with an error: FMI asks the importer to iterate until the FMU's switches settle."""
 
 # Recorded outputs are laid out one row per channel (y[channel, tick]), so that every
 # channel of the trace is a contiguous array without a copy.
@@ -126,4 +140,162 @@ def run_fmi3(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag
                          events.ctypes.data + 2, last.ctypes.data)
         if status > 1 or events[1] != 0:
             return k + 1, FMU_STATUS, max(status, 3)
+    return r.shape[0], OK, 0
+
+
+@njit(nogil=True, cache=True)
+def run_fmi2_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, get_z, completed,
+                enter_event, new_discrete_states, enter_ct, comp, nx, nz, n_sub,
+                needs_completed, t_event, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min,
+                u_max, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
+    """Run len(r) ticks through an FMI 2.0 Model Exchange binary, each tick ``n_sub`` RK4
+    sub-steps with its events; returns (ticks, reason, fmi status). The FMU stands in
+    continuous-time mode at t = 0, its next time event at ``t_event`` (inf: none)."""
+    n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
+    xc = np.zeros(A.shape[0])
+    xn = np.zeros(A.shape[0])
+    inp = np.zeros(n_in)
+    bools = np.zeros(max(n_flag, 1), dtype=np.int32)  # fmi2Boolean is an int
+    buf = np.zeros(n_out)
+    x, z = np.zeros(nx), np.zeros(nz)
+    work, z1 = np.zeros((6, nx)), np.zeros(nz)
+    flags = np.zeros(2, dtype=np.int32)  # completedIntegratorStep's enterEventMode, terminate
+    info = np.zeros(4)  # fmi2EventInfo: five fmi2Booleans, then nextEventTime at byte 24
+    info_b = info.view(np.int32)
+    status = 0
+    if nx:
+        status = get_x(comp, x.ctypes.data, nx)
+    if nz:
+        status = max(status, get_z(comp, z.ctypes.data, nz))
+    if status > 1:
+        return 0, FMU_STATUS, status
+    t = 0.0
+    for k in range(r.shape[0]):
+        get_real(comp, vr_out.ctypes.data, n_out, buf.ctypes.data)
+        if n_flag:
+            get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data)
+        for jj in range(n_out):
+            y[jj, k] = buf[jj]
+        for jj in range(n_flag):
+            fl[jj, k] = 1.0 if bools[jj] != 0 else 0.0
+        contact = fl[contact_col, k] if contact_col >= 0 else 0.0
+        code = envelope_check(buf[0], y_min, y_max, contact)
+        if code != OK:
+            return k + 1, code, 0
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, ff[k], xc, xn, r[k] - buf[0])
+        u[k] = uk
+        if not abs(uk) <= u_abs_max:
+            return k + 1, U_LIMIT, 0
+        inp[0] = uk
+        if inp.shape[0] > 1:
+            inp[1] = d[k]
+        set_real(comp, vr_in.ctypes.data, n_in, inp.ctypes.data)
+        j = 0
+        for _ in range(MAX_EVENTS + 1):
+            t, j, why, status = integrate(set_time, set_x, get_dx, get_z, completed, comp,
+                                          flags, np.int32(1), needs_completed, t, k * dt,
+                                          (k + 1) * dt, n_sub, j, t_event, x, z, work, z1)
+            if status > 1:
+                return k + 1, FMU_STATUS, status
+            if why == REACHED:
+                break
+            if why == TERMINATE:
+                return k + 1, FMU_STATUS, 3
+            status = enter_event(comp)
+            for _ in range(MAX_EVENT_ITERATIONS):
+                status = max(status, new_discrete_states(comp, info.ctypes.data))
+                if status > 1 or info_b[0] == 0 or info_b[1] != 0:
+                    break
+            if status > 1 or info_b[0] != 0 or info_b[1] != 0:
+                return k + 1, FMU_STATUS, max(status, 3)
+            t_event = info[3] if info_b[4] != 0 else np.inf
+            status = enter_ct(comp)
+            if nx:
+                status = max(status, get_x(comp, x.ctypes.data, nx))
+            if nz:
+                status = max(status, get_z(comp, z.ctypes.data, nz))
+            if status > 1:
+                return k + 1, FMU_STATUS, status
+        else:
+            return k + 1, EVENTS, 0
+    return r.shape[0], OK, 0
+
+
+@njit(nogil=True, cache=True)
+def run_fmi3_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, get_z, completed,
+                enter_event, update_discrete_states, enter_ct, comp, nx, nz, n_sub,
+                needs_completed, t_event, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min,
+                u_max, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
+    """Run len(r) ticks through an FMI 3.0 Model Exchange binary, as :func:`run_fmi2_me`."""
+    n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
+    xc = np.zeros(A.shape[0])
+    xn = np.zeros(A.shape[0])
+    inp = np.zeros(n_in)
+    bools = np.zeros(max(n_flag, 1), dtype=np.uint8)  # fmi3Boolean is one byte
+    buf = np.zeros(n_out)
+    x, z = np.zeros(nx), np.zeros(nz)
+    work, z1 = np.zeros((6, nx)), np.zeros(nz)
+    flags = np.zeros(2, dtype=np.uint8)  # completedIntegratorStep's enterEventMode, terminate
+    # updateDiscreteStates: discreteStatesNeedUpdate, terminateSimulation,
+    # nominalsOfContinuousStatesChanged, valuesOfContinuousStatesChanged, nextEventTimeDefined
+    upd = np.zeros(5, dtype=np.uint8)
+    next_time = np.zeros(1)
+    status = 0
+    if nx:
+        status = get_x(comp, x.ctypes.data, nx)
+    if nz:
+        status = max(status, get_z(comp, z.ctypes.data, nz))
+    if status > 1:
+        return 0, FMU_STATUS, status
+    t = 0.0
+    for k in range(r.shape[0]):
+        get_real(comp, vr_out.ctypes.data, n_out, buf.ctypes.data, n_out)
+        if n_flag:
+            get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data, n_flag)
+        for jj in range(n_out):
+            y[jj, k] = buf[jj]
+        for jj in range(n_flag):
+            fl[jj, k] = 1.0 if bools[jj] != 0 else 0.0
+        contact = fl[contact_col, k] if contact_col >= 0 else 0.0
+        code = envelope_check(buf[0], y_min, y_max, contact)
+        if code != OK:
+            return k + 1, code, 0
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, ff[k], xc, xn, r[k] - buf[0])
+        u[k] = uk
+        if not abs(uk) <= u_abs_max:
+            return k + 1, U_LIMIT, 0
+        inp[0] = uk
+        if inp.shape[0] > 1:
+            inp[1] = d[k]
+        set_real(comp, vr_in.ctypes.data, n_in, inp.ctypes.data, n_in)
+        j = 0
+        for _ in range(MAX_EVENTS + 1):
+            t, j, why, status = integrate(set_time, set_x, get_dx, get_z, completed, comp,
+                                          flags, True, needs_completed, t, k * dt,
+                                          (k + 1) * dt, n_sub, j, t_event, x, z, work, z1)
+            if status > 1:
+                return k + 1, FMU_STATUS, status
+            if why == REACHED:
+                break
+            if why == TERMINATE:
+                return k + 1, FMU_STATUS, 3
+            status = enter_event(comp)
+            p = upd.ctypes.data
+            for _ in range(MAX_EVENT_ITERATIONS):
+                status = max(status, update_discrete_states(comp, p, p + 1, p + 2, p + 3, p + 4,
+                                                            next_time.ctypes.data))
+                if status > 1 or upd[0] == 0 or upd[1] != 0:
+                    break
+            if status > 1 or upd[0] != 0 or upd[1] != 0:
+                return k + 1, FMU_STATUS, max(status, 3)
+            t_event = next_time[0] if upd[4] != 0 else np.inf
+            status = enter_ct(comp)
+            if nx:
+                status = max(status, get_x(comp, x.ctypes.data, nx))
+            if nz:
+                status = max(status, get_z(comp, z.ctypes.data, nz))
+            if status > 1:
+                return k + 1, FMU_STATUS, status
+        else:
+            return k + 1, EVENTS, 0
     return r.shape[0], OK, 0

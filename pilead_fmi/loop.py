@@ -6,7 +6,9 @@ envelope aborts the experiment (not the process) and returns the partial trace w
 its reason: the tuner drives loops to the edge of stability on purpose.
 
 Two paths run the same tick: the compiled fast path (:mod:`pilead_fmi.kernel`, numba
-calling the FMU's own C entry points) and a reference path through fmpy's plain API.
+calling the FMU's own C entry points) and a reference path through fmpy's plain API. Both
+run Co-Simulation and Model Exchange FMUs alike (a Model Exchange FMU is integrated by
+:mod:`pilead_fmi.integrator`); what comes out is the same Trace.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ ABORT_REASONS = {
     kernel.CONTACT: "the moving part hit an end stop",
     kernel.U_LIMIT: "|u| passed its safety limit",
     kernel.FMU_STATUS: "the FMU reported an error",
+    kernel.EVENTS: f"the FMU's events did not settle (more than {kernel.MAX_EVENTS} in a tick)",
 }
 
 
@@ -258,7 +261,8 @@ class LoopCall:
               "contact": named.get(w.contact, np.zeros(done))}
         ch.update({k: v for k, v in named.items() if k not in (w.true_output, w.contact)})
         return Trace(self.experiment, plant.dt, ch, aborted, index, seed,
-                     tuple(v.name for v in plant.extras), fmu_failed=code == kernel.FMU_STATUS)
+                     tuple(v.name for v in plant.extras),
+                     fmu_failed=code in (kernel.FMU_STATUS, kernel.EVENTS))
 
 
 def run_kernel(plant: Plant, args: tuple, path: str = "fast") -> tuple[int, int, int]:
@@ -324,5 +328,5 @@ def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_m
         try:
             plant.do_step(k * dt)
         except StepFailed as exc:
-            return k + 1, kernel.FMU_STATUS, exc.status
+            return k + 1, kernel.EVENTS if exc.unsettled else kernel.FMU_STATUS, exc.status
     return len(r), 0, 0

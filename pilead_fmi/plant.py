@@ -1,5 +1,6 @@
-"""Open any FMI 2.0 or 3.0 co-simulation FMU as a plant: map its I/O by name, set start
-values, reset between experiments, and hand the compiled loop the FMU's own C entry points.
+"""Open any FMI 2.0 or 3.0 FMU as a plant, Co-Simulation or Model Exchange: map its I/O by
+name, set start values, reset between experiments, and hand the compiled loop the FMU's own
+C entry points. What differs between FMI versions and interfaces is in :mod:`pilead_fmi.fmi`.
 
 The plant owns the FMU for its whole life. It resets with the FMU's own ``Reset`` and
 re-initialisation instead of freeing the instance, because fmpy's ``freeInstance()``
@@ -83,11 +84,14 @@ class FmuInfo:
     token: str
     model_name: str
     model_identifier: str | None
+    """The co-simulation interface's (else Model Exchange's) identifier: its binary's name."""
     interfaces: tuple[str, ...]
     platforms: tuple[str, ...]
     variables: tuple[Variable, ...]
     default_experiment: dict[str, float | None]
     description: Any = dataclasses.field(repr=False, compare=False, default=None)
+    identifiers: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    """The modelIdentifier of each interface."""
 
     @property
     def major(self) -> int:
@@ -157,23 +161,25 @@ def inspect_fmu(path: str | os.PathLike) -> FmuInfo:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises plain exceptions for malformed XML
         raise InputError(f"{path.name} has an unreadable modelDescription.xml: {exc}") from None
-    interfaces = tuple(k for k, attr in (("CoSimulation", "coSimulation"),
-                                         ("ModelExchange", "modelExchange"),
-                                         ("ScheduledExecution", "scheduledExecution"))
-                       if getattr(md, attr, None) is not None)
+    identifiers = {k: getattr(md, attr).modelIdentifier
+                   for k, attr in (("CoSimulation", "coSimulation"),
+                                   ("ModelExchange", "modelExchange"),
+                                   ("ScheduledExecution", "scheduledExecution"))
+                   if getattr(md, attr, None) is not None}
+    interfaces = tuple(identifiers)
     platforms = tuple(sorted({n.split("/")[1] for n in names
                               if n.startswith("binaries/") and n.count("/") >= 2
                               and n.split("/")[2]}))
     de = md.defaultExperiment
     default = {k: _number(getattr(de, k, None)) if de else None
                for k in ("startTime", "stopTime", "tolerance", "stepSize")}
-    cs = md.coSimulation
     return FmuInfo(
         path=path, sha256=sha256_file(path), fmi_version=md.fmiVersion,
         token=md.guid if md.fmiVersion.startswith("2") else md.instantiationToken,
-        model_name=md.modelName, model_identifier=cs.modelIdentifier if cs else None,
+        model_name=md.modelName,
+        model_identifier=identifiers.get("CoSimulation", identifiers.get("ModelExchange")),
         interfaces=interfaces, platforms=platforms, variables=_variables(md),
-        default_experiment=default, description=md,
+        default_experiment=default, description=md, identifiers=identifiers,
     )
 
 
@@ -198,7 +204,8 @@ def _extract(info: FmuInfo) -> Path:
 
 def _check_loadable(info: FmuInfo, folder: Path, adapter: type[Fmi]) -> None:
     platform = adapter.platform
-    binary = folder / "binaries" / platform / (info.model_identifier + fmpy.sharedLibraryExtension)
+    identifier = info.identifiers[adapter.interface]
+    binary = folder / "binaries" / platform / (identifier + fmpy.sharedLibraryExtension)
     if not binary.is_file():
         have = ", ".join(info.platforms) or "none"
         raise InputError(f"{info.path.name} has no binary for {platform} (it has: {have}): "
@@ -214,6 +221,43 @@ def _check_loadable(info: FmuInfo, folder: Path, adapter: type[Fmi]) -> None:
                          "the FMU is incomplete; ask its vendor for a full build")
 
 
+INTERFACES = {"cs": "CoSimulation", "me": "ModelExchange"}
+"""The interface choices of :class:`Plant` (besides ``auto``), by their short names."""
+
+ME_SUBSTEPS = 4
+"""RK4 sub-steps per 1e-4 s tick for a Model Exchange FMU, by default. At 25 us a sub-step,
+RK4 is stable for time constants down to 9 us and within 0.03 % a sub-step down to 25 us:
+servo drives' electrical time constants (0.1-5 ms) and their mechanics lie well above. Our
+models would do with one (the linear servo is then 1.4e-13 m from its exact co-simulation,
+the actuator 4e-9 m from 16 sub-steps); four leave room for a stiffer vendor drive, at
+about twice the time of one (the tick's own FMU calls and the sensor's time event stay)."""
+
+MAX_SUBSTEPS = 1000
+"""More sub-steps a tick than this would slow the loop a thousandfold: refused."""
+
+
+def choose_interface(info: FmuInfo, interface: str = "auto") -> str:
+    """The interface to run: ``cs`` or ``me`` as asked, or with ``auto`` Co-Simulation where
+    the FMU has it (the FMU integrates itself, as its exporter meant) and else Model Exchange."""
+    name = info.path.name
+    if interface not in ("auto", *INTERFACES):
+        raise InputError(f"unknown interface {interface!r}: use auto, cs or me")
+    runnable = [k for k in INTERFACES.values() if k in info.interfaces]
+    if interface == "auto":
+        if not runnable:
+            raise InputError(f"{name} has only the {', '.join(info.interfaces) or 'no'} "
+                             "interface, which pilead-fmi does not run: export it for "
+                             "Co-Simulation or Model Exchange")
+        return runnable[0]
+    wanted = INTERFACES[interface]
+    if wanted not in info.interfaces:
+        other = [k for k, v in INTERFACES.items() if v in runnable]
+        fix = f"use --interface {other[0]} or auto" if other else "export it for " + wanted
+        raise InputError(f"{name} has no {wanted} interface (it has: "
+                         f"{', '.join(info.interfaces) or 'none'}): {fix}")
+    return wanted
+
+
 class Plant:
     """An FMU with its control input, measured output and recorded channels.
 
@@ -226,19 +270,24 @@ class Plant:
     extras : further outputs to record each tick (Float64 or Boolean outputs).
     start_values : start values set by name before every initialisation.
     dt : the communication step, s.
+    interface : ``auto`` (Co-Simulation where the FMU has it, else Model Exchange), ``cs``
+        or ``me``.
+    me_substeps : RK4 sub-steps per tick of a Model Exchange FMU (:data:`ME_SUBSTEPS`).
     """
 
     def __init__(self, path: str | os.PathLike, input: str, output: str,
                  disturbance: str | None = None, extras: Sequence[str] = (),
-                 start_values: Mapping[str, float] | None = None, dt: float = DT):
+                 start_values: Mapping[str, float] | None = None, dt: float = DT,
+                 interface: str = "auto", me_substeps: int = ME_SUBSTEPS):
         self.info = inspect_fmu(path)
         info = self.info
         if info.major not in (2, 3):
             raise InputError(f"{info.path.name} is FMI {info.fmi_version}; use FMI 2.0 or 3.0")
-        if "CoSimulation" not in info.interfaces:
-            raise InputError(f"{info.path.name} is a Model Exchange FMU; only Co-Simulation FMUs "
-                             "are supported yet: export it for Co-Simulation")
-        adapter = ADAPTERS[(info.major, "CoSimulation")]
+        self.interface = choose_interface(info, interface)
+        if not (isinstance(me_substeps, int) and 1 <= me_substeps <= MAX_SUBSTEPS):
+            raise InputError(f"--me-substeps {me_substeps!r} must be a whole number from 1 to "
+                             f"{MAX_SUBSTEPS}")
+        adapter = ADAPTERS[(info.major, self.interface)]
         self.dt = dt
         self.input = self._port(input, "input", "input")
         self.output = self._port(output, "output", "output")
@@ -254,7 +303,8 @@ class Plant:
         self._instantiated = False
         self._closed = False
         try:
-            self.fmi = adapter(info, self.folder, info.model_identifier, self._logger)
+            self.fmi = adapter(info, self.folder, info.identifiers[self.interface], self._logger,
+                               me_substeps)
         except Exception as exc:
             raise InputError(f"{info.path.name}: its binary cannot be loaded ({exc})") from None
         self.reset()

@@ -162,9 +162,11 @@ def open_plant(fmu: str | os.PathLike | None = None, *, model: str = "vcm_actuat
                params: Mapping[str, float] | None = None, u_ff: float | None = None,
                travel: tuple[float, float] | None = None, x0: float | None = None,
                largest_step: float = 0.015, contact: str | None = None,
-               u_abs_max: float = 1e4, path: str = "fast",
+               u_abs_max: float = 1e4, path: str = "fast", interface: str = "auto",
+               me_substeps: int | None = None,
                ) -> tuple[FmuRunner, PlantSetup]:
-    """Open a built-in plant (``fmu=None``) or any co-simulation FMU, ready for a session.
+    """Open a built-in plant (``fmu=None``) or any FMU, ready for a session (``interface``
+    and ``me_substeps`` as :class:`~pilead_fmi.plant.Plant` takes them).
 
     For a built-in plant the wiring and the setup come from its profile and parameters;
     for another FMU ``input`` and ``output`` are required, the feed-forward is ``u_ff``
@@ -173,15 +175,17 @@ def open_plant(fmu: str | os.PathLike | None = None, *, model: str = "vcm_actuat
     """
     params = dict(params or {})
     travel = _parse_travel(travel, "--travel")
+    how = {"interface": interface} | ({"me_substeps": me_substeps} if me_substeps else {})
     if fmu is None:
         prof = builtin.profile(model)
         path_ = build_fmu(model, fmi_version).path
-        plant = Plant(path_, prof.input, prof.output, prof.disturbance, prof.extras, params)
+        plant = Plant(path_, prof.input, prof.output, prof.disturbance, prof.extras, params,
+                      **how)
         return _builtin_setup(plant, prof, u_ff, travel, x0, u_abs_max, path)
     if not input or not output:
         raise InputError("a plant FMU needs --input NAME and --output NAME: see "
                          "`pilead-fmi inspect FMU` for its variables")
-    plant = Plant(fmu, input, output, disturbance, extras, params)
+    plant = Plant(fmu, input, output, disturbance, extras, params, **how)
     try:
         rest = x0 if x0 is not None else plant.get([output])[0]
         declared = (plant.output.min, plant.output.max)

@@ -12,7 +12,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from pilead_fmi.cli import main
-from pilead_fmi.fmi import FMI2_CS, FMI3_ALL
+from pilead_fmi.fmi import FMI2_CS, FMI2_ME, FMI3_ALL
 
 ALL = [(m, v) for m in ("vcm_actuator", "linear_servo", "faulty") for v in (2, 3)]
 INPUTS = {"vcm_actuator": "u", "linear_servo": "command", "faulty": "u"}
@@ -37,8 +37,10 @@ def test_fmu_exports_every_fmi_function(fmus, model, version, tmp_path):
     out = subprocess.run(["nm", "-D", "--defined-only", str(tmp_path / lib)],
                          capture_output=True, text=True, check=True).stdout
     exported = {line.split()[-1] for line in out.splitlines() if line.strip()}
-    required = set(FMI2_CS if version == 2 else FMI3_ALL)
-    assert len(required) == (34 if version == 2 else 75)
+    # Our models have both interfaces in one binary (the faulty test model only CS).
+    required = set(FMI3_ALL) if version == 3 else set(FMI2_CS) | (
+        set(FMI2_ME) if model != "faulty" else set())
+    assert len(required) == {2: 44 if model != "faulty" else 34, 3: 75}[version]
     assert required <= exported
     # Nothing but the FMI API leaks out of the binary.
     assert {s for s in exported if not s.startswith(f"fmi{version}")} <= {"_init", "_fini"}
@@ -52,6 +54,30 @@ def test_fmu_steps_through_fmpy(fmus, model, version):
                             output_interval=1e-4, input=signal)
     assert len(res) == 501
     assert np.all(np.isfinite(res[res.dtype.names[1]]))
+
+
+@pytest.mark.parametrize("model,version", [(m, v) for m, v in ALL if m != "faulty"])
+def test_model_exchange_through_fmpy_agrees_with_co_simulation(fmus, model, version):
+    """Another importer (fmpy's own, with CVode and its event handling) runs our Model
+    Exchange interface to the co-simulation's trajectory: the states, the sensor's time
+    events and, on the actuator, the breakaway and the end stop it reaches at 5 V."""
+    disturbance = {"linear_servo": "load", "vcm_actuator": "F_d"}[model]
+    signal = np.array([(0.0, 5.0, 0.0), (1.0, 5.0, 0.0)],
+                      dtype=[("time", float), (INPUTS[model], float), (disturbance, float)])
+    true = {"linear_servo": "position_true", "vcm_actuator": "x"}[model]
+    runs = {kind: fmpy.simulate_fmu(str(fmus[(model, version)]), fmi_type=kind, stop_time=0.2,
+                                    step_size=1e-4, output_interval=1e-3, input=signal,
+                                    relative_tolerance=1e-10, output=[true], **options)
+            for kind, options in (("ModelExchange", {"record_events": False}),
+                                  # the actuator's CS at a fine sub-step: its Euler error is
+                                  # 1 um at the default 1e-5 s
+                                  ("CoSimulation", {"start_values": {"substep": 1e-7}}
+                                   if model == "vcm_actuator" else {}))}
+    me, cs = runs["ModelExchange"][true], runs["CoSimulation"][true]
+    # The difference follows CVode's tolerance (6e-10 m at 1e-10 on the exact servo) and, on
+    # the actuator, the co-simulation's first-order error at its 1e-7 s sub-step (1e-8 m).
+    assert np.max(np.abs(me - cs)) < (1e-8 if model == "linear_servo" else 1e-7)
+    assert np.ptp(cs) > 0.01
 
 
 def test_build_fmu_cli_prints_paths_and_json(fmus, capsys):
@@ -83,7 +109,7 @@ def test_inspect_lists_variables(fmus, model, version, capsys):
     assert main(["inspect", path, "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["fmi_version"] == f"{version}.0"
-    assert data["interfaces"] == ["CoSimulation"]
+    assert data["interfaces"] == ["CoSimulation", "ModelExchange"]
     assert set(data) >= {"fmi_version", "token", "interfaces", "variables", "default_experiment"}
     v = {x["name"]: x for x in data["variables"]}
     assert v[INPUTS[model]]["causality"] == "input"

@@ -85,14 +85,21 @@ def test_no_binary_for_this_platform_names_the_ones_it_has(faulty, tmp_path, cap
     assert code == 2 and "no binary for linux64" in line and "win64" in line
 
 
-def test_model_exchange_only(faulty, tmp_path, capsys):
-    def me_only(xml):
-        return re.sub(r"<CoSimulation[^>]*>.*?</CoSimulation>",
-                      '<ModelExchange modelIdentifier="faulty"/>', xml, flags=re.S)
+def me_only(xml: str) -> str:
+    """A model description without its CoSimulation element: what ME-only exporters ship."""
+    return re.sub(r"<CoSimulation[^>]*(/>|>.*?</CoSimulation>)", "", xml, flags=re.S)
 
-    bad = repack(faulty, tmp_path / "x.fmu", xml=me_only)
-    code, err = run_cli([*TUNE, "--fmu", str(bad)], capsys, tmp_path)
-    assert code == 2 and "Model Exchange" in one_line(err)
+
+def test_an_interface_the_fmu_lacks_is_one_line(faulty, fmus, tmp_path, capsys):
+    code, err = run_cli([*TUNE, "--fmu", str(faulty), "--interface", "me"], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and "has no ModelExchange interface (it has: CoSimulation)" in line
+    assert "use --interface cs or auto" in line
+    bad = repack(fmus[("linear_servo", 3)], tmp_path / "x.fmu", xml=me_only)
+    code, err = run_cli([*TUNE, "--fmu", str(bad), "--interface", "cs"], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and "has no CoSimulation interface (it has: ModelExchange)" in line
+    assert "use --interface me or auto" in line
 
 
 def test_missing_fmi_function(faulty, tmp_path, capsys):

@@ -62,6 +62,12 @@ int main(void) {
         put_string(v->description);
         printf("}");
     }
+    printf("],\n \"model_exchange\": %s, \"states\": [", model_exchange ? "true" : "false");
+    for (unsigned j = 0; j < model_n_states; j++)
+        printf("%s[%u, %u]", j ? ", " : "", model_state_vr[j], model_derivative_vr[j]);
+    printf("], \"event_indicators\": [");
+    for (unsigned j = 0; j < model_n_event_indicators; j++)
+        printf("%s%u", j ? ", " : "", model_indicator_vr[j]);
     printf("]}\n");
     return 0;
 }

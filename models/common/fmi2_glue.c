@@ -1,8 +1,11 @@
 /*
- * FMI 2.0 Co-Simulation API over fmu_core. All 34 functions are exported, as
- * importers (fmpy among them) look every one of them up when they load a binary;
- * the features this FMU does not offer return fmi2Error with a log message.
+ * FMI 2.0 Co-Simulation and Model Exchange API over fmu_core. All 44 functions are
+ * exported, as importers (fmpy among them) look every one of an interface's functions up
+ * when they load a binary; the features this FMU does not offer return fmi2Error with a
+ * log message. A model without the Model Exchange part refuses fmi2ModelExchange at
+ * instantiation.
  */
+#include <math.h>
 #include <stdlib.h>
 
 #include "fmi2Functions.h"
@@ -35,15 +38,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2Boolean loggingOn) {
     (void)fmuResourceLocation;
     (void)visible;
-    if (fmuType != fmi2CoSimulation) {
-        if (functions && functions->logger)
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Error,
-                              "logStatusError", "this FMU supports Co-Simulation only");
-        return NULL;
-    }
-    return core_instantiate(instanceName, fmuGUID, glue_log,
-                            functions ? functions->componentEnvironment : NULL, (void *)functions,
-                            loggingOn);
+    return core_instantiate(instanceName, fmuGUID,
+                            fmuType == fmi2ModelExchange ? MODEL_EXCHANGE : CO_SIMULATION,
+                            glue_log, functions ? functions->componentEnvironment : NULL,
+                            (void *)functions, loggingOn);
 }
 
 void fmi2FreeInstance(fmi2Component c) { core_free(INST); }
@@ -223,4 +221,60 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
     (void)order;
     (void)value;
     return (fmi2Status)core_unsupported(INST, "fmi2GetRealOutputDerivatives");
+}
+
+/* Model Exchange */
+
+fmi2Status fmi2EnterEventMode(fmi2Component c) { return (fmi2Status)core_enter_event_mode(INST); }
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
+    Event event;
+    fmi2Status status = (fmi2Status)core_update_discrete_states(INST, &event);
+    eventInfo->newDiscreteStatesNeeded = event.need_update;
+    eventInfo->terminateSimulation = event.terminate;
+    eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
+    eventInfo->valuesOfContinuousStatesChanged = event.values_changed;
+    eventInfo->nextEventTimeDefined = isfinite(event.next_time);
+    eventInfo->nextEventTime = isfinite(event.next_time) ? event.next_time : 0.0;
+    return status;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
+    return (fmi2Status)core_enter_continuous_time_mode(INST);
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c,
+                                       fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode,
+                                       fmi2Boolean *terminateSimulation) {
+    (void)noSetFMUStatePriorToCurrentPoint;
+    int enter = 0, terminate = 0;
+    fmi2Status status = (fmi2Status)core_completed_integrator_step(INST, &enter, &terminate);
+    *enterEventMode = enter;
+    *terminateSimulation = terminate;
+    return status;
+}
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
+    return (fmi2Status)core_set_time(INST, time);
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
+    return (fmi2Status)core_set_states(INST, x, nx);
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
+    return (fmi2Status)core_get_derivatives(INST, derivatives, nx);
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
+    return (fmi2Status)core_get_event_indicators(INST, eventIndicators, ni);
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
+    return (fmi2Status)core_get_states(INST, x, nx);
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
+    return (fmi2Status)core_get_nominals(INST, x_nominal, nx);
 }

@@ -1,8 +1,10 @@
 /*
- * FMI 3.0 Co-Simulation API over fmu_core. All 75 functions are exported, as
- * importers (fmpy among them) look every one of them up when they load a binary;
- * the features this FMU does not offer return fmi3Error with a log message.
+ * FMI 3.0 Co-Simulation and Model Exchange API over fmu_core. All 75 functions are
+ * exported, as importers (fmpy among them) look every one of them up when they load a
+ * binary; the features this FMU does not offer return fmi3Error with a log message. A
+ * model without the Model Exchange part refuses fmi3InstantiateModelExchange.
  */
+#include <math.h>
 #include <stdbool.h>
 #include <stdlib.h>
 
@@ -40,15 +42,10 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String in
                                           fmi3Boolean loggingOn,
                                           fmi3InstanceEnvironment instanceEnvironment,
                                           fmi3LogMessageCallback logMessage) {
-    (void)instantiationToken;
     (void)resourcePath;
     (void)visible;
-    (void)loggingOn;
-    if (logMessage)
-        logMessage(instanceEnvironment, fmi3Error, "logStatusError",
-                   "this FMU supports Co-Simulation only");
-    (void)instanceName;
-    return NULL;
+    return core_instantiate(instanceName, instantiationToken, MODEL_EXCHANGE, glue_log,
+                            instanceEnvironment, (void *)logMessage, loggingOn);
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(
@@ -69,8 +66,8 @@ fmi3Instance fmi3InstantiateCoSimulation(
                        "this FMU has no event mode");
         return NULL;
     }
-    return core_instantiate(instanceName, instantiationToken, glue_log, instanceEnvironment,
-                            (void *)logMessage, loggingOn);
+    return core_instantiate(instanceName, instantiationToken, CO_SIMULATION, glue_log,
+                            instanceEnvironment, (void *)logMessage, loggingOn);
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(
@@ -88,7 +85,7 @@ fmi3Instance fmi3InstantiateScheduledExecution(
     (void)unlockPreemption;
     if (logMessage)
         logMessage(instanceEnvironment, fmi3Error, "logStatusError",
-                   "this FMU supports Co-Simulation only");
+                   "this FMU has no Scheduled Execution interface");
     return NULL;
 }
 
@@ -111,7 +108,7 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
 }
 
 fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
-    return unsupported(instance, "fmi3EnterEventMode");
+    return (fmi3Status)core_enter_event_mode(INST);
 }
 
 fmi3Status fmi3Terminate(fmi3Instance instance) { return (fmi3Status)core_terminate(INST); }
@@ -410,69 +407,64 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
                                     fmi3Boolean *valuesOfContinuousStatesChanged,
                                     fmi3Boolean *nextEventTimeDefined,
                                     fmi3Float64 *nextEventTime) {
-    (void)discreteStatesNeedUpdate;
-    (void)terminateSimulation;
-    (void)nominalsOfContinuousStatesChanged;
-    (void)valuesOfContinuousStatesChanged;
-    (void)nextEventTimeDefined;
-    (void)nextEventTime;
-    return unsupported(instance, "fmi3UpdateDiscreteStates");
+    Event event;
+    fmi3Status status = (fmi3Status)core_update_discrete_states(INST, &event);
+    *discreteStatesNeedUpdate = event.need_update;
+    *terminateSimulation = event.terminate;
+    *nominalsOfContinuousStatesChanged = false;
+    *valuesOfContinuousStatesChanged = event.values_changed;
+    *nextEventTimeDefined = isfinite(event.next_time);
+    *nextEventTime = isfinite(event.next_time) ? event.next_time : 0.0;
+    return status;
 }
 
-/* Model Exchange functions: this is a Co-Simulation FMU. */
+/* Model Exchange */
 
 fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
-    return unsupported(instance, "fmi3EnterContinuousTimeMode");
+    return (fmi3Status)core_enter_continuous_time_mode(INST);
 }
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
                                        fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode,
                                        fmi3Boolean *terminateSimulation) {
     (void)noSetFMUStatePriorToCurrentPoint;
-    (void)enterEventMode;
-    (void)terminateSimulation;
-    return unsupported(instance, "fmi3CompletedIntegratorStep");
+    int enter = 0, terminate = 0;
+    fmi3Status status = (fmi3Status)core_completed_integrator_step(INST, &enter, &terminate);
+    *enterEventMode = enter;
+    *terminateSimulation = terminate;
+    return status;
 }
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
-    (void)time;
-    return unsupported(instance, "fmi3SetTime");
+    return (fmi3Status)core_set_time(INST, time);
 }
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
                                    size_t nContinuousStates) {
-    (void)continuousStates;
-    (void)nContinuousStates;
-    return unsupported(instance, "fmi3SetContinuousStates");
+    return (fmi3Status)core_set_states(INST, continuousStates, nContinuousStates);
 }
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
                                              size_t nContinuousStates) {
-    (void)derivatives;
-    (void)nContinuousStates;
-    return unsupported(instance, "fmi3GetContinuousStateDerivatives");
+    return (fmi3Status)core_get_derivatives(INST, derivatives, nContinuousStates);
 }
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[],
                                   size_t nEventIndicators) {
-    (void)eventIndicators;
-    (void)nEventIndicators;
-    return unsupported(instance, "fmi3GetEventIndicators");
+    return (fmi3Status)core_get_event_indicators(INST, eventIndicators, nEventIndicators);
 }
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[],
                                    size_t nContinuousStates) {
-    (void)continuousStates;
-    (void)nContinuousStates;
-    return unsupported(instance, "fmi3GetContinuousStates");
+    return (fmi3Status)core_get_states(INST, continuousStates, nContinuousStates);
 }
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
                                              size_t nContinuousStates) {
-    (void)nominals;
-    (void)nContinuousStates;
-    return unsupported(instance, "fmi3GetNominalsOfContinuousStates");
+    return (fmi3Status)core_get_nominals(INST, nominals, nContinuousStates);
 }
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {
-    *nEventIndicators = 0;
+    (void)instance;
+    *nEventIndicators = model_n_event_indicators;
     return fmi3OK;
 }
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
-    *nContinuousStates = 0;
+    (void)instance;
+    *nContinuousStates = model_n_states;
     return fmi3OK;
 }
 

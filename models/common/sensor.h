@@ -21,21 +21,21 @@ typedef struct {
     uint64_t rng;
 } Sensor;
 
-static uint64_t sensor_next(Sensor *s) { /* splitmix64 */
+static inline uint64_t sensor_next(Sensor *s) { /* splitmix64 */
     uint64_t z = (s->rng += 0x9E3779B97F4A7C15ULL);
     z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
     z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
     return z ^ (z >> 31);
 }
 
-static double sensor_measure(Sensor *s, double x) {
+static inline double sensor_measure(Sensor *s, double x) {
     double unit = (double)(sensor_next(s) >> 11) * 0x1.0p-53; /* in [0, 1) */
     double y = x + s->noise * (2.0 * unit - 1.0);
     return s->quantum > 0.0 ? s->quantum * nearbyint(y / s->quantum) : y;
 }
 
 /* The dead time is rounded to whole sample periods. */
-static int sensor_init(Sensor *s, double delay, double period, double noise, double quantum,
+static inline int sensor_init(Sensor *s, double delay, double period, double noise, double quantum,
                        double seed, double x0) {
     long d = lround(delay / period);
     s->len = d + 1;
@@ -52,7 +52,7 @@ static int sensor_init(Sensor *s, double delay, double period, double noise, dou
 }
 
 /* Called after every integration sub-step that ends at time t with true position x. */
-static void sensor_update(Sensor *s, double t, double x) {
+static inline void sensor_update(Sensor *s, double t, double x) {
     while (t + 1e-9 * s->period >= (double)s->k * s->period) {
         s->line[s->k % s->len] = x;
         s->output = sensor_measure(s, s->line[(s->k + 1) % s->len]);
@@ -60,7 +60,7 @@ static void sensor_update(Sensor *s, double t, double x) {
     }
 }
 
-static void sensor_free(Sensor *s) {
+static inline void sensor_free(Sensor *s) {
     free(s->line);
     s->line = NULL;
 }

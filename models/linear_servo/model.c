@@ -1,8 +1,10 @@
 /*
  * Linear type-one servo G(s) = K exp(-s tau) / (s (T s + 1)), the ground truth for
- * the tuner's tests: its loop margins can be computed exactly. The lag is integrated
- * exactly for piecewise-constant input, so the FMU's samples are those of the
- * zero-order-hold discretisation of G(s). See README.md beside this file.
+ * the tuner's tests: its loop margins can be computed exactly. In co-simulation the lag is
+ * integrated exactly for piecewise-constant input, so the FMU's samples are those of the
+ * zero-order-hold discretisation of G(s); in Model Exchange the importer integrates
+ * p' = w, T w' = K u - w, and each sensor sample is a time event. See README.md beside
+ * this file.
  */
 #define MODEL_NAME "linear_servo"
 #define MODEL_DESCRIPTION "Linear type-one servo K exp(-s tau) / (s (T s + 1)) with sensor noise"
@@ -25,7 +27,16 @@
       "Amplitude of the uniform, zero-mean sensor noise")                                     \
     X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, NAN, "Seed of the sensor noise")          \
     X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-9, NAN, "Sensor sample period")   \
-    X(p0, REAL, PARAMETER, FIXED, "m", 0.0, NAN, NAN, "Initial position")
+    X(p0, REAL, PARAMETER, FIXED, "m", 0.0, NAN, NAN, "Initial position")                    \
+    X(der_position_true, REAL, LOCAL, CONTINUOUS, "m/s", 0.0, NAN, NAN,                       \
+      "Derivative of position_true (Model Exchange)")                                         \
+    X(der_rate, REAL, LOCAL, CONTINUOUS, "m/s2", 0.0, NAN, NAN,                               \
+      "Derivative of rate (Model Exchange)")
+
+/* Model Exchange: the continuous states and their derivatives; no event indicators, the
+ * sensor's sampling is a time event. */
+#define MODEL_STATES(S) S(position_true, der_position_true) S(rate, der_rate)
+#define MODEL_EVENT_INDICATORS(E)
 
 #include <stdlib.h>
 
@@ -34,8 +45,8 @@
 
 PILEAD_DEFINE_MODEL
 
+/* The continuous state, position p and velocity w, is V(position_true) and V(rate). */
 typedef struct {
-    double p, w; /* position and velocity */
     Sensor sensor;
 } State;
 
@@ -43,23 +54,21 @@ Status model_initialize(Instance *inst) {
     State *s = calloc(1, sizeof *s);
     if (!s) return ST_FATAL;
     inst->model = s;
-    s->p = V(p0);
-    s->w = 0.0;
+    V(position_true) = V(p0);
+    V(rate) = 0.0;
     if (sensor_init(&s->sensor, V(dead_time), V(sample_period), V(noise_amplitude), 0.0, V(seed),
-                    s->p) != 0)
+                    V(position_true)) != 0)
         return ST_FATAL;
     V(position) = s->sensor.output;
-    V(position_true) = s->p;
-    V(rate) = 0.0;
     return ST_OK;
 }
 
 /* Exact solution of T w' = K u - w, p' = w over h at constant u. */
-static void advance(Instance *inst, State *s, double u, double h) {
+static void advance(Instance *inst, double u, double h) {
     double w_inf = V(gain) * u;
     double e = exp(-h / V(lag));
-    s->p += w_inf * h + (s->w - w_inf) * V(lag) * (1.0 - e);
-    s->w = w_inf + (s->w - w_inf) * e;
+    V(position_true) += w_inf * h + (V(rate) - w_inf) * V(lag) * (1.0 - e);
+    V(rate) = w_inf + (V(rate) - w_inf) * e;
 }
 
 Status model_do_step(Instance *inst, double t, double h) {
@@ -70,13 +79,27 @@ Status model_do_step(Instance *inst, double t, double h) {
     while (t < t_end) {
         double next = (double)s->sensor.k * s->sensor.period;
         double t_to = next > t && next < t_end - 1e-9 * s->sensor.period ? next : t_end;
-        advance(inst, s, u, t_to - t);
+        advance(inst, u, t_to - t);
         t = t_to;
-        sensor_update(&s->sensor, t, s->p);
+        sensor_update(&s->sensor, t, V(position_true));
     }
     V(position) = s->sensor.output;
-    V(position_true) = s->p;
-    V(rate) = s->w;
+    return ST_OK;
+}
+
+Status model_evaluate(Instance *inst) {
+    double u = V(command) + V(load);
+    V(der_position_true) = V(rate);
+    V(der_rate) = (V(gain) * u - V(rate)) / V(lag);
+    return ST_OK;
+}
+
+/* The only events are the sensor's samples, at k * sample_period. */
+Status model_event(Instance *inst, Event *event) {
+    State *s = inst->model;
+    sensor_update(&s->sensor, inst->time, V(position_true));
+    V(position) = s->sensor.output;
+    event->next_time = (double)s->sensor.k * s->sensor.period;
     return ST_OK;
 }
 

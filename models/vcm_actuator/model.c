@@ -62,8 +62,23 @@
       "Sensor filtering plus transport delay, lumped as dead time")                           \
     X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-9, NAN, "Sensor sample period")   \
     X(substep, REAL, PARAMETER, FIXED, "s", 1e-5, 1e-9, NAN,                                  \
-      "Largest internal integration step")
+      "Largest internal integration step")                                                     \
+    X(der_x, REAL, LOCAL, CONTINUOUS, "m/s", 0.0, NAN, NAN, "Derivative of x (Model Exchange)") \
+    X(der_v, REAL, LOCAL, CONTINUOUS, "m/s2", 0.0, NAN, NAN, "Derivative of v (Model Exchange)") \
+    X(der_i, REAL, LOCAL, CONTINUOUS, "A/s", 0.0, NAN, NAN, "Derivative of i (Model Exchange)") \
+    X(z_stick, REAL, LOCAL, CONTINUOUS, "m/s", 1.0, NAN, NAN,                                  \
+      "Event indicator: while sliding, the velocity along the direction of motion")            \
+    X(z_breakaway, REAL, LOCAL, CONTINUOUS, "N", 1.0, NAN, NAN,                               \
+      "Event indicator: while held, the force static friction (or a stop) still holds")       \
+    X(z_stop, REAL, LOCAL, CONTINUOUS, "m", 1.0, NAN, NAN,                                     \
+      "Event indicator: while sliding, the distance to the end stop ahead")
 
+/* Model Exchange: the states x, v, i; the friction switches and the end stops are state
+ * events, the sensor's samples time events. */
+#define MODEL_STATES(S) S(x, der_x) S(v, der_v) S(i, der_i)
+#define MODEL_EVENT_INDICATORS(E) E(z_stick) E(z_breakaway) E(z_stop)
+
+#include <float.h>
 #include <stdint.h>
 #include <stdlib.h>
 
@@ -72,10 +87,11 @@
 
 PILEAD_DEFINE_MODEL
 
+/* The continuous state, position, velocity and coil current, is V(x), V(v) and V(i). */
 typedef struct {
-    double x, v, i; /* position, velocity, coil current */
-    int stuck;      /* friction holds the part: v == 0 exactly and x does not change */
-    int contact;
+    int stuck;   /* friction (or a stop) holds the part: v == 0 exactly and x does not change */
+    int dir;     /* while sliding, the direction of motion, +1 or -1 */
+    int contact; /* touching an end stop */
     Sensor sensor;
 } State;
 
@@ -92,10 +108,29 @@ static double motor_constant(const Instance *inst, double x) {
     return V(k_m) * shape * ripple;
 }
 
+/* Sliding friction in the direction of motion dir: Coulomb with the Stribeck rise towards
+ * breakaway at low speed, plus viscous (README.md, equation 5). */
+static double friction(const Instance *inst, double v, double dir) {
+    double r = v / V(v_s);
+    return dir * (V(F_c) + (V(F_s) - V(F_c)) * exp(-r * r)) + V(b) * v;
+}
+
+/* How far the force is from breaking the held part free (<= 0: it breaks free). At an end
+ * stop only a force away from the stop can. */
+static double breakaway_margin(const Instance *inst, double force) {
+    if (V(x) >= V(stop_max)) return V(F_s) + force;
+    if (V(x) <= V(stop_min)) return V(F_s) - force;
+    return V(F_s) - fabs(force);
+}
+
+static double applied_voltage(const Instance *inst) {
+    double u = V(u);
+    if (u < V(u_min)) u = V(u_min);
+    if (u > V(u_max)) u = V(u_max);
+    return u;
+}
+
 static void publish(Instance *inst, const State *s) {
-    V(x) = s->x;
-    V(v) = s->v;
-    V(i) = s->i;
     V(contact) = s->contact;
     V(x_meas) = s->sensor.output;
 }
@@ -110,19 +145,26 @@ Status model_initialize(Instance *inst) {
         log_message(inst, ST_ERROR, "logStatusError", "stroke and stops need min < max");
         return ST_ERROR;
     }
+    if (inst->interface == MODEL_EXCHANGE && !(V(L) > 0.0)) {
+        log_message(inst, ST_ERROR, "logStatusError",
+                    "L = %g H: in Model Exchange the coil current is a state and needs L > 0; "
+                    "use Co-Simulation for L = 0",
+                    V(L));
+        return ST_ERROR;
+    }
     State *s = calloc(1, sizeof *s);
     if (!s) return ST_FATAL;
     inst->model = s;
     /* Rest state: at x0, held, with the feed-forward current flowing. */
     double k0 = motor_constant(inst, V(x0));
     V(u_ff) = V(R) * V(m) * V(g) / k0;
-    s->x = V(x0);
-    s->v = 0.0;
-    s->i = V(u_ff) / V(R);
+    V(x) = V(x0);
+    V(v) = 0.0;
+    V(i) = V(u_ff) / V(R);
     s->stuck = 1;
-    s->contact = s->x <= V(stop_min) || s->x >= V(stop_max);
+    s->contact = V(x) <= V(stop_min) || V(x) >= V(stop_max);
     if (sensor_init(&s->sensor, V(delay), V(sample_period), V(noise), V(quantum), V(noise_seed),
-                    s->x) != 0) {
+                    V(x)) != 0) {
         log_message(inst, ST_ERROR, "logStatusError", "cannot allocate the sensor delay line");
         return ST_FATAL;
     }
@@ -131,35 +173,40 @@ Status model_initialize(Instance *inst) {
     return ST_OK;
 }
 
+/* -- Co-Simulation: the model's own fixed-step integration ------------------------------ */
+
+typedef struct {
+    double x, v, i;
+} Motion; /* the state during a step, kept out of V() so that it can live in registers */
+
 /* One integration sub-step of length h at constant inputs (README.md, equations 1-5). */
-static void substep(const Instance *inst, State *s, double u, double h) {
-    double k = motor_constant(inst, s->x);
+static void substep(const Instance *inst, State *s, Motion *q, double u, double h) {
+    double k = motor_constant(inst, q->x);
     /* Coil: L di/dt = u - R i - k v, exact for the sub-step at constant v. */
-    double i_inf = (u - k * s->v) / V(R);
-    s->i = V(L) > 0.0 ? i_inf + (s->i - i_inf) * exp(-h * V(R) / V(L)) : i_inf;
-    double force = k * s->i - V(m) * V(g) + V(F_d); /* all but friction */
+    double i_inf = (u - k * q->v) / V(R);
+    q->i = V(L) > 0.0 ? i_inf + (q->i - i_inf) * exp(-h * V(R) / V(L)) : i_inf;
+    double force = k * q->i - V(m) * V(g) + V(F_d); /* all but friction */
     if (s->stuck) {
         if (fabs(force) <= V(F_s)) return; /* static friction balances: nothing moves */
         s->stuck = 0;
     }
-    double dir = s->v != 0.0 ? (s->v > 0.0 ? 1.0 : -1.0) : (force > 0.0 ? 1.0 : -1.0);
-    double r = s->v / V(v_s);
-    double friction = dir * (V(F_c) + (V(F_s) - V(F_c)) * exp(-r * r)) + V(b) * s->v;
-    double v_new = s->v + h * (force - friction) / V(m);
+    double dir = q->v != 0.0 ? (q->v > 0.0 ? 1.0 : -1.0) : (force > 0.0 ? 1.0 : -1.0);
+    s->dir = (int)dir;
+    double v_new = q->v + h * (force - friction(inst, q->v, dir)) / V(m);
     if (v_new * dir <= 0.0 && fabs(force) <= V(F_s)) {
         v_new = 0.0; /* the velocity passes zero where static friction can hold: stick */
         s->stuck = 1;
     }
-    s->x += 0.5 * h * (s->v + v_new); /* trapezoidal: second order while sliding */
-    s->v = v_new;
+    q->x += 0.5 * h * (q->v + v_new); /* trapezoidal: second order while sliding */
+    q->v = v_new;
     s->contact = 0;
-    if (s->x <= V(stop_min)) {
-        s->x = V(stop_min);
-        if (s->v < 0.0) s->v = 0.0;
+    if (q->x <= V(stop_min)) {
+        q->x = V(stop_min);
+        if (q->v < 0.0) q->v = 0.0;
         s->contact = 1;
-    } else if (s->x >= V(stop_max)) {
-        s->x = V(stop_max);
-        if (s->v > 0.0) s->v = 0.0;
+    } else if (q->x >= V(stop_max)) {
+        q->x = V(stop_max);
+        if (q->v > 0.0) q->v = 0.0;
         s->contact = 1;
     }
 }
@@ -171,16 +218,93 @@ Status model_do_step(Instance *inst, double t, double h) {
         log_message(inst, ST_ERROR, "logStatusError", "input u is NaN at t = %g s", t);
         return ST_ERROR;
     }
-    if (u < V(u_min)) u = V(u_min);
-    if (u > V(u_max)) u = V(u_max);
+    u = applied_voltage(inst);
     long n = (long)ceil(h / V(substep) - 1e-9);
     double hs = h / (double)n;
+    Motion q = {V(x), V(v), V(i)};
     for (long j = 1; j <= n; j++) {
-        substep(inst, s, u, hs);
-        sensor_update(&s->sensor, t + (double)j * hs, s->x);
+        substep(inst, s, &q, u, hs);
+        sensor_update(&s->sensor, t + (double)j * hs, q.x);
     }
+    V(x) = q.x;
+    V(v) = q.v;
+    V(i) = q.i;
     V(u_applied) = u;
     publish(inst, s);
+    return ST_OK;
+}
+
+/* -- Model Exchange: the same equations, integrated by the importer ---------------------
+ *
+ * While held (stuck, also at a stop), x and v do not change; z_breakaway falls to zero where
+ * the force breaks the part free. While sliding in direction dir, z_stick (dir v) falls to
+ * zero where the velocity does and z_stop where the stop ahead is reached. A new sliding
+ * phase starts at v = dir * DBL_MIN rather than 0, so that z_stick starts on its positive
+ * side and the start is not itself a crossing. */
+
+Status model_evaluate(Instance *inst) {
+    State *s = inst->model;
+    if (V(u) != V(u)) {
+        log_message(inst, ST_ERROR, "logStatusError", "input u is NaN at t = %g s", inst->time);
+        return ST_ERROR;
+    }
+    double u = applied_voltage(inst);
+    double k = motor_constant(inst, V(x));
+    double force = k * V(i) - V(m) * V(g) + V(F_d);
+    V(der_i) = V(L) > 0.0 ? (u - V(R) * V(i) - k * V(v)) / V(L) : 0.0;
+    if (s->stuck) {
+        V(der_x) = 0.0;
+        V(der_v) = 0.0;
+        V(z_stick) = 1.0;
+        V(z_breakaway) = breakaway_margin(inst, force);
+        V(z_stop) = 1.0;
+    } else {
+        double dir = (double)s->dir;
+        V(der_x) = V(v);
+        V(der_v) = (force - friction(inst, V(v), dir)) / V(m);
+        V(z_stick) = dir * V(v);
+        V(z_breakaway) = 1.0;
+        V(z_stop) = dir > 0.0 ? V(stop_max) - V(x) : V(x) - V(stop_min);
+    }
+    V(u_applied) = u;
+    return ST_OK;
+}
+
+Status model_event(Instance *inst, Event *event) {
+    State *s = inst->model;
+    double force = motor_constant(inst, V(x)) * V(i) - V(m) * V(g) + V(F_d);
+    if (s->stuck) {
+        if (breakaway_margin(inst, force) <= 0.0) {
+            s->stuck = 0;
+            s->dir = force > 0.0 ? 1 : -1; /* at a stop, away from it: the margin says so */
+            V(v) = s->dir * DBL_MIN;
+            s->contact = 0;
+            event->values_changed = 1;
+        }
+    } else {
+        if (s->dir * V(v) <= 0.0) { /* the velocity reached zero */
+            if (fabs(force) < V(F_s)) { /* static friction holds it: stick */
+                s->stuck = 1;
+                V(v) = 0.0;
+            } else { /* the force carries it on: it turns round */
+                s->dir = -s->dir;
+                V(v) = s->dir * DBL_MIN;
+            }
+            event->values_changed = 1;
+        }
+        if (!s->stuck && (s->dir > 0 ? V(x) >= V(stop_max) : V(x) <= V(stop_min))) {
+            V(x) = s->dir > 0 ? V(stop_max) : V(stop_min); /* inelastic: it stays there */
+            V(v) = 0.0;
+            s->stuck = 1;
+            s->contact = 1;
+            event->values_changed = 1;
+        }
+        /* A force beyond breakaway at the stop or at the stick lets go at once. */
+        event->need_update = s->stuck && breakaway_margin(inst, force) <= 0.0;
+    }
+    sensor_update(&s->sensor, inst->time, V(x));
+    publish(inst, s);
+    event->next_time = (double)s->sensor.k * s->sensor.period;
     return ST_OK;
 }
 
