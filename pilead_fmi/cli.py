@@ -31,14 +31,17 @@ def _pair(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _param(text: str) -> tuple[str, float]:
+def _param(text: str) -> tuple[str, float | bool]:
     name, sep, value = text.partition("=")
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    if value.strip().lower() in ("true", "false"):  # a Boolean parameter
+        return name, value.strip().lower() == "true"
     try:
         return name, float(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: the value must be a number") from None
+        raise argparse.ArgumentTypeError(f"{text!r}: the value must be a number, true or "
+                                         "false") from None
 
 
 class Parser(argparse.ArgumentParser):
@@ -68,7 +71,8 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
                    help="a further FMU output to record (repeatable)")
     g.add_argument("--contact", help="a Boolean output that flags end-stop contact")
     g.add_argument("--param", action="append", type=_param, default=[], metavar="NAME=VALUE",
-                   help="start value of an FMU parameter (repeatable)")
+                   help="start value of an FMU parameter: a number, or true/false "
+                        "(repeatable; dotted names as the FMU spells them)")
     g.add_argument("--u-ff", type=float, metavar="VOLTS",
                    help="constant feed-forward voltage (default: the built-in plant's gravity "
                         "compensation; 0 for another FMU)")
@@ -236,21 +240,29 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     info = inspect_fmu(args.fmu)
     data = info.to_json()
     if args.json:
-        print(json.dumps(data, indent=2))
+        print(json.dumps(data, indent=2, allow_nan=False))
         return 0
     print(f"{info.path.name}: FMI {info.fmi_version}, model {info.model_name}, "
           f"interfaces {', '.join(info.interfaces) or 'none'}")
     print(f"token/GUID {info.token}; binaries for {', '.join(info.platforms) or 'none'}")
     de = info.default_experiment
     print("default experiment: " + ", ".join(f"{k} {v:g}" for k, v in de.items() if v is not None))
-    for causality in ("input", "output", "parameter", "calculatedParameter", "independent",
-                      "local"):
+    order = ("input", "output", "parameter", "structuralParameter", "calculatedParameter",
+             "independent", "local")
+    causalities = [c for c in order if any(v.causality == c for v in info.variables)]
+    causalities += sorted({v.causality for v in info.variables} - set(order))
+    arrays = any(v.dimensions for v in info.variables)
+    for causality in causalities:
         vs = [v for v in info.variables if v.causality == causality]
-        if vs:
-            print()
-            print(table(("name", "vr", "type", "variability", "unit", "start", "min", "max"),
-                        [(v.name, v.vr, v.type, v.variability, v.unit, v.start, v.min, v.max)
-                         for v in vs], f"{causality}s:"))
+        print()
+        columns = ("name", "vr", "type", "variability", "unit", "start", "min", "max")
+        rows = [(v.name, v.vr, v.type, v.variability, v.unit, v.start, v.min, v.max)
+                for v in vs]
+        if arrays:  # the size of each dimension, or the structural parameter that sets it
+            columns += ("dimensions",)
+            rows = [(*r, " x ".join(str(d) for d in v.dimensions) or None)
+                    for r, v in zip(rows, vs, strict=True)]
+        print(table(columns, rows, f"{causality}s:"))
     return 0
 
 

@@ -292,6 +292,8 @@ class Fmi3(Fmi):
     def set_value(self, vr: int, type_: str, value: float | bool) -> None:
         if type_ in FLOAT_TYPES:
             self.fmu.setFloat64([vr], [float(value)])
+        elif type_ == "Float32":
+            self.fmu.setFloat32([vr], [float(value)])
         elif type_ == "Boolean":
             self.fmu.setBoolean([vr], [bool(value)])
         else:

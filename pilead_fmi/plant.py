@@ -13,22 +13,13 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import dataclasses
-import difflib
 import logging
 import math
 import os
-import shutil
-import tempfile
-import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import fmpy
-from fmpy.model_description import read_model_description
-
-from .cache import cache_root, locked, sha256_file
 from .errors import CannotFinish, InputError
 from .fmi import (  # noqa: F401  (re-exported: the FMI vocabulary of the plant)
     ADAPTERS,
@@ -39,177 +30,15 @@ from .fmi import (  # noqa: F401  (re-exported: the FMI vocabulary of the plant)
     StepFailed,
     status_label,
 )
+from .fmu import FmuInfo, Variable, binary_path, extract, inspect_fmu  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
 DT = 1e-4
 """The loop's sample time, s (10 kHz, as the paper's real-time board)."""
 
-def _number(s: Any) -> float | None:
-    if s is None:
-        return None
-    try:
-        return float(s)
-    except (TypeError, ValueError):
-        return None
-
-
-@dataclasses.dataclass(frozen=True)
-class Variable:
-    """One scalar variable of a model description, with FMI 3 type names (Real is Float64)."""
-
-    name: str
-    vr: int
-    type: str
-    causality: str
-    variability: str
-    unit: str | None = None
-    start: float | None = None
-    min: float | None = None
-    max: float | None = None
-    description: str | None = None
-
-    @property
-    def is_float64(self) -> bool:
-        return self.type == "Float64"
-
-
-@dataclasses.dataclass(frozen=True)
-class FmuInfo:
-    """What ``pilead-fmi inspect`` shows: the model description and the file's identity."""
-
-    path: Path
-    sha256: str
-    fmi_version: str
-    token: str
-    model_name: str
-    model_identifier: str | None
-    """The co-simulation interface's (else Model Exchange's) identifier: its binary's name."""
-    interfaces: tuple[str, ...]
-    platforms: tuple[str, ...]
-    variables: tuple[Variable, ...]
-    default_experiment: dict[str, float | None]
-    description: Any = dataclasses.field(repr=False, compare=False, default=None)
-    identifiers: Mapping[str, str] = dataclasses.field(default_factory=dict)
-    """The modelIdentifier of each interface."""
-
-    @property
-    def major(self) -> int:
-        return int(self.fmi_version.split(".")[0])
-
-    def variable(self, name: str, role: str = "variable") -> Variable:
-        """The variable called ``name``; unknown names list the close matches."""
-        for v in self.variables:
-            if v.name == name:
-                return v
-        close = difflib.get_close_matches(name, [v.name for v in self.variables], n=3)
-        hint = f"did you mean {', '.join(close)}?" if close else "see `pilead-fmi inspect FMU`"
-        raise InputError(f"{self.path.name} has no {role} {name!r}: {hint}")
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "path": str(self.path),
-            "sha256": self.sha256,
-            "fmi_version": self.fmi_version,
-            "token": self.token,
-            "model_name": self.model_name,
-            "interfaces": list(self.interfaces),
-            "platforms": list(self.platforms),
-            "variables": [
-                {k: getattr(v, k) for k in ("name", "vr", "type", "causality", "variability",
-                                            "unit", "start", "min", "max")}
-                for v in self.variables
-            ],
-            "default_experiment": self.default_experiment,
-        }
-
-
-
-def _variables(md: Any) -> tuple[Variable, ...]:
-    out = []
-    for mv in md.modelVariables:
-        vtype = "Float64" if mv.type == "Real" else mv.type
-        start = mv.start
-        if vtype == "Boolean" and isinstance(start, str):
-            start = {"true": 1.0, "false": 0.0}.get(start.lower(), _number(start))
-        out.append(Variable(
-            name=mv.name, vr=int(mv.valueReference), type=vtype, causality=mv.causality,
-            variability=mv.variability, unit=getattr(mv, "unit", None) or None,
-            start=_number(start), min=_number(getattr(mv, "min", None)),
-            max=_number(getattr(mv, "max", None)), description=mv.description,
-        ))
-    return tuple(out)
-
-
-def inspect_fmu(path: str | os.PathLike) -> FmuInfo:
-    """Read an FMU's model description and check that it is a safe zip, without loading it."""
-    path = Path(path).expanduser().resolve()
-    if not path.exists():
-        raise InputError(f"FMU {path} not found: check the path")
-    if not zipfile.is_zipfile(path):
-        raise InputError(f"{path.name} is not an FMU (not a zip file): give a .fmu file")
-    with zipfile.ZipFile(path) as z:
-        names = z.namelist()
-    for name in names:
-        target = os.path.normpath(name)
-        if os.path.isabs(name) or target.startswith(".."):
-            raise InputError(f"{path.name} is unsafe: its zip entry {name!r} points outside its "
-                             "folder; refusing to extract it")
-    if "modelDescription.xml" not in names:
-        raise InputError(f"{path.name} has no modelDescription.xml: it is not an FMU")
-    try:
-        md = read_model_description(str(path), validate=False)
-    except Exception as exc:  # fmpy raises plain exceptions for malformed XML
-        raise InputError(f"{path.name} has an unreadable modelDescription.xml: {exc}") from None
-    identifiers = {k: getattr(md, attr).modelIdentifier
-                   for k, attr in (("CoSimulation", "coSimulation"),
-                                   ("ModelExchange", "modelExchange"),
-                                   ("ScheduledExecution", "scheduledExecution"))
-                   if getattr(md, attr, None) is not None}
-    interfaces = tuple(identifiers)
-    platforms = tuple(sorted({n.split("/")[1] for n in names
-                              if n.startswith("binaries/") and n.count("/") >= 2
-                              and n.split("/")[2]}))
-    de = md.defaultExperiment
-    default = {k: _number(getattr(de, k, None)) if de else None
-               for k in ("startTime", "stopTime", "tolerance", "stepSize")}
-    return FmuInfo(
-        path=path, sha256=sha256_file(path), fmi_version=md.fmiVersion,
-        token=md.guid if md.fmiVersion.startswith("2") else md.instantiationToken,
-        model_name=md.modelName,
-        model_identifier=identifiers.get("CoSimulation", identifiers.get("ModelExchange")),
-        interfaces=interfaces, platforms=platforms, variables=_variables(md),
-        default_experiment=default, description=md, identifiers=identifiers,
-    )
-
-
-def _extract(info: FmuInfo) -> Path:
-    """Extract the FMU once per content (keyed by its sha256) and return the folder."""
-    target = cache_root() / "extracted" / info.sha256[:24]
-    if (target / "modelDescription.xml").is_file():
-        return target
-    with locked(target.parent / f".{info.sha256[:24]}.lock"):
-        if (target / "modelDescription.xml").is_file():
-            return target
-        tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=".extract-"))
-        try:
-            with zipfile.ZipFile(info.path) as z:
-                z.extractall(tmp)
-            os.replace(tmp, target)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-    return target
-
-
 def _check_loadable(info: FmuInfo, folder: Path, adapter: type[Fmi]) -> None:
-    platform = adapter.platform
-    identifier = info.identifiers[adapter.interface]
-    binary = folder / "binaries" / platform / (identifier + fmpy.sharedLibraryExtension)
-    if not binary.is_file():
-        have = ", ".join(info.platforms) or "none"
-        raise InputError(f"{info.path.name} has no binary for {platform} (it has: {have}): "
-                         "get a build for this platform from its vendor")
+    binary = binary_path(info, folder, adapter.platform, adapter.interface)
     try:
         lib = ctypes.CDLL(str(binary))
     except OSError as exc:
@@ -234,6 +63,12 @@ about twice the time of one (the tick's own FMU calls and the sensor's time even
 
 MAX_SUBSTEPS = 1000
 """More sub-steps a tick than this would slow the loop a thousandfold: refused."""
+
+
+def _whole_multiple(dt: float, step: float) -> bool:
+    """Whether ``dt`` is a whole multiple of ``step`` (to rounding)."""
+    n = round(dt / step)
+    return n >= 1 and math.isclose(n * step, dt, rel_tol=1e-9)
 
 
 def choose_interface(info: FmuInfo, interface: str = "auto") -> str:
@@ -288,7 +123,13 @@ class Plant:
             raise InputError(f"--me-substeps {me_substeps!r} must be a whole number from 1 to "
                              f"{MAX_SUBSTEPS}")
         adapter = ADAPTERS[(info.major, self.interface)]
+        clocks = [v.name for v in info.variables if v.type == "Clock"]
+        if clocks:
+            more = f" and {len(clocks) - 1} more" if len(clocks) > 1 else ""
+            raise InputError(f"{info.path.name} has Clocks ({clocks[0]!r}{more}), which "
+                             "pilead-fmi does not run: export it without clocked partitions")
         self.dt = dt
+        self._check_step()
         self.input = self._port(input, "input", "input")
         self.output = self._port(output, "output", "output")
         self.disturbance = self._port(disturbance, "input", "disturbance input") \
@@ -296,7 +137,7 @@ class Plant:
         self.extras = tuple(self._extra(n) for n in extras)
         self.start_values = dict(start_values or {})
         self._check_start_values(self.start_values)
-        self.folder = _extract(info)
+        self.folder = extract(info)
         _check_loadable(info, self.folder, adapter)
         self._messages: list[tuple[int, str, str]] = []
         self._keep: list[tuple[int, str, str]] = []
@@ -317,6 +158,7 @@ class Plant:
         if v.causality != causality:
             raise InputError(f"{self.info.path.name}: {name!r} has causality {v.causality}, "
                              f"but the {role} must be an {causality}: pick another variable")
+        self._scalar(v, f"the {role}")
         if not v.is_float64:
             raise InputError(f"{self.info.path.name}: {name!r} is {v.type}, but the {role} must "
                              "be Float64 (Real): pick another variable")
@@ -324,23 +166,75 @@ class Plant:
 
     def _extra(self, name: str) -> Variable:
         v = self.info.variable(name, "output")
+        self._scalar(v, "a recorded output")
         if v.causality not in ("output", "local") or v.type not in ("Float64", "Boolean"):
             raise InputError(f"{self.info.path.name}: {name!r} ({v.causality} {v.type}) cannot be "
                              "recorded: pick a Float64 or Boolean output")
         return v
 
-    def _check_start_values(self, values: Mapping[str, float]) -> None:
+    def _scalar(self, v: Variable, role: str) -> None:
+        if v.dimensions:
+            dims = " x ".join(str(d) for d in v.dimensions)
+            raise InputError(f"{self.info.path.name}: {v.name!r} is an array ({dims}), but "
+                             f"{role} must be a scalar: pick a scalar variable")
+
+    def _check_step(self) -> None:
+        """Refuse a co-simulation FMU that says it needs another communication step, before
+        anything of it runs: one that cannot vary its step and declares a default step (or,
+        FMI 3, a fixed internal step) that the loop's step is no whole multiple of."""
+        cs = self.info.description.coSimulation
+        if self.interface != "CoSimulation" or cs is None:
+            return
+        declared = self.info.default_experiment.get("stepSize")
+        fixed = getattr(cs, "fixedInternalStepSize", None)  # fmpy keeps the attribute's text
+        for step, what in ((fixed, "a fixed internal step (fixedInternalStepSize)"),
+                           (declared if not cs.canHandleVariableCommunicationStepSize else None,
+                            "a communication step (defaultExperiment stepSize) it cannot vary")):
+            try:
+                step = float(step) if step is not None else 0.0
+            except ValueError:
+                continue
+            if step > 0 and not _whole_multiple(self.dt, step):
+                raise InputError(f"{self.info.path.name} declares {what} of {step:g} s, "
+                                 f"but the loop steps it every {self.dt:g} s: ask its vendor "
+                                 f"for an FMU that takes {self.dt:g} s steps, or export it for "
+                                 "Model Exchange")
+        if declared and not math.isclose(declared, self.dt, rel_tol=1e-9):
+            log.info("%s declares a step of %g s; the loop steps it every %g s",
+                     self.info.path.name, declared, self.dt)
+
+    def _check_start_values(self, values: Mapping[str, Any]) -> None:
+        """Refuse, before the FMU sees them, values FMI does not let be set before
+        initialisation, values of the wrong kind, and values outside the declared range."""
+        name_ = self.info.path.name
         for name, value in values.items():
             v = self.info.variable(name, "parameter")
-            if v.causality not in ("parameter", "input") or v.variability == "constant":
-                raise InputError(f"{self.info.path.name}: {name!r} is a {v.variability} "
-                                 f"{v.causality} and cannot be set: pick a parameter")
-            if not isinstance(value, int | float) or (v.is_float64 and not math.isfinite(value)):
-                raise InputError(f"{self.info.path.name}: start value {name}={value!r} must be a "
-                                 "finite number")
-            if v.type not in FLOAT_TYPES and v.type not in INT_TYPES and v.type != "Boolean":
-                raise InputError(f"{self.info.path.name}: {name!r} is {v.type}; only numeric and "
-                                 "Boolean start values can be set")
+            self._scalar(v, "a start value")
+            if v.type not in FLOAT_TYPES and v.type not in INT_TYPES and v.type != "Boolean" \
+                    and v.type != "Float32":
+                raise InputError(f"{name_}: {name!r} is {v.type}; only numeric and Boolean "
+                                 "start values can be set")
+            if not v.settable:
+                initial = f", initial {v.initial}" if v.initial else ""
+                raise InputError(f"{name_}: {name!r} is a {v.variability} {v.causality}"
+                                 f"{initial}, which FMI does not let be set before "
+                                 "initialisation: pick a parameter")
+            if v.type == "Boolean":
+                if isinstance(value, bool) or (isinstance(value, int | float)
+                                               and value in (0, 1)):
+                    continue
+                raise InputError(f"{name_}: {name!r} is Boolean: give true or false, not "
+                                 f"{value!r}")
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value):
+                raise InputError(f"{name_}: start value {name}={value!r} must be a finite "
+                                 f"number ({name!r} is {v.type})")
+            if v.type in INT_TYPES and value != int(value):
+                raise InputError(f"{name_}: {name!r} is {v.type}: give a whole number, not "
+                                 f"{value!r}")
+            if (v.min is not None and value < v.min) or (v.max is not None and value > v.max):
+                raise InputError(f"{name_}: {name}={value:g} is outside the declared range "
+                                 f"{v.range_text()} of {name!r}: give a value within it")
 
     # -- life cycle --------------------------------------------------------------------------
 
@@ -382,13 +276,17 @@ class Plant:
         self._call("initialisation", fmi.exit_initialization)
 
     def _probe_step(self) -> None:
-        """One step of ``dt`` right away, so that an FMU that cannot take it is named at once."""
+        """One step of ``dt`` right away, so that an FMU that cannot take it is named at once,
+        with the step it declares."""
         try:
             self.do_step(0.0)
         except CannotFinish as exc:
+            declared = self.info.default_experiment.get("stepSize")
+            says = f"; it declares a step of {declared:g} s (defaultExperiment stepSize)" \
+                if declared and not math.isclose(declared, self.dt, rel_tol=1e-9) else ""
             raise InputError(f"{self.info.path.name} cannot take a communication step of "
                              f"{self.dt:g} s (the loop runs at {1 / self.dt:g} Hz): "
-                             f"{str(exc).split(': ', 1)[-1]}") from None
+                             f"{str(exc).split(': ', 1)[-1]}{says}") from None
         self.reset()
 
     def flush_log(self) -> None:

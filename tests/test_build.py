@@ -113,8 +113,8 @@ def test_inspect_lists_variables(fmus, model, version, capsys):
     assert set(data) >= {"fmi_version", "token", "interfaces", "variables", "default_experiment"}
     v = {x["name"]: x for x in data["variables"]}
     assert v[INPUTS[model]]["causality"] == "input"
-    assert set(v[INPUTS[model]]) == {"name", "vr", "type", "causality", "variability", "unit",
-                                     "start", "min", "max"}
+    assert set(v[INPUTS[model]]) == {"name", "vr", "type", "causality", "variability",
+                                     "initial", "unit", "start", "min", "max", "dimensions"}
 
 
 def test_no_compiler_is_one_clear_line(tmp_path, monkeypatch, capsys):
@@ -122,3 +122,16 @@ def test_no_compiler_is_one_clear_line(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path))
     assert main(["build-fmu", "--model", "linear_servo", "--fmi", "2"]) == 2
     assert capsys.readouterr().err.strip().endswith("no C compiler found: set CC or install gcc")
+
+
+@pytest.mark.parametrize("model", ["vcm_actuator", "linear_servo"])
+def test_every_parameter_declares_its_range(fmus, model):
+    """Each parameter of the built-in models has a min and a max (the glue enforces them at
+    initialisation, the plant before): the tool can say what a model accepts."""
+    from pilead_fmi.plant import inspect_fmu
+
+    params = [v for v in inspect_fmu(fmus[(model, 2)]).variables
+              if v.causality == "parameter" and v.type == "Float64"]
+    assert params and all(v.min is not None and v.max is not None and v.min <= v.start <= v.max
+                          for v in params), [v.name for v in params if v.min is None or
+                                             v.max is None]

@@ -132,3 +132,100 @@ def test_halving_the_substep_changes_the_trace_little(actuator):
                                                                           "noise_seed"), seed=3))
     diff = np.max(np.abs(traces[0].y_true - traces[1].y_true))
     assert 0 < diff < SUBSTEP_TOLERANCE
+
+
+# -- our models refuse what they cannot run (issue 13) -------------------------------------
+
+
+def fmu_instance(path, version):
+    """Our FMU through fmpy alone, no pilead-fmi checks in between, with its log collected."""
+    import fmpy
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+
+    md = fmpy.read_model_description(str(path))
+    folder = fmpy.extract(str(path))
+    cls = FMU2Slave if version == 2 else FMU3Slave
+    fmu = cls(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+              instanceName="x")
+    messages: list[str] = []
+    if version == 2:
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(lambda e, n, s, c, m: messages.append(m.decode()))
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        fmu.instantiate(callbacks=cb)
+        fmu._keep = cb
+        fmu.setupExperiment(startTime=0.0)
+    else:
+        fmu.instantiate(logMessage=lambda e, s, c, m: messages.append(m.decode()))
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    return fmu, vrs, messages
+
+
+def initialise(fmu, version):
+    if version == 2:
+        fmu.enterInitializationMode()
+    else:
+        fmu.enterInitializationMode(startTime=0.0)
+    fmu.exitInitializationMode()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("model,param,value", [
+    ("vcm_actuator", "sample_period", 0.0),   # was a segmentation fault
+    ("vcm_actuator", "substep", 1e-12),       # was 1e8 sub-steps a tick: a hang
+    ("vcm_actuator", "delay", float("nan")),
+    ("vcm_actuator", "x0", 0.5),               # in range, but beyond the stops
+    ("linear_servo", "lag", 0.0),
+    ("linear_servo", "sample_period", -1.0)])
+def test_the_fmu_itself_refuses_what_it_cannot_run(fmus, version, model, param, value):
+    """Past the tool's checks (another importer, or a value set around them), the FMU checks
+    its parameters at initialisation: an FMI error with a log message that names the value,
+    never a crash or a hang."""
+    from fmpy.fmi1 import FMICallException
+
+    fmu, vrs, messages = fmu_instance(fmus[(model, version)], version)
+    (fmu.setReal if version == 2 else fmu.setFloat64)([vrs[param]], [value])
+    with pytest.raises(FMICallException) as failed:
+        initialise(fmu, version)
+    assert failed.value.status == 3
+    assert any(param in m and ("outside its range" in m or "between the stops" in m)
+               for m in messages), messages
+    fmu.freeInstance()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_step_that_would_take_hours_is_an_error(fmus, version):
+    from fmpy.fmi1 import FMICallException
+
+    fmu, vrs, messages = fmu_instance(fmus[("vcm_actuator", version)], version)
+    (fmu.setReal if version == 2 else fmu.setFloat64)([vrs["substep"]], [1e-7])
+    initialise(fmu, version)
+    with pytest.raises(FMICallException):
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e4)  # 1e11 sub-steps
+    assert any("take shorter steps" in m for m in messages), messages
+    fmu.freeInstance()
+
+
+def test_a_value_set_around_the_tool_is_the_fmus_error(actuator):
+    """A start value the plant did not check (the session sets the rest position so) still
+    reaches the FMU's own check: one clear error, the plant unharmed."""
+    from pilead_fmi.errors import CannotFinish
+
+    with open_plant(actuator) as p:
+        p.start_values["substep"] = 1e-12
+        with pytest.raises(CannotFinish, match="parameter substep = 1e-12 is outside its range "
+                                               r"\[1e-07, 0.001\]"):
+            p.reset()
+        del p.start_values["substep"]
+        p.reset()
+        assert p.get(["substep"]) == [1e-5]

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -12,11 +14,11 @@ import numpy as np
 import pytest
 
 from pilead_fmi.builtin import PROFILES
-from pilead_fmi.cli import main
+from pilead_fmi.cli import build_parser, main
 from pilead_fmi.control import Controller
 from pilead_fmi.errors import InputError
 from pilead_fmi.loop import Envelope, Experiment, Wiring, simulate
-from pilead_fmi.plant import Plant
+from pilead_fmi.plant import Plant, inspect_fmu
 
 TUNE = ["tune", "--input", "u", "--output", "y", "--kp0", "100", "--travel=-1,1",
         "--log", "off", "--no-plots"]
@@ -77,12 +79,21 @@ def test_zip_entry_outside_its_folder(faulty, tmp_path, capsys):
     assert not (tmp_path / "evil.sh").exists()
 
 
-def test_no_binary_for_this_platform_names_the_ones_it_has(faulty, tmp_path, capsys):
+def test_no_binary_for_this_platform_names_the_file_and_the_ones_it_has(faulty, tmp_path,
+                                                                       capsys):
     bad = repack(faulty, tmp_path / "x.fmu", drop=lambda n: n.startswith("binaries/"),
                  extra={"binaries/win64/faulty.dll": b"MZ"})
     code, err = run_cli([*TUNE, "--fmu", str(bad)], capsys, tmp_path)
     line = one_line(err)
-    assert code == 2 and "no binary for linux64" in line and "win64" in line
+    assert code == 2 and "has no binary binaries/linux64/faulty.so" in line
+    assert "its binaries: binaries/win64/faulty.dll" in line
+    # A folder for this platform whose binary is named otherwise than the modelIdentifier.
+    bad = repack(faulty, tmp_path / "y.fmu", drop=lambda n: n.startswith("binaries/"),
+                 extra={"binaries/linux64/Faulty.so": b"\x7fELF"})
+    code, err = run_cli([*TUNE, "--fmu", str(bad)], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and "has no binary binaries/linux64/faulty.so" in line
+    assert "its binaries: binaries/linux64/Faulty.so" in line
 
 
 def me_only(xml: str) -> str:
@@ -190,3 +201,297 @@ def test_reset_keeps_the_library_loaded(actuator):
         for _ in range(20):
             again = simulate(plant, exp, Envelope(-0.01, 0.03), wiring, seed=5)
         assert np.array_equal(first.y_measured, again.y_measured)
+
+
+# -- refusals: what pilead-fmi does not run, in one line, before it runs -------------------
+
+
+def edited(fmus, tmp_path, version, edit, name="x.fmu"):
+    """The faulty test FMU of ``version`` with its model description edited."""
+    return repack(fmus[("faulty", version)], tmp_path / name, xml=edit)
+
+
+def array_u(xml: str) -> str:
+    """FMI 3: make the input u an array of three."""
+    return re.sub(r'(<Float64 name="u"[^>]*?)\s*/>', r'\1><Dimension start="3"/></Float64>', xml,
+                  count=1)
+
+
+def test_array_port_is_one_line(fmus, tmp_path, capsys):
+    bad = edited(fmus, tmp_path, 3, array_u)
+    code, err = run_cli([*TUNE, "--fmu", str(bad)], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and "'u' is an array (3), but the input must be a scalar" in line
+    with pytest.raises(InputError, match="'u' is an array .* a start value must be a scalar"):
+        Plant(bad, "d", "y", start_values={"u": 1.0})
+
+
+def test_clocks_are_one_line(fmus, tmp_path, capsys):
+    clock = ('<Clock name="tick" valueReference="99" causality="input" variability="discrete" '
+             'intervalVariability="constant" intervalDecimal="0.001"/>')
+    bad = edited(fmus, tmp_path, 3, lambda x: x.replace("<ModelVariables>",
+                                                        "<ModelVariables>" + clock))
+    code, err = run_cli([*TUNE, "--fmu", str(bad)], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and "has Clocks ('tick'), which pilead-fmi does not run" in line
+    assert "Model Exchange" not in line
+    only = edited(fmus, tmp_path, 3, lambda x: re.sub(
+        r"<CoSimulation[^>]*/>", '<ScheduledExecution modelIdentifier="faulty"/>', x), "s.fmu")
+    code, err = run_cli([*TUNE, "--fmu", str(only)], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and "has only the ScheduledExecution interface" in line
+
+
+def fixed_step(step: float, variable: bool = False):
+    """FMI 2: declare a default step, and whether the step may vary."""
+    def edit(xml: str) -> str:
+        xml = re.sub(r'stepSize="[^"]*"', f'stepSize="{step}"', xml)
+        return xml.replace('canHandleVariableCommunicationStepSize="true"',
+                           f'canHandleVariableCommunicationStepSize="{str(variable).lower()}"')
+    return edit
+
+
+def test_declared_step_the_loop_cannot_take_is_refused_before_anything_runs(fmus, tmp_path,
+                                                                            capsys):
+    bad = edited(fmus, tmp_path, 2, fixed_step(0.001))
+    code, err = run_cli([*TUNE, "--fmu", str(bad)], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and "declares a communication step (defaultExperiment stepSize) it " \
+        "cannot vary of 0.001 s, but the loop steps it every 0.0001 s" in line
+    assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").iterdir())
+    fixed = edited(fmus, tmp_path, 3, lambda x: x.replace(
+        "<CoSimulation ", '<CoSimulation fixedInternalStepSize="0.00025" '), "f.fmu")
+    with pytest.raises(InputError, match="fixed internal step .* of 0.00025 s"):
+        Plant(fixed, "u", "y")
+    # A finer fixed step the loop's is a whole multiple of, or a declared step the FMU may
+    # vary from (OpenModelica declares stopTime / 500), run.
+    for edit in (fixed_step(2.5e-5), fixed_step(0.002, variable=True)):
+        with Plant(edited(fmus, tmp_path, 2, edit, "ok.fmu"), "u", "y") as p:
+            p.do_step(0.0)
+
+
+def test_a_failed_probe_step_names_the_declared_step(fmus, tmp_path, capsys):
+    bad = edited(fmus, tmp_path, 2, fixed_step(0.001, variable=True))
+    code, err = run_cli([*TUNE, "--fmu", str(bad), "--param", "min_step=0.001"], capsys,
+                        tmp_path)
+    line = one_line(err)
+    assert code == 2 and "cannot take a communication step of 0.0001 s" in line
+    assert line.endswith("it declares a step of 0.001 s (defaultExperiment stepSize)")
+
+
+# -- parameters ----------------------------------------------------------------------------
+
+
+def dotted(xml: str) -> str:
+    """Modelica-style names, as OpenModelica and pythonfmu exports have them."""
+    for old, new in (("u", "drive.u"), ("y", "axis.y"), ("K", "plant.K"), ("invert", "plant.sign")):
+        xml = xml.replace(f'name="{old}"', f'name="{new}"')
+    return xml
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_dotted_names_work_everywhere(fmus, tmp_path, capsys, version):
+    bad = edited(fmus, tmp_path, version, dotted)
+    with Plant(bad, "drive.u", "axis.y", extras=["axis.y"],
+               start_values={"plant.K": 0.2, "plant.sign": True}) as p:
+        assert p.get(["plant.K", "plant.sign"]) == [0.2, 1.0]
+        p.set_inputs(1.0)
+        p.do_step(0.0)
+        assert p.get(["axis.y"])[0] == pytest.approx(-0.2 * 1e-4)
+    assert main(["inspect", str(bad)]) == 0
+    assert "plant.K" in capsys.readouterr().out
+    args = build_parser().parse_args(["tune", "--param", "plant.K=0.2", "--param",
+                                      "plant.sign=true"])
+    assert dict(args.param) == {"plant.K": 0.2, "plant.sign": True}
+
+
+def test_booleans_take_true_and_false(faulty):
+    for invert, sign in ((True, -1.0), (False, 1.0), (1, -1.0), (0, 1.0)):
+        with Plant(faulty, "u", "y", start_values={"invert": invert}) as p:
+            p.set_inputs(1.0)
+            p.do_step(0.0)
+            assert p.get(["y"])[0] == pytest.approx(sign * 0.07e-4)
+    with pytest.raises(InputError, match="'invert' is Boolean: give true or false, not 0.5"):
+        Plant(faulty, "u", "y", start_values={"invert": 0.5})
+    with pytest.raises(InputError, match=r"K=True must be a finite number \('K' is Float64\)"):
+        Plant(faulty, "u", "y", start_values={"K": True})
+
+
+def test_whole_numbers_for_integer_parameters(fmus, tmp_path):
+    def integer(xml):
+        start = xml.index('name="fail_status"')
+        head, tail = xml[:start], xml[start:]
+        return head + re.sub(r"<Real[^>]*/>", '<Integer start="3" min="0" max="100"/>', tail,
+                             count=1)
+
+    bad = edited(fmus, tmp_path, 2, integer)
+    with pytest.raises(InputError, match="'fail_status' is Integer: give a whole number, not 2.5"):
+        Plant(bad, "u", "y", start_values={"fail_status": 2.5})
+
+
+def test_settable_before_initialisation_as_fmpy_judges(fmus, tmp_path, capsys):
+    """What FMI lets be set before initialisation (an input, or a non-constant with an exact
+    or approximate start) is what pilead-fmi lets through, on every variable of our FMUs and
+    on an output given initial="approx"; the FMU still has its say."""
+    from fmpy.model_description import read_model_description
+    from fmpy.simulation import settable_in_instantiated
+
+    approx = edited(fmus, tmp_path, 2, lambda x: x.replace(
+        '<ScalarVariable name="y" valueReference="3" causality="output" variability="continuous"',
+        '<ScalarVariable name="y" valueReference="3" causality="output" '
+        'variability="continuous" initial="approx"').replace(
+        '<Real unit="m" />', '<Real unit="m" start="0.5" />', 1))
+    for path in [*fmus.values(), approx]:
+        md = read_model_description(str(path))
+        ours = {v.name: v.settable for v in inspect_fmu(path).variables}
+        assert ours == {mv.name: settable_in_instantiated(mv) for mv in md.modelVariables}
+    with pytest.raises(InputError, match="setting y=0.5 failed: variable y cannot be set"):
+        Plant(approx, "u", "y", start_values={"y": 0.5})  # allowed by FMI, refused by the FMU
+    p = PROFILES["vcm_actuator"]
+    code, err = run_cli(["tune", "--param", "u_ff=2", "--log", "off"], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and "'u_ff' is a fixed calculatedParameter, initial calculated" in line
+    assert p.u_ff_variable == "u_ff"
+
+
+@pytest.mark.parametrize("model,param,value,range_", [
+    ("vcm_actuator", "sample_period", "0", "[1e-06, 1] s"),
+    ("vcm_actuator", "substep", "1e-12", "[1e-07, 0.001] s"),
+    ("vcm_actuator", "m", "-1", "[0.001, 100] kg"),
+    ("linear_servo", "lag", "0", "[1e-06, 1000] s")])
+def test_a_value_outside_the_declared_range_is_refused_naming_it(capsys, tmp_path, model, param,
+                                                                 value, range_):
+    """Issue 13: `--param sample_period=0` crashed the actuator, `--param substep=1e-12` hung
+    it; now the tool refuses them before the FMU sees them."""
+    code, err = run_cli(["tune", "--model", model, "--kp0", "300", "--param",
+                         f"{param}={value}", "--log", "off"], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2
+    assert f"{param}={float(value):g} is outside the declared range {range_} of '{param}': " \
+        "give a value within it" in line
+
+
+def test_inspect_shows_structural_parameters_and_dimensions_as_valid_json(fmus, tmp_path,
+                                                                          capsys):
+    structural = ('<UInt64 name="n" valueReference="98" causality="structuralParameter" '
+                  'variability="fixed" start="4"/>'
+                  '<Float64 name="table" valueReference="97" causality="parameter" '
+                  'variability="fixed" start="0 1 2 3"><Dimension valueReference="98"/>'
+                  '</Float64>')
+    bad = edited(fmus, tmp_path, 3, lambda x: array_u(x).replace(
+        "<ModelVariables>", "<ModelVariables>" + structural))
+    assert main(["inspect", str(bad)]) == 0
+    text = capsys.readouterr().out
+    assert "structuralParameters:" in text and "dimensions" in text
+    assert main(["inspect", str(bad), "--json"]) == 0
+    out = capsys.readouterr().out
+
+    def no_constants(c):
+        raise AssertionError(f"{c} is not JSON")
+
+    data = json.loads(out, parse_constant=no_constants)  # the faulty FMU starts at INF
+    v = {x["name"]: x for x in data["variables"]}
+    assert v["n"]["causality"] == "structuralParameter"
+    assert v["table"]["dimensions"] == ["n"] and v["u"]["dimensions"] == [3]
+    assert v["fail_time"]["start"] is None
+
+
+# -- nothing runs or is written outside what the user named --------------------------------
+
+
+@pytest.mark.parametrize("identifier", ["../../../tmp/evil", "/tmp/evil", "a b", ""])
+def test_a_model_identifier_must_be_a_plain_file_name(faulty, tmp_path, capsys, identifier):
+    bad = repack(faulty, tmp_path / "x.fmu",
+                 xml=lambda x: x.replace('modelIdentifier="faulty"',
+                                         f'modelIdentifier="{identifier}"'))
+    for args in (["inspect", str(bad)], [*TUNE, "--fmu", str(bad)]):
+        code, err = run_cli(args, capsys)
+        line = one_line(err)
+        assert code == 2 and "modelIdentifier" in line and "is not a plain file name" in line
+
+
+def test_a_binary_that_links_out_of_the_folder_is_not_loaded(faulty, tmp_path):
+    from pilead_fmi.fmu import extract
+
+    info = inspect_fmu(faulty)
+    folder = extract(info)
+    binary = folder / "binaries" / "linux64" / "faulty.so"
+    outside = tmp_path / "elsewhere.so"
+    outside.write_bytes(binary.read_bytes())
+    binary.unlink()
+    binary.symlink_to(outside)  # as a tampered cache would have it
+    try:
+        with pytest.raises(InputError, match="resolves outside the FMU's folder"):
+            Plant(faulty, "u", "y")
+    finally:
+        binary.unlink()
+        binary.write_bytes(outside.read_bytes())
+
+
+def test_a_link_in_the_archive_is_refused(faulty, tmp_path, capsys):
+    bad = tmp_path / "x.fmu"
+    repack(faulty, bad)
+    with zipfile.ZipFile(bad, "a") as z:
+        link = zipfile.ZipInfo("resources/passwd")
+        link.external_attr = (0o120777) << 16  # a symbolic link
+        z.writestr(link, "/etc/passwd")
+    code, err = run_cli(["inspect", str(bad)], capsys)
+    assert code == 2 and "'resources/passwd' is a symbolic link" in one_line(err)
+
+
+def test_a_zip_bomb_is_refused_before_extraction(faulty, tmp_path, capsys, monkeypatch):
+    bomb = repack(faulty, tmp_path / "bomb.fmu")
+    with zipfile.ZipFile(bomb, "a", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("resources/zeros", bytes(3 << 20))  # 3 MiB that compress to 3 KiB
+    assert bomb.stat().st_size < 1 << 20
+    monkeypatch.setenv("PILEAD_FMI_MAX_FMU_BYTES", str(2 << 20))
+    code, err = run_cli([*TUNE, "--fmu", str(bomb)], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and "unpacks to 3 MiB, more than the 2 MiB an FMU may" in line
+    assert "PILEAD_FMI_MAX_FMU_BYTES" in line
+    from pilead_fmi.cache import cache_root
+    sha = inspect_fmu(bomb, max_bytes=1 << 30).sha256[:24]
+    assert not list((cache_root() / "extracted").glob(f"*{sha}*"))
+
+
+def test_an_interrupted_extraction_leaves_nothing_and_a_killed_one_is_swept(faulty, tmp_path,
+                                                                           monkeypatch):
+    from pilead_fmi.cache import cache_root
+    from pilead_fmi.fmu import extract
+
+    fmu = repack(faulty, tmp_path / "fresh.fmu", extra={"resources/note": b"new content"})
+    info = inspect_fmu(fmu)
+    root, key = cache_root() / "extracted", info.sha256[:24]
+    real = zipfile.ZipFile.extractall
+
+    def interrupted(self, path=None, *args, **kwargs):
+        real(self, path, *args, **kwargs)
+        raise KeyboardInterrupt  # Ctrl-C half-way
+
+    monkeypatch.setattr(zipfile.ZipFile, "extractall", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        extract(info)
+    monkeypatch.setattr(zipfile.ZipFile, "extractall", real)
+    assert not (root / key).exists() and not list(root.glob(".extract-*"))
+    # What a kill -9 half-way leaves: a partial folder, ours and another FMU's. Never used,
+    # and the next extraction removes both (nobody holds the other one's lock).
+    (root / f".extract-{key}-dead" / "binaries").mkdir(parents=True)
+    (root / ".extract-0123456789abcdef01234567-dead").mkdir()
+    (root / ".0123456789abcdef01234567.lock").touch()
+    folder = extract(info)
+    assert (folder / "resources" / "note").read_bytes() == b"new content"
+    assert not list(root.glob(".extract-*"))
+
+
+@pytest.mark.parametrize("kind", ["fifo", "directory", "device"])
+def test_a_fifo_device_or_directory_is_refused_without_blocking(tmp_path, kind):
+    path = {"directory": tmp_path, "device": Path("/dev/null"),
+            "fifo": tmp_path / "plant.fmu"}[kind]
+    if kind == "fifo":
+        os.mkfifo(path)
+    for args in (["inspect", str(path)], [*TUNE, "--fmu", str(path)]):
+        done = subprocess.run([sys.executable, "-m", "pilead_fmi.cli", *args], timeout=60,
+                              capture_output=True, text=True)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1 and "Traceback" not in done.stderr
+        assert f"is a {'FIFO' if kind == 'fifo' else kind}, not an FMU file" in lines[0]

@@ -94,9 +94,29 @@ Status core_enter_initialization(Instance *inst, double start_time) {
     return ST_OK;
 }
 
+/* Every parameter within its declared range (and not NaN): the model may rely on it. */
+static Status check_parameters(Instance *inst) {
+    for (unsigned vr = 0; vr < model_n_variables; vr++) {
+        const ModelVariable *mv = &model_variables[vr];
+        if (mv->causality != PARAMETER || mv->type != REAL) continue;
+        double x = inst->v[vr];
+        if (x == x && !(x < mv->min) && !(x > mv->max)) continue; /* NaN bounds compare false */
+        log_message(inst, ST_ERROR, "logStatusError",
+                    "parameter %s = %g is outside its range [%g, %g]: the model cannot run with it",
+                    mv->name, x, isnan(mv->min) ? -INFINITY : mv->min,
+                    isnan(mv->max) ? INFINITY : mv->max);
+        return ST_ERROR;
+    }
+    return ST_OK;
+}
+
 Status core_exit_initialization(Instance *inst) {
     if (inst->mode != MODE_INITIALIZATION)
         return fail(inst, "%s: exit initialization mode without entering it", inst->name);
+    if (check_parameters(inst) != ST_OK) {
+        inst->mode = MODE_ERROR;
+        return ST_ERROR;
+    }
     Status status = model_initialize(inst);
     /* Model Exchange leaves initialisation in event mode: the importer runs the first event
      * iteration before it integrates. */
@@ -194,7 +214,9 @@ Status core_do_step(Instance *inst, double t, double h) {
         return fail(inst, "%s: doStep needs an instance for Co-Simulation", inst->name);
     if (inst->mode != MODE_STEP)
         return fail(inst, "%s: doStep is only allowed after initialization", inst->name);
-    if (!(h > 0.0)) return fail(inst, "%s: the communication step size must be positive", inst->name);
+    if (!(h > 0.0) || !isfinite(h) || !isfinite(t))
+        return fail(inst, "%s: the communication point and step must be finite, the step positive",
+                    inst->name);
     Status status = model_do_step(inst, t, h);
     if (status >= ST_ERROR) {
         inst->mode = MODE_ERROR;

@@ -14,7 +14,10 @@
  *   type:        REAL | BOOLEAN
  *   causality:   INDEPENDENT | PARAMETER | CALCULATED | INPUT | OUTPUT | LOCAL
  *   variability: CONSTANT | FIXED | TUNABLE | DISCRETE | CONTINUOUS
- *   min, max:    NAN where the variable has no bound
+ *   min, max:    NAN where the variable has no bound; every parameter should have both:
+ *                the glue refuses to initialise outside them (and with NaN), so that the
+ *                model's code never sees a value it cannot run (a zero period, a sub-step
+ *                that takes a million iterations a tick)
  *
  * Model Exchange, optional: a model that is also exported for Model Exchange
  *   3. defines MODEL_STATES(S), one S(state, derivative) per continuous state, both REAL
@@ -52,6 +55,10 @@ typedef struct {
 } ModelVariable;
 
 typedef enum { ST_OK = 0, ST_WARNING = 1, ST_DISCARD = 2, ST_ERROR = 3, ST_FATAL = 4 } Status;
+
+/* The most sub-steps (or sensor samples) one communication step may take: about a second of
+ * work. A step that asks for more is refused with an error rather than run for hours. */
+#define PILEAD_MAX_WORK 1e7
 
 typedef struct Instance Instance;
 typedef void (*InstanceLogger)(Instance *inst, Status status, const char *category,

@@ -19,15 +19,15 @@
     X(position, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Measured output")             \
     X(position_true, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Output without the sensor") \
     X(rate, REAL, OUTPUT, CONTINUOUS, "m/s", 0.0, NAN, NAN, "Velocity")                       \
-    X(gain, REAL, PARAMETER, FIXED, "m/(V.s)", 0.07, NAN, NAN, "Velocity gain K")             \
-    X(lag, REAL, PARAMETER, FIXED, "s", 0.016, 1e-9, NAN, "Time constant T")                  \
-    X(dead_time, REAL, PARAMETER, FIXED, "s", 0.012, 0.0, NAN,                                \
+    X(gain, REAL, PARAMETER, FIXED, "m/(V.s)", 0.07, -1e3, 1e3, "Velocity gain K")             \
+    X(lag, REAL, PARAMETER, FIXED, "s", 0.016, 1e-6, 1e3, "Time constant T")                  \
+    X(dead_time, REAL, PARAMETER, FIXED, "s", 0.012, 0.0, 1.0,                                \
       "Dead time tau, rounded to whole sample periods")                                       \
-    X(noise_amplitude, REAL, PARAMETER, FIXED, "m", 0.0, 0.0, NAN,                            \
+    X(noise_amplitude, REAL, PARAMETER, FIXED, "m", 0.0, 0.0, 1.0,                            \
       "Amplitude of the uniform, zero-mean sensor noise")                                     \
-    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, NAN, "Seed of the sensor noise")          \
-    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-9, NAN, "Sensor sample period")   \
-    X(p0, REAL, PARAMETER, FIXED, "m", 0.0, NAN, NAN, "Initial position")                    \
+    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0, "Seed of the sensor noise")          \
+    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")   \
+    X(p0, REAL, PARAMETER, FIXED, "m", 0.0, -1e3, 1e3, "Initial position")                    \
     X(der_position_true, REAL, LOCAL, CONTINUOUS, "m/s", 0.0, NAN, NAN,                       \
       "Derivative of position_true (Model Exchange)")                                         \
     X(der_rate, REAL, LOCAL, CONTINUOUS, "m/s2", 0.0, NAN, NAN,                               \
@@ -75,6 +75,12 @@ Status model_do_step(Instance *inst, double t, double h) {
     State *s = inst->model;
     double u = V(command) + V(load);
     double t_end = t + h;
+    if (h / s->sensor.period > PILEAD_MAX_WORK) {
+        log_message(inst, ST_ERROR, "logStatusError",
+                    "a step of %g s takes %.3g sensor samples, more than %g: take shorter steps",
+                    h, h / s->sensor.period, PILEAD_MAX_WORK);
+        return ST_ERROR;
+    }
     /* Advance to each sensor sample instant inside the step, then to its end. */
     while (t < t_end) {
         double next = (double)s->sensor.k * s->sensor.period;

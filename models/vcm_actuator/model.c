@@ -26,42 +26,42 @@
     X(contact, BOOLEAN, OUTPUT, DISCRETE, "", 0.0, NAN, NAN, "Touching an end stop")          \
     X(u_ff, REAL, CALCULATED, FIXED, "V", 0.0, NAN, NAN,                                      \
       "Gravity feed-forward voltage, R m g / k(x0)")                                          \
-    X(m, REAL, PARAMETER, FIXED, "kg", 0.49, 1e-6, NAN, "Moving mass")                          \
-    X(g, REAL, PARAMETER, FIXED, "m/s2", 9.81, NAN, NAN,                                      \
+    X(m, REAL, PARAMETER, FIXED, "kg", 0.49, 1e-3, 100.0, "Moving mass")                          \
+    X(g, REAL, PARAMETER, FIXED, "m/s2", 9.81, -100.0, 100.0,                                      \
       "Gravity acceleration along the axis (pulls towards negative x)")                        \
-    X(R, REAL, PARAMETER, FIXED, "Ohm", 6.5, 1e-6, NAN, "Coil resistance")                    \
-    X(L, REAL, PARAMETER, FIXED, "H", 1.5e-3, 0.0, NAN, "Coil inductance")                    \
-    X(k_m, REAL, PARAMETER, FIXED, "N/A", 15.2, 1e-6, NAN,                                    \
+    X(R, REAL, PARAMETER, FIXED, "Ohm", 6.5, 1e-3, 1e3, "Coil resistance")                    \
+    X(L, REAL, PARAMETER, FIXED, "H", 1.5e-3, 0.0, 1.0, "Coil inductance")                    \
+    X(k_m, REAL, PARAMETER, FIXED, "N/A", 15.2, 1e-6, 1e3,                                    \
       "Motor constant at the lower stroke end (equals the back-EMF constant in V.s/m)")                 \
     X(gain_end, REAL, PARAMETER, FIXED, "1", 0.8, 0.0, 1.0,                                   \
       "Motor constant at the upper stroke end relative to the lower end")                             \
-    X(ripple, REAL, PARAMETER, FIXED, "1", 0.03, 0.0, 1.0,                                    \
+    X(ripple, REAL, PARAMETER, FIXED, "1", 0.03, 0.0, 0.9,                                    \
       "Relative amplitude of the coil force ripple")                                           \
-    X(ripple_pitch, REAL, PARAMETER, FIXED, "m", 0.005, 1e-9, NAN,                            \
+    X(ripple_pitch, REAL, PARAMETER, FIXED, "m", 0.005, 1e-6, 1.0,                            \
       "Spatial period of the coil force ripple")                                               \
-    X(b, REAL, PARAMETER, FIXED, "N.s/m", 0.5, 0.0, NAN, "Viscous friction coefficient")     \
-    X(F_c, REAL, PARAMETER, FIXED, "N", 0.05, 0.0, NAN, "Coulomb friction force")            \
-    X(F_s, REAL, PARAMETER, FIXED, "N", 0.08, 0.0, NAN,                                       \
+    X(b, REAL, PARAMETER, FIXED, "N.s/m", 0.5, 0.0, 1e4, "Viscous friction coefficient")     \
+    X(F_c, REAL, PARAMETER, FIXED, "N", 0.05, 0.0, 1e3, "Coulomb friction force")            \
+    X(F_s, REAL, PARAMETER, FIXED, "N", 0.08, 0.0, 1e3,                                       \
       "Static (breakaway) friction force, at least F_c")                                      \
-    X(v_s, REAL, PARAMETER, FIXED, "m/s", 1e-3, 1e-12, NAN, "Stribeck velocity")              \
-    X(stroke_min, REAL, PARAMETER, FIXED, "m", 0.0, NAN, NAN, "Lower end of the working stroke") \
-    X(stroke_max, REAL, PARAMETER, FIXED, "m", 0.02, NAN, NAN,                                \
+    X(v_s, REAL, PARAMETER, FIXED, "m/s", 1e-3, 1e-9, 10.0, "Stribeck velocity")              \
+    X(stroke_min, REAL, PARAMETER, FIXED, "m", 0.0, -1.0, 1.0, "Lower end of the working stroke") \
+    X(stroke_max, REAL, PARAMETER, FIXED, "m", 0.02, -1.0, 1.0,                                \
       "Upper end of the working stroke")                                                       \
-    X(stop_min, REAL, PARAMETER, FIXED, "m", -0.0015, NAN, NAN, "Lower hard end stop")        \
-    X(stop_max, REAL, PARAMETER, FIXED, "m", 0.0215, NAN, NAN, "Upper hard end stop")         \
-    X(u_min, REAL, PARAMETER, FIXED, "V", 0.0, NAN, NAN, "Lowest voltage the amplifier gives") \
-    X(u_max, REAL, PARAMETER, FIXED, "V", 10.0, NAN, NAN,                                     \
+    X(stop_min, REAL, PARAMETER, FIXED, "m", -0.0015, -1.0, 1.0, "Lower hard end stop")        \
+    X(stop_max, REAL, PARAMETER, FIXED, "m", 0.0215, -1.0, 1.0, "Upper hard end stop")         \
+    X(u_min, REAL, PARAMETER, FIXED, "V", 0.0, -1e3, 1e3, "Lowest voltage the amplifier gives") \
+    X(u_max, REAL, PARAMETER, FIXED, "V", 10.0, -1e3, 1e3,                                     \
       "Highest voltage the amplifier gives")                                                   \
-    X(x0, REAL, PARAMETER, FIXED, "m", 0.0, NAN, NAN, "Rest position at the start")          \
-    X(noise, REAL, PARAMETER, FIXED, "m", 1e-5, 0.0, NAN,                                     \
+    X(x0, REAL, PARAMETER, FIXED, "m", 0.0, -1.0, 1.0, "Rest position at the start")          \
+    X(noise, REAL, PARAMETER, FIXED, "m", 1e-5, 0.0, 1.0,                                     \
       "Amplitude of the uniform, zero-mean sensor noise")                                     \
-    X(noise_seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, NAN,                                 \
+    X(noise_seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0,                                 \
       "Seed of the sensor noise (an integer value)")                                          \
-    X(quantum, REAL, PARAMETER, FIXED, "m", 1e-6, 0.0, NAN, "Sensor resolution (0: none)")   \
-    X(delay, REAL, PARAMETER, FIXED, "s", 0.0125, 0.0, NAN,                                    \
+    X(quantum, REAL, PARAMETER, FIXED, "m", 1e-6, 0.0, 1.0, "Sensor resolution (0: none)")   \
+    X(delay, REAL, PARAMETER, FIXED, "s", 0.0125, 0.0, 1.0,                                    \
       "Sensor filtering plus transport delay, lumped as dead time")                           \
-    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-9, NAN, "Sensor sample period")   \
-    X(substep, REAL, PARAMETER, FIXED, "s", 1e-5, 1e-9, NAN,                                  \
+    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")   \
+    X(substep, REAL, PARAMETER, FIXED, "s", 1e-5, 1e-7, 1e-3,                                  \
       "Largest internal integration step")                                                     \
     X(der_x, REAL, LOCAL, CONTINUOUS, "m/s", 0.0, NAN, NAN, "Derivative of x (Model Exchange)") \
     X(der_v, REAL, LOCAL, CONTINUOUS, "m/s2", 0.0, NAN, NAN, "Derivative of v (Model Exchange)") \
@@ -145,6 +145,17 @@ Status model_initialize(Instance *inst) {
         log_message(inst, ST_ERROR, "logStatusError", "stroke and stops need min < max");
         return ST_ERROR;
     }
+    if (V(x0) < V(stop_min) || V(x0) > V(stop_max)) {
+        log_message(inst, ST_ERROR, "logStatusError",
+                    "x0 = %g m must lie between the stops [%g, %g] m", V(x0), V(stop_min),
+                    V(stop_max));
+        return ST_ERROR;
+    }
+    if (V(u_min) > V(u_max)) {
+        log_message(inst, ST_ERROR, "logStatusError", "u_min (%g V) must not exceed u_max (%g V)",
+                    V(u_min), V(u_max));
+        return ST_ERROR;
+    }
     if (inst->interface == MODEL_EXCHANGE && !(V(L) > 0.0)) {
         log_message(inst, ST_ERROR, "logStatusError",
                     "L = %g H: in Model Exchange the coil current is a state and needs L > 0; "
@@ -219,6 +230,13 @@ Status model_do_step(Instance *inst, double t, double h) {
         return ST_ERROR;
     }
     u = applied_voltage(inst);
+    if (h / V(substep) > PILEAD_MAX_WORK) {
+        log_message(inst, ST_ERROR, "logStatusError",
+                    "a step of %g s takes %.3g sub-steps of %g s, more than %g: take shorter "
+                    "steps",
+                    h, h / V(substep), V(substep), PILEAD_MAX_WORK);
+        return ST_ERROR;
+    }
     long n = (long)ceil(h / V(substep) - 1e-9);
     double hs = h / (double)n;
     Motion q = {V(x), V(v), V(i)};

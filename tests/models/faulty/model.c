@@ -13,14 +13,16 @@
     X(u, REAL, INPUT, CONTINUOUS, "V", 0.0, NAN, NAN, "Input")                                 \
     X(d, REAL, INPUT, CONTINUOUS, "V", 0.0, NAN, NAN, "Disturbance input")                     \
     X(y, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Output")                               \
-    X(K, REAL, PARAMETER, FIXED, "m/(V.s)", 0.07, NAN, NAN, "Integrator gain")                 \
-    X(fail_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Fail from here")            \
-    X(fail_status, REAL, PARAMETER, FIXED, "1", 3.0, NAN, NAN,                                \
+    X(K, REAL, PARAMETER, FIXED, "m/(V.s)", 0.07, -1e3, 1e3, "Integrator gain")                 \
+    X(fail_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY, "Fail from here")            \
+    X(fail_status, REAL, PARAMETER, FIXED, "1", 3.0, 0.0, 100.0,                                \
       "The status a failing step returns (3: error; any value, to test the importer)")        \
-    X(crash_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Segfault from here")       \
-    X(hang_time, REAL, PARAMETER, FIXED, "s", INFINITY, NAN, NAN, "Loop forever from here")    \
-    X(min_step, REAL, PARAMETER, FIXED, "s", 0.0, NAN, NAN,                                   \
-      "Refuse communication steps shorter than this")
+    X(crash_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY, "Segfault from here")       \
+    X(hang_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY, "Loop forever from here")    \
+    X(min_step, REAL, PARAMETER, FIXED, "s", 0.0, 0.0, 1.0,                                   \
+      "Refuse communication steps shorter than this")                                         \
+    X(invert, BOOLEAN, PARAMETER, FIXED, "", 0.0, NAN, NAN,                                   \
+      "Integrate -K (u + d) instead (a Boolean parameter, for the tests)")
 
 #include "pilead_model.h"
 
@@ -49,7 +51,7 @@ Status model_do_step(Instance *inst, double t, double h) {
         for (volatile unsigned long k = 0;; k++) {
         }
     }
-    V(y) += h * V(K) * (V(u) + V(d));
+    V(y) += (V(invert) != 0.0 ? -h : h) * V(K) * (V(u) + V(d));
     return ST_OK;
 }
 

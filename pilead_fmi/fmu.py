@@ -1,0 +1,356 @@
+"""An FMU file, before anything of it runs: its model description read and its archive
+checked (:func:`inspect_fmu`), then unpacked once per content into the cache
+(:func:`extract`), with the path of the binary that is to be loaded checked to lie inside
+(:func:`binary_path`). ``pilead-fmi inspect`` stops after the first; a plant does all three
+before it loads a binary, whose constructors would run at once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import difflib
+import errno
+import fcntl
+import logging
+import os
+import re
+import shutil
+import stat
+import tempfile
+import zipfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import fmpy
+from fmpy.model_description import read_model_description
+
+from .cache import cache_root, locked, sha256_file
+from .errors import InputError
+
+log = logging.getLogger(__name__)
+
+MAX_FMU_BYTES = 1 << 30
+"""The most an FMU may unpack to, by default (1 GiB): ten times the largest vendor FMUs met
+(binaries for several platforms and resource tables, 100 MB unpacked), while a zip bomb
+meant to fill the disk runs to hundreds of GB. ``PILEAD_FMI_MAX_FMU_BYTES`` sets another."""
+
+MAX_FMU_ENTRIES = 100_000
+"""The most files an FMU may hold (an FMU has tens to a few thousand): more is an archive
+meant to exhaust the file system, however small each file."""
+
+IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+"""FMI: a modelIdentifier is a C identifier (and the file name of the binary)."""
+
+
+def _number(s: Any) -> float | None:
+    if s is None:
+        return None
+    try:
+        return float(s)
+    except (TypeError, ValueError):
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class Variable:
+    """One variable of a model description, with FMI 3 type names (Real is Float64).
+
+    ``dimensions`` is empty for a scalar; for an FMI 3 array it holds each dimension's size,
+    or the name of the structural parameter that sets it.
+    """
+
+    name: str
+    vr: int
+    type: str
+    causality: str
+    variability: str
+    unit: str | None = None
+    start: float | None = None
+    min: float | None = None
+    max: float | None = None
+    description: str | None = None
+    initial: str | None = None
+    dimensions: tuple[int | str, ...] = ()
+
+    @property
+    def is_float64(self) -> bool:
+        return self.type == "Float64"
+
+    @property
+    def settable(self) -> bool:
+        """Whether FMI lets it be set before initialisation, as fmpy judges it: an input,
+        or a variable that is not a constant with an exact or approximate start value."""
+        return self.causality == "input" or (self.variability != "constant"
+                                             and self.initial in ("exact", "approx"))
+
+    def range_text(self) -> str:
+        lo = "-inf" if self.min is None else f"{self.min:g}"
+        hi = "inf" if self.max is None else f"{self.max:g}"
+        return f"[{lo}, {hi}]" + (f" {self.unit}" if self.unit else "")
+
+
+@dataclasses.dataclass(frozen=True)
+class FmuInfo:
+    """What ``pilead-fmi inspect`` shows: the model description and the file's identity."""
+
+    path: Path
+    sha256: str
+    fmi_version: str
+    token: str
+    model_name: str
+    model_identifier: str | None
+    """The co-simulation interface's (else Model Exchange's) identifier: its binary's name."""
+    interfaces: tuple[str, ...]
+    platforms: tuple[str, ...]
+    variables: tuple[Variable, ...]
+    default_experiment: dict[str, float | None]
+    description: Any = dataclasses.field(repr=False, compare=False, default=None)
+    identifiers: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    """The modelIdentifier of each interface."""
+    binaries: tuple[str, ...] = ()
+    """The archive's files under ``binaries/``."""
+
+    @property
+    def major(self) -> int:
+        return int(self.fmi_version.split(".")[0])
+
+    def variable(self, name: str, role: str = "variable") -> Variable:
+        """The variable called ``name``; unknown names list the close matches."""
+        for v in self.variables:
+            if v.name == name:
+                return v
+        close = difflib.get_close_matches(name, [v.name for v in self.variables], n=3)
+        hint = f"did you mean {', '.join(close)}?" if close else "see `pilead-fmi inspect FMU`"
+        raise InputError(f"{self.path.name} has no {role} {name!r}: {hint}")
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-able (no NaN or infinities: a start of INF, as FMI spells an open bound,
+        becomes null)."""
+        from .schema import clean
+
+        return clean({
+            "path": str(self.path),
+            "sha256": self.sha256,
+            "fmi_version": self.fmi_version,
+            "token": self.token,
+            "model_name": self.model_name,
+            "interfaces": list(self.interfaces),
+            "platforms": list(self.platforms),
+            "variables": [
+                {k: getattr(v, k) for k in ("name", "vr", "type", "causality", "variability",
+                                            "initial", "unit", "start", "min", "max")}
+                | {"dimensions": list(v.dimensions)}
+                for v in self.variables
+            ],
+            "default_experiment": self.default_experiment,
+        })
+
+
+def _variables(md: Any) -> tuple[Variable, ...]:
+    by_vr = {mv.valueReference: mv for mv in md.modelVariables}
+    out = []
+    for mv in md.modelVariables:
+        vtype = "Float64" if mv.type == "Real" else mv.type
+        start = mv.start
+        if vtype == "Boolean" and isinstance(start, str):
+            start = {"true": 1.0, "false": 0.0}.get(start.lower(), _number(start))
+        dims = tuple(d.start if d.start is not None else
+                     getattr(by_vr.get(d.valueReference), "name", str(d.valueReference))
+                     for d in mv.dimensions)
+        out.append(Variable(
+            name=mv.name, vr=int(mv.valueReference), type=vtype, causality=mv.causality,
+            variability=mv.variability, unit=getattr(mv, "unit", None) or None,
+            start=None if dims else _number(start), min=_number(getattr(mv, "min", None)),
+            max=_number(getattr(mv, "max", None)), description=mv.description,
+            initial=mv.initial, dimensions=dims,
+        ))
+    return tuple(out)
+
+
+def max_fmu_bytes() -> int:
+    """:data:`MAX_FMU_BYTES`, or ``$PILEAD_FMI_MAX_FMU_BYTES``."""
+    text = os.environ.get("PILEAD_FMI_MAX_FMU_BYTES")
+    if not text:
+        return MAX_FMU_BYTES
+    try:
+        value = int(float(text))
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise InputError(f"PILEAD_FMI_MAX_FMU_BYTES={text!r} must be a positive number of bytes")
+    return value
+
+
+def _regular_file(path: Path) -> None:
+    """Refuse what is not a regular file before opening it: a FIFO would block the open."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise InputError(f"FMU {path} not found: check the path") from None
+    except OSError as exc:
+        raise InputError(f"FMU {path} cannot be read ({exc.strerror}): check the path") from None
+    if not stat.S_ISREG(mode):
+        kind = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                else "a socket" if stat.S_ISSOCK(mode) else "a device")
+        raise InputError(f"{path} is {kind}, not an FMU file: give a .fmu file")
+
+
+def _check_archive(path: Path, entries: list[zipfile.ZipInfo], limit: int) -> None:
+    """Refuse entries that would land outside the folder, links, and archives that unpack to
+    more than ``limit`` bytes, before any of it is written."""
+    if len(entries) > MAX_FMU_ENTRIES:
+        raise InputError(f"{path.name} holds {len(entries)} files, more than an FMU does "
+                         f"({MAX_FMU_ENTRIES} at most): refusing to extract it")
+    for e in entries:
+        target = os.path.normpath(e.filename)
+        if os.path.isabs(e.filename) or target.startswith(".."):
+            raise InputError(f"{path.name} is unsafe: its zip entry {e.filename!r} points "
+                             "outside its folder; refusing to extract it")
+        if stat.S_ISLNK(e.external_attr >> 16):
+            raise InputError(f"{path.name} is unsafe: its zip entry {e.filename!r} is a "
+                             "symbolic link; refusing to extract it")
+    total = sum(e.file_size for e in entries)
+    if total > limit:
+        raise InputError(f"{path.name} unpacks to {total / 2**20:,.0f} MiB, more than the "
+                         f"{limit / 2**20:,.0f} MiB an FMU may (a zip bomb?): refusing to "
+                         "extract it; set PILEAD_FMI_MAX_FMU_BYTES if it is genuine")
+
+
+def inspect_fmu(path: str | os.PathLike, max_bytes: int | None = None) -> FmuInfo:
+    """Read an FMU's model description and check that it is safe to unpack and load, without
+    unpacking or loading anything.
+
+    Parameters
+    ----------
+    path : the FMU file (a regular file: FIFOs, devices and folders are refused).
+    max_bytes : the most its archive may unpack to (:func:`max_fmu_bytes` by default).
+    """
+    path = Path(path).expanduser()
+    _regular_file(path)
+    path = path.resolve()
+    try:
+        z = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError):
+        raise InputError(f"{path.name} is not an FMU (not a zip file): give a .fmu file") \
+            from None
+    with z:
+        entries = z.infolist()
+    _check_archive(path, entries, max_bytes or max_fmu_bytes())
+    names = [e.filename for e in entries]
+    if "modelDescription.xml" not in names:
+        raise InputError(f"{path.name} has no modelDescription.xml: it is not an FMU")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises plain exceptions for malformed XML
+        raise InputError(f"{path.name} has an unreadable modelDescription.xml: {exc}") from None
+    identifiers = {k: getattr(md, attr).modelIdentifier
+                   for k, attr in (("CoSimulation", "coSimulation"),
+                                   ("ModelExchange", "modelExchange"),
+                                   ("ScheduledExecution", "scheduledExecution"))
+                   if getattr(md, attr, None) is not None}
+    for interface, identifier in identifiers.items():
+        if not isinstance(identifier, str) or not IDENTIFIER.fullmatch(identifier):
+            raise InputError(f"{path.name} is unsafe: its {interface} modelIdentifier "
+                             f"{identifier!r} is not a plain file name (FMI: a C identifier); "
+                             "refusing to load it")
+    binaries = tuple(sorted(n for n in names if n.startswith("binaries/")
+                            and not n.endswith("/") and n.count("/") >= 2))
+    platforms = tuple(sorted({n.split("/")[1] for n in binaries}))
+    de = md.defaultExperiment
+    default = {k: _number(getattr(de, k, None)) if de else None
+               for k in ("startTime", "stopTime", "tolerance", "stepSize")}
+    return FmuInfo(
+        path=path, sha256=sha256_file(path), fmi_version=md.fmiVersion,
+        token=md.guid if md.fmiVersion.startswith("2") else md.instantiationToken,
+        model_name=md.modelName,
+        model_identifier=identifiers.get("CoSimulation", identifiers.get("ModelExchange")),
+        interfaces=tuple(identifiers), platforms=platforms, variables=_variables(md),
+        default_experiment=default, description=md, identifiers=identifiers,
+        binaries=binaries,
+    )
+
+
+# -- unpacking ----------------------------------------------------------------------------
+
+_PARTIAL = ".extract-"
+"""Prefix of a folder being unpacked: ``.extract-<key>-<random>``. Only a complete folder is
+renamed to its key, so a partial one left by a killed process is never used; the next
+extraction removes it."""
+
+
+@contextlib.contextmanager
+def _try_lock(path: Path) -> Iterator[bool]:
+    """Whether the lock at ``path`` is free (then held for the block)."""
+    with open(path, "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                raise
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _sweep(root: Path, own: str) -> None:
+    """Remove partial extractions left by killed processes: ours (we hold our lock), and
+    others' whose lock nobody holds."""
+    for leftover in root.glob(_PARTIAL + "*"):
+        key = leftover.name[len(_PARTIAL):].split("-", 1)[0]
+        if key == own:
+            shutil.rmtree(leftover, ignore_errors=True)
+            continue
+        lock = root / f".{key}.lock"
+        if lock.exists():
+            with _try_lock(lock) as free:
+                if free:
+                    shutil.rmtree(leftover, ignore_errors=True)
+
+
+def extract(info: FmuInfo) -> Path:
+    """Unpack the FMU once per content (keyed by its sha256) into the cache; the folder.
+
+    It unpacks into a partial folder and renames it into place when complete, under a lock
+    that other processes unpacking the same FMU wait for; an interrupted extraction removes
+    its partial folder, and one that was killed leaves a folder the next one removes.
+    """
+    key = info.sha256[:24]
+    root = cache_root() / "extracted"
+    target = root / key
+    if (target / "modelDescription.xml").is_file():
+        return target
+    with locked(root / f".{key}.lock"):
+        if (target / "modelDescription.xml").is_file():
+            return target
+        _sweep(root, key)
+        if target.exists():  # incomplete, from a tool before this one: never used as is
+            shutil.rmtree(target, ignore_errors=True)
+        tmp = Path(tempfile.mkdtemp(dir=root, prefix=f"{_PARTIAL}{key}-"))
+        try:
+            with zipfile.ZipFile(info.path) as z:
+                z.extractall(tmp)
+            os.replace(tmp, target)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    return target
+
+
+def binary_path(info: FmuInfo, folder: Path, platform: str, interface: str) -> Path:
+    """The binary of ``interface`` for ``platform`` in the unpacked ``folder``, checked to be
+    a file that resolves inside the folder (no link out of it)."""
+    name = info.identifiers[interface] + fmpy.sharedLibraryExtension
+    binary = folder / "binaries" / platform / name
+    if not binary.is_file():
+        have = f"its binaries: {', '.join(info.binaries)}" if info.binaries else "it has none"
+        raise InputError(f"{info.path.name} has no binary binaries/{platform}/{name} for this "
+                         f"platform ({have}): get a build for {platform} from its vendor")
+    if not binary.resolve().is_relative_to(folder.resolve()):
+        raise InputError(f"{info.path.name} is unsafe: its binary {binary.relative_to(folder)} "
+                         "resolves outside the FMU's folder; refusing to load it")
+    return binary
