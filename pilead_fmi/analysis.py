@@ -13,12 +13,14 @@ from typing import Any
 
 import numpy as np
 from numba import njit
-from scipy.ndimage import uniform_filter1d
 from scipy.signal import butter, sosfiltfilt
 
 from .errors import InputError
+from .vocabulary import VERDICTS, Verdict
 
-VERDICTS = ("none", "decaying", "permanent", "diverging", "hunting", "aborted")
+__all__ = ["VERDICTS", "AnalysisSettings", "Response", "analyze", "lowpass", "noise_sigma",
+           "oscillation", "phase_margin_deg", "spectral_peak", "turning_points",
+           "zeta_from_overshoot"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +56,12 @@ class AnalysisSettings:
         this multiple of the oscillation frequency.
     rest_fraction : the final fraction of a run taken as "at rest" for the steady-state
         error and the noise of u.
+    frequency_tolerance : the turning points' frequency and the spectral peak of the same
+        cycles agree within this fraction; a larger disagreement means the turning points
+        merge cycles (an oscillation about as small as the hysteresis) or the window holds
+        two oscillations, and the spectrum is taken.
+    max_frequency_fraction : the highest frequency looked for, as a fraction of the sample
+        rate (a quarter: four samples a period still show a peak and a trough).
     """
 
     permanent_band: tuple[float, float] = (0.95, 1.05)
@@ -71,13 +79,24 @@ class AnalysisSettings:
     plateau_speed_fraction: float = 0.2
     plateau_lowpass_factor: float = 20.0
     rest_fraction: float = 0.2
+    frequency_tolerance: float = 0.1
+    max_frequency_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         lo, hi = self.permanent_band
         if not 0 < lo <= 1 <= hi:
-            raise InputError(f"permanent band {self.permanent_band} must satisfy 0 < lo <= 1 <= hi")
-        if self.min_fit_cycles < 2 or self.skip_cycles < 0:
-            raise InputError("min_fit_cycles must be >= 2 and skip_cycles >= 0")
+            raise InputError(f"must satisfy 0 < LO <= 1 <= HI (got {lo:g}, {hi:g})",
+                             "permanent_band")
+        if self.min_fit_cycles < 2:
+            raise InputError(f"must be 2 or more (got {self.min_fit_cycles})", "min_fit_cycles")
+        if self.skip_cycles < 0:
+            raise InputError(f"must be 0 or more (got {self.skip_cycles})", "skip_cycles")
+        if not 0 < self.max_frequency_fraction <= 0.5:
+            raise InputError(f"must lie in (0, 0.5] (got {self.max_frequency_fraction})",
+                             "max_frequency_fraction")
+        if self.frequency_tolerance <= 0:
+            raise InputError(f"must be positive (got {self.frequency_tolerance})",
+                             "frequency_tolerance")
 
     def to_json(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v
@@ -88,19 +107,20 @@ class AnalysisSettings:
 class Oscillation:
     """What the turning points of a response say about its oscillation."""
 
-    verdict: str
+    verdict: Verdict
     omega: float  # rad/s, 0 where none
     growth: float | None  # amplitude ratio per cycle
     cycles: float  # cycles seen after the first peak
     needs_longer: bool  # still oscillating at the end, too few cycles for a verdict
     plateau_fraction: float | None
+    fit: tuple[int, int] = (0, 0)  # the samples of the cycles the growth was fitted on
 
 
 @dataclasses.dataclass(frozen=True)
 class Response:
     """The reading of one experiment (SI units; overshoot in percent)."""
 
-    verdict: str
+    verdict: Verdict
     reason: str | None
     omega_osc: float
     growth: float | None
@@ -119,6 +139,15 @@ class Response:
     u_noise: float
     sat_fraction: float | None
     disturbance: dict[str, float | None] | None = None
+    omega_spectral: float = 0.0
+    """The spectral peak of the cycles the oscillation was read on, rad/s (0: none)."""
+    limit_cycle: bool = False
+    """A permanent oscillation during which u leaves the input's range: the saturated loop's
+    limit cycle, whose growth reads 1 whatever the gain past the ultimate point."""
+    note: str | None = None
+    """Why the reading is less certain than usual (e.g. the two frequencies disagree)."""
+    overshoot_final: float = 0.0
+    """The overshoot past the response's own final value, percent (see :func:`analyze`)."""
 
     @property
     def decays(self) -> bool:
@@ -137,15 +166,33 @@ class Response:
         return dataclasses.asdict(self)
 
 
+NOISE_BAND = 0.25
+"""The noise is read on the spectrum above this fraction of the Nyquist frequency, where a
+motion axis has long rolled off and only the sensor's noise is left."""
+
+
 def noise_sigma(x: np.ndarray) -> float:
-    """Noise standard deviation from the first difference: MAD / sqrt(2), after removing
-    the local slope (a 51-sample mean of the difference) so that motion is not noise."""
-    if len(x) < 3:
+    """Standard deviation of white noise on ``x``, from the floor of its spectrum.
+
+    The median of the periodogram of the detrended, Hann-windowed signal over the upper
+    three quarters of the band: for white noise of variance sigma^2 each bin is exponential
+    with mean sigma^2 sum(w^2), so its median is ln 2 times that. The median ignores the
+    few bins of an oscillation, even one at a quarter of the sample rate, which a
+    difference-based estimate would take for noise; and unlike the MAD of differences it
+    assumes no Gaussian shape (a uniform sensor noise reads right). Short signals (under 64
+    samples) fall back to the first difference's standard deviation / sqrt 2.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n = len(x)
+    if n < 3:
         return 0.0
-    d = np.diff(x)
-    resid = d - uniform_filter1d(d, 51, mode="nearest")
-    mad = np.median(np.abs(resid - np.median(resid)))
-    return float(1.4826 * mad / math.sqrt(2.0))
+    if n < 64:
+        return float(np.std(np.diff(x)) / math.sqrt(2.0))
+    k = np.arange(n, dtype=np.float64)
+    w = np.hanning(n)
+    power = np.abs(np.fft.rfft((x - np.polyval(np.polyfit(k, x, 1), k)) * w)) ** 2
+    floor = power[int(NOISE_BAND * len(power)):]
+    return float(math.sqrt(np.median(floor) / math.log(2.0) / np.sum(w * w)))
 
 
 def lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
@@ -204,7 +251,7 @@ def oscillation(ys: np.ndarray, t: np.ndarray, h: float, s: AnalysisSettings) ->
         return Oscillation("none", 0.0, None, max(0.0, (len(tp) - 1) / 2), False, None)
     swings = np.abs(np.diff(ys[tp]))
     times = t[tp]
-    period = 2.0 * float(np.mean(np.diff(times))) if len(times) > 1 else math.inf
+    period = 2.0 * float(np.mean(np.diff(times)))
     cycles = len(swings) / 2.0
     # The growth is read on the later half of the oscillation: a saturated loop's limit
     # cycle is entered from the large swings of the step, and only its late cycles show
@@ -212,30 +259,61 @@ def oscillation(ys: np.ndarray, t: np.ndarray, h: float, s: AnalysisSettings) ->
     fit = swings[2 * s.skip_cycles:]
     late = max(2 * s.min_fit_cycles, int(s.late_fraction * len(fit)))
     start = 2 * s.skip_cycles + max(len(fit) - late, 0)
+    if len(swings) - start < 2:
+        start = 0
     fit = swings[start:]
     fit_times = times[start:]
     ongoing = (t[-1] - times[-1]) < period
     enough = len(fit) >= 2 * s.min_fit_cycles
-    if len(fit) >= 2:
-        period = 2.0 * float(np.mean(np.diff(fit_times)))
-        slope = np.polyfit(np.arange(len(fit)), np.log(fit), 1)[0]
-        growth = float(math.exp(2.0 * slope))
-    else:
-        slope = np.polyfit(np.arange(len(swings)), np.log(swings), 1)[0]
-        growth = float(math.exp(2.0 * slope))
+    period = 2.0 * float(np.mean(np.diff(fit_times)))
+    slope = np.polyfit(np.arange(len(fit)), np.log(fit), 1)[0]
+    growth = float(math.exp(2.0 * slope))
     omega = 2.0 * math.pi / period
+    window = (int(tp[start]), int(tp[-1]) + 1)
     lo, hi = s.permanent_band
     by_growth = "diverging" if growth > hi else "decaying" if growth < lo else "permanent"
     if not enough:
         # Too few cycles for the fit: it died out (decaying), or the run ended too soon.
         if ongoing:
-            return Oscillation(by_growth, omega, growth, cycles, True, None)
-        return Oscillation("decaying", omega, growth, cycles, False, None)
+            return Oscillation(by_growth, omega, growth, cycles, True, None, window)
+        return Oscillation("decaying", omega, growth, cycles, False, None, window)
     if by_growth != "permanent":
-        return Oscillation(by_growth, omega, growth, cycles, False, None)
+        return Oscillation(by_growth, omega, growth, cycles, False, None, window)
     plateau = _plateau_fraction(ys, t, tp[start:], omega, s)
     verdict = "hunting" if plateau >= s.hunting_plateau_fraction else "permanent"
-    return Oscillation(verdict, omega, growth, cycles, False, plateau)
+    return Oscillation(verdict, omega, growth, cycles, False, plateau, window)
+
+
+def spectral_peak(y: np.ndarray, dt: float, f_max: float,
+                  cycles: float = 2.0) -> tuple[float, float]:
+    """The strongest sinusoid in ``y``: its frequency (rad/s) and amplitude.
+
+    The peak of the periodogram of the detrended, Hann-windowed signal, zero-padded to
+    twice its length and refined by a parabola through the log magnitudes of the three
+    bins at the peak (about 0.1 % of the frequency for ten cycles in the window).
+    Frequencies below ``cycles`` periods in the window and above ``f_max`` (Hz) are not
+    looked at. (0, 0) for a window too short to hold one.
+    """
+    n = len(y)
+    if n < 16:
+        return 0.0, 0.0
+    k = np.arange(n, dtype=np.float64)
+    x = y - np.polyval(np.polyfit(k, y, 1), k)
+    w = np.hanning(n)
+    nfft = 1 << int(math.ceil(math.log2(2 * n)))
+    mag = np.abs(np.fft.rfft(x * w, nfft))
+    df = 1.0 / (nfft * dt)
+    lo = max(int(math.ceil(cycles / (n * dt) / df)), 1)
+    hi = min(int(f_max / df), len(mag) - 2)
+    if hi <= lo:
+        return 0.0, 0.0
+    i = lo + int(np.argmax(mag[lo:hi + 1]))
+    shift = 0.0
+    if 0 < i < len(mag) - 1 and min(mag[i - 1:i + 2]) > 0:
+        a, b, c = np.log(mag[i - 1:i + 2])
+        if a - 2 * b + c < 0:
+            shift = 0.5 * (a - c) / (a - 2 * b + c)
+    return 2.0 * math.pi * (i + shift) * df, float(2.0 * mag[i] / np.sum(w))
 
 
 def _plateau_fraction(ys, t, tp, omega, s: AnalysisSettings) -> float:
@@ -270,7 +348,36 @@ def _settling(ys: np.ndarray, t: np.ndarray, x_ref: float, band: float) -> float
 
 def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
             u_range: tuple[float, float] | None = None) -> Response:
-    """Read one experiment's trace: verdict, oscillation, overshoot M (eq. 3.3) and metrics."""
+    """Read one experiment's trace as an engineer reads a scope: the verdict, the
+    oscillation, the overshoot M (eq. 3.3) and the metrics of Section 4.
+
+    Parameters
+    ----------
+    trace : Trace
+        One experiment's record (:func:`pilead_fmi.loop.simulate`, a runner, a log).
+    settings : AnalysisSettings
+        The thresholds that decide what the response shows.
+    u_range : (float, float), optional
+        The drive's range: the saturated fraction counts u beyond it, and a permanent
+        oscillation during which u leaves it is the saturated loop's limit cycle.
+
+    Returns
+    -------
+    Response
+        ``verdict`` (none, decaying, permanent, diverging, hunting or aborted),
+        ``omega_osc`` in rad/s, ``growth`` per cycle, ``overshoot`` M in percent, rise and
+        settling times, IAE, and the control effort.
+
+    Examples
+    --------
+    >>> from pilead_fmi import Controller, Experiment, open_plant
+    >>> runner, setup = open_plant()
+    >>> run = Experiment(Controller.pi_lead(450, 0.31, 0.031), 0.01, 2.0, u_ff=setup.u_ff)
+    >>> r = analyze(runner.run(run, index=0, seed=1), u_range=setup.u_range)
+    >>> r.verdict, 5 < r.overshoot < 15         # the PI-Lead of eq. (4.2), Fig. 8
+    ('none', True)
+    >>> runner.close()
+    """
     s = settings
     exp = trace.experiment
     dt = trace.dt
@@ -280,18 +387,21 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     u = trace.u[k0:]
     step = exp.step_size
     sign = 1.0 if step >= 0 else -1.0
-    sigma = noise_sigma(trace.y_measured)
-    h = max(s.hysteresis_sigmas * sigma, s.hysteresis_fraction * abs(step))
+    sigma = noise_sigma(trace.y_measured[np.isfinite(trace.y_measured)])
+    finite = np.flatnonzero(~np.isfinite(y))
+    if len(finite):  # a run stopped on a non-finite output is read up to it
+        t, y, u = t[:finite[0]], y[:finite[0]], u[:finite[0]]
     if len(y) < 8:
         return _empty(trace, sigma)
     # The step's own oscillation is read before any disturbance arrives.
     n_step = len(y) if not exp.disturbance else max(int(np.sum(t < exp.disturbance.start)), 8)
-    ys = lowpass(y, s.lowpass_hz, dt)
-    osc = oscillation(ys[:n_step], t[:n_step], h, s)
-    cutoff = s.lowpass_factor * osc.omega / (2 * math.pi)
-    if cutoff > s.lowpass_hz:
-        ys = lowpass(y, cutoff, dt)
-        osc = oscillation(ys[:n_step], t[:n_step], h, s)
+    reading = _read_oscillation(y[:n_step], t[:n_step], dt, sigma, abs(step), s)
+    osc, ys, h = reading.osc, reading.ys, reading.h
+    if n_step < len(y):
+        ys = np.concatenate([ys, lowpass(y, reading.cutoff, dt)[n_step:]])
+    fa, fb = osc.fit
+    limit_cycle = bool(u_range is not None and fb > fa and osc.verdict == "permanent" and np.any(
+        (u[fa:fb] < u_range[0]) | (u[fa:fb] > u_range[1])))
 
     # Overshoot M, eq. (3.3): the first peak after the first crossing of the reference.
     k_cross = _first_crossing(ys, exp.x_ref, sign)
@@ -302,6 +412,8 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
         k_peak = int(after[0]) if len(after) else k_cross + int(np.argmax(sign * ys[k_cross:]))
         overshoot = 100.0 * (ys[k_peak] - exp.x_ref) / step
         peak_time = float(t[k_peak] - t[0])
+    overshoot_final = _overshoot_from(ys, exp.x0, float(np.mean(ys[-max(
+        int(s.rest_fraction * len(ys)), 2):])), h)
     k10 = _first_crossing(ys, exp.x0 + 0.1 * step, sign)
     k90 = _first_crossing(ys, exp.x0 + 0.9 * step, sign)
     rise = float(t[k90] - t[k10]) if k10 is not None and k90 is not None else None
@@ -309,14 +421,14 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     settle = [_settling(ys, t, exp.x_ref, max(b * abs(step), floor)) for b in s.settle_bands]
 
     n_rest = max(int(s.rest_fraction * len(y)), 2)
-    e = trace.e[k0:]
+    e = trace.e[k0:k0 + len(y)]
     finite_u = trace.u[np.isfinite(trace.u)]
     sat = None
     if u_range is not None and len(finite_u):
         sat = float(np.mean((finite_u < u_range[0]) | (finite_u > u_range[1])))
     verdict = "aborted" if trace.aborted else osc.verdict
     return Response(
-        verdict=verdict, reason=trace.aborted, omega_osc=osc.omega, growth=osc.growth,
+        verdict=verdict, reason=trace.aborted, omega_osc=reading.omega, growth=osc.growth,
         cycles=osc.cycles, needs_longer=osc.needs_longer and not trace.aborted, noise=sigma,
         overshoot=float(overshoot), peak_time=peak_time, rise_time=rise,
         settling_time_2=settle[0], settling_time_5=settle[1],
@@ -327,7 +439,79 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
         u_noise=noise_sigma(u[-n_rest:][np.isfinite(u[-n_rest:])]),
         sat_fraction=sat,
         disturbance=_disturbance(exp, t, ys, sigma, s) if exp.disturbance else None,
+        omega_spectral=reading.omega_spectral, limit_cycle=limit_cycle, note=reading.note,
+        overshoot_final=overshoot_final,
     )
+
+
+def _overshoot_from(ys: np.ndarray, x0: float, final: float, h: float) -> float:
+    """The overshoot past the final value, in percent of the move to it: the first peak
+    after the first crossing of the final value. A P loop stopped short of the reference by
+    friction overshoots its own final value as a linear loop overshoots the reference."""
+    move = final - x0
+    if abs(move) <= h:
+        return 0.0
+    sign = 1.0 if move > 0 else -1.0
+    k = _first_crossing(ys, final, sign)
+    if k is None:
+        return 0.0
+    tp = turning_points(ys[k:], h)
+    k_peak = k + (int(tp[0]) if len(tp) else int(np.argmax(sign * ys[k:])))
+    return float(max(100.0 * (ys[k_peak] - final) / move, 0.0))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Reading:
+    osc: Oscillation
+    ys: np.ndarray  # the output through the low-pass the oscillation was read on
+    cutoff: float  # Hz
+    h: float  # the turning points' hysteresis
+    omega: float  # the oscillation frequency reported, rad/s
+    omega_spectral: float  # the spectral peak of the fitted cycles, rad/s (0: none)
+    note: str | None
+
+
+def _read_oscillation(y: np.ndarray, t: np.ndarray, dt: float, sigma: float, step: float,
+                      s: AnalysisSettings) -> _Reading:
+    """The oscillation of a step response, at whatever frequency it comes.
+
+    The spectrum of the response picks the low-pass first: a cutoff of lowpass_factor x
+    the strongest oscillation that the turning points could see (a swing above the
+    hysteresis), over the whole response and over its later half (where a limit cycle
+    stands alone once the step's transient has gone), never below lowpass_hz. A sustained
+    oscillation smaller than 2 % of the step but well above the noise lowers the hysteresis
+    to its own amplitude, so that its cycles are not merged. The turning points' frequency
+    is then checked against the spectral peak of the very cycles they fitted, where the
+    oscillation is sustained.
+    """
+    f_max = s.max_frequency_fraction / dt
+    h_noise = s.hysteresis_sigmas * sigma
+    h = max(h_noise, s.hysteresis_fraction * step)
+    half = len(y) // 2
+    peaks = [spectral_peak(y, dt, f_max), spectral_peak(y[half:], dt, f_max)]
+    seen = [w for w, amp in peaks if 2 * amp > h]
+    cutoff = max([s.lowpass_hz] + [s.lowpass_factor * w / (2 * math.pi) for w in seen])
+    w_late, amp_late = peaks[1]
+    if amp_late > h_noise and 2 * amp_late > h:
+        h = max(h_noise, min(h, amp_late))
+    ys = lowpass(y, cutoff, dt)
+    osc = oscillation(ys, t, h, s)
+    if s.lowpass_factor * osc.omega / (2 * math.pi) > cutoff:
+        cutoff = s.lowpass_factor * osc.omega / (2 * math.pi)
+        ys = lowpass(y, cutoff, dt)
+        osc = oscillation(ys, t, h, s)
+    a, b = osc.fit
+    # Only a sustained oscillation's frequency counts (omega_gc_bar, Tu); a decaying one
+    # holds too few cycles for the spectrum to be sharper than the turning points.
+    if osc.verdict not in ("permanent", "diverging", "hunting") or b - a < 16:
+        return _Reading(osc, ys, cutoff, h, osc.omega, 0.0, None)
+    cycles = max(osc.cycles, 1.0)
+    w_spec, _ = spectral_peak(y[a:b], dt, f_max, cycles=min(2.0, 0.5 * cycles))
+    if w_spec <= 0 or abs(w_spec / osc.omega - 1) <= s.frequency_tolerance:
+        return _Reading(osc, ys, cutoff, h, osc.omega, w_spec, None)
+    note = (f"the turning points read {osc.omega:.4g} rad/s, the spectrum of the same "
+            f"cycles {w_spec:.4g} rad/s: taking the spectrum's")
+    return _Reading(osc, ys, cutoff, h, w_spec, w_spec, note)
 
 
 def _disturbance(exp: Any, t: np.ndarray, ys: np.ndarray, sigma: float,
@@ -353,9 +537,13 @@ def _disturbance(exp: Any, t: np.ndarray, ys: np.ndarray, sigma: float,
 
 
 def _empty(trace: Any, sigma: float) -> Response:
-    return Response("aborted" if trace.aborted else "none", trace.aborted, 0.0, None, 0.0,
-                    False, sigma, 0.0, None, None, None, None, math.nan, 0.0, math.nan, 0.0,
-                    math.nan, None)
+    """The reading of a run too short to read (stopped within its first ticks)."""
+    return Response(
+        verdict="aborted" if trace.aborted else "none", reason=trace.aborted, omega_osc=0.0,
+        growth=None, cycles=0.0, needs_longer=False, noise=sigma, overshoot=0.0,
+        peak_time=None, rise_time=None, settling_time_2=None, settling_time_5=None,
+        steady_state_error=math.nan, iae=0.0, u_peak=math.nan, u_tv=0.0, u_noise=math.nan,
+        sat_fraction=None)
 
 
 def zeta_from_overshoot(M: float) -> float:

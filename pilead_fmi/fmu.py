@@ -13,6 +13,7 @@ import difflib
 import errno
 import fcntl
 import logging
+import math
 import os
 import re
 import shutil
@@ -39,6 +40,10 @@ meant to fill the disk runs to hundreds of GB. ``PILEAD_FMI_MAX_FMU_BYTES`` sets
 MAX_FMU_ENTRIES = 100_000
 """The most files an FMU may hold (an FMU has tens to a few thousand): more is an archive
 meant to exhaust the file system, however small each file."""
+
+NUMERIC = ("Float64", "Float32", "Integer", "Enumeration", "Int8", "UInt8", "Int16", "UInt16",
+           "Int32", "UInt32", "Int64", "UInt64")
+"""Variable types a number can be set to (a Boolean takes true/false, or 0/1)."""
 
 IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 """FMI: a modelIdentifier is a C identifier (and the file name of the binary)."""
@@ -84,6 +89,36 @@ class Variable:
         or a variable that is not a constant with an exact or approximate start value."""
         return self.causality == "input" or (self.variability != "constant"
                                              and self.initial in ("exact", "approx"))
+
+    def start_problem(self, value: Any) -> str | None:
+        """What is wrong with ``value`` as this variable's start value (None: nothing): FMI's
+        rule of what may be set before initialisation, the kind of value, the declared
+        range. The one rule set: the plant and :func:`pilead_fmi.wiring.check_wiring` use it."""
+        n = repr(self.name)
+        if self.dimensions:
+            return (f"{n} is an array ({' x '.join(str(d) for d in self.dimensions)}); only "
+                    "scalar start values can be set")
+        if self.type not in NUMERIC and self.type != "Boolean":
+            return f"{n} is {self.type}; only numeric and Boolean start values can be set"
+        if not self.settable:
+            initial = f", initial {self.initial}" if self.initial else ""
+            return (f"{n} is a {self.variability} {self.causality}{initial}, which FMI does not "
+                    "let be set before initialisation: pick a parameter")
+        if self.type == "Boolean":
+            if isinstance(value, bool) or (isinstance(value, int | float) and value in (0, 1)):
+                return None
+            return f"{n} is Boolean: give true or false, not {value!r}"
+        if isinstance(value, bool):
+            return f"{n} is {self.type}: give a number, not {str(value).lower()}"
+        if not isinstance(value, int | float) or not math.isfinite(value):
+            return f"{n} is {self.type}: give a finite number, not {value!r}"
+        if self.type not in ("Float64", "Float32") and value != int(value):
+            return f"{n} is {self.type}: give a whole number, not {value!r}"
+        if (self.min is not None and value < self.min) or (self.max is not None
+                                                           and value > self.max):
+            return (f"{self.name}={value:g} is outside the declared range {self.range_text()} "
+                    f"of {n}: give a value within it")
+        return None
 
     def range_text(self) -> str:
         lo = "-inf" if self.min is None else f"{self.min:g}"

@@ -205,36 +205,12 @@ class Plant:
 
     def _check_start_values(self, values: Mapping[str, Any]) -> None:
         """Refuse, before the FMU sees them, values FMI does not let be set before
-        initialisation, values of the wrong kind, and values outside the declared range."""
-        name_ = self.info.path.name
+        initialisation, values of the wrong kind, and values outside the declared range
+        (:meth:`Variable.start_problem`)."""
         for name, value in values.items():
-            v = self.info.variable(name, "parameter")
-            self._scalar(v, "a start value")
-            if v.type not in FLOAT_TYPES and v.type not in INT_TYPES and v.type != "Boolean" \
-                    and v.type != "Float32":
-                raise InputError(f"{name_}: {name!r} is {v.type}; only numeric and Boolean "
-                                 "start values can be set")
-            if not v.settable:
-                initial = f", initial {v.initial}" if v.initial else ""
-                raise InputError(f"{name_}: {name!r} is a {v.variability} {v.causality}"
-                                 f"{initial}, which FMI does not let be set before "
-                                 "initialisation: pick a parameter")
-            if v.type == "Boolean":
-                if isinstance(value, bool) or (isinstance(value, int | float)
-                                               and value in (0, 1)):
-                    continue
-                raise InputError(f"{name_}: {name!r} is Boolean: give true or false, not "
-                                 f"{value!r}")
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value):
-                raise InputError(f"{name_}: start value {name}={value!r} must be a finite "
-                                 f"number ({name!r} is {v.type})")
-            if v.type in INT_TYPES and value != int(value):
-                raise InputError(f"{name_}: {name!r} is {v.type}: give a whole number, not "
-                                 f"{value!r}")
-            if (v.min is not None and value < v.min) or (v.max is not None and value > v.max):
-                raise InputError(f"{name_}: {name}={value:g} is outside the declared range "
-                                 f"{v.range_text()} of {name!r}: give a value within it")
+            problem = self.info.variable(name, "parameter").start_problem(value)
+            if problem:
+                raise InputError(f"{self.info.path.name}: {problem}", f"params.{name}")
 
     # -- life cycle --------------------------------------------------------------------------
 

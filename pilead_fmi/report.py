@@ -21,6 +21,9 @@ from .schema import SCHEMA_VERSION, clean
 from .session import PlantSetup, Run, Session
 from .tuning import TuningResult
 
+__all__ = ["NON_REPRODUCIBLE", "TerminalProgress", "figure", "lead_noise", "plant_json", "plots",
+           "result_json", "table", "text_report", "write_json"]
+
 NON_REPRODUCIBLE = ("session",)
 """Result fields that differ between a live session and its replay: the session block
 (id, wall-clock start, wall time, the tool version that ran it)."""
@@ -39,6 +42,12 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     out.update(extra or {})
     out["plant"] = plant
     out["settings"] = result.settings.to_json()
+    if result.loop_gain:
+        lg = result.loop_gain
+        out["Kp_bar"] = lg.value
+        out["kp_bar_source"] = lg.source
+        out["k_search"] = [{"Kp": r.experiment.controller.Kp, "M": r.response.overshoot_final,
+                            "verdict": r.response.verdict, "index": r.index} for r in lg.runs]
     if result.ti_search:
         u = result.ti_search
         out["ti_search"] = [
@@ -56,7 +65,8 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
                            "settled": r.response.settling_time_5 is not None, "index": r.index}
                           for kp, r in g.points]
         out.update({"Kp": g.Kp, "M": g.M, "zeta": g.zeta, "phi_m_deg": g.phi_m_deg,
-                    "phi_m_note": "the paper's estimate from M by eqs. (3.4)-(3.5)"})
+                    "phi_m_note": "the paper's estimate from M by eqs. (3.4)-(3.5)",
+                    "gain_note": g.note})
     if result.pi_lead:
         c = result.pi_lead
         out["lead"] = {"tau": c.tau, "alpha": c.alpha, "K_L": c.K_L}
@@ -85,6 +95,7 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
          "reason": r.response.reason, "omega_osc": r.response.omega_osc,
          "growth": r.response.growth, "overshoot": r.response.overshoot}
         for r in session.runs]
+    out["completed_parts"] = dict(result.parts)
     out["experiments"] = len(session.runs)
     out["ticks"] = int(sum(r.trace.n for r in session.runs))
     out["decisions"] = [msg for _, msg in session.notes]
@@ -150,6 +161,13 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], title: str = ""
 def text_report(data: dict[str, Any]) -> str:
     """Table 1, M(Kp), the controllers in the paper's notation and the metrics table."""
     parts = []
+    if data.get("k_search"):
+        rows = [(r["Kp"], r["M"], r["verdict"]) for r in data["k_search"]]
+        parts.append(table(("k [V/m]", "M [%]", "verdict"), rows,
+                           "Section 2: the loop gain k, P control"))
+    if "Kp_bar" in data:
+        parts.append(f"loop gain k = Kp_bar = {data['Kp_bar']:.4g} V/m "
+                     f"({data['kp_bar_source']})")
     if "ti_search" in data:
         rows = [(r["omega_pi"], r["omega_osc"], r["verdict"], r["growth"])
                 for r in data["ti_search"]]
@@ -165,6 +183,8 @@ def text_report(data: dict[str, Any]) -> str:
         parts.append(f"Kp = {data['Kp']:.4g} V/m with M = {data['M']:.3g} %  ->  zeta = "
                      f"{data['zeta']:.3f}, phi_m = {data['phi_m_deg']:.1f} deg (paper's estimate, "
                      "eqs. 3.4-3.5)")
+        if data.get("gain_note"):
+            parts.append(f"note: {data['gain_note']}")
     if "zn" in data:
         z = data["zn"]
         parts.append(f"Ziegler-Nichols: Ku = {z['Ku']:.4g} V/m, Tu = {z['Tu']:.4g} s")
@@ -198,19 +218,25 @@ def text_report(data: dict[str, Any]) -> str:
         n = data["lead_noise"]
         parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} V (PI) -> "
                      f"{n['u_noise_PI_Lead']:.3g} V (PI-Lead), x{n['ratio']:.3g}")
+    unfinished = [p for p, done in (data.get("completed_parts") or {}).items() if not done]
+    if unfinished:
+        parts.append(f"not finished: {', '.join(unfinished)} (see the error below)")
     return "\n\n".join(parts) + "\n"
 
 
 # -- plots ---------------------------------------------------------------------------------
 
 
-def _pyplot():
-    import matplotlib
+def figure(**kwargs: Any) -> Any:
+    """A matplotlib Figure that belongs to nobody: drawn by the Agg canvas, not registered
+    with pyplot, so that plotting from a notebook neither switches the user's backend nor
+    touches their figures."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def _label(run: Run) -> str:
@@ -222,14 +248,12 @@ def _label(run: Run) -> str:
 
 def plots(result: TuningResult, folder: Path) -> list[Path]:
     """PNGs that match the paper's Figs. 6-10 in content."""
-    plt = _pyplot()
     out: list[Path] = []
 
     def save(fig: Any, name: str) -> None:
         p = folder / name
         fig.tight_layout()
         fig.savefig(p, dpi=110)
-        plt.close(fig)
         out.append(p)
 
     if result.ti_search and result.ti_search.runs:
@@ -237,7 +261,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         decaying = [r for r in runs if r.response.decays]
         picks = [runs[0]] + ([max(decaying, key=lambda r: 1 / r.experiment.controller.Ti)]
                              if decaying else [])
-        fig, ax = plt.subplots(figsize=(8, 4))
+        fig = figure(figsize=(8, 4))
+        ax = fig.subplots()
         for r in picks:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=_label(r))
         ax.plot(picks[0].trace.t, picks[0].trace.r, "k--", lw=0.8, label="x_ref")
@@ -248,7 +273,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         save(fig, "fig6_ti_search.png")
     if result.gain:
         pts = sorted((kp, r.response.overshoot) for kp, r in result.gain.points)
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig = figure(figsize=(6, 4))
+        ax = fig.subplots()
         ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=4)
         ax.axhspan(*result.settings.overshoot_band, color="g", alpha=0.15, label="M band")
         kp0 = result.gain.points[0][0]
@@ -261,7 +287,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
     steps = [(n, r) for n, r in result.evaluation
              if r.experiment.disturbance is None and n in ("PI", "PI-Lead")]
     if steps:
-        fig, ax = plt.subplots(figsize=(8, 4))
+        fig = figure(figsize=(8, 4))
+        ax = fig.subplots()
         for name, r in steps:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8,
                     color="C0" if name == "PI" else "C1",
@@ -273,8 +300,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         save(fig, "fig8_steps.png")
     dist = [(n, r) for n, r in result.evaluation if r.experiment.disturbance is not None]
     if dist:
-        fig, (ax, axd) = plt.subplots(2, 1, figsize=(8, 5), sharex=True,
-                                      gridspec_kw={"height_ratios": [3, 1]})
+        fig = figure(figsize=(8, 5))
+        ax, axd = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1]})
         for name, r in dist:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
         ax.plot(dist[0][1].trace.t, dist[0][1].trace.r, "k--", lw=0.5)
@@ -290,7 +317,8 @@ def plots(result: TuningResult, folder: Path) -> list[Path]:
         x = pid[0][1].experiment.x_ref
         pair = [(n, r) for n, r in result.evaluation if n == "PI-Lead" and
                 r.experiment.disturbance is None and r.experiment.x_ref == x] + pid
-        fig, (ax, axu) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        fig = figure(figsize=(8, 6))
+        ax, axu = fig.subplots(2, 1, sharex=True)
         for name, r in pair:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
             axu.plot(r.trace.t, r.trace.u, lw=0.6, label=name)

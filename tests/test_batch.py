@@ -1,6 +1,7 @@
 """pilead-fmi batch: the example matrix on one slot, two slots and a real Dask cluster with
 the same results; a segfaulting, a hanging and a failing FMU each cost one scenario; bad
-matrix files stop before anything runs; junit.xml read back with junitparser.
+settings and FMU variables stop before anything runs; junit.xml read back with junitparser.
+The matrix language itself, which starts no process, is tested in test_matrix.py.
 
 Everything runs for real: the command in a subprocess, its scenarios in child processes,
 a dask scheduler and worker as separate processes.
@@ -12,15 +13,19 @@ import dataclasses
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from test_matrix import BASE, bad
 
-from pilead_fmi import batch, matrix
-from pilead_fmi.errors import CannotFinish, InputError
+from pilead_fmi import batch
+from pilead_fmi.batch import criteria, executors, matrix, reports, scenario, validate
+from pilead_fmi.errors import CannotFinish
+from pilead_fmi.wiring import PlantSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "matrix.toml"
@@ -139,7 +144,7 @@ def example_runs(small_example, dask_cluster, tmp_path_factory):
 def _comparable(out: Path) -> tuple[list[dict], dict[str, dict]]:
     """A batch's scenario summaries and result JSONs without what differs run to run."""
     data = summary(out)
-    scen = [{k: v for k, v in s.items() if k not in batch.VARYING_FIELDS}
+    scen = [{k: v for k, v in s.items() if k not in scenario.VARYING_FIELDS}
             for s in data["scenarios"]]
     results = {}
     for s in data["scenarios"]:
@@ -147,16 +152,6 @@ def _comparable(out: Path) -> tuple[list[dict], dict[str, dict]]:
         r.pop("session")  # id, start and wall time of the session
         results[s["id"]] = r
     return scen, results
-
-
-def test_example_matrix_has_eight_scenarios_of_mass_and_seed():
-    m = matrix.load(EXAMPLE)
-    assert [s.id for s in m.scenarios] == [f"m={m_},seed={s}" for m_ in (0.35, 0.49, 0.65, 0.8)
-                                           for s in (1, 2)]
-    assert {s.seed for s in m.scenarios} == {1, 2}
-    assert all(s.procedure == "both" and s.model == "vcm_actuator" for s in m.scenarios)
-    heavy = [s for s in m.scenarios if dict(s.params)["m"] == 0.8]
-    assert all(len(s.criteria) == len(m.scenarios[0].criteria) + 1 for s in heavy)
 
 
 def test_example_same_results_on_one_slot_two_slots_and_dask(example_runs):
@@ -209,6 +204,9 @@ def _junit_matches(out: Path) -> None:
     for case, s in zip(cases, data["scenarios"], strict=True):
         kinds = [type(r) for r in case.result]
         assert kinds == {"pass": [], "fail": [Failure], "error": [Error]}[s["status"]]
+        if s["error_kind"] == "interrupted" and not (s["stderr_log"] or s["log_file"]
+                                                     or s["result_json"]):
+            continue  # stopped before it began: nothing to attach
         assert "[[ATTACHMENT|" in case.system_out
         attached = Path(case.system_out.split("[[ATTACHMENT|")[1].split("]]")[0])
         assert (attached if attached.is_absolute() else ROOT / attached).is_file()
@@ -220,7 +218,7 @@ def test_junit_counts_match_the_summary(example_runs):
 
 
 def test_result_schema_knows_every_path_of_a_real_result(example_runs):
-    """The criteria's schema of the result JSON (pilead_fmi.matrix) against a real result:
+    """The criteria's schema of the result JSON (pilead_fmi.schema) against a real result:
     every leaf of it is a path a criterion may read."""
     out = example_runs["jobs1"]
     first = summary(out)["scenarios"][0]
@@ -244,7 +242,7 @@ def test_result_schema_knows_every_path_of_a_real_result(example_runs):
             continue
         bound = json.dumps(value) if isinstance(value, str | bool) else "0"
         op = "==" if isinstance(value, str | bool) else ">="
-        matrix.check_criterion(matrix.parse_criterion(f"{path} {op} {bound}"), "both")
+        criteria.check_criterion(criteria.parse_criterion(f"{path} {op} {bound}"), "both")
         seen += 1
     assert seen > 300
 
@@ -336,68 +334,7 @@ def test_a_failed_criterion_exits_1(tmp_path):
     assert s["result_json"] == "scenario/result.json" and s["log_file"] is None
 
 
-# -- bad matrix files ------------------------------------------------------------------------
-
-BASE = """[scenario]
-procedure = "both"
-criteria = [
-  "M in [30, 40]",
-]
-[scenario.settings]
-x_ref = 0.009
-
-[matrix]
-params.m = [0.35, 0.49]
-seed = [1, 2]
-"""
-
-
-def bad(tmp_path: Path, old: str, new: str) -> Path:
-    assert old in BASE
-    path = tmp_path / "bad.toml"
-    path.write_text(BASE.replace(old, new, 1))
-    return path
-
-
-@pytest.mark.parametrize("old,new,message", [
-    ('procedure = "both"', 'procedur = "both"',
-     "bad.toml:2: scenario.procedur: unknown key 'procedur': did you mean 'procedure'?"),
-    ("seed = [1, 2]", 'seed = [1, "2"]',
-     "bad.toml:11: matrix.seed[1]: expected a non-negative integer, got a string ('2')"),
-    ("seed = [1, 2]", "seed = []",
-     "bad.toml:11: matrix.seed: this axis expands to nothing"),
-    ('"M in [30, 40]",', '"M in [30, 40]",\n  "evaluation[controller=PI-Lead,x_ref=0.01]'
-     '.metrics.overshot <= 25",',
-     "bad.toml:5: scenario.criteria[1]: evaluation[...].metrics has no 'overshot': did you "
-     "mean 'overshoot'?"),
-    ('procedure = "both"', 'procedure = "zn"',
-     "bad.toml:4: scenario.criteria[0]: a zn scenario's result has no 'M'"),
-    ('"M in [30, 40]",', '"evaluation[controller=PID-Lead].verdict == \\"none\\"",',
-     "bad.toml:4: scenario.criteria[0]: a both scenario evaluates PI, PI-Lead, PID, not "
-     "'PID-Lead'"),
-    ('"M in [30, 40]",', '"M ~ 35",', "bad.toml:4: scenario.criteria[0]: no comparison in"),
-    ('"M in [30, 40]",', '"M in [40, 30]",', "'in' needs [LO, HI] with LO <= HI"),
-    ('"M in [30, 40]",', '"kp_scan.M > 1",', "kp_scan is a list: select an element"),
-    ("seed = [1, 2]", "seed = [1, 2]\n\n[[exclude]]\nseed = 3",
-     "bad.toml:14: exclude[0].seed: 3 is not a value of the axis seed: it has 1, 2"),
-    ("seed = [1, 2]", "seed = [1, 2]\n\n[[exclude]]\nmass = 3",
-     "bad.toml:14: exclude[0].mass: 'mass' is not a [matrix] axis"),
-    ("x_ref = 0.009", 'x_ref = "0.009"',
-     "bad.toml:7: scenario.settings.x_ref: expected a number or an array of numbers"),
-    ("x_ref = 0.009", "x_ref = 0.009\nseed = 3",
-     "bad.toml:8: scenario.settings.seed: the noise seed is the scenario field seed"),
-    ('procedure = "both"', 'fmu = "drives/missing.fmu"',
-     "bad.toml:2: scenario.fmu: FMU 'drives/missing.fmu' not found"),
-    ('procedure = "both"', 'input = "u"',
-     "bad.toml:2: scenario.input: vcm_actuator is a built-in plant with its own wiring"),
-    ("[matrix]", "[matrx]", "bad.toml:9: matrx: unknown key 'matrx': did you mean [matrix]?"),
-    ("seed = [1, 2]", "seed = [1, 2]\nseed = 3", "bad.toml: not valid TOML: Cannot overwrite"),
-])
-def test_bad_matrix_names_key_and_line(tmp_path, old, new, message):
-    with pytest.raises(InputError) as err:
-        matrix.load(bad(tmp_path, old, new))
-    assert message in str(err.value)
-    assert "\n" not in str(err.value)
+# -- bad matrix files, found where the scenarios run ------------------------------------------
 
 
 def test_bad_matrix_from_the_command_line_runs_nothing(tmp_path):
@@ -421,124 +358,38 @@ def test_bad_matrix_from_the_command_line_runs_nothing(tmp_path):
     assert not out.exists()
 
 
-# -- the matrix language ----------------------------------------------------------------------
-
-
-def test_include_exclude_groups_and_ids(tmp_path, faulty):
+def test_the_wiring_the_plant_refuses_is_refused_before_anything_runs(actuator, tmp_path):
+    """The matrix check and the plant share one rule set (wiring.check_wiring): a Boolean
+    output used to pass the check, then fail in its scenario with exit 3."""
     path = tmp_path / "m.toml"
-    path.write_text(f"""
-[scenario]
-procedure = "zn"
-[scenario.settings]
-zn_factor = 1.3
-
-[matrix]
-"params.m" = [0.4, 0.6]
-plant = [
-  {{name = "vcm"}},
-  {{name = "faulty", fmu = "{faulty}", input = "u", output = "y", settings = {{kp0 = 100.0}}}},
-]
-
-[[exclude]]
-params = {{m = 0.6}}
-plant = "faulty"
-
-[[include]]                  # matches: adds a criterion to both vcm scenarios
-plant = "vcm"
-criteria = ["zn.Ku > 0"]
-
-[[include]]                  # a new value: a scenario of its own
-params.m = 0.9
-seed = 7
-
-[[include]]
-id = "slow-zn"
-settings.zn_factor = 1.1
-""")
-    m = matrix.load(path)
-    ids = [s.id for s in m.scenarios]
-    assert ids == ["m=0.4,plant=vcm", "m=0.4,plant=faulty", "m=0.6,plant=vcm", "m=0.9",
-                   "slow-zn"]
-    by = {s.id: s for s in m.scenarios}
-    assert [c.text for c in by["m=0.4,plant=vcm"].criteria] == ["zn.Ku > 0"]
-    assert by["m=0.4,plant=faulty"].criteria == ()
-    assert by["m=0.4,plant=faulty"].fmu_sha256 and by["m=0.4,plant=faulty"].input == "u"
-    assert dict(by["m=0.4,plant=faulty"].settings) == {"zn_factor": 1.3, "kp0": 100.0}
-    assert (by["m=0.9"].seed, dict(by["m=0.9"].params)) == (7, {"m": 0.9})
-    assert dict(by["slow-zn"].settings) == {"zn_factor": 1.1} and by["slow-zn"].params == ()
-    assert m.fmus == {by["m=0.4,plant=faulty"].fmu_sha256: faulty.resolve()}
-    # where each field came from, for the errors found where the scenarios run
-    assert m.lines.line_of(m.place(4, "settings.zn_factor")) == path.read_text().splitlines(
-    ).index("settings.zn_factor = 1.1") + 1
+    path.write_text(f'[scenario]\nfmu = "{actuator}"\ninput = "u"\noutput = "contact"\n'
+                    'procedure = "zn"\n[scenario.settings]\nkp0 = 300.0\n'
+                    'kp_range = [2.0, 1.0]\n')
+    found = {field: message for _, field, message, _ in
+             validate.check_specs(matrix.load(path).scenarios)}
+    assert found["settings.kp_range"].startswith("2 to 1 is empty or does not contain 1")
+    assert found["output"].endswith("'contact' is Boolean, but the output must be Float64 "
+                                    "(Real): pick another variable")
+    out = tmp_path / "out"
+    done = pilead("batch", str(path), "--out", str(out))
+    assert done.returncode == 2, done.stderr
+    (line,) = done.stderr.splitlines()
+    assert line == ("pilead-fmi batch: error: m.toml:4: scenario.output: vcm_actuator-fmi2.fmu: "
+                    "'contact' is Boolean, but the output must be Float64 (Real): pick another "
+                    "variable (and 1 more problem after it)")
+    assert not out.exists()
 
 
-def test_toml_lines_of_nested_keys():
-    text = '''# comment
-[a]
-x = 1
-y.z = [
-  "one",   # a comment with "quotes" = 3
-  """two
-  lines""",
-  {k = 1, m = [1, 2]},
-]
-[[b]]
-c = {d = {e = 'x'}}
-[[b]]
-"q.r" = 2
-[b.s]
-t = 1
-'''
-    lines = matrix.TomlLines(text)
-    assert lines.line_of(("a", "x")) == 3
-    assert lines.line_of(("a", "y", "z", 0)) == 5
-    assert lines.line_of(("a", "y", "z", 1)) == 6
-    assert lines.line_of(("a", "y", "z", 2, "m")) == 8
-    assert lines.line_of(("b", 0, "c", "d", "e")) == 11
-    assert lines.line_of(("b", 1, "q.r")) == 13
-    assert lines.line_of(("b", 1, "s", "t")) == 15
-    assert lines.line_of(("b", 1, "nothing")) == 12
-
-
-def test_criteria_select_and_compare():
-    result = {"M": 35.0, "completed": True, "zn": {"Ku": 1300.0},
-              "evaluation": [
-                  {"controller": "PI", "x_ref": 0.01, "disturbance": False,
-                   "metrics": {"overshoot": 35.0, "settling_time_5": 0.3}},
-                  {"controller": "PI-Lead", "x_ref": 0.01, "disturbance": False,
-                   "metrics": {"overshoot": 9.0, "settling_time_5": None}},
-                  {"controller": "PI-Lead", "x_ref": 0.01, "disturbance": True,
-                   "metrics": {"overshoot": 30.0, "settling_time_5": 0.4}}]}
-
-    def ev(text: str) -> dict:
-        c = matrix.parse_criterion(text)
-        matrix.check_criterion(c, "both")
-        return matrix.evaluate(c, result)
-
-    assert ev("M in [30, 40]") == {"criterion": "M in [30, 40]", "passed": True, "value": 35.0,
-                                   "message": "M = 35 in [30, 40]"}
-    assert ev("M not in [30, 40]")["message"] == "M = 35 in [30, 40]"
-    assert ev("completed == true")["passed"]
-    one = ev("evaluation[controller=PI-Lead,x_ref=0.01,disturbance=false].metrics.overshoot "
-             "<= 25")
-    assert one["passed"] and one["value"] == 9.0
-    both = ev("evaluation[controller=PI-Lead,x_ref=0.01].metrics.overshoot <= 25")
-    assert not both["passed"] and both["value"] == [9.0, 30.0]  # each selected must hold
-    assert "= 9, 30 > 25" in both["message"]
-    null = ev("evaluation[controller=PI-Lead,disturbance=false].metrics.settling_time_5 < 1")
-    assert not null["passed"] and "is null" in null["message"]
-    assert ev("evaluation[-1].metrics.overshoot == 30")["passed"]
-    assert not ev("evaluation[controller=PID].metrics.overshoot < 100")["passed"]
-    assert ev("zn.Ku >= 1300")["passed"] and not ev("zn.Ku > 1300")["passed"]
+# -- the pieces ----------------------------------------------------------------------------
 
 
 def test_exit_codes():
     def s(status: str) -> dict:
         return {"status": status}
 
-    assert batch.exit_code([s("pass"), s("pass")]) == 0
-    assert batch.exit_code([s("pass"), s("fail")]) == 1
-    assert batch.exit_code([s("fail"), s("error")]) == 3
+    assert reports.exit_code([s("pass"), s("pass")]) == 0
+    assert reports.exit_code([s("pass"), s("fail")]) == 1
+    assert reports.exit_code([s("fail"), s("error")]) == 3
 
 
 def test_vendor_fmu_travels_by_content(faulty, tmp_path, monkeypatch):
@@ -548,23 +399,25 @@ def test_vendor_fmu_travels_by_content(faulty, tmp_path, monkeypatch):
 
     monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path / "worker-cache"))  # a fresh worker
     sha = sha256_file(faulty)
-    spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn", fmu_path=str(tmp_path / "gone"),
-                               fmu_sha256=sha, fmu_name="drive.fmu")
+    gone = PlantSpec(fmu=str(tmp_path / "gone"), input="u", output="y")
+    spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn", plant=gone, fmu_sha256=sha,
+                               fmu_name="drive.fmu")
     with pytest.raises(CannotFinish, match="not on this machine"):
-        batch.materialize(spec, None)
+        scenario.materialize(spec, None)
     with pytest.raises(CannotFinish, match="damaged"):
-        batch.materialize(spec, b"not the FMU")
-    local = batch.materialize(spec, faulty.read_bytes())
-    assert Path(local.fmu_path).name == "drive.fmu" and sha256_file(Path(local.fmu_path)) == sha
-    assert batch.materialize(spec, None).fmu_path == local.fmu_path  # the cache answers now
-    here = dataclasses.replace(spec, fmu_path=str(faulty))
-    assert batch.materialize(here, None) == here  # the same file where it is: used as it is
+        scenario.materialize(spec, b"not the FMU")
+    local = scenario.materialize(spec, faulty.read_bytes())
+    there = Path(local.plant.fmu)
+    assert there.name == "drive.fmu" and sha256_file(there) == sha
+    assert scenario.materialize(spec, None).plant.fmu == local.plant.fmu  # the cache answers
+    here = dataclasses.replace(spec, plant=dataclasses.replace(gone, fmu=str(faulty)))
+    assert scenario.materialize(here, None) == here  # the same file where it is: used as it is
 
 
 def test_progress_line():
     import io
 
-    p = batch.BatchProgress(8, 2, stream=io.StringIO(), enabled=False)
+    p = executors.BatchProgress(8, 2, stream=io.StringIO(), enabled=False)
     spec = matrix.ScenarioSpec(id="x", index=0, procedure="zn")
     p.started(spec)
     p.started(spec)
@@ -586,7 +439,7 @@ def test_dask_vendor_fmu_travels_by_content(dask_cluster, faulty, tmp_path):
                     'travel = [-1.0, 1.0]\nprocedure = "zn"\nlog = "off"\n'
                     '[scenario.params]\nfail_time = 0.2\n[scenario.settings]\nkp0 = 100.0\n')
     m = matrix.load(path, out=tmp_path / "out")
-    executor = batch.DaskExecutor(dask_cluster, m.fmus)  # scatters the bytes
+    executor = executors.DaskExecutor(dask_cluster, m.fmus)  # scatters the bytes
     drive.unlink()  # from here on only its content exists
     try:
         report = batch.run_matrix(m, executor, "Dask")
@@ -597,3 +450,54 @@ def test_dask_vendor_fmu_travels_by_content(dask_cluster, faulty, tmp_path):
     assert "simulated failure at t = 0.2 s" in s["reason"]  # the FMU ran on the worker
     sha = m.scenarios[0].fmu_sha256
     assert (cache_root() / "content" / sha[:24] / "drive.fmu").is_file()
+
+
+# -- an interrupted batch keeps what finished -------------------------------------------------
+
+
+def stop_matrix(folder: Path, faulty: Path) -> Path:
+    """Three scenarios in one slot: an FMU error (quick), then two that hang."""
+    wiring = (f'fmu = "{faulty}", input = "u", output = "y", travel = [-1.0, 1.0], '
+              'settings = {kp0 = 100.0}')
+    path = folder / "stop.toml"
+    path.write_text(f"""
+[scenario]
+procedure = "zn"
+log = "summary"
+
+[matrix]
+case = [
+  {{name = "fail", {wiring}, params = {{fail_time = 0.2, chatter = 1}}}},
+  {{name = "hang1", {wiring}, params = {{hang_time = 0.2}}}},
+  {{name = "hang2", {wiring}, params = {{hang_time = 0.2}}}},
+]
+""")
+    return path
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_batch_writes_its_reports(faulty, tmp_path, sig, code):
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "pilead_fmi.cli", "batch",
+                             str(stop_matrix(tmp_path, faulty)), "--jobs", "1", "--out",
+                             str(out), "--timeout", "300"], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "case=hang1").is_dir() and time.monotonic() < deadline \
+            and proc.poll() is None:
+        time.sleep(0.2)
+    time.sleep(1.0)  # hang1 is inside its hung doStep
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    data = summary(out)
+    s = {x["id"].split("=")[1]: x for x in data["scenarios"]}
+    assert (s["fail"]["status"], s["fail"]["error_kind"]) == ("error", "exception")
+    for name in ("hang1", "hang2"):
+        assert (s[name]["status"], s[name]["error_kind"]) == ("error", "interrupted")
+    assert data["interrupted"] is True and data["exit_code"] == code
+    _junit_matches(out)  # valid XML, though the FMU printed colour codes

@@ -13,7 +13,7 @@ import pytest
 from pilead_fmi import bench, cli
 from pilead_fmi.control import Controller
 from pilead_fmi.loop import ABORT_REASONS, Envelope, Experiment, simulate
-from pilead_fmi.session import open_plant
+from pilead_fmi.runners import open_plant
 
 
 def test_bench_smoke(actuator, tmp_path, capsys):
@@ -88,8 +88,8 @@ def test_c_loop_follows_the_kernel(actuator, case):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--seconds", "0.01"], "--seconds must be more than 0.05"),
-    (["--repeat", "0"], "--repeat must be at least 1"),
+    (["--seconds", "0.01"], "--seconds: must be more than 0.05"),
+    (["--repeat", "0"], "--repeat: must be at least 1"),
 ])
 def test_bad_settings_exit_2(argv, message, capsys):
     assert cli.main(["bench", *argv]) == 2

@@ -107,7 +107,10 @@ def test_an_interface_the_fmu_lacks_is_one_line(faulty, fmus, tmp_path, capsys):
     assert code == 2 and "has no ModelExchange interface (it has: CoSimulation)" in line
     assert "use --interface cs or auto" in line
     bad = repack(fmus[("linear_servo", 3)], tmp_path / "x.fmu", xml=me_only)
-    code, err = run_cli([*TUNE, "--fmu", str(bad), "--interface", "cs"], capsys, tmp_path)
+    servo = [a for a in TUNE if a not in ("u", "y")]
+    servo[servo.index("--input") + 1:servo.index("--input") + 1] = ["command"]
+    servo[servo.index("--output") + 1:servo.index("--output") + 1] = ["position"]
+    code, err = run_cli([*servo, "--fmu", str(bad), "--interface", "cs"], capsys, tmp_path)
     line = one_line(err)
     assert code == 2 and "has no CoSimulation interface (it has: ModelExchange)" in line
     assert "use --interface me or auto" in line
@@ -222,7 +225,7 @@ def test_array_port_is_one_line(fmus, tmp_path, capsys):
     code, err = run_cli([*TUNE, "--fmu", str(bad)], capsys, tmp_path)
     line = one_line(err)
     assert code == 2 and "'u' is an array (3), but the input must be a scalar" in line
-    with pytest.raises(InputError, match="'u' is an array .* a start value must be a scalar"):
+    with pytest.raises(InputError, match=r"'u' is an array \(3\); only scalar start values"):
         Plant(bad, "d", "y", start_values={"u": 1.0})
 
 
@@ -302,7 +305,7 @@ def test_dotted_names_work_everywhere(fmus, tmp_path, capsys, version):
     assert "plant.K" in capsys.readouterr().out
     args = build_parser().parse_args(["tune", "--param", "plant.K=0.2", "--param",
                                       "plant.sign=true"])
-    assert dict(args.param) == {"plant.K": 0.2, "plant.sign": True}
+    assert dict(args.params) == {"plant.K": 0.2, "plant.sign": True}
 
 
 def test_booleans_take_true_and_false(faulty):
@@ -313,7 +316,7 @@ def test_booleans_take_true_and_false(faulty):
             assert p.get(["y"])[0] == pytest.approx(sign * 0.07e-4)
     with pytest.raises(InputError, match="'invert' is Boolean: give true or false, not 0.5"):
         Plant(faulty, "u", "y", start_values={"invert": 0.5})
-    with pytest.raises(InputError, match=r"K=True must be a finite number \('K' is Float64\)"):
+    with pytest.raises(InputError, match="'K' is Float64: give a number, not true"):
         Plant(faulty, "u", "y", start_values={"K": True})
 
 

@@ -29,7 +29,6 @@ from pilead_fmi.record import (
     LOG_TOPIC,
     TICK_NS,
     TICK_TOPIC,
-    LogRunner,
     SessionRecorder,
     TruncatedLogWarning,
     field_names,
@@ -38,7 +37,8 @@ from pilead_fmi.record import (
     setup_from_json,
 )
 from pilead_fmi.report import NON_REPRODUCIBLE
-from pilead_fmi.session import Run, Session, open_plant
+from pilead_fmi.runners import LogRunner, open_plant
+from pilead_fmi.session import Run, Session
 from pilead_fmi.tuning import TuningSettings
 
 SPECIAL = np.array([0x7FF8000000000000, 0x7FF8000000000001, 0xFFF8000000000000,
@@ -347,7 +347,7 @@ def test_replay_reproduces_the_live_result(live, tmp_path, capsys):
     assert out == live.out.text
     want = json.loads((live.folder / "live.json").read_text())
     got = json.loads((tmp_path / "replay.json").read_text())
-    assert want["completed"] is True and want["experiments"] == 56
+    assert want["completed"] is True and want["experiments"] == len(live.out.session.runs)
     for k in NON_REPRODUCIBLE:
         want.pop(k, None)
         got.pop(k, None)
@@ -356,7 +356,7 @@ def test_replay_reproduces_the_live_result(live, tmp_path, capsys):
     own = read_session(next(tmp_path.glob("*-replay-*/session.mcap")))
     assert own.metadata["replay_of"]["file"] == str(live.path)
     assert own.metadata["command"] == "tune" and not own.has_ticks
-    assert len(own.experiments) == 56
+    assert len(own.experiments) == want["experiments"]
 
 
 def test_replay_with_another_band(live, tmp_path, capsys):
@@ -505,7 +505,7 @@ def test_bad_inputs_give_one_line_and_exit_2(tmp_path, capsys, small, actuator):
     code, _, err = run_cli(capsys, "replay", small.path, "--against", tmp_path / "no.fmu")
     assert code == 2 and "not found" in one_line(err)
     code, _, err = run_cli(capsys, "replay", small.path, "--input", "u")
-    assert code == 2 and "need --against" in one_line(err)
+    assert code == 2 and "--input: is for the model checked against" in one_line(err)
     code, _, err = run_cli(capsys, "replay", small.path, "--against", actuator,
                            "--permanent-band", "0.9,1.1")
     assert code == 2 and "--permanent-band" in one_line(err)

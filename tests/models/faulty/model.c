@@ -14,15 +14,19 @@
     X(d, REAL, INPUT, CONTINUOUS, "V", 0.0, NAN, NAN, "Disturbance input")                     \
     X(y, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Output")                               \
     X(K, REAL, PARAMETER, FIXED, "m/(V.s)", 0.07, -1e3, 1e3, "Integrator gain")                 \
-    X(fail_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY, "Fail from here")            \
+    X(fail_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY, "Fail from here")     \
     X(fail_status, REAL, PARAMETER, FIXED, "1", 3.0, 0.0, 100.0,                                \
       "The status a failing step returns (3: error; any value, to test the importer)")        \
-    X(crash_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY, "Segfault from here")       \
-    X(hang_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY, "Loop forever from here")    \
+    X(crash_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY, "Segfault from here")   \
+    X(hang_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY, "Loop forever from here") \
     X(min_step, REAL, PARAMETER, FIXED, "s", 0.0, 0.0, 1.0,                                   \
       "Refuse communication steps shorter than this")                                         \
+    X(chatter, REAL, PARAMETER, FIXED, "1", 0.0, 0.0, 1.0,                                    \
+      "Print a banner to stdout and stderr at every initialisation, as some exporters do")    \
     X(invert, BOOLEAN, PARAMETER, FIXED, "", 0.0, NAN, NAN,                                   \
       "Integrate -K (u + d) instead (a Boolean parameter, for the tests)")
+
+#include <stdio.h>
 
 #include "pilead_model.h"
 
@@ -30,6 +34,13 @@ PILEAD_DEFINE_MODEL
 
 Status model_initialize(Instance *inst) {
     V(y) = 0.0;
+    if (V(chatter) != 0.0) {
+        /* An exporter's banner, with the colour codes some of them use. */
+        printf("\033[1;32mfaulty solver\033[0m: initialised\n");
+        printf("faulty solver: tolerance 1e-6\n");
+        fflush(stdout);
+        fprintf(stderr, "faulty solver: a word on stderr\n");
+    }
     return ST_OK;
 }
 
