@@ -46,11 +46,11 @@ import fmpy
 import numpy as np
 
 from . import report
-from .build import CFLAGS, _compiler_version, _digest, _run, compiler, models_root
-from .cache import cache_root, locked
+from .build import CFLAGS, compiler, compiler_version, models_root
+from .cache import cache_root, digest, locked
 from .control import Controller
 from .errors import CannotFinish, InputError
-from .loop import Envelope, Experiment, LoopCall, Trace, Wiring, simulate
+from .loop import MAX_EXPERIMENT_SECONDS, Envelope, Experiment, LoopCall, Trace, Wiring, simulate
 from .plant import Plant
 from .runners import FmuRunner, open_plant
 from .session import PlantSetup
@@ -212,7 +212,7 @@ def c_loop_program() -> Path:
     cc = compiler()
     include = Path(fmpy.__file__).parent / "c-code"
     headers = sorted(include.glob("fmi2*.h"))
-    key = _digest([src, *headers], _compiler_version(tuple(cc)), " ".join(CFLAGS))
+    key = digest([src, *headers], compiler_version(), " ".join(CFLAGS))
     out = cache_root() / "bench" / f"closed_loop-{key[:16]}"
     exe = out / "closed_loop"
     if exe.is_file():
@@ -224,8 +224,12 @@ def c_loop_program() -> Path:
             staged = Path(tmp) / "closed_loop"
             # The FMU's own flags (no FMA contraction, no fast math): the bit-identical
             # comparison with the fast path depends on them. -ldl for glibc before 2.34.
-            _run([*cc, *CFLAGS, "-I", str(include), str(src), "-o", str(staged), "-ldl", "-lm"],
-                 "compiling the C bench loop", out)
+            done = subprocess.run([*cc, *CFLAGS, "-I", str(include), str(src), "-o",
+                                   str(staged), "-ldl", "-lm"], capture_output=True, text=True)
+            if done.returncode != 0:
+                first = next((ln for ln in done.stderr.splitlines() if "error" in ln),
+                             done.stderr.strip())
+                raise InputError(f"compiling the C bench loop failed: {first[:300]}")
             os.replace(staged, exe)
     log.info("built %s", exe)
     return exe
@@ -361,13 +365,17 @@ def compare(trace: Trace, c: CLoopRun, layout: LoopCall,
 # -- the bench -----------------------------------------------------------------------------
 
 
-def run(seconds: float = 10.0, repeat: int = 5) -> BenchResult:
+def run(seconds: float = 10.0, repeat: int = 5,
+        json: str | os.PathLike | None = None) -> BenchResult:
     """Run the bench: ``seconds`` s of simulated time per path, the median of ``repeat``."""
-    if not (math.isfinite(seconds) and seconds > STEP_TIME):
-        raise InputError(f"must be more than {STEP_TIME:g} (the step comes at {STEP_TIME:g} s); "
+    if not (math.isfinite(seconds) and STEP_TIME < seconds <= MAX_EXPERIMENT_SECONDS):
+        raise InputError(f"must be more than {STEP_TIME:g} (the step comes at {STEP_TIME:g} s) "
+                         f"and at most {MAX_EXPERIMENT_SECONDS:g} (the longest experiment); "
                          f"got {seconds:g}", "seconds")
-    if repeat < 1:
-        raise InputError(f"must be at least 1; got {repeat}", "repeat")
+    if not 1 <= repeat <= 1000:
+        raise InputError(f"must be 1 to 1000; got {repeat}", "repeat")
+    if json is not None:
+        report.check_writable(json)
     runner, setup = open_plant(PlantSpec(model="vcm_actuator", fmi=2))
     try:
         plant = runner.plant
@@ -454,7 +462,7 @@ def main(*, json: str | os.PathLike | None = None, repeat: int = 5,
          seconds: float = 10.0) -> int:
     """``pilead-fmi bench``: run, print the table (unless ``json`` is "-", stdout) and write
     the JSON to ``json``; returns the exit code."""
-    res = run(seconds=seconds, repeat=repeat)
+    res = run(seconds=seconds, repeat=repeat, json=json)
     if json is not None:
         report.write_json(res.to_json(), json)
     if json != "-":

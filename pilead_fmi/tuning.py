@@ -16,7 +16,7 @@ from typing import Any
 from .analysis import AnalysisSettings, phase_margin_deg, zeta_from_overshoot
 from .control import Controller
 from .errors import CannotFinish, InputError, PlantFailed
-from .loop import Experiment, Pulse
+from .loop import MAX_EXPERIMENT_SECONDS, Experiment, Pulse
 from .session import Run, Session
 from .vocabulary import KP_SCANS, KpScan
 
@@ -25,6 +25,10 @@ __all__ = ["PARTS", "GainScan", "LoopGain", "TuningResult", "TuningSettings", "U
            "ultimate_search", "ziegler_nichols", "zn_only"]
 
 WARNING = logging.WARNING
+
+
+MAX_TI = 1000.0
+"""The largest first integrator time, s: a PI whose integrator acts over hours is a P."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,7 +125,7 @@ class TuningSettings:
     >>> TuningSettings(ti_factor=0.9)
     Traceback (most recent call last):
     ...
-    pilead_fmi.errors.InputError: ti_factor: must be greater than 1 (got 0.9)
+    pilead_fmi.errors.InputError: ti_factor: must be greater than 1 and at most 100 (got 0.9)
     """
 
     kp0: float | str | None = None
@@ -170,6 +174,20 @@ class TuningSettings:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InputError(f"must be a positive number (got {v})", name)
+        # Bounds to what the loop can run: a run's ticks are allocated before it starts.
+        for name, top, why in (("ti0", MAX_TI, "s"), ("max_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("step_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("disturbance_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("periods", 1000.0, "periods"), ("refine", 0.5, "")):
+            if getattr(self, name) > top:
+                unit = f" {why}" if why else ""
+                raise InputError(f"must be at most {top:g}{unit} (got {getattr(self, name):g})",
+                                 name)
+        for name in ("max_runs", "backoffs", "k_retries", "pid_filter_order", "seed"):
+            v = getattr(self, name)
+            low = 1 if name in ("max_runs", "pid_filter_order") else 0
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise InputError(f"must be a whole number of at least {low} (got {v!r})", name)
         for name, v in (("x_ref", self.x_ref), ("zn_x_ref", self.zn_x_ref),
                         ("compare_x_ref", self.compare_x_ref),
                         *(("compare_steps", x) for x in self.compare_steps)):
@@ -185,12 +203,10 @@ class TuningSettings:
             raise InputError(f"must lie in (0, 1] (got {self.k_start})", "k_start")
         if self.kp_scan not in KP_SCANS:
             raise InputError(f"must be auto or full (got {self.kp_scan!r})", "kp_scan")
-        if self.k_retries < 0:
-            raise InputError(f"must be 0 or more (got {self.k_retries})", "k_retries")
         for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff"):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 1):
-                raise InputError(f"must be greater than 1 (got {v})", name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and 1 < v <= 100):
+                raise InputError(f"must be greater than 1 and at most 100 (got {v})", name)
         lo, hi = self.kp_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= 1 <= hi and lo < hi):
             raise InputError(f"{lo:g} to {hi:g} is empty or does not contain 1: step 2 scans "
@@ -622,9 +638,10 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
     for x in st.compare_steps:
         for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
             out.append((name, _once(session, c, x, st.step_duration, "comparison")))
+    setup = session.setup
     force = st.disturbance_force
-    if force is None and session.setup.weight is not None:
-        force = -0.5 * session.setup.weight
+    if force is None and setup.weight is not None:
+        force = -0.5 * setup.weight
     if force:
         start = _press_time(session, st, out)
         press = Pulse(start, st.disturbance_hold, st.disturbance_ramp, force)
@@ -634,9 +651,14 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
         for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
             out.append((name, _once(session, c, st.compare_x_ref, duration, "disturbance",
                                     press)))
+    elif setup.disturbance is None:
+        session.note(f"comparison: no disturbance run: {setup.name} has no disturbance input "
+                     "(name it with --disturbance NAME; disturbance in a matrix)", WARNING)
     else:
-        session.note("comparison: no disturbance run (no weight known; set the disturbance "
-                     "force)", WARNING)
+        session.note(f"comparison: no disturbance run: {setup.name} does not say what the "
+                     f"moving part weighs, and the press of Fig. 9 is half of it: give the "
+                     f"force on {setup.disturbance!r} (--disturbance-force N; "
+                     "settings.disturbance_force in a matrix)", WARNING)
     if pid is not None:
         if st.compare_x_ref not in st.compare_steps:
             out.append(("PI-Lead", _once(session, pi_lead, st.compare_x_ref, st.step_duration,
@@ -800,6 +822,7 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
     conclude, the other still runs, and the comparison takes what they gave; the procedure
     then ends with CannotFinish naming the parts that did not finish."""
     _check_steps(session, st)
+    _check_press(session, st)
     result = result if result is not None else TuningResult(st)
     result.loop_gain = loop_gain(session, st)
     kp0 = result.loop_gain.value
@@ -855,9 +878,16 @@ def zn_only(session: Session, st: TuningSettings,
     return result
 
 
+def _check_press(session: Session, st: TuningSettings) -> None:
+    if st.disturbance_force is not None and session.setup.disturbance is None:
+        raise InputError(f"{session.setup.name} has no disturbance input for the press of "
+                         "Fig. 9: name it (disturbance), or leave the force out",
+                         "disturbance_force")
+
+
 def _check_steps(session: Session, st: TuningSettings) -> None:
     env, x0 = session.setup.envelope, session.setup.x0
-    unit = "m"
+    unit = session.setup.units.get("output", "m")
     for name, x in (("x_ref", st.x_ref), ("zn_x_ref", st.zn_step),
                     *(("compare_steps", x) for x in st.compare_steps),
                     ("compare_x_ref", st.compare_x_ref)):
