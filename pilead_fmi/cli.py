@@ -80,7 +80,14 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
                    help="FMI version of the built-in plant's FMU (default 2)")
     g.add_argument("--model",
                    help="built-in model: vcm_actuator (default) or linear_servo")
-    g.add_argument("--fmu", help="a co-simulation FMU (FMI 2.0 or 3.0) instead of the built-in")
+    g.add_argument("--fmu", help="an FMU (FMI 2.0 or 3.0, Co-Simulation or Model Exchange) "
+                   "instead of the built-in")
+    g.add_argument("--interface", choices=("auto", "cs", "me"),
+                   help="the FMU's interface to run: cs (Co-Simulation), me (Model Exchange, "
+                        "integrated here by RK4) or auto (default: Co-Simulation where the FMU "
+                        "has it)")
+    g.add_argument("--me-substeps", type=int, metavar="N",
+                   help="RK4 sub-steps per 1e-4 s tick of a Model Exchange FMU (default 4)")
     g.add_argument("--input", metavar="NAME", help="the FMU's control input u")
     g.add_argument("--output", metavar="NAME", help="the FMU's measured position y")
     g.add_argument("--disturbance", metavar="NAME",
@@ -341,21 +348,29 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     info = inspect_fmu(args.fmu)
     data = info.to_json()
     if args.json:
-        print(json.dumps(data, indent=2))
+        print(json.dumps(data, indent=2, allow_nan=False))
         return 0
     print(f"{info.path.name}: FMI {info.fmi_version}, model {info.model_name}, "
           f"interfaces {', '.join(info.interfaces) or 'none'}")
     print(f"token/GUID {info.token}; binaries for {', '.join(info.platforms) or 'none'}")
     de = info.default_experiment
     print("default experiment: " + ", ".join(f"{k} {v:g}" for k, v in de.items() if v is not None))
-    for causality in ("input", "output", "parameter", "calculatedParameter", "independent",
-                      "local"):
+    order = ("input", "output", "parameter", "structuralParameter", "calculatedParameter",
+             "independent", "local")
+    causalities = [c for c in order if any(v.causality == c for v in info.variables)]
+    causalities += sorted({v.causality for v in info.variables} - set(order))
+    arrays = any(v.dimensions for v in info.variables)
+    for causality in causalities:
         vs = [v for v in info.variables if v.causality == causality]
-        if vs:
-            print()
-            print(table(("name", "vr", "type", "variability", "unit", "start", "min", "max"),
-                        [(v.name, v.vr, v.type, v.variability, v.unit, v.start, v.min, v.max)
-                         for v in vs], f"{causality}s:"))
+        print()
+        columns = ("name", "vr", "type", "variability", "unit", "start", "min", "max")
+        rows = [(v.name, v.vr, v.type, v.variability, v.unit, v.start, v.min, v.max)
+                for v in vs]
+        if arrays:  # the size of each dimension, or the structural parameter that sets it
+            columns += ("dimensions",)
+            rows = [(*r, " x ".join(str(d) for d in v.dimensions) or None)
+                    for r, v in zip(rows, vs, strict=True)]
+        print(table(columns, rows, f"{causality}s:"))
     return 0
 
 

@@ -112,7 +112,10 @@ def open_plant(spec: PlantSpec = PlantSpec(), *, references: Sequence[float] = (
     if problems:
         raise problems[0]
     roles = spec.roles()
-    plant = Plant(file, roles.input, roles.output, roles.disturbance, roles.extras, spec.params)
+    how = {"interface": spec.interface} | (
+        {"me_substeps": spec.me_substeps} if spec.me_substeps else {})
+    plant = Plant(file, roles.input, roles.output, roles.disturbance, roles.extras, spec.params,
+                  **how)
     try:
         setup = _setup(plant, spec, references, u_abs_max)
     except BaseException:

@@ -123,6 +123,11 @@ class PlantSpec:
         The output's travel [x_min, x_max], for the safety envelope; overrides the plant's.
     x0 : float, optional
         The rest position, from which every step starts (default: the plant's).
+    interface : {"auto", "cs", "me"}
+        The FMU's interface to run: Co-Simulation, Model Exchange (integrated by
+        :mod:`pilead_fmi.integrator`), or auto: Co-Simulation where the FMU has it.
+    me_substeps : int, optional
+        RK4 sub-steps per 1e-4 s tick of a Model Exchange FMU (default: the plant's, 4).
 
     Examples
     --------
@@ -153,6 +158,8 @@ class PlantSpec:
     u_range: tuple[float, float] | None = None
     travel: tuple[float, float] | None = None
     x0: float | None = None
+    interface: str = "auto"
+    me_substeps: int | None = None
 
     def __post_init__(self) -> None:
         # Normalised once, so that a spec from the command line, TOML, JSON or Python is
@@ -166,6 +173,14 @@ class PlantSpec:
         put("travel", _pair(self.travel, "travel", "the output's travel"))
         put("u_ff", _finite(self.u_ff, "u_ff"))
         put("x0", _finite(self.x0, "x0"))
+        if self.interface not in ("auto", "cs", "me"):
+            raise InputError(f"must be auto, cs or me, got {self.interface!r}", "interface")
+        if self.me_substeps is not None and not (
+                isinstance(self.me_substeps, int) and not isinstance(self.me_substeps, bool)
+                and 1 <= self.me_substeps <= 1000):  # plant.MAX_SUBSTEPS, not imported here
+            # (importing the plant would load fmpy and numpy into batch's light client)
+            raise InputError(f"must be a whole number from 1 to 1000, got {self.me_substeps!r}",
+                             "me_substeps")
         for name in ("input", "output", "disturbance", "true_output", "contact", "seed_param"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, str) and v.strip()):
@@ -273,6 +288,10 @@ def _port_problem(info: FmuInfo, field: str, name: str) -> InputError | None:
         return InputError(f"{file}: {name!r} has causality {v.causality}, but the {port.role} "
                           f"must be an {' or '.join(port.causalities)}: pick another variable",
                           field)
+    if v.dimensions:
+        return InputError(f"{file}: {name!r} is an array "
+                          f"({' x '.join(str(d) for d in v.dimensions)}), but the {port.role} "
+                          "must be a scalar: pick a scalar variable", field)
     if v.type not in port.types:
         return InputError(f"{file}: {name!r} is {v.type}, but the {port.role} must be "
                           f"{_type_name(port.types)}: pick another variable", field)
@@ -280,32 +299,22 @@ def _port_problem(info: FmuInfo, field: str, name: str) -> InputError | None:
 
 
 def _settable(info: FmuInfo) -> list[Variable]:
-    return [v for v in info.variables if v.causality in ("parameter", "input")
-            and v.variability != "constant"]
+    """What FMI lets be set before initialisation (:attr:`Variable.settable`)."""
+    return [v for v in info.variables if v.settable]
 
 
 def _start_problem(info: FmuInfo, name: str, value: float | bool) -> InputError | None:
     field = f"params.{name}"
     file = info.path.name
-    settable = _settable(info)
-    v = next((v for v in settable if v.name == name), None)
+    v = next((v for v in info.variables if v.name == name), None)
     if v is None:
-        known = [v.name for v in settable if v.causality == "parameter"]
+        known = [v.name for v in _settable(info) if v.causality == "parameter"]
         close = difflib.get_close_matches(name, known, n=2, cutoff=0.5)
         hint = f"did you mean {' or '.join(close)}? " if close else ""
         return InputError(f"{file} has no parameter {name!r} to set: {hint}its parameters are "
                           f"{', '.join(known)}", field)
-    if v.type == "Boolean":
-        if isinstance(value, bool) or value in (0, 1):
-            return None
-        return InputError(f"{file}: {name!r} is Boolean: give true or false", field)
-    if v.type not in NUMERIC:
-        return InputError(f"{file}: {name!r} is {v.type}; only numeric and Boolean start values "
-                          "can be set", field)
-    if isinstance(value, bool):
-        return InputError(f"{file}: {name!r} is {v.type}: give a number, not "
-                          f"{str(value).lower()}", field)
-    return None
+    problem = v.start_problem(value)  # the plant's own rules, where the FMU is not yet loaded
+    return InputError(f"{file}: {problem}", field) if problem else None
 
 
 def check_wiring(spec: PlantSpec, info: FmuInfo) -> list[InputError]:
