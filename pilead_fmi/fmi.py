@@ -220,7 +220,9 @@ class Fmi2(Fmi):
             pass
         # The FMU keeps a pointer to the struct (FMI 2.0, 2.1.5): it must outlive the instance.
         self._callbacks = cb
-        self.fmu.instantiate(callbacks=cb)
+        # Logging on: with it off an FMU must not call the logger at all (FMI 2.0, 2.1.5),
+        # and its own error text would never reach the user.
+        self.fmu.instantiate(callbacks=cb, loggingOn=True)
 
     def setup_experiment(self) -> None:
         self.fmu.setupExperiment(startTime=0.0)
@@ -284,7 +286,7 @@ class Fmi3(Fmi):
         def log_message(env, status, category, message):  # noqa: ARG001
             self.logger(status, category, message)
 
-        self.fmu.instantiate(logMessage=log_message)
+        self.fmu.instantiate(loggingOn=True, logMessage=log_message)
 
     def enter_initialization(self) -> None:
         self.fmu.enterInitializationMode(startTime=0.0)

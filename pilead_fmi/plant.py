@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .errors import CannotFinish, InputError
+from .errors import CannotFinish, InputError, printable
 from .fmi import (  # noqa: F401  (re-exported: the FMI vocabulary of the plant)
     ADAPTERS,
     FLOAT_TYPES,
@@ -33,6 +33,10 @@ from .fmi import (  # noqa: F401  (re-exported: the FMI vocabulary of the plant)
 from .fmu import FmuInfo, Variable, binary_path, extract, inspect_fmu  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
+
+MAX_MESSAGES = 1000
+"""The most FMU log messages kept between two flushes (one experiment); errors push out the
+oldest, anything else beyond is counted."""
 
 DT = 1e-4
 """The loop's sample time, s (10 kHz, as the paper's real-time board)."""
@@ -140,6 +144,7 @@ class Plant:
         self.folder = extract(info)
         _check_loadable(info, self.folder, adapter)
         self._messages: list[tuple[int, str, str]] = []
+        self._dropped = 0
         self._keep: list[tuple[int, str, str]] = []
         self._instantiated = False
         self._closed = False
@@ -215,8 +220,14 @@ class Plant:
     # -- life cycle --------------------------------------------------------------------------
 
     def _logger(self, status: int, category: bytes | None, message: bytes | None) -> None:
-        self._messages.append((status, (category or b"").decode(errors="replace"),
-                               (message or b"").decode(errors="replace")))
+        # A chatty FMU (a message a step) must not fill the memory between two flushes.
+        if len(self._messages) >= MAX_MESSAGES:
+            self._dropped += 1
+            if status < 3:
+                return
+            self._messages.pop(0)
+        self._messages.append((status, printable((category or b"").decode(errors="replace")),
+                               printable((message or b"").decode(errors="replace"))))
 
     def _call(self, what: str, fn: Any, error: type = CannotFinish) -> Any:
         try:
@@ -272,6 +283,9 @@ class Plant:
         for status, category, message in self._messages:
             log.log(levels[min(max(status, 0), 5)], "%s [%s] %s", self.info.path.name, category,
                     message)
+        if self._dropped:
+            log.info("%s: %d more log messages not kept", self.info.path.name, self._dropped)
+            self._dropped = 0
         if self._messages:  # the last ones explain an error found after the flush
             self._keep = self._messages[-5:]
         self._messages = []
