@@ -87,7 +87,10 @@ def _plant_options(p: argparse.ArgumentParser) -> None:
                         "integrated here by RK4) or auto (default: Co-Simulation where the FMU "
                         "has it)")
     g.add_argument("--me-substeps", type=int, metavar="N",
-                   help="RK4 sub-steps per 1e-4 s tick of a Model Exchange FMU (default 4)")
+                   help="RK4 sub-steps per tick of a Model Exchange FMU (default 4)")
+    g.add_argument("--dt", type=float, metavar="SECONDS",
+                   help="the loop's tick (default 1e-4 s, 10 kHz): a coarser one where an "
+                        "FMU cannot take 1e-4 s, e.g. --dt 1e-3 for one that declares 1 ms")
     g.add_argument("--input", metavar="NAME", help="the FMU's control input u")
     g.add_argument("--output", metavar="NAME", help="the FMU's measured position y")
     g.add_argument("--disturbance", metavar="NAME",

@@ -31,6 +31,7 @@ from .fmi import (  # noqa: F401  (re-exported: the FMI vocabulary of the plant)
     status_label,
 )
 from .fmu import FmuInfo, Variable, binary_path, extract, inspect_fmu  # noqa: F401 (re-exported)
+from .wiring import DT
 
 log = logging.getLogger(__name__)
 
@@ -38,8 +39,6 @@ MAX_MESSAGES = 1000
 """The most FMU log messages kept between two flushes (one experiment); errors push out the
 oldest, anything else beyond is counted."""
 
-DT = 1e-4
-"""The loop's sample time, s (10 kHz, as the paper's real-time board)."""
 
 def _check_loadable(info: FmuInfo, folder: Path, adapter: type[Fmi]) -> None:
     binary = binary_path(info, folder, adapter.platform, adapter.interface)
@@ -201,9 +200,9 @@ class Plant:
                 continue
             if step > 0 and not _whole_multiple(self.dt, step):
                 raise InputError(f"{self.info.path.name} declares {what} of {step:g} s, "
-                                 f"but the loop steps it every {self.dt:g} s: ask its vendor "
-                                 f"for an FMU that takes {self.dt:g} s steps, or export it for "
-                                 "Model Exchange")
+                                 f"but the loop steps it every {self.dt:g} s: run the loop at "
+                                 f"that tick ({step:g} s), or export the model for Model "
+                                 "Exchange", "dt")
         if declared and not math.isclose(declared, self.dt, rel_tol=1e-9):
             log.info("%s declares a step of %g s; the loop steps it every %g s",
                      self.info.path.name, declared, self.dt)
@@ -273,7 +272,8 @@ class Plant:
                 if declared and not math.isclose(declared, self.dt, rel_tol=1e-9) else ""
             raise InputError(f"{self.info.path.name} cannot take a communication step of "
                              f"{self.dt:g} s (the loop runs at {1 / self.dt:g} Hz): "
-                             f"{str(exc).split(': ', 1)[-1]}{says}") from None
+                             f"{str(exc).split(': ', 1)[-1]}{says}; run the loop at a tick it "
+                             "takes", "dt") from None
         self.reset()
 
     def flush_log(self) -> None:

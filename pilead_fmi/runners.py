@@ -112,7 +112,7 @@ def open_plant(spec: PlantSpec = PlantSpec(), *, references: Sequence[float] = (
     if problems:
         raise problems[0]
     roles = spec.roles()
-    how = {"interface": spec.interface} | (
+    how = {"interface": spec.interface, "dt": spec.dt} | (
         {"me_substeps": spec.me_substeps} if spec.me_substeps else {})
     plant = Plant(file, roles.input, roles.output, roles.disturbance, roles.extras, spec.params,
                   **how)
@@ -191,9 +191,9 @@ class LogRunner:
                 self._by_key.setdefault(rec.experiment.key(), []).append(rec)
 
     def run(self, experiment: Experiment, index: int, seed: int | None) -> Trace:
-        dt = DT
-        need = experiment.ticks(dt)
         same = self._by_key.get(experiment.key(), [])
+        dt = same[0].trace.dt if same and same[0].trace is not None else DT  # the log's tick
+        need = experiment.ticks(dt)
         fits = [r for r in same if r.experiment is not None and r.trace is not None
                 and r.experiment.ticks(r.trace.dt) >= need
                 and (r.trace.n >= need or r.trace.aborted)]

@@ -651,6 +651,11 @@ def lead(Kp: float, Ti: float, st: TuningSettings) -> Controller:
     return Controller.pi_lead(Kp, Ti, tau, st.alpha, st.K_L)
 
 
+PID_FILTER_NYQUIST = 0.4
+"""The PID's Butterworth may sit at most at this fraction of the loop's Nyquist frequency
+(the paper's 1 kHz at 10 kHz is 0.2 of it); beyond, it moves down to it."""
+
+
 def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
                     omega: float | None) -> tuple[Ultimate, Controller]:
     """The baseline (Section 4): raise a P gain to the ultimate Ku, read Tu; PID with
@@ -660,8 +665,15 @@ def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
     ult = ultimate_search(session, st, kp0, st.zn_factor, Controller.p, st.zn_step,
                           "Ziegler-Nichols", "Kp", "V/m", first_omega=omega)
     Tu = 2 * math.pi / ult.omega
+    filter_hz = st.pid_filter_hz
+    dt = ult.runs[-1].trace.dt
+    if filter_hz > PID_FILTER_NYQUIST * 0.5 / dt:  # a coarser loop (--dt) than the paper's
+        filter_hz = PID_FILTER_NYQUIST * 0.5 / dt
+        session.note(f"Ziegler-Nichols: the {st.pid_filter_hz:g} Hz filter lies too close to "
+                     f"the Nyquist frequency of the {dt:g} s loop; F(s) at {filter_hz:g} Hz",
+                     WARNING)
     pid = Controller.pid(0.6 * ult.value, 0.5 * Tu, 0.125 * Tu, st.pid_filter_order,
-                         st.pid_filter_hz)
+                         filter_hz)
     session.note(f"Ziegler-Nichols: Ku = {ult.value:.4g} V/m, Tu = {Tu:.4g} s: {pid.equation()}")
     return ult, pid
 
@@ -885,10 +897,11 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
 def _compare_what_is_there(session: Session, st: TuningSettings, result: TuningResult) -> None:
     if result.pi_lead is not None:
         result.evaluation = compare(session, st, result.pi, result.pi_lead, result.pid)
-    else:
+        return
+    if "pilead" in result.parts:  # it ran (tune) and did not finish
         session.note("comparison: the ZN-PID alone (the PI-Lead steps did not finish)", WARNING)
-        result.evaluation = [("PID", _once(session, result.pid, st.compare_x_ref,
-                                           st.step_duration, "comparison"))]
+    result.evaluation = [("PID", _once(session, result.pid, st.compare_x_ref,
+                                       st.step_duration, "comparison"))]
 
 
 def _finish(result: TuningResult) -> None:

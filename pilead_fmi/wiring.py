@@ -32,6 +32,12 @@ if TYPE_CHECKING:
 
 __all__ = ["DEFAULT_UNITS", "PlantSpec", "Roles", "check_wiring", "input_range", "units"]
 
+DT = 1e-4
+"""The loop's tick unless a user asks for another (the paper's 10 kHz board)."""
+MIN_DT, MAX_DT = 1e-6, 1e-2
+"""The ticks the loop runs at: a tick is a whole number of microseconds on the session log's
+timeline, and below 100 Hz a motion axis's loop is no longer what the method tunes."""
+
 DEFAULT_UNITS = {"input": "V", "output": "m", "disturbance": "N"}
 """The units of a port whose FMU declares none: the paper's SI units (DESIGN: SI everywhere)."""
 
@@ -127,7 +133,11 @@ class PlantSpec:
         The FMU's interface to run: Co-Simulation, Model Exchange (integrated by
         :mod:`pilead_fmi.integrator`), or auto: Co-Simulation where the FMU has it.
     me_substeps : int, optional
-        RK4 sub-steps per 1e-4 s tick of a Model Exchange FMU (default: the plant's, 4).
+        RK4 sub-steps per tick of a Model Exchange FMU (default: the plant's, 4).
+    dt : float
+        The loop's tick, s: 1e-4 (10 kHz, the paper's board) unless an FMU cannot take
+        it; a whole multiple of a microsecond, at most 0.01 s (100 Hz). The controllers are
+        discretised at it and every trace records it.
 
     Examples
     --------
@@ -160,6 +170,7 @@ class PlantSpec:
     x0: float | None = None
     interface: str = "auto"
     me_substeps: int | None = None
+    dt: float = DT
 
     def __post_init__(self) -> None:
         # Normalised once, so that a spec from the command line, TOML, JSON or Python is
@@ -173,6 +184,11 @@ class PlantSpec:
         put("travel", _pair(self.travel, "travel", "the output's travel"))
         put("u_ff", _finite(self.u_ff, "u_ff"))
         put("x0", _finite(self.x0, "x0"))
+        dt = _finite(self.dt, "dt")
+        if dt is None or not MIN_DT <= dt <= MAX_DT or abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
+            raise InputError(f"must be a tick of {MIN_DT:g} to {MAX_DT:g} s, a whole number of "
+                             f"microseconds, got {self.dt!r}", "dt")
+        put("dt", round(dt * 1e6) / 1e6)
         if self.interface not in ("auto", "cs", "me"):
             raise InputError(f"must be auto, cs or me, got {self.interface!r}", "interface")
         if self.me_substeps is not None and not (

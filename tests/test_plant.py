@@ -279,7 +279,9 @@ def test_a_failed_probe_step_names_the_declared_step(fmus, tmp_path, capsys):
                         tmp_path)
     line = one_line(err)
     assert code == 2 and "cannot take a communication step of 0.0001 s" in line
-    assert line.endswith("it declares a step of 0.001 s (defaultExperiment stepSize)")
+    assert line.startswith("pilead-fmi tune: error: --dt: ")
+    assert line.endswith("it declares a step of 0.001 s (defaultExperiment stepSize); run the "
+                         "loop at a tick it takes")
 
 
 # -- parameters ----------------------------------------------------------------------------

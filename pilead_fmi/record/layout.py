@@ -31,7 +31,13 @@ FORMAT_VERSION = 1
 """Version of our schema (docs/mcap-schema.md); in the metadata as ``format_version``."""
 
 TICK_NS = 100_000
-"""ns per tick on the timeline: the loop's 1e-4 s, as an integer so that no float t rounds."""
+"""ns per tick on the timeline at the loop's default 1e-4 s, as an integer so that no float
+t rounds (an experiment at another tick, ``--dt``, has its own: :func:`tick_ns`)."""
+
+
+def tick_ns(dt: float) -> int:
+    """A tick of ``dt`` s on the timeline, in whole ns (ticks are whole microseconds)."""
+    return int(round(dt * 1e9))
 GAP_NS = 1_000_000_000
 """At least this much timeline between experiments, so that plots show them apart."""
 NOTE_SPACING_NS = 1_000_000
@@ -42,7 +48,7 @@ INDEX_FIELDS = ("experiment", "tick")
 UNITS = {"t": "s", "r": "m", "y_measured": "m", "y_true": "m", "u": "V", "e": "m", "d": "N",
          "contact": "1"}
 DESCRIPTIONS = {
-    "t": "time since the experiment's start (tick x 1e-4 s)",
+    "t": "time since the experiment's start (tick x dt, 1e-4 s by default)",
     "r": "reference position",
     "y_measured": "measured position, read before the tick's controller step",
     "y_true": "true position where the plant reports it, else NaN",
@@ -137,7 +143,7 @@ def field_names(channels: Sequence[str]) -> list[str]:
 
 def tick_schema_text(channels: Sequence[str]) -> str:
     """The ros1msg definition of a tick with these channels (comments carry the units)."""
-    lines = ["# pilead-fmi: one 1e-4 s tick of the closed loop (SI units; docs/mcap-schema.md)",
+    lines = ["# pilead-fmi: one tick of the closed loop (SI units; docs/mcap-schema.md)",
              "uint32 experiment  # index of the experiment in the session",
              "uint32 tick  # index of the tick in the experiment"]
     for f, name in zip(field_names(channels), channels, strict=True):

@@ -48,6 +48,7 @@ from .layout import (
     metadata_strings,
     parse_ros1_schema,
     record_type,
+    tick_ns,
     tick_schema_text,
 )
 from .writer import CHUNK_BYTES, McapFile
@@ -201,7 +202,7 @@ class SessionRecorder:
         n = trace.n
         if self.level == "full" and n:
             self._write_ticks(trace, start)
-        end = start + max(n - 1, 0) * TICK_NS
+        end = start + max(n - 1, 0) * tick_ns(trace.dt)
         msg = experiment_message(run, start)
         self._file.messages([(self._exp_channel, start,
                               json.dumps(msg, allow_nan=False).encode())])
@@ -259,7 +260,7 @@ class SessionRecorder:
             self._buffer["channel"] = self._tick_channel
         rec = self._buffer[:n]
         k = np.arange(n, dtype=np.uint64)
-        times = k * np.uint64(TICK_NS) + np.uint64(start)
+        times = k * np.uint64(tick_ns(trace.dt)) + np.uint64(start)
         rec["sequence"] = (k + np.uint64(self._ticks_written)) & np.uint64(0xFFFFFFFF)
         rec["log_time"] = times
         rec["publish_time"] = times
