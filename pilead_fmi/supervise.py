@@ -16,6 +16,7 @@ and fd 1 and 2 go elsewhere, so an FMU that prints cannot corrupt them.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import faulthandler
 import os
 import pickle
@@ -163,6 +164,31 @@ class Heartbeat:
             self.what, self.progress = before
 
 
+def _line_buffered() -> None:
+    """Whatever code in the child prints reaches fd 1 and 2 line by line, while it runs.
+
+    In a pipe, Python's sys.stdout and the C library's stdout are block-buffered: an FMU
+    written in Python (pythonfmu) or one that calls printf without fflush (a solver's
+    banner) would reach the session log only when the child exits, or never (os._exit
+    leaves the C buffer unwritten)."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(AttributeError, ValueError, OSError):
+            stream.reconfigure(line_buffering=True)
+    with contextlib.suppress(Exception):  # no C library to speak of: nothing to buffer
+        libc = ctypes.CDLL(None)
+        libc.setvbuf.argtypes = (ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int,
+                                 ctypes.c_size_t)
+        for name in ("stdout", "__stdoutp"):  # glibc and musl; macOS
+            with contextlib.suppress(ValueError):
+                libc.setvbuf(ctypes.c_void_p.in_dll(libc, name), None, 1, 0)  # _IOLBF
+                break
+
+
+def _flush_c_stdio() -> None:
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None).fflush(None)
+
+
 def _watch_parent() -> None:
     """End this child when its supervisor is gone, even while a C call hangs."""
     parent = os.getppid()
@@ -203,6 +229,7 @@ def serve(handlers: Mapping[str, Callable[..., Any]], setup: Callable[[], Any] |
         os.dup2(output, 2)
     else:
         os.dup2(2, 1)
+    _line_buffered()
     faulthandler.enable(all_threads=True)
     _watch_parent()
     lock = threading.Lock()
@@ -220,6 +247,7 @@ def serve(handlers: Mapping[str, Callable[..., Any]], setup: Callable[[], Any] |
         except ChildDied:  # the supervisor closed: leave without the slow teardown
             sys.stdout.flush()
             sys.stderr.flush()
+            _flush_c_stdio()
             os._exit(0)
         beat.busy = True
         try:
