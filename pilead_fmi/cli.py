@@ -25,6 +25,7 @@ from .errors import (
     InputError,
     PileadError,
     Terminated,
+    printable,
     terminate_raises,
 )
 from .vocabulary import KP_SCANS, LOG_LEVELS
@@ -439,6 +440,12 @@ def _subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentP
     return sub.choices[name]
 
 
+def one_line(text: str) -> str:
+    """An error on one line, control characters escaped: an FMU's message (a Python
+    exception's repr, a solver's report) may span lines and carry colour codes."""
+    return printable(" | ".join(ln.strip() for ln in text.splitlines() if ln.strip()))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -457,7 +464,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PileadError as exc:
         text = exc.spelled(spelling(_subparser(parser, args.command))) if isinstance(
             exc, InputError) else str(exc)
-        print(f"pilead-fmi {args.command}: error: {text}", file=sys.stderr)
+        print(f"pilead-fmi {args.command}: error: {one_line(text)}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"pilead-fmi {args.command}: interrupted; what ran so far is kept",
