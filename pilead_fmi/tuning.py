@@ -638,6 +638,12 @@ def _choose_gain(points: list[tuple[float, Run]],
     return chosen, note
 
 
+def _gain_unit(session: Session) -> str:
+    """The unit of a P gain on this plant, input per output (V/m where it declares none)."""
+    units = session.setup.units
+    return f"{units.get('input', 'V')}/{units.get('output', 'm')}"
+
+
 def lead(Kp: float, Ti: float, st: TuningSettings) -> Controller:
     """Step 3 (Section 3.3): alpha = 0.1, omega_max = 10**1.5 / Ti (eq. 3.7), K_L = 1.
 
@@ -657,12 +663,14 @@ def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
     Kp = 0.6 Ku, Ti = 0.5 Tu, Td = 0.125 Tu and a Butterworth F(s), eq. (4.3). No
     anti-windup, as in the paper: the derivative kick saturates the amplifier."""
     session.note(f"Ziegler-Nichols: P control from Kp = {kp0:g} up")
+    unit = _gain_unit(session)
     ult = ultimate_search(session, st, kp0, st.zn_factor, Controller.p, st.zn_step,
-                          "Ziegler-Nichols", "Kp", "V/m", first_omega=omega)
+                          "Ziegler-Nichols", "Kp", unit, first_omega=omega)
     Tu = 2 * math.pi / ult.omega
     pid = Controller.pid(0.6 * ult.value, 0.5 * Tu, 0.125 * Tu, st.pid_filter_order,
                          st.pid_filter_hz)
-    session.note(f"Ziegler-Nichols: Ku = {ult.value:.4g} V/m, Tu = {Tu:.4g} s: {pid.equation()}")
+    session.note(f"Ziegler-Nichols: Ku = {ult.value:.4g} {unit}, Tu = {Tu:.4g} s: "
+                 f"{pid.equation()}")
     return ult, pid
 
 
@@ -719,7 +727,8 @@ def _press_time(session: Session, st: TuningSettings, steps: list[tuple[str, Run
                  and r.response.settling_time_2 is None]
     if unsettled:
         session.note(f"comparison: {', '.join(unsettled)} did not settle in the 2 % band at "
-                     f"{st.compare_x_ref:g} m; the press comes at {st.disturbance_start:g} s",
+                     f"{st.compare_x_ref:g} {session.setup.units.get('output', 'm')}; the press "
+                     f"comes at {st.disturbance_start:g} s",
                      WARNING)
         return st.disturbance_start
     start = max([st.disturbance_start] + [math.ceil(10 * (t + PRESS_MARGIN)) / 10
@@ -805,8 +814,9 @@ def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
         k = math.exp(math.log(k1) + f * (math.log(k2) - math.log(k1)))
     else:
         k = k1
+    unit = _gain_unit(session)
     session.note(f"loop gain k: P overshoot {m1:.1f} % at {k1:.4g}, {m2:.1f} % at {k2:.4g} "
-                 f"V/m: k = Kp_bar = {k:.4g} V/m")
+                 f"{unit}: k = Kp_bar = {k:.4g} {unit}")
     return LoopGain(k, "found", [r for _, r in points])
 
 
@@ -822,11 +832,12 @@ def pilead(session: Session, st: TuningSettings, result: TuningResult, kp0: floa
         except BandUnreachable as exc:
             if attempt == st.k_retries:
                 raise BandUnreachable(f"{exc}; still so after lowering k {attempt} times to "
-                                      f"{k:.4g} V/m: give a lower --kp0 or a wider "
-                                      "--kp-range") from None
+                                      f"{k:.4g} {_gain_unit(session)}: give a lower --kp0 or "
+                                      "a wider --kp-range") from None
             k /= st.k_backoff
-            session.note(f"{exc}: lowering the loop gain k to {k:.4g} V/m and redoing steps 1 "
-                         "and 2 (a loop with more phase margin at k reaches the band)", WARNING)
+            session.note(f"{exc}: lowering the loop gain k to {k:.4g} {_gain_unit(session)} and "
+                         "redoing steps 1 and 2 (a loop with more phase margin at k reaches the "
+                         "band)", WARNING)
     if result.loop_gain is not None and k != result.loop_gain.value:
         result.loop_gain = dataclasses.replace(result.loop_gain, value=k)
     result.pi = Controller.pi(result.gain.Kp, result.Ti)
