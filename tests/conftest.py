@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -10,6 +12,7 @@ import pytest
 
 TESTS = Path(__file__).resolve().parent
 FAULTY = TESTS / "models" / "faulty"
+VENDOR = TESTS / "vendor"
 
 # One FMU cache for the whole session, shared with the child processes the tests start,
 # so that every FMU is compiled once and nothing lands in the user's cache.
@@ -39,3 +42,30 @@ def actuator(fmus):
 @pytest.fixture(scope="session")
 def faulty(fmus):
     return fmus[("faulty", 2)]
+
+
+@pytest.fixture(scope="session")
+def dc_servo() -> Path:
+    """The vendor's DC servo (tests/vendor/dc_servo.py) exported by pythonfmu, once per test
+    session, into the session's cache: an FMU from another exporter, as a user brings it."""
+    try:
+        import fmpy
+        import pythonfmu
+    except ImportError:
+        pytest.skip("pythonfmu is not installed: pip install -e '.[test]'")
+    shipped = Path(pythonfmu.__file__).parent / "resources" / "binaries"
+    if not (shipped / fmpy.platform).is_dir():
+        pytest.skip(f"pythonfmu {pythonfmu.__version__} ships no binary for {fmpy.platform} "
+                    f"(only {', '.join(sorted(p.name for p in shipped.iterdir()))}): it cannot "
+                    "build an FMU that runs here")
+    out = Path(os.environ["PILEAD_FMI_TEST_CACHE"]) / "vendor"
+    fmu = out / "DCServo.fmu"
+    if not fmu.is_file():
+        out.mkdir(exist_ok=True)
+        # In a process of its own: the exporter imports the model's module to describe it.
+        done = subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f",
+                               str(VENDOR / "dc_servo.py"), "-d", str(out)],
+                              capture_output=True, text=True, timeout=300, cwd=out)
+        assert done.returncode == 0 and fmu.is_file(), \
+            f"pythonfmu could not export tests/vendor/dc_servo.py:\n{done.stdout}{done.stderr}"
+    return fmu
