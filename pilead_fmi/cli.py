@@ -342,6 +342,12 @@ def cmd_session(args: argparse.Namespace) -> int:
     return 0
 
 
+def _declared(value: float | None) -> str | None:
+    """A declared number as the model description has it (a table's 4 digits would show
+    an encoder's 16384 counts as 1.638e+04, a start of 0.012345 as 0.01235)."""
+    return None if value is None else f"{value:.12g}"
+
+
 def cmd_inspect(args: argparse.Namespace) -> int:
     from .plant import inspect_fmu
     from .report import table
@@ -365,7 +371,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         vs = [v for v in info.variables if v.causality == causality]
         print()
         columns = ("name", "vr", "type", "variability", "unit", "start", "min", "max")
-        rows = [(v.name, v.vr, v.type, v.variability, v.unit, v.start, v.min, v.max)
+        rows = [(v.name, v.vr, v.type, v.variability, v.unit, *map(_declared, (v.start, v.min,
+                                                                               v.max)))
                 for v in vs]
         if arrays:  # the size of each dimension, or the structural parameter that sets it
             columns += ("dimensions",)
