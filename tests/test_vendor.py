@@ -4,7 +4,8 @@ The DC servo of tests/vendor/dc_servo.py, exported by pythonfmu: structured name
 units and ranges, a +-24 V drive that clips inside, a quantised and delayed encoder, and a
 banner on stdout at every initialisation. Everything here goes through the command line or
 the public API as a user would; the experiments are kept short (pythonfmu calls Python at
-every FMI call: about 75 k ticks/s here, against millions for our own C models).
+every FMI call: about 160 k ticks/s on a quiet 2-core machine, against millions for our
+own C models).
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ def test_inspect_shows_the_vendors_names_units_and_ranges(dc_servo, capsys):
     assert rows["drive.u_cmd"][4:] == ["V", "0", "-24", "24"]
     assert rows["motor.J"][4:] == ["kg.m2", "3.8e-05", "1e-07", "0.01"]
     assert rows["encoder.angle"][4] == "rad" and rows["load.tau"][4] == "N.m"
+    assert rows["encoder.counts"][2:6] == ["Integer", "fixed", "-", "16384"]  # not 1.638e+04
     assert "stepSize 0.0001" in text and "FMI 2.0" in text
     assert main(["inspect", str(dc_servo), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
@@ -147,10 +149,9 @@ def test_a_dotted_parameter_changes_the_plant(dc_servo, servo):
     assert any("J = 7.6e-05 kg.m2" in m for m in printed)  # what the FMU itself says it got
 
 
-@pytest.mark.xfail(strict=False, reason="the refusal of a value outside a parameter's "
-                   "declared min/max (issue 10, item 10) is another helper's and not on main "
-                   "yet: the FMU refuses it itself, at initialisation (exit 3)")
 def test_a_value_outside_the_declared_range_is_refused(dc_servo, tmp_path, capsys):
+    """Refused before anything runs, naming the range (else the FMU refuses it itself at
+    initialisation, exit 3, or, with a vendor's looser check, runs as a nonsense plant)."""
     code = main(["zn", "--fmu", str(dc_servo), *WIRING, "--param", "motor.J=-1", "--log",
                  "off", "--quiet", "--no-plots", "--log-dir", str(tmp_path)])
     line = one_line(capsys.readouterr().err)
