@@ -25,6 +25,7 @@ from .errors import (
     InputError,
     PileadError,
     Terminated,
+    printable,
     terminate_raises,
 )
 from .vocabulary import KP_SCANS, LOG_LEVELS
@@ -344,6 +345,12 @@ def cmd_session(args: argparse.Namespace) -> int:
     return 0
 
 
+def _declared(value: float | None) -> str | None:
+    """A declared number as the model description has it (a table's 4 digits would show
+    an encoder's 16384 counts as 1.638e+04, a start of 0.012345 as 0.01235)."""
+    return None if value is None else f"{value:.12g}"
+
+
 def cmd_inspect(args: argparse.Namespace) -> int:
     from .plant import inspect_fmu
     from .report import table
@@ -367,7 +374,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         vs = [v for v in info.variables if v.causality == causality]
         print()
         columns = ("name", "vr", "type", "variability", "unit", "start", "min", "max")
-        rows = [(v.name, v.vr, v.type, v.variability, v.unit, v.start, v.min, v.max)
+        rows = [(v.name, v.vr, v.type, v.variability, v.unit, *map(_declared, (v.start, v.min,
+                                                                               v.max)))
                 for v in vs]
         if arrays:  # the size of each dimension, or the structural parameter that sets it
             columns += ("dimensions",)
@@ -442,6 +450,12 @@ def _subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentP
     return sub.choices[name]
 
 
+def one_line(text: str) -> str:
+    """An error on one line, control characters escaped: an FMU's message (a Python
+    exception's repr, a solver's report) may span lines and carry colour codes."""
+    return printable(" | ".join(ln.strip() for ln in text.splitlines() if ln.strip()))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -460,7 +474,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PileadError as exc:
         text = exc.spelled(spelling(_subparser(parser, args.command))) if isinstance(
             exc, InputError) else str(exc)
-        print(f"pilead-fmi {args.command}: error: {text}", file=sys.stderr)
+        print(f"pilead-fmi {args.command}: error: {one_line(text)}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"pilead-fmi {args.command}: interrupted; what ran so far is kept",

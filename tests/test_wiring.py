@@ -256,8 +256,10 @@ def test_progress_off_a_terminal_is_a_line_per_experiment(tmp_path, capsys):
     result = json.loads(next(tmp_path.glob("*/result.json")).read_text())
     assert len(runs) == result["experiments"] and "\r" not in done.stderr
     assert runs[0].split("] ", 1)[1].startswith("#0 Ziegler-Nichols: P Kp 300, x_ref 0.009 m")
-    alone = [ln for ln in err if "the ZN-PID alone" in ln]
-    assert alone == ["! comparison: the ZN-PID alone (the PI-Lead steps did not finish)"]
+    # zn never asked for the PI-Lead steps: no word of them not finishing; each decision once
+    assert not [ln for ln in err if "the ZN-PID alone" in ln]
+    marked = [ln for ln in err if ln.startswith(("! ", "- "))]
+    assert len(marked) == len(set(marked))
     assert main([*args, "--quiet"]) == 0
     (quiet,) = capsys.readouterr().err.splitlines()
     assert quiet.startswith("session written to")
