@@ -163,7 +163,8 @@ def summary(rows: list[dict[str, Any]]) -> str:
                        f"deg (median {float(np.median(pms)):.1f}) over {len(pms)} plants")
     lo, hi = rows[0]["u_range"]
     out.append(f"  the drive's range as given: [{lo:g}, {hi:g}] V (the servo does not clip: a "
-               "search whose u leaves it reads a limit cycle, past the point at growth 0.99)")
+               "run whose u leaves it is read as the drive's limit cycle only where a run "
+               "further on does not grow)")
     notes = [r for r in rows if r["gain_note"]]
     if notes:
         out.append(f"  a marginal gain noted on {len(notes)}: plants "

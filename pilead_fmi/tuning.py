@@ -380,18 +380,28 @@ def _run(session: Session, st: TuningSettings, controller: Controller, x_ref: fl
 # -- the ultimate point: shared by step 1 and the Ziegler-Nichols baseline ------------------
 
 
-def unstable(run: Run, analysis: AnalysisSettings) -> bool:
+def unstable(run: Run, analysis: AnalysisSettings,
+             runs: Sequence[tuple[float, Run]] = (), value: float | None = None) -> bool:
     """Past the ultimate point: growing (a fitted growth per cycle of 1 or more, or a run
     the envelope stopped), or the saturated loop's limit cycle, whose amplitude the input's
-    range holds at growth 1 (within the limit-cycle tolerance) whatever the gain."""
+    range holds at growth 1 (within the limit-cycle tolerance) whatever the gain.
+
+    ``runs`` (the search's other runs, by ``value``) tell a limit cycle from a linear loop
+    whose u merely passes a range the plant does not enforce: where a run at a higher value
+    grows clearly (past the tolerance), the loop is still linear at these amplitudes, and
+    this run's growth must reach 1 itself.
+    """
     r = run.response
     if r.verdict in ("diverging", "aborted"):
         return True
     if r.verdict != "permanent" or r.growth is None:
         return False
-    if r.limit_cycle:
-        return r.growth >= 1.0 - analysis.limit_cycle_tolerance
-    return r.growth >= 1.0
+    tol = analysis.limit_cycle_tolerance
+    held = r.limit_cycle and not any(
+        v > value and o.response.growth is not None and o.response.growth > 1.0 + tol
+        and o.response.verdict in ("permanent", "diverging", "aborted")
+        for v, o in runs if value is not None)
+    return r.growth >= (1.0 - tol if held else 1.0)
 
 
 def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
@@ -409,9 +419,10 @@ def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
         return g is not None and g > 0 and r.response.omega_osc > 0 and \
             r.response.verdict != "hunting"
 
-    below = sorted((v, r) for v, r in runs if v <= lo and not unstable(r, analysis)
+    below = sorted((v, r) for v, r in runs if v <= lo and not unstable(r, analysis, runs, v)
                    and usable(r))
-    above = sorted((v, r) for v, r in runs if v >= hi and unstable(r, analysis) and usable(r))
+    above = sorted((v, r) for v, r in runs if v >= hi and unstable(r, analysis, runs, v)
+                   and usable(r))
     pair = None
     if below and above:
         pair = below[-1], above[0]
@@ -476,6 +487,16 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
         run = trial(value, label, st.coarse_periods)
         if unstable(run, session.analysis):
             hi = (value, run)
+            r = run.response
+            tol = session.analysis.limit_cycle_tolerance
+            if r.limit_cycle and r.growth is not None and r.growth <= 1.0 + tol:
+                # Held at growth 1 by the input's range, or a linear loop near its ultimate
+                # point whose u passes a range the plant does not enforce? One step further
+                # tells: a limit cycle stays at 1, a linear loop grows clearly; and the
+                # refinement then reads every run between by the same light.
+                further = trial(value * factor, label, st.coarse_periods)
+                if not unstable(run, session.analysis, runs, value):
+                    lo, hi = (value, run), (value * factor, further)
         else:
             if run.response.verdict == "permanent":
                 session.note(f"{label}: {name} = {value:.4g} {unit} oscillates permanently but "
@@ -489,7 +510,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             raise CannotFinish(f"{label}: refinement took more than {st.max_runs} runs")
         mid = math.sqrt(lo[0] * hi[0])
         run = trial(mid, f"{label} (refine)")
-        if unstable(run, session.analysis):
+        if unstable(run, session.analysis, runs, mid):
             hi = (mid, run)
         else:
             lo = (mid, run)
