@@ -403,13 +403,15 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     limit_cycle = bool(u_range is not None and fb > fa and osc.verdict == "permanent" and np.any(
         (u[fa:fb] < u_range[0]) | (u[fa:fb] > u_range[1])))
 
-    # Overshoot M, eq. (3.3): the first peak after the first crossing of the reference.
-    k_cross = _first_crossing(ys, exp.x_ref, sign)
+    # Overshoot M, eq. (3.3): the first peak after the first crossing of the reference, in
+    # the step's own part of the run (a press's release must not count as the step's peak).
+    k_cross = _first_crossing(ys[:n_step], exp.x_ref, sign)
     overshoot, peak_time = 0.0, None
     if k_cross is not None and step != 0:
-        tp = turning_points(ys, h)
+        tp = turning_points(ys[:n_step], h)
         after = tp[tp >= k_cross]
-        k_peak = int(after[0]) if len(after) else k_cross + int(np.argmax(sign * ys[k_cross:]))
+        k_peak = int(after[0]) if len(after) else \
+            k_cross + int(np.argmax(sign * ys[k_cross:n_step]))
         overshoot = 100.0 * (ys[k_peak] - exp.x_ref) / step
         peak_time = float(t[k_peak] - t[0])
     overshoot_final = _overshoot_from(ys, exp.x0, float(np.mean(ys[-max(

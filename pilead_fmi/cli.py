@@ -44,6 +44,16 @@ def _pair(text: str) -> tuple[float, float]:
     return lo, hi
 
 
+def _positions(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not numbers X1,X2,...") from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite numbers")
+    return values
+
+
 def _gain(text: str) -> float | str:
     if text == "auto":
         return text
@@ -155,6 +165,12 @@ def _tuning_options(p: argparse.ArgumentParser) -> None:
                         "goes from the rest position x0 to it (default 0.009 m)")
     g.add_argument("--zn-x-ref", type=float, metavar="X",
                    help="the reference position of the ZN runs (default --x-ref)")
+    g.add_argument("--compare-steps", type=_positions, metavar="X1,X2,...",
+                   help="the reference positions of the PI / PI-Lead comparison, Fig. 8 "
+                        "(default 0.005,0.01,0.015 m)")
+    g.add_argument("--compare-x-ref", type=float, metavar="X",
+                   help="the reference position of Figs. 9 and 10 and of the robustness runs "
+                        "(default 0.01 m)")
     g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0; on "
                    "an FMU file it goes to --seed-param)")
     g.add_argument("--disturbance-force", type=float, metavar="F",
@@ -291,7 +307,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 TUNING_OPTIONS = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref",
-                  "zn_x_ref", "seed", "disturbance_force", "robustness")
+                  "zn_x_ref", "compare_steps", "compare_x_ref", "seed", "disturbance_force",
+                  "robustness")
 """The TuningSettings fields that are options of tune and zn (dest = field)."""
 
 

@@ -191,3 +191,19 @@ def test_settings_are_checked():
 
     with pytest.raises(InputError):
         AnalysisSettings(max_frequency_fraction=0.7)
+
+
+def test_a_press_after_the_step_does_not_make_the_steps_overshoot():
+    # The step creeps towards the reference without crossing it before the press; the
+    # release then throws the part past it. M is the step's: none.
+    from pilead_fmi.loop import Pulse
+
+    press = Pulse(start=1.0, hold=0.5, ramp=0.02, amplitude=-1.0)
+    tr = trace_of(lambda t: X_REF * (1 - np.exp(-t / 0.1)) * 0.99
+                  + np.where(t > 1.6 - STEP_TIME, 0.5 * X_REF * np.exp(-(t - 1.55) / 0.05)
+                             * np.sin(40 * (t - 1.55)), 0.0), duration=3.0)
+    tr = Trace(Experiment(Controller.p(100.0), X_REF, 3.0, step_time=STEP_TIME,
+                          disturbance=press), DT, tr.channels)
+    r = analyze(tr)
+    assert r.overshoot == 0.0 and r.peak_time is None
+    assert r.disturbance["peak_released"] > 0.2 * X_REF
