@@ -15,13 +15,25 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any
+import os
+from typing import TYPE_CHECKING, Any
 
-import control as ct
 import numpy as np
 
 from .errors import InputError
 from .vocabulary import KINDS, ControllerKind
+
+if TYPE_CHECKING:
+    import control as ct
+
+
+def _ct():
+    """python-control, imported where a controller is first designed (it takes a second to
+    import with the scipy.signal it loads); a controller met before is read from the cache
+    of discretised controllers instead (:func:`_discretize`)."""
+    import control
+
+    return control
 
 __all__ = ["KINDS", "Controller", "Discrete"]
 
@@ -122,11 +134,11 @@ class Controller:
 
     def pi_part(self) -> ct.TransferFunction:
         if self.kind == "P":
-            return ct.tf([self.Kp], [1.0])
-        return ct.tf([self.Kp * self.Ti, self.Kp], [self.Ti, 0.0])
+            return _ct().tf([self.Kp], [1.0])
+        return _ct().tf([self.Kp * self.Ti, self.Kp], [self.Ti, 0.0])
 
     def lead_part(self) -> ct.TransferFunction:
-        return ct.tf([self.K_L * self.tau, self.K_L], [self.alpha * self.tau, 1.0])
+        return _ct().tf([self.K_L * self.tau, self.K_L], [self.alpha * self.tau, 1.0])
 
     def filter_part(self, cutoff: float | None = None) -> ct.TransferFunction:
         """The Butterworth F(s), at ``cutoff`` rad/s (default: the design's filter_hz)."""
@@ -134,7 +146,7 @@ class Controller:
 
         wc = 2 * math.pi * self.filter_hz if cutoff is None else cutoff
         num, den = butter(self.filter_order, wc, analog=True)
-        return ct.tf(num, den)
+        return _ct().tf(num, den)
 
     def transfer_function(self, filter_cutoff: float | None = None) -> ct.TransferFunction:
         """The continuous C(s) of this controller."""
@@ -142,7 +154,8 @@ class Controller:
             return self.pi_part()
         if self.kind == "PI-Lead":
             return self.pi_part() * self.lead_part()
-        pid = ct.tf([self.Kp * self.Ti * self.Td, self.Kp * self.Ti, self.Kp], [self.Ti, 0.0])
+        pid = _ct().tf([self.Kp * self.Ti * self.Td, self.Kp * self.Ti, self.Kp],
+                       [self.Ti, 0.0])
         return pid * self.filter_part(filter_cutoff)
 
     def discretize(self, dt: float) -> Discrete:
@@ -162,6 +175,7 @@ class Controller:
                 raise InputError(f"the PID filter cutoff {self.filter_hz:g} Hz must lie below "
                                  f"the Nyquist frequency {0.5 / dt:g} Hz")
             prewarped = 2.0 / dt * math.tan(wc * dt / 2.0)
+        ct = _ct()
         ss = ct.ss(ct.sample_system(self.transfer_function(prewarped), dt, method="tustin"))
         A = np.ascontiguousarray(np.atleast_2d(ss.A), dtype=np.float64)
         n = A.shape[0]
@@ -212,10 +226,38 @@ class Controller:
                 f"F: Butterworth order {self.filter_order}, {g(self.filter_hz)} Hz")
 
 
+DISCRETE_CACHE_VERSION = 1
+"""Raised when the discretisation changes: the cached controllers are then made anew."""
+
+
 @functools.lru_cache(maxsize=256)
 def _discretize(controller: Controller, dt: float) -> Discrete:
-    """Computed once per controller and sample time: replays and repeated runs reuse it."""
-    return controller._discretize(dt)
+    """Computed once per controller and sample time: replays and repeated runs reuse it, in
+    this process and, through a file cache keyed by the controller and dt, in the next one
+    (the same procedure on the same plant designs the same controllers)."""
+    if controller.kind == "P":
+        return controller._discretize(dt)
+    import json
+
+    from .cache import cache_root, digest
+
+    key = json.dumps([DISCRETE_CACHE_VERSION, controller.params(), repr(dt)], sort_keys=True)
+    path = cache_root() / "discrete" / f"{digest((), key)[:32]}.npz"
+    try:
+        with np.load(path) as z:
+            return Discrete(z["A"], z["B"], z["C"], float(z["D"]), z["Kaw"], float(z["u_min"]),
+                            float(z["u_max"]))
+    except (OSError, KeyError, ValueError):
+        pass
+    d = controller._discretize(dt)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
+        np.savez(tmp, A=d.A, B=d.B, C=d.C, D=d.D, Kaw=d.Kaw, u_min=d.u_min, u_max=d.u_max)
+        os.replace(tmp, path)
+    except OSError:  # a read-only cache costs only the next process's time
+        pass
+    return d
 
 
 def _g(x: float) -> str:
