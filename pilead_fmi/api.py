@@ -24,9 +24,10 @@ from typing import Any
 from . import __version__, report
 from .analysis import AnalysisSettings
 from .errors import InputError, uninterrupted
-from .report import TerminalProgress
+from .progress import TerminalProgress
 from .runners import FMU_TIMEOUT, ChildRunner, open_plant
 from .session import PlantSetup, Session
+from .text import text_report
 from .tuning import TuningResult, TuningSettings, zn_only
 from .tuning import tune as _tune
 from .vocabulary import COMMANDS, LOG_LEVELS, Command, LogLevel
@@ -209,10 +210,12 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 if own_runner:
                     runner.close()
         if plots and error is None:
-            files += report.plots(result, folder, setup.units)
+            from .figures import plots
+
+            files += plots(result, folder, setup.units)
     if error is not None:
         raise error
-    return SessionOutput(data, result, session, folder, files, report.text_report(data))
+    return SessionOutput(data, result, session, folder, files, text_report(data))
 
 
 def _result(result: TuningResult, session: Session, setup: PlantSetup, plant: PlantSpec,

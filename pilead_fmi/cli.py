@@ -370,7 +370,7 @@ def _declared(value: float | None) -> str | None:
 
 def cmd_inspect(args: argparse.Namespace) -> int:
     from .plant import inspect_fmu
-    from .report import table
+    from .text import table
 
     info = inspect_fmu(args.fmu)
     data = info.to_json()

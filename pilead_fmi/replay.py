@@ -278,7 +278,7 @@ def model_fit_contained(log: SessionLog, fmu: str | Path, *,
 
 def model_fit_text(data: dict[str, Any]) -> str:
     """The --against report as a table."""
-    from .report import table
+    from .text import table
 
     rows = [(r["index"], r["step"], r["controller"], r["ticks"], r["rms_error"],
              r["peak_error"], r["fmu_error"] or "") for r in data["experiments"]]

@@ -9,7 +9,7 @@ import math
 import pytest
 from groundtruth import phase_margin, ultimate
 
-from pilead_fmi import api, report
+from pilead_fmi import api, figures
 from pilead_fmi.analysis import phase_margin_deg, zeta_from_overshoot
 from pilead_fmi.cli import main
 from pilead_fmi.control import Controller
@@ -112,7 +112,7 @@ def test_plots_leave_the_users_matplotlib_alone(paper_session, tmp_path):
     matplotlib.use("svg")  # a backend of the user's that is not Agg
     try:
         mine = plt.figure()
-        files = report.plots(paper_session.tuning, tmp_path)
+        files = figures.plots(paper_session.tuning, tmp_path)
         assert matplotlib.get_backend() == "svg" and plt.get_fignums() == [mine.number]
         plt.close(mine)
     finally:

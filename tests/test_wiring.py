@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from test_plant import repack
 
-from pilead_fmi import api, report
+from pilead_fmi import api, figures
 from pilead_fmi.cli import main
 from pilead_fmi.control import Controller
 from pilead_fmi.errors import InputError
@@ -198,7 +198,7 @@ def test_figures_are_labelled_in_the_plants_units(vendor, tmp_path):
                            disturbance_force=0.5)
     axis = PlantSpec(fmu=str(vendor), input="command", output="position", disturbance="load")
     out = api.tune(axis, short, log="off", log_dir=tmp_path, plots=False, progress=False)
-    figs = report.figures(out.tuning, out.session.setup.units)
+    figs = figures.figures(out.tuning, out.session.setup.units)
     labels = {name: [(a.get_xlabel(), a.get_ylabel()) for a in f.axes]
               for name, f in figs.items()}
     assert labels["fig7_overshoot.png"] == [("Kp [A/rad]", "M [%]")]

@@ -1,0 +1,150 @@
+"""The terminal's tables: Table 1, M(Kp), the controllers in the paper's notation, the
+metrics of Section 4, the measured margins and the plant time, all read from the result
+JSON alone (so that replay, batch and a user's own code print the same), in the plant's
+units. Light: it imports neither numpy nor matplotlib, so that ``inspect`` starts at once."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = ["plus_minus", "robustness_text", "table", "text_report", "units_of"]
+
+
+def units_of(plant: dict[str, Any] | None) -> tuple[str, str]:
+    """The input's and the output's unit of a result JSON's plant (V and m where unknown)."""
+    units = (plant or {}).get("units") or {}
+    return units.get("input") or "V", units.get("output") or "m"
+
+
+def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], title: str = "") -> str:
+    """A plain aligned text table."""
+    def fmt(v: Any) -> str:
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                return "-"
+            return f"{v:.4g}"
+        return str(v)
+
+    cells = [[fmt(v) for v in row] for row in rows]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h)
+              for i, h in enumerate(headers)]
+    line = "  ".join(h.rjust(w) for h, w in zip(headers, widths, strict=True))
+    out = [title] if title else []
+    out += [line, "  ".join("-" * w for w in widths)]
+    out += ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
+    return "\n".join(out)
+
+
+def text_report(data: dict[str, Any]) -> str:
+    """Table 1, M(Kp), the controllers in the paper's notation and the metrics table, in
+    the plant's units."""
+    U, Y = units_of(data.get("plant"))
+    gain = f"{U}/{Y}"
+    parts = []
+    if data.get("k_search"):
+        rows = [(r["Kp"], r["M"], r["verdict"]) for r in data["k_search"]]
+        parts.append(table((f"k [{gain}]", "M [%]", "verdict"), rows,
+                           "Section 2: the loop gain k, P control"))
+    if "Kp_bar" in data:
+        parts.append(f"loop gain k = Kp_bar = {data['Kp_bar']:.4g} {gain} "
+                     f"({data['kp_bar_source']})")
+    if "ti_search" in data:
+        rows = [(r["omega_pi"], r["omega_osc"], r["verdict"], r["growth"])
+                for r in data["ti_search"]]
+        parts.append(table(("omega_pi [rad/s]", "omega_osc [rad/s]", "verdict", "growth/cycle"),
+                           rows, "Table 1: step 1, integrator time (Kp = Kp_bar)"))
+        parts.append(f"ultimate 1/Ti_bar = {data['omega_pi_bar']:.4g} rad/s, omega_gc_bar = "
+                     f"{data['omega_gc_bar']:.4g} rad/s  ->  Ti = {data['Ti']:.4g} s (eq. 3.2)")
+    if "kp_scan" in data:
+        rows = [(r["Kp"], r["M"], r["verdict"], "yes" if r["settled"] else "no")
+                for r in sorted(data["kp_scan"], key=lambda r: r["Kp"])]
+        parts.append(table((f"Kp [{gain}]", "M [%]", "verdict", "settled"), rows,
+                           "Fig. 7: step 2, overshoot M(Kp)"))
+        parts.append(f"Kp = {data['Kp']:.4g} {gain} with M = {data['M']:.3g} %  ->  zeta = "
+                     f"{data['zeta']:.3f}, phi_m = {data['phi_m_deg']:.1f} deg (paper's estimate, "
+                     "eqs. 3.4-3.5)")
+        if data.get("gain_note"):
+            parts.append(f"note: {data['gain_note']}")
+    if "zn" in data:
+        z = data["zn"]
+        parts.append(f"Ziegler-Nichols: Ku = {z['Ku']:.4g} {gain}, Tu = {z['Tu']:.4g} s")
+    if data.get("controllers"):
+        parts.append("\n".join(["Controllers:"] + [f"  {v['equation']}"
+                                                   for v in data["controllers"].values()]))
+    if data.get("evaluation"):
+        step_rows, u_rows = [], []
+        for e in data["evaluation"]:
+            m = e["metrics"]
+            d = m.get("disturbance") or {}
+            key = (e["controller"], e["x_ref"], "yes" if e["disturbance"] else "")
+            step_rows.append((*key, m["overshoot"], m["rise_time"], m["settling_time_2"],
+                              m["settling_time_5"], m["steady_state_error"], m["iae"],
+                              d.get("peak_pressed"), d.get("peak_released"),
+                              d.get("recovery_time")))
+            u_rows.append((*key, m["u_peak"], m["u_tv"], m["u_noise"], m["sat_fraction"]))
+        head = ("controller", f"x_ref [{Y}]", "dist")
+        parts.append(table((*head, "M [%]", "t_r [s]", "t_s2 [s]", "t_s5 [s]", f"e_ss [{Y}]",
+                            f"IAE [{Y} s]", f"pressed [{Y}]", f"released [{Y}]",
+                            "recovery [s]"),
+                           step_rows, "Section 4: the response (t_s '-': not settled; "
+                           "disturbance: peak deviation while pressed and after release)"))
+        parts.append(table((*head, f"|u| max [{U}]", f"TV(u) [{U}]", f"u noise [{U}]",
+                            "saturated"),
+                           u_rows, "Section 4: the control effort (Fig. 10)"))
+    if data.get("plant", {}).get("name") == "vcm_actuator" and "Kp" in data:
+        from .paper import comparison
+
+        parts.append(table(("", "paper", "pilead-fmi", "difference"), comparison(data),
+                           "The paper (Section 4) against this run"))
+    if data.get("robustness"):
+        parts.append(robustness_text(data))
+    if data.get("lead_noise"):
+        n = data["lead_noise"]
+        parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} {U} (PI) -> "
+                     f"{n['u_noise_PI_Lead']:.3g} {U} (PI-Lead), x{n['ratio']:.3g}")
+    if data.get("plant_time"):
+        rows = [(step, data["experiments_by_step"][step], sec)
+                for step, sec in data["plant_time"].items()]
+        rows.append(("all", data["experiments"], sum(data["plant_time"].values())))
+        parts.append(table(("step", "experiments", "plant time [s]"), rows,
+                           "Plant time (what a slow FMU or a real axis pays for)"))
+    unfinished = [p for p, done in (data.get("completed_parts") or {}).items() if not done]
+    if unfinished:
+        parts.append(f"not finished: {', '.join(unfinished)} (see the error below)")
+    return "\n\n".join(parts) + "\n"
+
+
+def plus_minus(value: float | None, sd: float | None, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.{digits}g}" + (f" +- {sd:.2g}" if sd is not None else "")
+
+
+def robustness_text(data: dict[str, Any]) -> str:
+    """The measured margins beside the paper's estimate from the overshoot."""
+    rob = data["robustness"]
+    pm = plus_minus
+    rows = [(name, pm(m["pm_deg"], m["pm_deg_sd"]), pm(m["gm_db"], m["gm_db_sd"]),
+             pm(m["ms"], m["ms_sd"]), pm(m["delay_margin_s"], m["delay_margin_s_sd"]),
+             pm(m["omega_c"], m["omega_c_sd"]), f"{m['phi_m_from_M_deg']:.3g}",
+             f"{m['points_used']}/{len(m['points'])}", f"{100 * m['distortion']:.2g}")
+            for name, m in rob.items()]
+    out = [table(("loop", "pm [deg]", "gm [dB]", "Ms", "delay margin [s]", "omega_c [rad/s]",
+                  "phi_m(M) [deg]", "points", "distortion [%]"), rows,
+                 "Robustness, measured: a multisine w added to u at the operating point, "
+                 "L = 1/S - 1 from S = U/W\n(+- one standard deviation from noise and "
+                 "distortion; phi_m(M): the paper's estimate from the overshoot, eqs. 3.4-3.5)")]
+    U, _ = units_of(data.get("plant"))
+    out.append("excitation: " + ", ".join(f"{n} {m['amplitude']:.3g} {U} a tone" for n, m in
+                                          rob.items())
+               + f"; plant time {sum(m['duration'] for m in rob.values()):.3g} s")
+    pi = rob.get("PI")
+    if pi and pi["pm_deg"] is not None:
+        out.append(f"the paper (Section 3.2): M = {pi['M']:.3g} % in [30, 40] % stands for a "
+                   f"phase margin of {pi['phi_m_from_M_deg']:.3g} deg; measured on the PI loop: "
+                   f"{plus_minus(pi['pm_deg'], pi['pm_deg_sd'])} deg")
+    return "\n".join(out)
