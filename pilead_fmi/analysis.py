@@ -12,8 +12,6 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
-from scipy.signal import butter, sosfiltfilt
 
 from .errors import InputError
 from .vocabulary import VERDICTS, Verdict
@@ -200,13 +198,35 @@ def lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
     nyq = 0.5 / dt
     if cutoff_hz >= 0.9 * nyq or len(x) < 16:
         return x.copy()
+    from scipy.signal import butter, sosfiltfilt  # see prewarm: a second of imports
+
     sos = butter(2, cutoff_hz / nyq, output="sos")
     return sosfiltfilt(sos, x)
 
 
-@njit(cache=True)
-def turning_points(y, h):
-    """Indices of alternating maxima and minima that stand out by more than h."""
+def prewarm() -> None:
+    """Import and load what reading a trace needs (scipy.signal, the compiled turning
+    points): about a second, which a session spends here in a thread while its plant's
+    process starts, instead of on its first experiment."""
+    import scipy.signal  # noqa: F401
+
+    turning_points(np.zeros(4), 1.0)
+
+
+_compiled: list = []
+
+
+def turning_points(y: np.ndarray, h: float) -> np.ndarray:
+    """Indices of alternating maxima and minima that stand out by more than h (compiled by
+    numba on first use, from its on-disk cache)."""
+    if not _compiled:
+        from numba import njit
+
+        _compiled.append(njit(cache=True)(_turning_points))
+    return _compiled[0](y, h)
+
+
+def _turning_points(y, h):
     n = y.shape[0]
     out = np.empty(n, dtype=np.int64)
     m = 0

@@ -16,6 +16,7 @@ import datetime as _dt
 import functools
 import os
 import secrets
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -24,8 +25,9 @@ from typing import Any
 from . import __version__, report
 from .analysis import AnalysisSettings
 from .errors import InputError, uninterrupted
+from .plant_process import FMU_TIMEOUT
 from .progress import TerminalProgress
-from .runners import FMU_TIMEOUT, ChildRunner, open_plant
+from .runners import ChildRunner, open_plant
 from .session import PlantSetup, Session
 from .text import text_report
 from .tuning import TuningResult, TuningSettings, zn_only
@@ -158,23 +160,41 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         report.check_writable(json_path)
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
-    own_runner = runner is None
-    if own_runner:
-        if isolate:
-            runner = ChildRunner(plant, references=settings.references,
-                                 fmu_timeout=fmu_timeout)
-            setup = runner.setup
-        else:
-            runner, setup = open_plant(plant, references=settings.references)
-    assert setup is not None
     sid = session_id or new_session_id(command)
     folder = Path(log_dir) / sid
+    result = TuningResult(settings)  # filled as the procedure goes
+    renderer = None
+    own_runner = runner is None
+    try:
+        if plots:  # drawn in a thread as the parts finish; matplotlib imports meanwhile
+            from .figures import Renderer
+
+            folder.mkdir(parents=True, exist_ok=True)
+            renderer = Renderer(result, folder)
+        if own_runner:
+            if isolate:
+                # While the plant's process starts, this one loads what reading traces takes.
+                from .analysis import prewarm
+
+                threading.Thread(target=prewarm, daemon=True, name="prewarm").start()
+                runner = ChildRunner(plant, references=settings.references,
+                                     fmu_timeout=fmu_timeout)
+                setup = runner.setup
+            else:
+                runner, setup = open_plant(plant, references=settings.references)
+    except BaseException:
+        if renderer is not None:
+            renderer.cancel()
+        raise
+    assert setup is not None
     files: list[Path] = []
     recorders: list[Any] = []
     prog = TerminalProgress(enabled=progress, unit=setup.units.get("output", "m"))
     recorder = None
-    result = TuningResult(settings)  # filled as the procedure goes
     session = Session(runner, setup, settings.analysis, settings.seed, recorders, prog)
+    if renderer is not None:
+        renderer.units = setup.units
+        session.part_listeners.append(renderer.part_finished)
     error: BaseException | None = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -209,10 +229,11 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                     recorder.close(data)
                 if own_runner:
                     runner.close()
-        if plots and error is None:
-            from .figures import plots
-
-            files += plots(result, folder, setup.units)
+        if renderer is not None:
+            if error is None:
+                files += renderer.finish()
+            else:
+                renderer.cancel()
     if error is not None:
         raise error
     return SessionOutput(data, result, session, folder, files, text_report(data))

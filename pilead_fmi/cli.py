@@ -348,6 +348,10 @@ def _notes_shown_by_progress(shown: bool) -> Iterator[None]:
 
 
 def cmd_session(args: argparse.Namespace) -> int:
+    if not args.in_process:  # the FMU's process imports on the other core while we do
+        from .plant_process import prestart
+
+        prestart()
     from . import api
 
     with _notes_shown_by_progress(not args.quiet):

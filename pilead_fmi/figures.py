@@ -5,6 +5,8 @@ notebook neither switches the user's backend nor touches their figures)."""
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -15,7 +17,7 @@ from .session import Run
 from .text import plus_minus, units_of
 from .tuning import TuningResult
 
-__all__ = ["figure", "figures", "margins_figure", "plots"]
+__all__ = ["FIGURES", "Renderer", "figure", "figures", "margins_figure", "plots"]
 
 
 def figure(**kwargs: Any) -> Any:
@@ -50,19 +52,22 @@ def plots(result: TuningResult, folder: Path,
 def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dict[str, Any]:
     """Figures that match the paper's Figs. 6-10 in content, and Fig. 11 of the measured
     margins, by file name, in the plant's ``units`` (those of ``PlantSetup.units``; m, V
-    and N where not given).
+    and N where not given): those the result holds the data of.
 
     Each is a Figure of its own drawn by Agg (:func:`figure`): pyplot's state, and with it
     a notebook's backend and figures, is never touched.
     """
+    out = {}
+    for name, _, build in FIGURES:
+        fig = build(result, units)
+        if fig is not None:
+            out[name] = fig
+    return out
+
+
+def fig6(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
+    """Fig. 6: the PI step responses of step 1, the first and the penultimate Ti."""
     U, Y = units_of({"units": units})
-    F = (units or {}).get("disturbance") or "N"
-    out: dict[str, Any] = {}
-
-    def keep(fig: Any, name: str) -> None:
-        fig.tight_layout()
-        out[name] = fig
-
     if result.ti_search and result.ti_search.runs:
         runs = result.ti_search.runs
         decaying = [r for r in runs if r.response.decays]
@@ -77,7 +82,14 @@ def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dic
                title="Fig. 6: PI step response, initial and penultimate Ti")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-        keep(fig, "fig6_ti_search.png")
+        fig.tight_layout()
+        return fig
+    return None
+
+
+def fig7(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
+    """Fig. 7: the overshoot M over Kp of step 2."""
+    U, Y = units_of({"units": units})
     if result.gain:
         pts = sorted((kp, r.response.overshoot) for kp, r in result.gain.points)
         fig = figure(figsize=(6, 4))
@@ -90,7 +102,14 @@ def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dic
         ax.set(xlabel=f"Kp [{U}/{Y}]", ylabel="M [%]", title="Fig. 7: overshoot M over Kp")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-        keep(fig, "fig7_overshoot.png")
+        fig.tight_layout()
+        return fig
+    return None
+
+
+def fig8(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
+    """Fig. 8: PI against PI-Lead at each comparison step."""
+    U, Y = units_of({"units": units})
     steps = [(n, r) for n, r in result.evaluation
              if r.experiment.disturbance is None and n in ("PI", "PI-Lead")]
     if steps:
@@ -105,7 +124,15 @@ def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dic
                title="Fig. 8: PI C(s) against PI-Lead C(s)L(s)")
         ax.legend(fontsize=7, ncol=2)
         ax.grid(alpha=0.3)
-        keep(fig, "fig8_steps.png")
+        fig.tight_layout()
+        return fig
+    return None
+
+
+def fig9(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
+    """Fig. 9: both under the press of the cartridge."""
+    U, Y = units_of({"units": units})
+    F = (units or {}).get("disturbance") or "N"
     dist = [(n, r) for n, r in result.evaluation if r.experiment.disturbance is not None]
     if dist:
         fig = figure(figsize=(8, 5))
@@ -119,7 +146,14 @@ def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dic
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         axd.grid(alpha=0.3)
-        keep(fig, "fig9_disturbance.png")
+        fig.tight_layout()
+        return fig
+    return None
+
+
+def fig10(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
+    """Fig. 10: PI-Lead against ZN-PID, x(t) and u(t)."""
+    U, Y = units_of({"units": units})
     pid = [(n, r) for n, r in result.evaluation if n == "PID"]
     if pid:
         x = pid[0][1].experiment.x_ref
@@ -144,17 +178,15 @@ def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dic
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         axu.grid(alpha=0.3)
-        keep(fig, "fig10_pid.png")
-    fig = margins_figure(result)
-    if fig is not None:  # its own constrained layout
-        out["fig11_margins.png"] = fig
-    return out
+        fig.tight_layout()
+        return fig
+    return None
 
 
 COLOURS = {"PI": "C0", "PI-Lead": "C1", "PID": "C2"}
 
 
-def margins_figure(result: TuningResult) -> Any:
+def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
     """Fig. 11: the measured L of every loop, as a Bode plot with the crossovers and the
     phase crossing marked, and as a Nyquist plot with each loop's Ms circle (the points of
     the Nyquist curve within 1 / Ms of -1). Points left out (below the SNR threshold) are
@@ -206,3 +238,65 @@ def margins_figure(result: TuningResult) -> Any:
     ax_mag.legend(fontsize=7, loc="lower left")
     ax_nq.legend(fontsize=8)
     return fig
+
+
+FIGURES: tuple[tuple[str, str, Any], ...] = (
+    ("fig6_ti_search.png", "pilead", fig6),
+    ("fig7_overshoot.png", "pilead", fig7),
+    ("fig8_steps.png", "comparison", fig8),
+    ("fig9_disturbance.png", "comparison", fig9),
+    ("fig10_pid.png", "comparison", fig10),
+    ("fig11_margins.png", "robustness", margins_figure),
+)
+"""Each figure's file, the part of the procedure that gives its data, and its builder."""
+
+
+class Renderer:
+    """The session's PNGs, drawn in a thread of their own as the procedure goes: each as
+    soon as the part that gives its data finished (:meth:`part_finished`), while this
+    process waits for the plant's (the loop runs there), and the rest at :meth:`finish`.
+    matplotlib is imported in the thread at once, beside the plant's start-up."""
+
+    def __init__(self, result: TuningResult, folder: Path,
+                 units: Mapping[str, str] | None = None):
+        self.result, self.folder, self.units = result, folder, units
+        self._parts: queue.Queue[str | None] = queue.Queue()
+        self._done: dict[str, Path] = {}
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True, name="figures")
+        self._thread.start()
+
+    def part_finished(self, part: str) -> None:
+        self._parts.put(part)
+
+    def _draw(self, name: str, build: Any) -> None:
+        fig = build(self.result, self.units)
+        if fig is not None:
+            fig.savefig(self.folder / name, dpi=110)
+            self._done[name] = self.folder / name
+
+    def _run(self) -> None:
+        try:
+            figure()  # matplotlib's import, while the plant starts
+            while (part := self._parts.get()) is not None:
+                for name, needs, build in FIGURES:
+                    if needs == part and name not in self._done:
+                        self._draw(name, build)
+        except BaseException as exc:  # raised again by finish
+            self._error = exc
+
+    def finish(self) -> list[Path]:
+        """Wait for the thread, draw what the parts did not announce; the PNGs' paths."""
+        self._parts.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        for name, _, build in FIGURES:
+            if name not in self._done:
+                self._draw(name, build)
+        return [self._done[name] for name, _, _ in FIGURES if name in self._done]
+
+    def cancel(self) -> None:
+        """Stop drawing (the session failed): what is drawn stays."""
+        self._parts.put(None)
+        self._thread.join()

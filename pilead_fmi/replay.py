@@ -270,7 +270,7 @@ def model_fit_contained(log: SessionLog, fmu: str | Path, *,
                         fmu_timeout: float | None = None, **kwargs: Any) -> dict[str, Any]:
     """:func:`model_fit` in a supervised child process: a crash or hang of the FMU is one
     error (PlantFailed), not the end of this process."""
-    from .runners import FMU_TIMEOUT, PlantProcess
+    from .plant_process import FMU_TIMEOUT, PlantProcess
 
     with PlantProcess(Path(fmu).name, fmu_timeout or FMU_TIMEOUT) as proc:
         return proc.model_fit(str(log.path), str(fmu), **kwargs)

@@ -9,17 +9,10 @@ derives its setup (envelope, feed-forward, rest position), and the log standing 
 
 from __future__ import annotations
 
-import collections
-import contextlib
 import dataclasses
 import logging
-import math
 import os
-import shutil
 import sys
-import tempfile
-import threading
-import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -27,21 +20,19 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .build import build_fmu
-from .errors import USAGE, CannotFinish, InputError, PlantFailed, printable
+from .errors import CannotFinish, InputError
 from .loop import Envelope, Experiment, Trace, Wiring, simulate
 from .plant import DT, Plant, inspect_fmu
+from .plant_process import FMU_TIMEOUT, PlantProcess
 from .session import PlantSetup
-from .supervise import Child, ChildDied, ChildTimeout, RemoteError, serve
+from .supervise import serve
 from .wiring import PlantSpec, Roles, check_wiring, input_range, units
-
-fmu_log = logging.getLogger("pilead_fmi.fmu")
-"""What FMUs print to stdout and stderr, line by line (shown with -v)."""
 
 if TYPE_CHECKING:
     from .record import RecordedExperiment, SessionLog
 
-__all__ = ["DEFAULT_TRAVEL_STEPS", "FMU_TIMEOUT", "TRAVEL_MARGIN", "ChildRunner", "FmuRunner",
-           "LogRunner", "PlantProcess", "open_plant"]
+__all__ = ["DEFAULT_TRAVEL_STEPS", "TRAVEL_MARGIN", "ChildRunner", "FmuRunner", "LogRunner",
+           "open_plant"]
 
 
 class FmuRunner:
@@ -221,154 +212,6 @@ class LogRunner:
 
 
 # -- the FMU in a supervised child process --------------------------------------------------
-
-FMU_TIMEOUT = 60.0
-"""Seconds one FMU call (or the loop, between two of its ticks) may go without progress
-before the FMU counts as hung. No healthy model comes near it: a tick of the slowest FMU
-tried (OpenModelica with CVODE inside) takes 0.15 ms and its initialisation well under a
-second; the largest legitimate stall is a first initialisation that extracts or compiles."""
-
-OUTPUT_LINES = 2000
-"""The most lines of an FMU's own output kept between two experiments (the rest counted)."""
-
-_PLANT_CHILD = "from pilead_fmi.runners import serve_plant; serve_plant()"
-
-
-def _shared_folder() -> Path:
-    """A private folder in memory (/dev/shm where there is one) for the traces the child
-    hands over: the child writes each trace there once and this process maps it, so a
-    trace crosses the process boundary without being pickled or copied again."""
-    base = Path("/dev/shm") if os.access("/dev/shm", os.W_OK) else Path(tempfile.gettempdir())
-    for old in base.glob("pilead-fmi-*"):  # left behind by a process that was killed
-        with contextlib.suppress(ValueError, OSError):
-            pid = int(old.name.split("-")[2])
-            if not _alive(pid):
-                shutil.rmtree(old, ignore_errors=True)
-    return Path(tempfile.mkdtemp(prefix=f"pilead-fmi-{os.getpid()}-", dir=base))
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-class _Output:
-    """Collects what the child process writes to its stdout and stderr (the FMU's own
-    prints, and faulthandler's report of a crash), line by line, in a thread."""
-
-    def __init__(self) -> None:
-        self.read_fd, self.write_fd = os.pipe()
-        self._lines: collections.deque[str] = collections.deque(maxlen=OUTPUT_LINES)
-        self.dropped = 0
-        self.tail: collections.deque[str] = collections.deque(maxlen=3)
-        """The FMU's own last lines (not the crash report), beside the error they explain."""
-        self._crashed = False
-        self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._pump, daemon=True, name="fmu-output")
-        self._thread.start()
-
-    def _pump(self) -> None:
-        with open(self.read_fd, "rb", closefd=True) as f:
-            for raw in f:
-                line = printable(raw.decode(errors="replace").rstrip("\r\n"))
-                fmu_log.info("%s", line)
-                with self._lock:
-                    if len(self._lines) == self._lines.maxlen:
-                        self.dropped += 1
-                    self._lines.append(line)
-                    # faulthandler's report of a crash ends what the FMU itself printed
-                    self._crashed = self._crashed or line.startswith("Fatal Python error")
-                    if not self._crashed and line.strip():
-                        self.tail.append(line)
-
-    def drain(self) -> list[str]:
-        with self._lock:
-            lines, self._lines = list(self._lines), collections.deque(maxlen=OUTPUT_LINES)
-            if self.dropped:
-                lines.append(f"({self.dropped} more lines of FMU output not kept)")
-                self.dropped = 0
-        return lines
-
-    def settle(self) -> None:
-        """Give the pump a moment to take in what a dying child wrote last."""
-        time.sleep(0.05)
-
-
-class PlantProcess:
-    """A supervised child process for FMU calls (see :mod:`pilead_fmi.supervise`).
-
-    A crash (any signal) or a hang of an FMU call ends the request with
-    :class:`~pilead_fmi.errors.PlantFailed`, naming the FMU and the call, instead of this
-    process. ``fmu_timeout`` bounds how long one FMU call, or the loop between two ticks,
-    may go without progress. What the FMU prints goes to :meth:`drain` (and the
-    ``pilead_fmi.fmu`` logger), never to our stdout.
-    """
-
-    def __init__(self, name: str, fmu_timeout: float = FMU_TIMEOUT):
-        if not (isinstance(fmu_timeout, int | float) and math.isfinite(fmu_timeout)
-                and fmu_timeout > 0):
-            raise InputError(f"the FMU timeout must be a positive number of seconds (got "
-                             f"{fmu_timeout})")
-        self.fmu_timeout = float(fmu_timeout)
-        self.name = name
-        self._folder = _shared_folder()
-        self._output = _Output()
-        self._child = Child(_PLANT_CHILD, stderr=self._output.write_fd)
-        self._child.start()
-        os.close(self._output.write_fd)  # the child holds it now: its end closes the pump
-
-    def call(self, kind: str, payload: Any, doing: str) -> Any:
-        """One request to the child; its failures as our errors."""
-        try:
-            return self._child.call(kind, payload, self.fmu_timeout)
-        except ChildTimeout:
-            what = self._child.last_beat[0] if self._child.last_beat else doing
-            raise PlantFailed(f"{self.name} hung in {what}: no progress for "
-                              f"{self.fmu_timeout:g} s, so its process was killed (a hung C "
-                              "call cannot be cancelled; raise --fmu-timeout if it is only "
-                              "slow)") from None
-        except ChildDied as exc:
-            what = self._child.last_beat[0] if self._child.last_beat else doing
-            self._output.settle()
-            tail = list(self._output.tail)
-            last = f"; it printed last: {' | '.join(tail)}" if tail else ""
-            raise PlantFailed(f"{self.name} crashed in {what}: {exc}{last}") from None
-        except RemoteError as exc:
-            if isinstance(exc.error, InputError | PlantFailed):
-                raise exc.error from None
-            if exc.kind == "StepFailed":
-                raise PlantFailed(exc.message) from None
-            if exc.exit_code == USAGE:
-                raise InputError(exc.message) from None
-            if exc.exit_code is not None:
-                raise CannotFinish(exc.message) from None
-            fmu_log.debug("%s", exc.trace)
-            raise CannotFinish(f"{self.name}: internal error in the plant's process while "
-                               f"{doing}: {exc.kind}: {exc.message} (run with -v for the "
-                               "traceback)") from None
-
-    def model_fit(self, log_path: str, fmu: str, **kwargs: Any) -> dict[str, Any]:
-        """``replay --against`` here: the model driven open loop by the log's u(t)."""
-        return self.call("model_fit", (log_path, fmu, kwargs), "driving the FMU open loop")
-
-    def drain(self) -> list[str]:
-        """What the FMU printed since the last call (control characters escaped)."""
-        return self._output.drain()
-
-    def close(self) -> None:
-        self._child.close()
-        shutil.rmtree(self._folder, ignore_errors=True)
-
-    def __enter__(self) -> PlantProcess:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
 
 
 class ChildRunner(PlantProcess):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -144,6 +144,8 @@ class Session:
         self.progress = progress
         self.runs: list[Run] = []
         self.notes: list[tuple[int, str]] = []
+        self.part_listeners: list[Callable[[str], None]] = []
+        """Called with a part's name when it finished (the figures are drawn then)."""
         self._beyond_range = False
 
     def run(self, experiment: Experiment) -> Run:
@@ -192,6 +194,11 @@ class Session:
         for line in drain() if drain else ():
             for r in self.recorders:
                 r.note(f"FMU output: {line}", logging.INFO)
+
+    def part_finished(self, name: str) -> None:
+        """A part of the procedure (:data:`pilead_fmi.tuning.PARTS`) has finished."""
+        for listener in self.part_listeners:
+            listener(name)
 
     def note(self, message: str, level: int = logging.INFO) -> None:
         """A decision or a finding of the procedure, for the log and the display."""

@@ -892,6 +892,7 @@ def _part(session: Session, result: TuningResult, name: str, fn: Callable[[], An
         session.note(f"{name} did not finish: {exc}", logging.INFO)
         return False
     result.parts[name] = True
+    session.part_finished(name)
     return True
 
 
