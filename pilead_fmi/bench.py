@@ -30,6 +30,7 @@ machine's load during the bench shifts all three alike and leaves ``fast_over_c`
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import math
 import os
@@ -422,7 +423,64 @@ def run(seconds: float = 10.0, repeat: int = 5,
         c_loop_max_abs_diff=worst, fmu=fmu)
 
 
-def text(res: BenchResult) -> str:
+# -- what users feel: a whole command, a batch -----------------------------------------------
+
+
+TUNE_REPEAT = 3
+"""The whole tune's wall time is the median of this many runs."""
+
+BATCH_MATRIX = """[scenario]
+procedure = "both"
+log = "summary"
+plots = false
+
+[matrix]
+seed = [1, 2, 3, 4]
+"""
+"""The 4-scenario matrix of the batch speed-up: the default tune of the built-in plant."""
+
+
+def _cli(*args: str, cwd: Path) -> float:
+    """Wall seconds of ``pilead-fmi ARGS`` in a fresh process, as a user runs it."""
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "pilead_fmi.cli", *args], cwd=cwd,
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode not in (0, 1):
+        detail = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]
+        raise CannotFinish(f"the bench's `pilead-fmi {args[0]}` failed: {detail}")
+    return wall
+
+
+def tune_cost(fast_ticks_per_s: float, repeat: int = TUNE_REPEAT) -> dict[str, float | int]:
+    """A whole default ``tune`` from the command line (full log, plots), median of
+    ``repeat``, against the time its ticks take at the fast path's rate: what the command
+    costs beyond its own simulation."""
+    with tempfile.TemporaryDirectory(prefix="pilead-bench-") as tmp:
+        walls = [_cli("tune", "--quiet", "--log-dir", tmp, cwd=Path(tmp))
+                 for _ in range(repeat)]
+        result = json.loads(next(Path(tmp).glob("*/result.json")).read_text())
+    loop = result["ticks"] / fast_ticks_per_s
+    wall = statistics.median(walls)
+    return {"tune_wall_s": wall, "tune_loop_s": loop, "tune_overhead_ratio": wall / loop,
+            "plant_seconds": sum(result["plant_time"].values()),
+            "experiments": result["experiments"], "tune_repeat": repeat}
+
+
+def batch_speedup(jobs: int = 2) -> dict[str, float]:
+    """``batch --jobs N`` against ``--jobs 1`` on :data:`BATCH_MATRIX`, one run each."""
+    with tempfile.TemporaryDirectory(prefix="pilead-bench-") as tmp:
+        matrix = Path(tmp) / "matrix.toml"
+        matrix.write_text(BATCH_MATRIX)
+        one = _cli("batch", str(matrix), "--jobs", "1", "--out", str(Path(tmp) / "one"),
+                   cwd=Path(tmp))
+        many = _cli("batch", str(matrix), "--jobs", str(jobs), "--out",
+                    str(Path(tmp) / "many"), cwd=Path(tmp))
+    return {"batch_jobs1_s": one, f"batch_jobs{jobs}_s": many, "batch_speedup": one / many,
+            "batch_jobs": jobs}
+
+
+def text(res: BenchResult, extra: dict[str, Any] | None = None) -> str:
     """The aligned table that ``pilead-fmi bench`` prints, and its verdicts."""
     c = res.c_loop_ticks_per_s
     rows = [
@@ -455,18 +513,34 @@ def text(res: BenchResult) -> str:
         worst = "NaNs or run lengths differ" if res.c_loop_max_abs_diff is None else \
             f"largest difference {res.c_loop_max_abs_diff:.3g}"
         out.append(f"WARNING: the C loop does NOT reproduce the fast path ({worst})")
+    e = extra or {}
+    if "tune_wall_s" in e:
+        out.append(f"a whole `pilead-fmi tune` (full log, plots; median of {e['tune_repeat']}): "
+                   f"{e['tune_wall_s']:.2f} s wall; its {e['experiments']} experiments "
+                   f"({e['plant_seconds']:.1f} s of plant time) take {e['tune_loop_s']:.2f} s "
+                   f"in the fast path: x{e['tune_overhead_ratio']:.2f}")
+    if "batch_speedup" in e:
+        n = e["batch_jobs"]
+        out.append(f"batch of 4 default tunes: --jobs 1 {e['batch_jobs1_s']:.2f} s, --jobs {n} "
+                   f"{e[f'batch_jobs{n}_s']:.2f} s: x{e['batch_speedup']:.2f}")
     return "\n".join(out) + "\n"
 
 
 def main(*, json: str | os.PathLike | None = None, repeat: int = 5,
-         seconds: float = 10.0) -> int:
+         seconds: float = 10.0, tune: bool = True, batch: bool = False) -> int:
     """``pilead-fmi bench``: run, print the table (unless ``json`` is "-", stdout) and write
-    the JSON to ``json``; returns the exit code."""
+    the JSON to ``json``; returns the exit code. ``tune`` adds a whole default tune from the
+    command line, ``batch`` the speed-up of ``batch --jobs 2``."""
     res = run(seconds=seconds, repeat=repeat, json=json)
+    extra: dict[str, Any] = {}
+    if tune:
+        extra.update(tune_cost(res.fast_ticks_per_s))
+    if batch:
+        extra.update(batch_speedup())
     if json is not None:
-        report.write_json(res.to_json(), json)
+        report.write_json(res.to_json() | extra, json)
     if json != "-":
-        sys.stdout.write(text(res))
+        sys.stdout.write(text(res, extra))
     if not res.c_loop_reproduces_fast:
         # A warning, not a failure: the numbers stand, but they no longer compare like work.
         print("pilead-fmi bench: warning: the C loop's trace differs from the fast path's, so "

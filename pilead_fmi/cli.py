@@ -280,6 +280,10 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--json", metavar="PATH", help="write the numbers as JSON ('-': stdout)")
     n.add_argument("--repeat", type=int, default=5, help="repetitions (median is reported)")
     n.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per path")
+    n.add_argument("--no-tune", action="store_true",
+                   help="leave out the whole `tune` from the command line (3 runs)")
+    n.add_argument("--batch", action="store_true",
+                   help="also time `batch --jobs 2` against `--jobs 1` on 4 default tunes")
 
     m = sub.add_parser("batch", epilog=EPILOG, help="run a TOML matrix of co-simulations",
                        description="Expand a scenario matrix and run every scenario in its own "
@@ -424,7 +428,8 @@ def cmd_build(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import main as bench_main
 
-    return bench_main(json=args.json, repeat=args.repeat, seconds=args.seconds)
+    return bench_main(json=args.json, repeat=args.repeat, seconds=args.seconds,
+                      tune=not args.no_tune, batch=args.batch)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:

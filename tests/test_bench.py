@@ -19,7 +19,8 @@ from pilead_fmi.runners import open_plant
 def test_bench_smoke(actuator, tmp_path, capsys):
     del actuator  # built into the session's cache, where the bench finds it
     out = tmp_path / "bench.json"
-    code = cli.main(["bench", "--seconds", "0.2", "--repeat", "1", "--json", str(out)])
+    code = cli.main(["bench", "--seconds", "0.2", "--repeat", "1", "--no-tune", "--json",
+                     str(out)])
     assert code == 0
     data = json.loads(out.read_text())
     for key in bench.KEYS:
