@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import logging
 import math
@@ -33,7 +32,7 @@ from xml.etree import ElementTree as ET
 import fmpy
 
 from .builtin import MODELS
-from .cache import cache_root, locked
+from .cache import cache_root, digest, locked
 from .errors import InputError
 
 log = logging.getLogger(__name__)
@@ -118,20 +117,10 @@ def _headers(fmi_version: int) -> list[Path]:
     return sorted(code.glob(f"fmi{fmi_version}*.h"))
 
 
-def _digest(paths: list[Path], *extra: str) -> str:
-    h = hashlib.sha256()
-    for p in paths:
-        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
-    for e in extra:
-        h.update(e.encode() + b"\0")
-    return h.hexdigest()
-
-
 def model_token(src: Path) -> str:
     """The GUID (FMI 2) and instantiation token (FMI 3): a hash of the model's own sources."""
-    digest = _digest(sorted(src.glob("*.c")) + sorted(src.glob("*.h")))
-    return "{" + str(uuid.UUID(digest[:32])) + "}"
-
+    key = digest(sorted(src.glob("*.c")) + sorted(src.glob("*.h")))
+    return "{" + str(uuid.UUID(key[:32])) + "}"
 
 
 def _run(cmd: list[str], what: str, cwd: Path) -> str:
@@ -161,7 +150,7 @@ def build_fmu(model: str | os.PathLike = "vcm_actuator", fmi_version: int = 2,
     name = src.name
     cc = compiler()
     sources = _sources(src, fmi_version)
-    key = _digest(sources + _headers(fmi_version) + [Path(__file__)],
+    key = digest(sources + _headers(fmi_version) + [Path(__file__)],
                   _compiler_version(tuple(cc)), " ".join(CFLAGS), str(fmi_version))
     out = cache_root() / "fmu" / f"{name}-{key[:16]}"
     fmu = out / f"{name}-fmi{fmi_version}.fmu"
