@@ -125,9 +125,15 @@ def main(matrix: str | Path, *, jobs: int = 1, scheduler: str | None = None,
     print(f"pilead-fmi batch: {c['scenarios']} scenarios, {c['passed']} passed, {c['failed']} "
           f"failed, {c['errors']} errors in {report['wall_time']:.1f} s; reports in "
           f"{files[0].parent}", file=sys.stderr)
+    cut = [s for s in report["scenarios"] if s["error_kind"] == "interrupted"]
     for s in report["scenarios"]:
-        if s["status"] != "pass":
+        if s["status"] != "pass" and s not in cut:
             print(f"  {s['status']}: {s['id']}: {s['reason']}", file=sys.stderr)
+    if report["exit_code"] in (INTERRUPTED, TERMINATED):
+        signal = "Ctrl-C" if report["exit_code"] == INTERRUPTED else "SIGTERM"
+        print(f"pilead-fmi batch: interrupted by {signal}: the reports hold the "
+              f"{c['scenarios'] - len(cut)} scenarios that finished, the other {len(cut)} "
+              "are marked interrupted", file=sys.stderr)
     if json:
         print(_json.dumps(report, indent=2))
     return int(report["exit_code"])
