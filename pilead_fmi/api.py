@@ -166,11 +166,11 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     renderer = None
     own_runner = runner is None
     try:
-        if plots:  # drawn in a thread as the parts finish; matplotlib imports meanwhile
+        if plots:  # drawn in a process of their own as the parts finish
             from .figures import Renderer
 
             folder.mkdir(parents=True, exist_ok=True)
-            renderer = Renderer(result, folder)
+            renderer = Renderer(result, folder, process=isolate)
         if own_runner:
             if isolate:
                 # While the plant's process starts, this one loads what reading traces takes.

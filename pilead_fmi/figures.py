@@ -4,7 +4,9 @@ notebook neither switches the user's backend nor touches their figures)."""
 
 from __future__ import annotations
 
+import io
 import math
+import pickle
 import queue
 import threading
 from collections.abc import Mapping
@@ -13,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .loop import Trace
 from .session import Run
 from .text import plus_minus, units_of
 from .tuning import TuningResult
@@ -169,7 +172,7 @@ def fig10(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         axu.set(xlabel="t [s]", ylabel=f"u [{U}]")
         # The derivative kick is a single tick of hundreds of volts: show the dither beside it.
         u_all = np.concatenate([r.trace.u[np.isfinite(r.trace.u)] for _, r in pair])
-        lo, hi = np.percentile(u_all, [0.5, 99.5])
+        lo, hi = _percentiles_over_time([r.trace for _, r in pair], "u", (0.5, 99.5))
         pad = 0.2 * (hi - lo) + 0.5
         if u_all.max() > hi + pad or u_all.min() < lo - pad:
             axu.set_ylim(lo - pad, hi + pad)
@@ -181,6 +184,23 @@ def fig10(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         fig.tight_layout()
         return fig
     return None
+
+
+def _percentiles_over_time(traces: list[Trace], channel: str,
+                           q: tuple[float, ...]) -> np.ndarray:
+    """Percentiles of a channel over the time it holds each value: from every tick, the
+    percentiles; from a thinned trace (:func:`thin`), whose ticks are not evenly spaced,
+    close to them (within a tenth of their range on the session's u: axis limits)."""
+    values, weights = [], []
+    for tr in traces:
+        v, t = tr.channels[channel], tr.t
+        ok = np.isfinite(v)
+        values.append(v[ok])
+        weights.append(np.diff(t, append=t[-1] + tr.dt)[ok])
+    v, w = np.concatenate(values), np.concatenate(weights)
+    order = np.argsort(v)
+    share = np.cumsum(w[order])
+    return np.interp(np.asarray(q) / 100.0 * share[-1], share, v[order])
 
 
 COLOURS = {"PI": "C0", "PI-Lead": "C1", "PID": "C2"}
@@ -251,52 +271,167 @@ FIGURES: tuple[tuple[str, str, Any], ...] = (
 """Each figure's file, the part of the procedure that gives its data, and its builder."""
 
 
+BUCKETS = 600
+"""Columns a trace is thinned to for the figure process: one for about every pixel of the
+widest axes (7 in at 110 dpi) and each keeps its extremes, so the curves look the same as
+drawn from every tick."""
+
+DRAWN = ("t", "r", "y_measured", "u", "d")
+"""The channels the figures draw (the figure process gets only these)."""
+
+
+def thin(trace: Trace, buckets: int = BUCKETS) -> Trace:
+    """The trace at the ticks that draw it: its :data:`DRAWN` channels, in each of
+    ``buckets`` columns at the first tick and at every channel's minimum and maximum (so
+    peaks, kicks and limits stay where they are), all channels at the same ticks."""
+    channels = {k: v for k, v in trace.channels.items() if k in DRAWN}
+    n = trace.n
+    size = -(-n // buckets)
+    if size > 3:
+        whole = (n // size) * size
+        start = np.arange(0, whole, size)
+        keep = [start, np.arange(whole, n), [n - 1]]
+        for v in channels.values():
+            block = v[:whole].reshape(-1, size)
+            block = np.where(np.isfinite(block), block, 0.0)
+            keep += [start + block.argmin(axis=1), start + block.argmax(axis=1)]
+        ticks = np.unique(np.concatenate(keep).astype(np.int64))
+        channels = {k: v[ticks] for k, v in channels.items()}
+    return Trace(trace.experiment, trace.dt, channels, trace.aborted, trace.index,
+                 trace.seed, trace.extras, trace.fmu_failed)
+
+
+class _ThinPickler(pickle.Pickler):
+    """Pickles a result with every trace thinned (:func:`thin`)."""
+
+    def reducer_override(self, obj: Any) -> Any:
+        if type(obj) is Trace:
+            return thin(obj).__reduce_ex__(pickle.HIGHEST_PROTOCOL)
+        return NotImplemented
+
+
+def thinned(result: TuningResult) -> bytes:
+    """The result as the figure process reads it (its traces thinned)."""
+    out = io.BytesIO()
+    _ThinPickler(out, pickle.HIGHEST_PROTOCOL).dump(result)
+    return out.getvalue()
+
+
+def _draw_in_child(payload: tuple[bytes, Any, str, list[str]], beat: Any) -> list[str]:
+    data, units, folder, names = payload
+    result = pickle.loads(data)
+    drawn = []
+    for name, _, build in FIGURES:
+        if name in names:
+            with beat.doing(f"drawing {name}"):
+                fig = build(result, units)
+                if fig is not None:
+                    fig.savefig(Path(folder) / name, dpi=110)
+                    drawn.append(name)
+    return drawn
+
+
+def _figure_child_setup() -> None:
+    figure()  # matplotlib's import, before the first request
+
+
+def serve_figures() -> None:
+    """The figure process: draw the PNGs it is sent until closed."""
+    from .supervise import serve
+
+    serve({"draw": _draw_in_child}, setup=_figure_child_setup)
+
+
+DRAW_STALL = 300.0
+"""Seconds the figure process may take for one part's PNGs before it counts as hung (they
+take well under a second each)."""
+
+
 class Renderer:
-    """The session's PNGs, drawn in a thread of their own as the procedure goes: each as
-    soon as the part that gives its data finished (:meth:`part_finished`), while this
-    process waits for the plant's (the loop runs there), and the rest at :meth:`finish`.
-    matplotlib is imported in the thread at once, beside the plant's start-up."""
+    """The session's PNGs, drawn as the procedure goes: each as soon as the part that gives
+    its data finished (:meth:`part_finished`), and the rest at :meth:`finish`.
+
+    With ``process`` (the command line's sessions) they are drawn in a process of their own
+    on the other core: matplotlib is pure Python for the most part, and in a thread here it
+    would hold this process's GIL for a second and a half while the procedure reads its
+    traces. The result is sent to it as each part finishes, its traces thinned to what
+    draws them (:func:`thinned`). Without it, in a thread (a batch scenario, already one
+    process per core). matplotlib is imported at once, beside the plant's start-up."""
 
     def __init__(self, result: TuningResult, folder: Path,
-                 units: Mapping[str, str] | None = None):
+                 units: Mapping[str, str] | None = None, process: bool = False):
         self.result, self.folder, self.units = result, folder, units
-        self._parts: queue.Queue[str | None] = queue.Queue()
+        self._parts: queue.Queue[tuple[list[str], bytes | None] | None] = queue.Queue()
         self._done: dict[str, Path] = {}
         self._error: BaseException | None = None
+        self._child = None
+        if process:
+            from .supervise import Child
+
+            # Niced: the figures wait for the first part anyway, while the plant's process
+            # and this one import on the same two cores.
+            self._child = Child("import os; os.nice(10); "
+                                "from pilead_fmi.figures import serve_figures; serve_figures()")
+            self._child.start()
         self._thread = threading.Thread(target=self._run, daemon=True, name="figures")
         self._thread.start()
 
     def part_finished(self, part: str) -> None:
-        self._parts.put(part)
+        """Called by the session (in its thread, between two experiments: the result does
+        not change while it is read here)."""
+        names = [name for name, needs, _ in FIGURES if needs == part]
+        if names:
+            self._parts.put((names, thinned(self.result) if self._child else None))
 
-    def _draw(self, name: str, build: Any) -> None:
-        fig = build(self.result, self.units)
-        if fig is not None:
-            fig.savefig(self.folder / name, dpi=110)
-            self._done[name] = self.folder / name
+    def _draw(self, names: list[str], data: bytes | None) -> None:
+        if self._child is None:
+            for name, _, build in FIGURES:
+                if name in names:
+                    fig = build(self.result, self.units)
+                    if fig is not None:
+                        fig.savefig(self.folder / name, dpi=110)
+                        self._done[name] = self.folder / name
+            return
+        from .supervise import RemoteError
+
+        try:
+            drawn = self._child.call("draw", (data, self.units, str(self.folder), names),
+                                     DRAW_STALL)
+        except RemoteError as exc:
+            raise exc.error or exc from None
+        self._done.update((name, self.folder / name) for name in drawn)
 
     def _run(self) -> None:
         try:
-            figure()  # matplotlib's import, while the plant starts
-            while (part := self._parts.get()) is not None:
-                for name, needs, build in FIGURES:
-                    if needs == part and name not in self._done:
-                        self._draw(name, build)
+            if self._child is None:
+                figure()  # matplotlib's import, while the plant starts
+            while (job := self._parts.get()) is not None:
+                names, data = job
+                self._draw([n for n in names if n not in self._done], data)
         except BaseException as exc:  # raised again by finish
             self._error = exc
 
     def finish(self) -> list[Path]:
-        """Wait for the thread, draw what the parts did not announce; the PNGs' paths."""
+        """Wait for the drawing, draw what the parts did not announce; the PNGs' paths."""
         self._parts.put(None)
         self._thread.join()
-        if self._error is not None:
-            raise self._error
-        for name, _, build in FIGURES:
-            if name not in self._done:
-                self._draw(name, build)
+        try:
+            if self._error is not None:
+                raise self._error
+            rest = [name for name, _, _ in FIGURES if name not in self._done]
+            if rest:
+                self._draw(rest, thinned(self.result) if self._child else None)
+        finally:
+            self._close()
         return [self._done[name] for name, _, _ in FIGURES if name in self._done]
 
     def cancel(self) -> None:
         """Stop drawing (the session failed): what is drawn stays."""
         self._parts.put(None)
         self._thread.join()
+        self._close()
+
+    def _close(self) -> None:
+        if self._child is not None:
+            self._child.close()
+            self._child = None

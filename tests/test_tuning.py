@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 from groundtruth import phase_margin, ultimate
 
@@ -121,6 +122,34 @@ def test_plots_leave_the_users_matplotlib_alone(paper_session, tmp_path):
                                        "fig8_steps.png", "fig9_disturbance.png",
                                        "fig10_pid.png", "fig11_margins.png"]
     assert all(f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in files)
+
+
+def test_the_figure_process_draws_from_thinned_traces(paper_session):
+    """The session's PNGs come from a process of their own, sent the result with its traces
+    thinned: every drawn channel's extremes, the first and last tick kept, a tenth of the
+    bytes, and fig10's axis limits (percentiles over time) within a tenth of the range they
+    span as from every tick."""
+    import pickle
+
+    names = {f.name for f in paper_session.files if f.suffix == ".png"}
+    assert names == {name for name, _, _ in figures.FIGURES}
+    traces = [r.trace for _, r in paper_session.tuning.evaluation]
+    for tr in traces:
+        th = figures.thin(tr)
+        assert th.n < tr.n / 3 and th.t[0] == tr.t[0] and th.t[-1] == tr.t[-1]
+        assert np.all(np.diff(th.t) > 0) and set(th.channels) == set(figures.DRAWN)
+        for name in figures.DRAWN:
+            v = tr.channels[name]
+            if np.isfinite(v).any():
+                assert np.nanmax(th.channels[name]) == np.nanmax(v)
+                assert np.nanmin(th.channels[name]) == np.nanmin(v)
+    full = np.percentile(np.concatenate([tr.u for tr in traces]), [0.5, 99.5])
+    over_time = figures._percentiles_over_time([figures.thin(tr) for tr in traces], "u",
+                                               (0.5, 99.5))
+    spread = full[1] - full[0]
+    assert np.all(np.abs(over_time - full) < 0.1 * spread)
+    sent = figures.thinned(paper_session.tuning)
+    assert len(sent) < len(pickle.dumps(paper_session.tuning, protocol=5)) / 10
 
 
 LINEAR = [(0.07, 0.016, 0.012, 300.0), (0.04, 0.01, 0.02, 400.0)]
