@@ -355,8 +355,8 @@ class Renderer:
     on the other core: matplotlib is pure Python for the most part, and in a thread here it
     would hold this process's GIL for a second and a half while the procedure reads its
     traces. The result is sent to it as each part finishes, its traces thinned to what
-    draws them (:func:`thinned`). Without it, in a thread (a batch scenario, already one
-    process per core). matplotlib is imported at once, beside the plant's start-up."""
+    draws them (:func:`thinned`). Without it, in a thread of this process. matplotlib is
+    imported at once, beside the plant's start-up."""
 
     def __init__(self, result: TuningResult, folder: Path,
                  units: Mapping[str, str] | None = None, process: bool = False):
