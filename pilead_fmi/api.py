@@ -170,7 +170,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
             from .figures import Renderer
 
             folder.mkdir(parents=True, exist_ok=True)
-            renderer = Renderer(result, folder, process=True)
+            renderer = Renderer(result, folder)
         if own_runner:
             if isolate:
                 # While the plant's process starts, this one loads what reading traces takes.

@@ -5,7 +5,9 @@ notebook neither switches the user's backend nor touches their figures)."""
 from __future__ import annotations
 
 import io
+import logging
 import math
+import os
 import pickle
 import queue
 import threading
@@ -21,6 +23,8 @@ from .text import plus_minus, units_of
 from .tuning import TuningResult
 
 __all__ = ["FIGURES", "Renderer", "figure", "figures", "margins_figure", "plots"]
+
+log = logging.getLogger(__name__)
 
 
 def figure(**kwargs: Any) -> Any:
@@ -348,50 +352,47 @@ take well under a second each)."""
 
 
 class Renderer:
-    """The session's PNGs, drawn as the procedure goes: each as soon as the part that gives
-    its data finished (:meth:`part_finished`), and the rest at :meth:`finish`.
+    """The session's PNGs, drawn as the procedure goes in a process of their own: each as
+    soon as the part that gives its data finished (:meth:`part_finished`), and the rest at
+    :meth:`finish`.
 
-    With ``process`` (the command line's sessions) they are drawn in a process of their own
-    on the other core: matplotlib is pure Python for the most part, and in a thread here it
-    would hold this process's GIL for a second and a half while the procedure reads its
-    traces. The result is sent to it as each part finishes, its traces thinned to what
-    draws them (:func:`thinned`). Without it, in a thread of this process. matplotlib is
-    imported at once, beside the plant's start-up."""
+    matplotlib is pure Python for the most part: in a thread here it would hold this
+    process's GIL for a second and a half while the procedure reads its traces; in its own
+    process it runs on the core the plant's process mostly leaves idle. It imports there at
+    once, beside the plant's start-up, and is sent the result as each part finishes, its
+    traces thinned to what draws them (:func:`thinned`). A figure process that dies or
+    hangs costs the PNGs not yet drawn, with a warning, never the session."""
 
     def __init__(self, result: TuningResult, folder: Path,
-                 units: Mapping[str, str] | None = None, process: bool = False):
+                 units: Mapping[str, str] | None = None):
+        from .supervise import Child
+
         self.result, self.folder, self.units = result, folder, units
-        self._parts: queue.Queue[tuple[list[str], bytes | None] | None] = queue.Queue()
+        self._parts: queue.Queue[tuple[list[str], bytes] | None] = queue.Queue()
         self._done: dict[str, Path] = {}
         self._error: BaseException | None = None
-        self._child = None
-        if process:
-            from .supervise import Child
-
-            # Niced: the figures wait for the first part anyway, while the plant's process
-            # and this one import on the same two cores.
-            self._child = Child("import os; os.nice(10); "
-                                "from pilead_fmi.figures import serve_figures; serve_figures()")
+        # Niced: the figures wait for the first part anyway, while the plant's process and
+        # this one import on the same two cores.
+        # Its stderr (matplotlib's warnings, a crash's stack) is not the user's business:
+        # a death is reported in words by finish.
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            self._child = Child("import os; os.nice(10); from pilead_fmi.figures import "
+                                "serve_figures; serve_figures()", stderr=null)
             self._child.start()
+        finally:
+            os.close(null)
         self._thread = threading.Thread(target=self._run, daemon=True, name="figures")
         self._thread.start()
 
     def part_finished(self, part: str) -> None:
-        """Called by the session (in its thread, between two experiments: the result does
-        not change while it is read here)."""
+        """Called by the session between two experiments (the result does not change while
+        it is pickled here)."""
         names = [name for name, needs, _ in FIGURES if needs == part]
         if names:
-            self._parts.put((names, thinned(self.result) if self._child else None))
+            self._parts.put((names, thinned(self.result)))
 
-    def _draw(self, names: list[str], data: bytes | None) -> None:
-        if self._child is None:
-            for name, _, build in FIGURES:
-                if name in names:
-                    fig = build(self.result, self.units)
-                    if fig is not None:
-                        fig.savefig(self.folder / name, dpi=110)
-                        self._done[name] = self.folder / name
-            return
+    def _draw(self, names: list[str], data: bytes) -> None:
         from .supervise import RemoteError
 
         try:
@@ -403,8 +404,6 @@ class Renderer:
 
     def _run(self) -> None:
         try:
-            if self._child is None:
-                figure()  # matplotlib's import, while the plant starts
             while (job := self._parts.get()) is not None:
                 names, data = job
                 self._draw([n for n in names if n not in self._done], data)
@@ -413,6 +412,8 @@ class Renderer:
 
     def finish(self) -> list[Path]:
         """Wait for the drawing, draw what the parts did not announce; the PNGs' paths."""
+        from .supervise import ChildDied, ChildTimeout
+
         self._parts.put(None)
         self._thread.join()
         try:
@@ -420,18 +421,18 @@ class Renderer:
                 raise self._error
             rest = [name for name, _, _ in FIGURES if name not in self._done]
             if rest:
-                self._draw(rest, thinned(self.result) if self._child else None)
+                self._draw(rest, thinned(self.result))
+        except (ChildDied, ChildTimeout) as exc:
+            log.warning("the figures were not all drawn: %s; those drawn are kept, and the "
+                        "result and the log are complete",
+                        str(exc) or "its process stopped answering")
         finally:
-            self._close()
+            self._child.close()
         return [self._done[name] for name, _, _ in FIGURES if name in self._done]
 
     def cancel(self) -> None:
-        """Stop drawing (the session failed): what is drawn stays."""
+        """Stop drawing at once (the session failed or was interrupted): what is drawn
+        stays."""
+        self._child.kill()
         self._parts.put(None)
         self._thread.join()
-        self._close()
-
-    def _close(self) -> None:
-        if self._child is not None:
-            self._child.close()
-            self._child = None

@@ -150,3 +150,27 @@ def test_in_process_is_still_there(faulty, tmp_path):
     assert done.returncode == 3
     assert "simulated failure at t = 0.5" in one_line(done.stderr)
     assert os.listdir(tmp_path)
+
+
+def test_a_figure_process_that_crashes_costs_the_pngs_not_the_session(tmp_path, monkeypatch):
+    """The figures are drawn in a process of their own: where it dies (here matplotlib
+    segfaults as it starts), the session still finishes, with a warning, its result
+    and log complete and no PNG claimed that was not drawn."""
+    if not Path("/proc/self/cmdline").exists():
+        pytest.skip("needs /proc to pick the figure process out")
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(
+        "import os, signal\n"
+        "if b'serve_figures' in open('/proc/self/cmdline', 'rb').read():\n"
+        "    os.kill(os.getpid(), signal.SIGSEGV)\n")
+    monkeypatch.setenv("PYTHONPATH", str(site))
+    done = pilead("zn", "--model", "linear_servo", "--kp0", "300", "--robustness", "off",
+                  "--quiet", "--log-dir", str(tmp_path / "logs"))
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    assert "the figures were not all drawn" in done.stderr and "SIGSEGV" in done.stderr
+    folder = next((tmp_path / "logs").iterdir())
+    assert (folder / "result.json").exists() and (folder / "session.mcap").exists()
+    assert not list(folder.glob("*.png"))
+    assert json.loads((folder / "result.json").read_text())["completed"] is True
