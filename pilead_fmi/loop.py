@@ -209,6 +209,19 @@ def _profiles(exp: Experiment, dt: float) -> tuple[np.ndarray, np.ndarray, np.nd
     return t, r, np.ascontiguousarray(d, dtype=np.float64)
 
 
+DERIVED = ("t", "r", "d", "e")
+"""The channels that follow from the experiment and y_measured alone (the hand-over of a
+trace from the plant's process leaves them out: :func:`derived` gives them back)."""
+
+
+def derived(exp: Experiment, dt: float, y_measured: np.ndarray) -> dict[str, np.ndarray]:
+    """The :data:`DERIVED` channels of a run of ``exp`` that recorded ``y_measured``, as
+    the loop made them (bit for bit)."""
+    t, r, d = _profiles(exp, dt)
+    n = len(y_measured)
+    return {"t": t[:n], "r": r[:n], "d": d[:n], "e": r[:n] - y_measured}
+
+
 @dataclasses.dataclass
 class LoopCall:
     """One experiment laid out for the loop: the discretised controller, the profiles, the

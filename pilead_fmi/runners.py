@@ -21,7 +21,7 @@ import numpy as np
 
 from .build import build_fmu
 from .errors import CannotFinish, InputError
-from .loop import Envelope, Experiment, Trace, Wiring, simulate
+from .loop import DERIVED, Envelope, Experiment, Trace, Wiring, derived, simulate
 from .plant import DT, Plant, inspect_fmu
 from .plant_process import FMU_TIMEOUT, PlantProcess
 from .session import PlantSetup
@@ -236,32 +236,39 @@ class ChildRunner(PlantProcess):
 
 
 def _ship(trace: Trace, folder: str) -> dict[str, Any]:
-    """The trace written once into a file in the shared folder; what :func:`_unship` needs."""
+    """The trace written once into a file in the shared folder, without the channels that
+    follow from the experiment (:data:`~pilead_fmi.loop.DERIVED`); what :func:`_unship`
+    needs."""
     names = list(trace.channels)
+    # An FMU output recorded under a derived channel's name is the FMU's: sent as it is.
+    sent = [name for name in names if name not in DERIVED or name in trace.extras]
     n = trace.n
     path = os.path.join(folder, f"trace-{trace.index}-{os.getpid()}.f64")
-    if n and names:
-        mm = np.memmap(path, dtype=np.float64, mode="w+", shape=(len(names), n))
-        for i, name in enumerate(names):
-            mm[i] = trace.channels[name]
-        del mm
+    if n and sent:
+        # Written, not filled through a mapping: half the time (no page fault per page).
+        with open(path, "wb") as f:
+            for name in sent:
+                f.write(memoryview(np.ascontiguousarray(trace.channels[name], np.float64)))
     else:
         path = ""
-    return {"path": path, "names": names, "n": n, "dt": trace.dt, "aborted": trace.aborted,
-            "index": trace.index, "seed": trace.seed, "extras": trace.extras,
-            "fmu_failed": trace.fmu_failed}
+    return {"path": path, "names": names, "sent": sent, "n": n, "dt": trace.dt,
+            "aborted": trace.aborted, "index": trace.index, "seed": trace.seed,
+            "extras": trace.extras, "fmu_failed": trace.fmu_failed}
 
 
 def _unship(meta: Mapping[str, Any], experiment: Experiment) -> Trace:
     """The child's trace, mapped from its file (which is removed at once: the mapping keeps
-    the memory until the trace is gone)."""
-    names, n = meta["names"], meta["n"]
+    the memory until the trace is gone), its derived channels made again here."""
+    sent, n = meta["sent"], meta["n"]
     if meta["path"]:
-        mm = np.memmap(meta["path"], dtype=np.float64, mode="r", shape=(len(names), n))
+        mm = np.memmap(meta["path"], dtype=np.float64, mode="r", shape=(len(sent), n))
         os.unlink(meta["path"])
-        channels = {name: mm[i] for i, name in enumerate(names)}
+        got = {name: mm[i] for i, name in enumerate(sent)}
     else:
-        channels = {name: np.zeros(0) for name in names}
+        got = {name: np.zeros(n) for name in sent}
+    again = derived(experiment, meta["dt"], got["y_measured"])
+    got.update((name, v) for name, v in again.items() if name not in got)
+    channels = {name: got[name] for name in meta["names"]}
     return Trace(experiment, meta["dt"], channels, meta["aborted"], meta["index"],
                  meta["seed"], tuple(meta["extras"]), fmu_failed=meta["fmu_failed"])
 

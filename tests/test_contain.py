@@ -174,3 +174,28 @@ def test_a_figure_process_that_crashes_costs_the_pngs_not_the_session(tmp_path, 
     assert (folder / "result.json").exists() and (folder / "session.mcap").exists()
     assert not list(folder.glob("*.png"))
     assert json.loads((folder / "result.json").read_text())["completed"] is True
+
+
+def test_the_childs_trace_is_the_in_process_trace_bit_for_bit():
+    """The hand-over leaves out the channels that follow from the experiment (t, r, d, e)
+    and makes them again here: the trace is still the one the loop recorded, press of the
+    disturbance included."""
+    from pilead_fmi.loop import Pulse
+
+    child = ChildRunner(PlantSpec())
+    try:
+        s = child.setup
+        exp = Experiment(Controller.pi(300.0, 0.3), x_ref=s.x0 + 0.01, x0=s.x0, duration=0.6,
+                         u_ff=s.u_ff,
+                         disturbance=Pulse(start=0.3, ramp=0.01, hold=0.1, amplitude=2.0))
+        got = child.run(exp, 3, 7)
+    finally:
+        child.close()
+    runner, _ = open_plant(PlantSpec())
+    with runner.plant:
+        want = runner.run(exp, 3, 7)
+    assert want.aborted is None and want.n == exp.ticks(want.dt)
+    assert list(got.channels) == list(want.channels)
+    for name in want.channels:
+        np.testing.assert_array_equal(got.channels[name], want.channels[name], err_msg=name)
+    assert np.any(want.d != 0)
