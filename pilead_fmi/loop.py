@@ -216,8 +216,12 @@ trace from the plant's process leaves them out: :func:`derived` gives them back)
 
 def derived(exp: Experiment, dt: float, y_measured: np.ndarray) -> dict[str, np.ndarray]:
     """The :data:`DERIVED` channels of a run of ``exp`` that recorded ``y_measured``, as
-    the loop made them (bit for bit)."""
-    t, r, d = _profiles(exp, dt)
+    the loop made them (bit for bit: :meth:`LoopCall.trace` makes them here too)."""
+    return _derived(*_profiles(exp, dt), y_measured)
+
+
+def _derived(t: np.ndarray, r: np.ndarray, d: np.ndarray,
+             y_measured: np.ndarray) -> dict[str, np.ndarray]:
     n = len(y_measured)
     return {"t": t[:n], "r": r[:n], "d": d[:n], "e": r[:n] - y_measured}
 
@@ -287,9 +291,10 @@ class LoopCall:
         named.update({v.name: fl[j, cut] for j, v in enumerate(self.flags)})
         w = self.wiring
         y_meas = y[0, cut]
-        ch = {"t": self.t[cut], "r": self.r[cut], "y_measured": y_meas,
+        dv = _derived(self.t, self.r, self.d, y_meas)
+        ch = {"t": dv["t"], "r": dv["r"], "y_measured": y_meas,
               "y_true": named.get(w.true_output, np.full(done, np.nan)),
-              "u": u[cut], "e": self.r[cut] - y_meas, "d": self.d[cut],
+              "u": u[cut], "e": dv["e"], "d": dv["d"],
               "contact": named.get(w.contact, np.zeros(done))}
         ch.update({k: v for k, v in named.items() if k not in (w.true_output, w.contact)})
         return Trace(self.experiment, plant.dt, ch, aborted, index, seed,
