@@ -194,36 +194,76 @@ def noise_sigma(x: np.ndarray) -> float:
 
 
 def lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
-    """Zero-phase second-order Butterworth low-pass (filtered forwards and backwards)."""
+    """Zero-phase second-order Butterworth low-pass: what ``scipy.signal.sosfiltfilt`` makes
+    of ``butter(2, cutoff_hz / nyq, output="sos")`` (odd extension of 9 samples, the
+    start-up state of ``sosfilt_zi``, forwards then backwards), to rounding (tested).
+
+    Written out because importing scipy.signal takes 0.7 s (scipy.stats, through its peak
+    finder), more than all the experiments of a tune spend in the loop; the section's
+    coefficients follow from the bilinear transform with the cutoff prewarped.
+    """
     nyq = 0.5 / dt
     if cutoff_hz >= 0.9 * nyq or len(x) < 16:
         return x.copy()
-    from scipy.signal import butter, sosfiltfilt  # see prewarm: a second of imports
+    k = math.tan(0.5 * math.pi * cutoff_hz / nyq)
+    norm = 1.0 + math.sqrt(2.0) * k + k * k
+    b0 = k * k / norm
+    b = np.array([b0, 2.0 * b0, b0])
+    a = np.array([1.0, 2.0 * (k * k - 1.0) / norm, (1.0 - math.sqrt(2.0) * k + k * k) / norm])
+    # lfilter_zi: the state of a filter that has seen a constant 1 forever
+    zi = np.linalg.solve([[1.0 + a[1], -1.0], [a[2], 1.0]],
+                         [b[1] - a[1] * b[0], b[2] - a[2] * b[0]])
+    x = np.asarray(x, dtype=np.float64)
+    pad = 9  # scipy's 3 (2 sections + 1) for one section with no zero coefficient
+    ext = np.concatenate([2.0 * x[0] - x[pad:0:-1], x, 2.0 * x[-1] - x[-2:-pad - 2:-1]])
+    return _compiled_kernels()[1](b, a, zi, ext)[pad:-pad]
 
-    sos = butter(2, cutoff_hz / nyq, output="sos")
-    return sosfiltfilt(sos, x)
+
+def _filtfilt(b, a, zi, x):
+    """One second-order section (direct form II transposed) forwards over x, then backwards
+    over the result, each started in the steady state of its first sample."""
+    y = np.empty_like(x)
+    for rev in range(2):
+        n = x.shape[0]
+        first = y[n - 1] if rev else x[0]
+        z1 = zi[0] * first
+        z2 = zi[1] * first
+        for i in range(n):
+            k = n - 1 - i if rev else i
+            xi = x[k] if not rev else y[k]
+            yi = b[0] * xi + z1
+            z1 = b[1] * xi - a[1] * yi + z2
+            z2 = b[2] * xi - a[2] * yi
+            y[k] = yi
+    return y
 
 
 def prewarm() -> None:
-    """Import and load what reading a trace needs (scipy.signal, the compiled turning
-    points): about a second, which a session spends here in a thread while its plant's
-    process starts, instead of on its first experiment."""
-    import scipy.signal  # noqa: F401
+    """Load what reading a trace needs (numba's registries and the compiled turning points
+    and filter, half a second), which a session does in a thread while its plant's process
+    starts, instead of on its first experiment; and the spline of the robustness reading."""
+    import scipy.interpolate  # noqa: F401
 
     turning_points(np.zeros(4), 1.0)
+    lowpass(np.zeros(32), 1.0, 1e-3)
 
 
 _compiled: list = []
 
 
-def turning_points(y: np.ndarray, h: float) -> np.ndarray:
-    """Indices of alternating maxima and minima that stand out by more than h (compiled by
-    numba on first use, from its on-disk cache)."""
+def _compiled_kernels() -> list:
+    """The turning points and the filter, compiled by numba on first use (from its on-disk
+    cache)."""
     if not _compiled:
         from numba import njit
 
-        _compiled.append(njit(cache=True)(_turning_points))
-    return _compiled[0](y, h)
+        _compiled.extend(njit(cache=True)(f) for f in (_turning_points, _filtfilt))
+    return _compiled
+
+
+def turning_points(y: np.ndarray, h: float) -> np.ndarray:
+    """Indices of alternating maxima and minima that stand out by more than h."""
+    return _compiled_kernels()[0](y, h)
 
 
 def _turning_points(y, h):

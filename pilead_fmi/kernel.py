@@ -65,6 +65,13 @@ def envelope_check(y, y_min, y_max, contact):
     return OK
 
 
+def warm() -> None:
+    """Load numba's typing and lowering registries now, as a process's first compiled call
+    does (half a second, scipy.linalg among them): the plant's process does it while the
+    command starts, so that its first experiment does not wait for it."""
+    envelope_check(0.0, -1.0, 1.0, 0.0)
+
+
 @njit(nogil=True, cache=True)
 def run_fmi2(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag,
              A, B, C, D, Kaw, u_min, u_max, ff, r, d, dt, y_min, y_max, u_abs_max,

@@ -307,6 +307,8 @@ def _model_fit(payload: tuple[str, str, dict[str, Any]], beat: Any) -> dict[str,
 def _child_setup() -> None:
     from . import kernel, loop, plant  # noqa: F401  (numba, fmpy: before the first request)
 
+    kernel.warm()
+
     # The FMU's log messages (its logger callback) join its prints on stderr, which the
     # supervisor reads line by line into the session log.
     handler = logging.StreamHandler(sys.stderr)

@@ -11,6 +11,7 @@ import pytest
 from pilead_fmi.analysis import (
     AnalysisSettings,
     analyze,
+    lowpass,
     noise_sigma,
     phase_margin_deg,
     spectral_peak,
@@ -114,6 +115,17 @@ def test_stick_slip_wave_is_hunting():
     assert r.verdict == "hunting"
     assert r.decays  # never an ultimate point
     assert r.omega_osc == pytest.approx(2 * math.pi * f, rel=0.02)
+
+
+@pytest.mark.parametrize(("n", "cutoff_hz"), [(16, 50.0), (38_000, 50.0), (20_000, 4000.0),
+                                              (500, 1.0)])
+def test_the_lowpass_is_scipys_butterworth_filtered_forwards_and_backwards(n, cutoff_hz):
+    from scipy.signal import butter, sosfiltfilt
+
+    rng = np.random.default_rng(n)
+    x = np.cumsum(rng.normal(size=n)) + rng.normal(size=n)
+    want = sosfiltfilt(butter(2, cutoff_hz * 2 * DT, output="sos"), x)
+    assert np.max(np.abs(lowpass(x, cutoff_hz, DT) - want)) < 1e-10 * np.max(np.abs(want))
 
 
 def test_white_noise_of_known_sigma():
