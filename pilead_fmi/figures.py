@@ -217,8 +217,12 @@ def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None)
     hollow. A ``matplotlib.figure.Figure`` (no pyplot state); None without measurements."""
     if not result.robustness:
         return None
-    fig = figure(figsize=(12, 6.5), layout="constrained")
-    grid = fig.add_gridspec(2, 2, width_ratios=(1.4, 1))
+    # Margins fixed, not "constrained": that layout measures every tick label of the log
+    # axes twice a draw, and this figure is drawn last, while the session waits: fixed, it
+    # is saved in half the time.
+    fig = figure(figsize=(12, 6.5))
+    grid = fig.add_gridspec(2, 2, width_ratios=(1.4, 1), left=0.06, right=0.98, bottom=0.08,
+                            top=0.91, wspace=0.16, hspace=0.06)
     ax_mag = fig.add_subplot(grid[0, 0])
     ax_ph = fig.add_subplot(grid[1, 0], sharex=ax_mag)
     ax_nq = fig.add_subplot(grid[:, 1])
@@ -251,6 +255,7 @@ def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None)
     fig.suptitle("Fig. 11: the measured loop gain L = 1/S - 1 (bars: the phase margin at "
                  "omega_c, the gain margin at the -180 deg crossing; hollow: left out)")
     ax_mag.set(ylabel="|L| [dB]")
+    ax_mag.tick_params(labelbottom=False)
     ax_ph.set(xlabel="omega [rad/s]", ylabel="arg L [deg]")
     ax_mag.set_ylim(max(ax_mag.get_ylim()[0], -60), None)
     ax_ph.set_ylim(max(ax_ph.get_ylim()[0], -400), None)
