@@ -7,12 +7,15 @@ input error; 3 the work could not finish (the procedure cannot conclude, the FMU
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import dataclasses
 import json
 import logging
 import math
+import os
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
@@ -516,5 +519,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         return CANNOT_FINISH
 
 
+def run() -> None:
+    """The console script: :func:`main`, then a quick exit.
+
+    Tearing the interpreter down frees numba's compiled code and a thousand modules one by
+    one: 0.4 s after a tune, for memory the OS takes back at once. What an exit must do is
+    still done: the exit handlers run (the plant's process and its shared folder are
+    cleaned up by one), and the streams are flushed. Where a thread is still at work (a
+    library's, in batch), the usual exit waits for it.
+    """
+    code = main()
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate()
+           if t is not threading.main_thread()):
+        sys.exit(code)
+    atexit._run_exitfuncs()  # what the interpreter's exit would call first
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
