@@ -35,6 +35,25 @@ def test_unknown_option_is_one_line_exit_2():
         "pilead-fmi: error: unrecognized arguments: --kp00 3 (see --help)"]
 
 
+def test_the_quick_exit_still_cleans_up_and_flushes(tmp_path, actuator):
+    """The console script ends with os._exit after its exit handlers: the plant's process
+    started ahead and never taken (a wrong setting stops tune before it opens the plant) is
+    closed and its shared folder removed, and stdout, a pipe here, comes out whole."""
+    import glob
+    import os
+    import tempfile
+
+    proc = subprocess.Popen([sys.executable, "-m", "pilead_fmi.cli", "tune", "--ti0", "-1",
+                             "--log-dir", str(tmp_path)], stderr=subprocess.PIPE, text=True)
+    _, err = proc.communicate()
+    assert proc.returncode == 2 and "--ti0" in err
+    for base in ("/dev/shm", tempfile.gettempdir()):
+        assert not glob.glob(os.path.join(base, f"pilead-fmi-{proc.pid}-*"))
+    done = subprocess.run([sys.executable, "-m", "pilead_fmi.cli", "inspect", "--json",
+                           str(actuator)], capture_output=True, text=True)
+    assert done.returncode == 0 and json.loads(done.stdout)["variables"]
+
+
 def test_zn_alone_with_json_on_stdout(tmp_path, capsys):
     assert main(["zn", "--log", "off", "--no-plots", "--json", "-", "--log-dir",
                  str(tmp_path)]) == 0
