@@ -169,6 +169,15 @@ NOISE_BAND = 0.25
 motion axis has long rolled off and only the sensor's noise is left."""
 
 
+def detrend(x: np.ndarray) -> np.ndarray:
+    """``x`` less its least-squares line: the line ``np.polyfit(k, x, 1)`` fits, in closed
+    form at a tenth of its cost (it came to half the time of a spectrum)."""
+    n = len(x)
+    k = np.arange(n, dtype=np.float64) - 0.5 * (n - 1)
+    centred = x - np.mean(x)
+    return centred - (np.dot(k, centred) / np.dot(k, k)) * k
+
+
 def noise_sigma(x: np.ndarray) -> float:
     """Standard deviation of white noise on ``x``, from the floor of its spectrum.
 
@@ -186,9 +195,8 @@ def noise_sigma(x: np.ndarray) -> float:
         return 0.0
     if n < 64:
         return float(np.std(np.diff(x)) / math.sqrt(2.0))
-    k = np.arange(n, dtype=np.float64)
     w = np.hanning(n)
-    power = np.abs(np.fft.rfft((x - np.polyval(np.polyfit(k, x, 1), k)) * w)) ** 2
+    power = np.abs(np.fft.rfft(detrend(x) * w)) ** 2
     floor = power[int(NOISE_BAND * len(power)):]
     return float(math.sqrt(np.median(floor) / math.log(2.0) / np.sum(w * w)))
 
@@ -239,11 +247,9 @@ def _filtfilt(b, a, zi, x):
 
 
 def prewarm() -> None:
-    """Load what reading a trace needs (numba's registries and the compiled turning points
-    and filter, half a second), which a session does in a thread while its plant's process
-    starts, instead of on its first experiment; and the spline of the robustness reading."""
-    import scipy.interpolate  # noqa: F401
-
+    """Load the compiled turning points and filter now, and with them numba's typing and
+    lowering registries (half a second, once a process, scipy.linalg among them): the
+    plant's process, where traces are read, does it while the command starts."""
     turning_points(np.zeros(4), 1.0)
     lowpass(np.zeros(32), 1.0, 1e-3)
 
@@ -357,8 +363,7 @@ def spectral_peak(y: np.ndarray, dt: float, f_max: float,
     n = len(y)
     if n < 16:
         return 0.0, 0.0
-    k = np.arange(n, dtype=np.float64)
-    x = y - np.polyval(np.polyfit(k, y, 1), k)
+    x = detrend(y)
     w = np.hanning(n)
     nfft = 1 << int(math.ceil(math.log2(2 * n)))
     mag = np.abs(np.fft.rfft(x * w, nfft))

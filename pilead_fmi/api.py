@@ -74,8 +74,7 @@ def new_session_id(kind: str = "tune") -> str:
 def metadata(plant: PlantSpec, setup: PlantSetup, settings: TuningSettings, command: str,
              log: str, started: str) -> dict[str, Any]:
     """What a session log records about how it was made (JSON-able)."""
-    import fmpy
-    import numba
+    from importlib.metadata import version  # not numba's import (half a second) for it
 
     from .build import compiler_version
 
@@ -85,7 +84,7 @@ def metadata(plant: PlantSpec, setup: PlantSetup, settings: TuningSettings, comm
         cc = "none"
     return {
         "tool": "pilead-fmi", "tool_version": __version__, "command": command,
-        "fmpy_version": fmpy.__version__, "numba_version": numba.__version__,
+        "fmpy_version": version("fmpy"), "numba_version": version("numba"),
         "compiler": cc, "started": started, "log_level": log,
         "plant": plant.to_json(),
         "setup": setup.to_json(), "settings": settings.to_json(),
@@ -173,13 +172,14 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
             renderer = Renderer(result, folder)
         if own_runner:
             if isolate:
-                # While the plant's process starts, this one loads what reading traces takes.
-                from .analysis import prewarm
-
-                threading.Thread(target=prewarm, daemon=True, name="prewarm").start()
                 runner = ChildRunner(plant, references=settings.references,
                                      fmu_timeout=fmu_timeout)
                 setup = runner.setup
+                if settings.robustness != "off":
+                    # Its splines' import (half a second) while the experiments run.
+                    from .robustness import prewarm
+
+                    threading.Thread(target=prewarm, daemon=True, name="prewarm").start()
             else:
                 runner, setup = open_plant(plant, references=settings.references)
     except BaseException:

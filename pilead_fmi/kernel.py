@@ -17,18 +17,17 @@ import numpy as np
 from numba import njit
 
 from .integrator import REACHED, TERMINATE, integrate
-
-OK, NONFINITE, TRAVEL, CONTACT, U_LIMIT, FMU_STATUS, EVENTS = range(7)
-"""Why a run stopped (0: it ran to the end)."""
-
-MAX_EVENTS = 1000
-"""Events one tick may take before the run stops (EVENTS): more means the FMU's events do
-not settle (chattering, or a time event that never advances). A servo takes a few per
-friction switch or stop contact, and at most one sample per sensor period."""
-
-MAX_EVENT_ITERATIONS = 100
-"""Discrete-state updates one event may ask for (discreteStatesNeedUpdate) before the run
-stops with an error: FMI asks the importer to iterate until the FMU's switches settle."""
+from .stops import (  # noqa: F401  (re-exported: the codes the kernels return)
+    CONTACT,
+    EVENTS,
+    FMU_STATUS,
+    MAX_EVENT_ITERATIONS,
+    MAX_EVENTS,
+    NONFINITE,
+    OK,
+    TRAVEL,
+    U_LIMIT,
+)
 
 # Recorded outputs are laid out one row per channel (y[channel, tick]), so that every
 # channel of the trace is a contiguous array without a copy.
@@ -63,13 +62,6 @@ def envelope_check(y, y_min, y_max, contact):
     if contact != 0.0:
         return CONTACT
     return OK
-
-
-def warm() -> None:
-    """Load numba's typing and lowering registries now, as a process's first compiled call
-    does (half a second, scipy.linalg among them): the plant's process does it while the
-    command starts, so that its first experiment does not wait for it."""
-    envelope_check(0.0, -1.0, 1.0, 0.0)
 
 
 @njit(nogil=True, cache=True)

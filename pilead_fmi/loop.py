@@ -23,20 +23,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from . import kernel
 from .control import Controller
 from .errors import InputError
 from .plant import DT, Plant, StepFailed
 from .robustness import Multisine
-
-ABORT_REASONS = {
-    kernel.NONFINITE: "the measured output is NaN or infinite",
-    kernel.TRAVEL: "the position left the travel range",
-    kernel.CONTACT: "the moving part hit an end stop",
-    kernel.U_LIMIT: "|u| passed its safety limit",
-    kernel.FMU_STATUS: "the FMU reported an error",
-    kernel.EVENTS: f"the FMU's events did not settle (more than {kernel.MAX_EVENTS} in a tick)",
-}
+from .stops import ABORT_REASONS, EVENTS, FMU_STATUS, U_LIMIT
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,7 +177,13 @@ class Trace:
 
 
 class Runner(Protocol):
-    """Anything that runs an experiment and gives its trace: an FMU, a log, hardware."""
+    """Anything that runs an experiment and gives its trace: an FMU, a log, hardware.
+
+    A runner whose traces are made in another process may also read them there:
+    ``run_and_read(experiment, index, seed, analysis, u_range) -> (Trace, Response)``, the
+    trace and its :func:`~pilead_fmi.analysis.analyze` (the session uses it where it is
+    offered; :class:`~pilead_fmi.runners.ChildRunner` does).
+    """
 
     def run(self, experiment: Experiment, index: int, seed: int | None) -> Trace: ...
 
@@ -284,7 +281,7 @@ class LoopCall:
         aborted = None
         if code:
             aborted = ABORT_REASONS[code]
-            if code == kernel.FMU_STATUS:
+            if code == FMU_STATUS:
                 aborted = plant.failure(status, (done - 1) * plant.dt, plant.status_detail())
         cut = slice(0, done)
         named = {v.name: y[j + 1, cut] for j, v in enumerate(self.real_extras)}
@@ -299,7 +296,7 @@ class LoopCall:
         ch.update({k: v for k, v in named.items() if k not in (w.true_output, w.contact)})
         return Trace(self.experiment, plant.dt, ch, aborted, index, seed,
                      tuple(v.name for v in plant.extras),
-                     fmu_failed=code in (kernel.FMU_STATUS, kernel.EVENTS))
+                     fmu_failed=code in (FMU_STATUS, EVENTS))
 
 
 def run_kernel(plant: Plant, args: tuple, path: str = "fast") -> tuple[int, int, int]:
@@ -330,7 +327,7 @@ def play(plant: Plant, u: np.ndarray, d: np.ndarray,
             math.inf, -1, y, fl, applied)
     with (watch or _unwatched)(f"{plant.fmi.step_call}, open loop", lambda: ticks_done(applied)):
         done, code, status = run_kernel(plant, args)
-    return y[0], done, status if code == kernel.FMU_STATUS else 0
+    return y[0], done, status if code == FMU_STATUS else 0
 
 
 Watch = Callable[[str, "Callable[[], int] | None"], AbstractContextManager]
@@ -373,6 +370,8 @@ def simulate(plant: Plant, exp: Experiment, envelope: Envelope = Envelope(),
 def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_max, ff, r, d,
                dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
     """The same tick as the kernel, through the plant's fmpy calls (about 20 us a tick)."""
+    from . import kernel
+
     del vr_in  # plant.set_inputs knows its inputs
     outs = [int(v) for v in vr_out]
     flag_vrs = [int(v) for v in vr_flag]
@@ -387,10 +386,10 @@ def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_m
         uk = kernel.control_step(A, B, C, D, Kaw, u_min, u_max, ff[k], x, xn, r[k] - y[0, k])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
-            return k + 1, kernel.U_LIMIT, 0
+            return k + 1, U_LIMIT, 0
         plant.set_inputs(uk, d[k])
         try:
             plant.do_step(k * dt)
         except StepFailed as exc:
-            return k + 1, kernel.EVENTS if exc.unsettled else kernel.FMU_STATUS, exc.status
+            return k + 1, EVENTS if exc.unsettled else FMU_STATUS, exc.status
     return len(r), 0, 0

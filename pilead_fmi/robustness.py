@@ -534,6 +534,12 @@ class MarginValues:
     crossovers: tuple[tuple[float, float], ...]
 
 
+def prewarm() -> None:
+    """Import the splines :func:`margins` reads through (scipy.interpolate: half a second,
+    which a session spends in a thread while its first experiments run)."""
+    import scipy.interpolate  # noqa: F401
+
+
 def margins(omega: np.ndarray, S: np.ndarray,
             phase_reference: np.ndarray | None = None) -> MarginValues:
     """The margins of L = 1 / S - 1 on a grid of increasing frequencies (rad/s).

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .analysis import AnalysisSettings, Response, analyze
 from .build import build_fmu
 from .errors import CannotFinish, InputError
 from .loop import DERIVED, Envelope, Experiment, Trace, Wiring, derived, simulate
@@ -231,8 +232,24 @@ class ChildRunner(PlantProcess):
             raise
 
     def run(self, experiment: Experiment, index: int, seed: int | None) -> Trace:
-        return _unship(self.call("run", (experiment, index, seed), f"experiment {index}"),
-                       experiment)
+        return self._run(experiment, index, seed, None)[0]
+
+    def run_and_read(self, experiment: Experiment, index: int, seed: int | None,
+                     settings: AnalysisSettings, u_range: tuple[float, float] | None
+                     ) -> tuple[Trace, Response]:
+        """The experiment and its reading (:func:`~pilead_fmi.analysis.analyze`), both in
+        the child: numba is loaded there for the loop anyway, so that this process need not
+        load it (0.8 s of a start-up's CPU) to read traces. Bit for bit the reading of the
+        trace this process gets (tested)."""
+        trace, response = self._run(experiment, index, seed, (settings, u_range))
+        assert response is not None
+        return trace, response
+
+    def _run(self, experiment: Experiment, index: int, seed: int | None,
+             reading: tuple[AnalysisSettings, tuple[float, float] | None] | None
+             ) -> tuple[Trace, Response | None]:
+        meta = self.call("run", (experiment, index, seed, reading), f"experiment {index}")
+        return _unship(meta, experiment), meta.get("response")
 
 
 def _ship(trace: Trace, folder: str) -> dict[str, Any]:
@@ -286,12 +303,16 @@ def _open(payload: tuple[PlantSpec, dict[str, Any], str], beat: Any) -> tuple[Pl
     return setup, runner.plant.info.path.name
 
 
-def _run(payload: tuple[Experiment, int, int | None], beat: Any) -> dict[str, Any]:
-    experiment, index, seed = payload
+def _run(payload: tuple[Experiment, int, int | None, Any], beat: Any) -> dict[str, Any]:
+    experiment, index, seed, reading = payload
     runner: FmuRunner = _STATE["runner"]
     trace = simulate(runner.plant, experiment, runner.envelope, runner.wiring, seed, index,
                      runner.path, watch=beat.doing)
-    return _ship(trace, _STATE["folder"])
+    shipped = _ship(trace, _STATE["folder"])
+    if reading is not None:
+        with beat.doing(f"reading experiment {index}"):
+            shipped["response"] = analyze(trace, *reading)
+    return shipped
 
 
 def _model_fit(payload: tuple[str, str, dict[str, Any]], beat: Any) -> dict[str, Any]:
@@ -305,9 +326,9 @@ def _model_fit(payload: tuple[str, str, dict[str, Any]], beat: Any) -> dict[str,
 
 
 def _child_setup() -> None:
-    from . import kernel, loop, plant  # noqa: F401  (numba, fmpy: before the first request)
+    from . import analysis, kernel, loop, plant  # noqa: F401  (numba, fmpy: before the first request)
 
-    kernel.warm()
+    analysis.prewarm()
 
     # The FMU's log messages (its logger callback) join its prints on stderr, which the
     # supervisor reads line by line into the session log.

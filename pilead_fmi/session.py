@@ -152,11 +152,19 @@ class Session:
         index = len(self.runs)
         if self.progress:
             self.progress.started(index, experiment)
+        seed = seed_for(self.seed, index)
+        # A runner in another process reads the trace there (ChildRunner.run_and_read).
+        read_there = getattr(self.runner, "run_and_read", None)
         try:
-            trace = self.runner.run(experiment, index, seed_for(self.seed, index))
+            if read_there is not None:
+                trace, response = read_there(experiment, index, seed, self.analysis,
+                                             self.setup.u_range)
+            else:
+                trace = self.runner.run(experiment, index, seed)
         finally:
             self._fmu_output()
-        response = analyze(trace, self.analysis, self.setup.u_range)
+        if read_there is None:
+            response = analyze(trace, self.analysis, self.setup.u_range)
         run = Run(experiment, trace, response)
         self.runs.append(run)
         for r in self.recorders:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pilead_fmi.analysis import AnalysisSettings, analyze
 from pilead_fmi.control import Controller
 from pilead_fmi.errors import PlantFailed
 from pilead_fmi.loop import Experiment
@@ -189,6 +190,8 @@ def test_the_childs_trace_is_the_in_process_trace_bit_for_bit():
                          u_ff=s.u_ff,
                          disturbance=Pulse(start=0.3, ramp=0.01, hold=0.1, amplitude=2.0))
         got = child.run(exp, 3, 7)
+        # and the reading made in the child is the one made here of the trace it sent
+        read, response = child.run_and_read(exp, 3, 7, AnalysisSettings(), s.u_range)
     finally:
         child.close()
     runner, _ = open_plant(PlantSpec())
@@ -198,4 +201,7 @@ def test_the_childs_trace_is_the_in_process_trace_bit_for_bit():
     assert list(got.channels) == list(want.channels)
     for name in want.channels:
         np.testing.assert_array_equal(got.channels[name], want.channels[name], err_msg=name)
+        np.testing.assert_array_equal(read.channels[name], want.channels[name], err_msg=name)
     assert np.any(want.d != 0)
+    here = analyze(want, AnalysisSettings(), s.u_range)
+    assert repr(response) == repr(here) and response.disturbance is not None
