@@ -454,17 +454,40 @@ def _cli(*args: str, cwd: Path) -> float:
 
 def tune_cost(fast_ticks_per_s: float, repeat: int = TUNE_REPEAT) -> dict[str, float | int]:
     """A whole default ``tune`` from the command line (full log, plots), median of
-    ``repeat``, against the time its ticks take at the fast path's rate: what the command
-    costs beyond its own simulation."""
+    ``repeat``, against the time its ticks take at the fast path's rate (``tune_loop_s``):
+    what the command costs beyond its own simulation. Its own experiments, read back from
+    its log, are also run again through :func:`~pilead_fmi.loop.simulate` on the fast path
+    and timed (``tune_simulate_s``): an oscillating, stick-slipping actuator costs more a
+    tick than the bench loop's settling one, so this is what its loop really takes."""
     with tempfile.TemporaryDirectory(prefix="pilead-bench-") as tmp:
         walls = [_cli("tune", "--quiet", "--log-dir", tmp, cwd=Path(tmp))
                  for _ in range(repeat)]
-        result = json.loads(next(Path(tmp).glob("*/result.json")).read_text())
+        folder = next(Path(tmp).glob("*/result.json")).parent
+        result = json.loads((folder / "result.json").read_text())
+        simulated = _simulate_again(folder / "session.mcap")
     loop = result["ticks"] / fast_ticks_per_s
     wall = statistics.median(walls)
     return {"tune_wall_s": wall, "tune_loop_s": loop, "tune_overhead_ratio": wall / loop,
+            "tune_simulate_s": simulated, "tune_wall_over_simulate": wall / simulated,
             "plant_seconds": sum(result["plant_time"].values()),
             "experiments": result["experiments"], "tune_repeat": repeat}
+
+
+def _simulate_again(log_path: Path) -> float:
+    """Seconds the experiments of a default tune's log take through ``simulate`` (fast
+    path) in this process, the plant opened and every path warm first."""
+    from .record import read_session
+    from .tuning import TuningSettings
+
+    recorded = [r for r in read_session(log_path, warn=False).experiments
+                if r.experiment is not None]
+    runner, _ = open_plant(PlantSpec(), references=TuningSettings().references)
+    with runner.plant:
+        runner.run(recorded[0].experiment, 0, 1)  # numba's cache load, the FMU's first reset
+        t0 = time.perf_counter()
+        for r in recorded:
+            runner.run(r.experiment, r.index, r.seed)
+        return time.perf_counter() - t0
 
 
 def batch_speedup(jobs: int = 2) -> dict[str, float]:
@@ -518,7 +541,9 @@ def text(res: BenchResult, extra: dict[str, Any] | None = None) -> str:
         out.append(f"a whole `pilead-fmi tune` (full log, plots; median of {e['tune_repeat']}): "
                    f"{e['tune_wall_s']:.2f} s wall; its {e['experiments']} experiments "
                    f"({e['plant_seconds']:.1f} s of plant time) take {e['tune_loop_s']:.2f} s "
-                   f"in the fast path: x{e['tune_overhead_ratio']:.2f}")
+                   f"in the fast path at the bench loop's rate: x{e['tune_overhead_ratio']:.2f}; "
+                   f"run again through simulate() they take {e['tune_simulate_s']:.2f} s: "
+                   f"x{e['tune_wall_over_simulate']:.2f}")
     if "batch_speedup" in e:
         n = e["batch_jobs"]
         out.append(f"batch of 4 default tunes: --jobs 1 {e['batch_jobs1_s']:.2f} s, --jobs {n} "
