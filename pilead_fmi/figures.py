@@ -311,18 +311,27 @@ def thin(trace: Trace, buckets: int = BUCKETS) -> Trace:
 
 
 class _ThinPickler(pickle.Pickler):
-    """Pickles a result with every trace thinned (:func:`thin`)."""
+    """Pickles a result with every trace thinned (:func:`thin`), each trace once: the
+    thinned copies are kept in ``memo`` (by the trace's id, with the trace, which keeps the
+    id from being reused) for the next part's pickle, which holds the same traces again."""
+
+    def __init__(self, file: Any, memo: dict[int, tuple[Trace, Trace]]):
+        super().__init__(file, pickle.HIGHEST_PROTOCOL)
+        self._thin = memo
 
     def reducer_override(self, obj: Any) -> Any:
         if type(obj) is Trace:
-            return thin(obj).__reduce_ex__(pickle.HIGHEST_PROTOCOL)
+            if id(obj) not in self._thin:
+                self._thin[id(obj)] = (obj, thin(obj))
+            return self._thin[id(obj)][1].__reduce_ex__(pickle.HIGHEST_PROTOCOL)
         return NotImplemented
 
 
-def thinned(result: TuningResult) -> bytes:
-    """The result as the figure process reads it (its traces thinned)."""
+def thinned(result: TuningResult, memo: dict[int, tuple[Trace, Trace]] | None = None) -> bytes:
+    """The result as the figure process reads it (its traces thinned, through ``memo``
+    where given)."""
     out = io.BytesIO()
-    _ThinPickler(out, pickle.HIGHEST_PROTOCOL).dump(result)
+    _ThinPickler(out, {} if memo is None else memo).dump(result)
     return out.getvalue()
 
 
@@ -374,6 +383,7 @@ class Renderer:
 
         self.result, self.folder, self.units = result, folder, units
         self._parts: queue.Queue[tuple[list[str], bytes] | None] = queue.Queue()
+        self._thin: dict[int, tuple[Trace, Trace]] = {}
         self._done: dict[str, Path] = {}
         self._error: BaseException | None = None
         # Niced: the figures wait for the first part anyway, while the plant's process and
@@ -395,7 +405,7 @@ class Renderer:
         it is pickled here)."""
         names = [name for name, needs, _ in FIGURES if needs == part]
         if names:
-            self._parts.put((names, thinned(self.result)))
+            self._parts.put((names, thinned(self.result, self._thin)))
 
     def _draw(self, names: list[str], data: bytes) -> None:
         from .supervise import RemoteError
@@ -426,7 +436,7 @@ class Renderer:
                 raise self._error
             rest = [name for name, _, _ in FIGURES if name not in self._done]
             if rest:
-                self._draw(rest, thinned(self.result))
+                self._draw(rest, thinned(self.result, self._thin))
         except (ChildDied, ChildTimeout) as exc:
             log.warning("the figures were not all drawn: %s; those drawn are kept, and the "
                         "result and the log are complete",

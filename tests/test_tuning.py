@@ -150,6 +150,11 @@ def test_the_figure_process_draws_from_thinned_traces(paper_session):
     assert np.all(np.abs(over_time - full) < 0.1 * spread)
     sent = figures.thinned(paper_session.tuning)
     assert len(sent) < len(pickle.dumps(paper_session.tuning, protocol=5)) / 10
+    # Each part's pickle thins only the traces not thinned before: the same bytes.
+    memo: dict = {}
+    assert figures.thinned(paper_session.tuning, memo) == sent
+    assert len(memo) == len(paper_session.session.runs)
+    assert figures.thinned(paper_session.tuning, memo) == sent
 
 
 LINEAR = [(0.07, 0.016, 0.012, 300.0), (0.04, 0.01, 0.02, 400.0)]
