@@ -326,7 +326,8 @@ def _model_fit(payload: tuple[str, str, dict[str, Any]], beat: Any) -> dict[str,
 
 
 def _child_setup() -> None:
-    from . import analysis, kernel, loop, plant  # noqa: F401  (numba, fmpy: before the first request)
+    # numba, fmpy and the reading of traces loaded before the first request
+    from . import analysis, kernel, loop, plant  # noqa: F401
 
     analysis.prewarm()
 
