@@ -207,7 +207,7 @@ def lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
     start-up state of ``sosfilt_zi``, forwards then backwards), to rounding (tested).
 
     Written out because importing scipy.signal takes 0.7 s (scipy.stats, through its peak
-    finder), more than all the experiments of a tune spend in the loop; the section's
+    finder), as long as all the experiments of a tune spend in the loop; the section's
     coefficients follow from the bilinear transform with the cutoff prewarped.
     """
     nyq = 0.5 / dt

@@ -1,7 +1,8 @@
 """Why a closed-loop run stopped: the codes the compiled loop returns, and their words.
 
-Apart from the kernels (:mod:`pilead_fmi.kernel`), so that a process that only reads traces
-(the command, while the plant's process runs the loop) does not import numba for them.
+Apart from the kernels (:mod:`pilead_fmi.kernel`), so that the command's own process, which
+neither runs the loop nor reads the traces (the plant's process does both), does not import
+numba for a few constants.
 """
 
 from __future__ import annotations
