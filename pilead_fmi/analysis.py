@@ -8,6 +8,7 @@ numbers as the live one. Every threshold that decides something is a field of
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -224,7 +225,7 @@ def lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     pad = 9  # scipy's 3 (2 sections + 1) for one section with no zero coefficient
     ext = np.concatenate([2.0 * x[0] - x[pad:0:-1], x, 2.0 * x[-1] - x[-2:-pad - 2:-1]])
-    return _compiled_kernels()[1](b, a, zi, ext)[pad:-pad]
+    return _kernels()[1](b, a, zi, ext)[pad:-pad]
 
 
 def _filtfilt(b, a, zi, x):
@@ -254,22 +255,18 @@ def prewarm() -> None:
     lowpass(np.zeros(32), 1.0, 1e-3)
 
 
-_compiled: list = []
-
-
-def _compiled_kernels() -> list:
+@functools.cache
+def _kernels() -> tuple[Any, Any]:
     """The turning points and the filter, compiled by numba on first use (from its on-disk
     cache)."""
-    if not _compiled:
-        from numba import njit
+    from numba import njit
 
-        _compiled.extend(njit(cache=True)(f) for f in (_turning_points, _filtfilt))
-    return _compiled
+    return njit(cache=True)(_turning_points), njit(cache=True)(_filtfilt)
 
 
 def turning_points(y: np.ndarray, h: float) -> np.ndarray:
     """Indices of alternating maxima and minima that stand out by more than h."""
-    return _compiled_kernels()[0](y, h)
+    return _kernels()[0](y, h)
 
 
 def _turning_points(y, h):

@@ -37,24 +37,26 @@ EPILOG = """exit codes: 0 success, 1 batch criteria failed, 2 usage or input err
 3 the work could not finish (procedure cannot conclude, FMU failed or crashed)"""
 
 
-def _pair(text: str) -> tuple[float, float]:
+def _numbers(text: str, form: str, count: int | None = None) -> tuple[float, ...]:
+    """Finite numbers separated by commas (``count`` of them, where given)."""
     try:
-        lo, hi = (float(v) for v in text.split(","))
+        values = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not two numbers LO,HI") from None
-    if not (math.isfinite(lo) and math.isfinite(hi)):
+        values = ()
+    if not values or (count is not None and len(values) != count):
+        raise argparse.ArgumentTypeError(f"{text!r} is not {form}")
+    if not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"{text!r} must be finite numbers")
+    return values
+
+
+def _pair(text: str) -> tuple[float, float]:
+    lo, hi = _numbers(text, "two numbers LO,HI", 2)
     return lo, hi
 
 
 def _positions(text: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not numbers X1,X2,...") from None
-    if not values or not all(math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f"{text!r} must be finite numbers")
-    return values
+    return _numbers(text, "numbers X1,X2,...")
 
 
 def _gain(text: str) -> float | str:

@@ -244,16 +244,16 @@ def _discretize(controller: Controller, dt: float) -> Discrete:
     key = json.dumps([DISCRETE_CACHE_VERSION, controller.params(), repr(dt)], sort_keys=True)
     path = cache_root() / "discrete" / f"{digest((), key)[:32]}.npz"
     try:
-        with np.load(path) as z:
-            return Discrete(z["A"], z["B"], z["C"], float(z["D"]), z["Kaw"], float(z["u_min"]),
-                            float(z["u_max"]))
+        with np.load(path) as z:  # the fields by name; the scalars back to floats
+            return Discrete(**{f.name: z[f.name] if z[f.name].ndim else float(z[f.name])
+                               for f in dataclasses.fields(Discrete)})
     except (OSError, KeyError, ValueError):
         pass
     d = controller._discretize(dt)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
-        np.savez(tmp, A=d.A, B=d.B, C=d.C, D=d.D, Kaw=d.Kaw, u_min=d.u_min, u_max=d.u_max)
+        np.savez(tmp, **dataclasses.asdict(d))
         os.replace(tmp, path)
     except OSError:  # a read-only cache costs only the next process's time
         pass

@@ -72,6 +72,15 @@ def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dic
     return out
 
 
+def _finished(fig: Any, fontsize: int = 8, ncol: int = 1) -> Any:
+    """The figure with a grid on every axes, the legend on the first, the layout tight."""
+    fig.axes[0].legend(fontsize=fontsize, ncol=ncol)
+    for ax in fig.axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
 def fig6(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
     """Fig. 6: the PI step responses of step 1, the first and the penultimate Ti."""
     U, Y = units_of({"units": units})
@@ -87,10 +96,7 @@ def fig6(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         ax.plot(picks[0].trace.t, picks[0].trace.r, "k--", lw=0.8, label="x_ref")
         ax.set(xlabel="t [s]", ylabel=f"x [{Y}]",
                title="Fig. 6: PI step response, initial and penultimate Ti")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        return fig
+        return _finished(fig)
     return None
 
 
@@ -107,10 +113,7 @@ def fig7(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         ax.axvline(kp0, color="gray", ls=":", label=f"Kp_bar = {kp0:.4g}")
         ax.axvline(result.gain.Kp, color="r", ls="--", label=f"Kp = {result.gain.Kp:.4g}")
         ax.set(xlabel=f"Kp [{U}/{Y}]", ylabel="M [%]", title="Fig. 7: overshoot M over Kp")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        return fig
+        return _finished(fig)
     return None
 
 
@@ -129,10 +132,7 @@ def fig8(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
             ax.plot(r.trace.t, r.trace.r, "k--", lw=0.5)
         ax.set(xlabel="t [s]", ylabel=f"x [{Y}]",
                title="Fig. 8: PI C(s) against PI-Lead C(s)L(s)")
-        ax.legend(fontsize=7, ncol=2)
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        return fig
+        return _finished(fig, fontsize=7, ncol=2)
     return None
 
 
@@ -150,11 +150,7 @@ def fig9(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         axd.plot(dist[0][1].trace.t, dist[0][1].trace.d, "k", lw=0.8)
         ax.set(ylabel=f"x [{Y}]", title="Fig. 9: response to the external disturbance")
         axd.set(xlabel="t [s]", ylabel=f"F_d [{F}]")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-        axd.grid(alpha=0.3)
-        fig.tight_layout()
-        return fig
+        return _finished(fig)
     return None
 
 
@@ -182,11 +178,7 @@ def fig10(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
             axu.set_ylim(lo - pad, hi + pad)
             axu.text(0.99, 0.95, f"peak u = {u_all.max():.3g} {U}, min {u_all.min():.3g} "
                      f"{U} (clipped)", transform=axu.transAxes, ha="right", va="top", fontsize=8)
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-        axu.grid(alpha=0.3)
-        fig.tight_layout()
-        return fig
+        return _finished(fig)
     return None
 
 

@@ -107,18 +107,24 @@ class _Output:
         time.sleep(0.05)
 
 
-_PRESTARTED: list[tuple[Child, Any, Path]] = []
+_PRESTARTED: list[tuple[Child, _Output, Path]] = []
+
+
+def _spawn() -> tuple[Child, _Output, Path]:
+    """A plant process started (importing until its first request), the pump of what it
+    prints, and the folder it hands its traces over in."""
+    output = _Output()
+    child = Child(_PLANT_CHILD, stderr=output.write_fd)
+    child.start()
+    os.close(output.write_fd)  # the child holds it: its end closes the pump
+    return child, output, _shared_folder()
 
 
 def prestart() -> None:
     """Start a plant process now, for the next :class:`PlantProcess` to take: it imports
     while this process does (two cores instead of one at start-up)."""
     if not _PRESTARTED:
-        output = _Output()
-        child = Child(_PLANT_CHILD, stderr=output.write_fd)
-        child.start()
-        os.close(output.write_fd)
-        _PRESTARTED.append((child, output, _shared_folder()))
+        _PRESTARTED.append(_spawn())
 
 
 @atexit.register
@@ -146,14 +152,8 @@ class PlantProcess:
                              f"{fmu_timeout})")
         self.fmu_timeout = float(fmu_timeout)
         self.name = name
-        if _PRESTARTED:  # started ahead, importing since (see prestart)
-            self._child, self._output, self._folder = _PRESTARTED.pop()
-        else:
-            self._folder = _shared_folder()
-            self._output = _Output()
-            self._child = Child(_PLANT_CHILD, stderr=self._output.write_fd)
-            self._child.start()
-            os.close(self._output.write_fd)  # the child holds it: its end closes the pump
+        # one started ahead (see prestart) has been importing since
+        self._child, self._output, self._folder = _PRESTARTED.pop() if _PRESTARTED else _spawn()
 
     def call(self, kind: str, payload: Any, doing: str) -> Any:
         """One request to the child; its failures as our errors."""
@@ -202,5 +202,3 @@ class PlantProcess:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
-
-

@@ -160,10 +160,10 @@ class Session:
                 trace, response = read_there(experiment, index, seed, self.analysis,
                                              self.setup.u_range)
             else:
-                trace = self.runner.run(experiment, index, seed)
+                trace, response = self.runner.run(experiment, index, seed), None
         finally:
             self._fmu_output()
-        if read_there is None:
+        if response is None:
             response = analyze(trace, self.analysis, self.setup.u_range)
         run = Run(experiment, trace, response)
         self.runs.append(run)

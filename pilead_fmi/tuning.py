@@ -397,10 +397,9 @@ def unstable(run: Run, analysis: AnalysisSettings,
     if r.verdict != "permanent" or r.growth is None:
         return False
     tol = analysis.limit_cycle_tolerance
-    held = r.limit_cycle and not any(
+    held = r.limit_cycle and (value is None or not any(
         v > value and o.response.growth is not None and o.response.growth > 1.0 + tol
-        and o.response.verdict in ("permanent", "diverging", "aborted")
-        for v, o in runs if value is not None)
+        and o.response.verdict in ("permanent", "diverging", "aborted") for v, o in runs))
     return r.growth >= (1.0 - tol if held else 1.0)
 
 

@@ -33,15 +33,16 @@ FORMAT_VERSION = 1
 TICK_NS = 100_000
 """ns per tick on the timeline at the loop's default 1e-4 s, as an integer so that no float
 t rounds (an experiment at another tick, ``--dt``, has its own: :func:`tick_ns`)."""
+GAP_NS = 1_000_000_000
+"""At least this much timeline between experiments, so that plots show them apart."""
+NOTE_SPACING_NS = 1_000_000
+"""Decisions made between two experiments lie this far apart on the timeline."""
 
 
 def tick_ns(dt: float) -> int:
     """A tick of ``dt`` s on the timeline, in whole ns (ticks are whole microseconds)."""
     return int(round(dt * 1e9))
-GAP_NS = 1_000_000_000
-"""At least this much timeline between experiments, so that plots show them apart."""
-NOTE_SPACING_NS = 1_000_000
-"""Decisions made between two experiments lie this far apart on the timeline."""
+
 
 INDEX_FIELDS = ("experiment", "tick")
 """The integer fields of a tick: the experiment's index in the session, the tick's index."""
