@@ -248,9 +248,9 @@ def _filtfilt(b, a, zi, x):
 
 
 def prewarm() -> None:
-    """Load the compiled turning points and filter now, and with them numba's typing and
-    lowering registries (half a second, once a process, scipy.linalg among them): the
-    plant's process, where traces are read, does it while the command starts."""
+    """Load the compiled turning points and filter now, and with them numba's registries
+    (:func:`pilead_fmi.jit.ready`): the plant's process, where traces are read, does it
+    while the command starts."""
     turning_points(np.zeros(4), 1.0)
     lowpass(np.zeros(32), 1.0, 1e-3)
 
@@ -261,6 +261,9 @@ def _kernels() -> tuple[Any, Any]:
     cache)."""
     from numba import njit
 
+    from . import jit
+
+    jit.ready()
     return njit(cache=True)(_turning_points), njit(cache=True)(_filtfilt)
 
 

@@ -16,7 +16,6 @@ import datetime as _dt
 import functools
 import os
 import secrets
-import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -175,11 +174,6 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 runner = ChildRunner(plant, references=settings.references,
                                      fmu_timeout=fmu_timeout)
                 setup = runner.setup
-                if settings.robustness != "off":
-                    # Its splines' import (half a second) while the experiments run.
-                    from .robustness import prewarm
-
-                    threading.Thread(target=prewarm, daemon=True, name="prewarm").start()
             else:
                 runner, setup = open_plant(plant, references=settings.references)
     except BaseException:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from . import jit
 from .integrator import REACHED, TERMINATE, integrate
 from .stops import (  # noqa: F401  (re-exported: the codes the kernels return)
     CONTACT,
@@ -28,6 +29,8 @@ from .stops import (  # noqa: F401  (re-exported: the codes the kernels return)
     TRAVEL,
     U_LIMIT,
 )
+
+jit.ready()  # before the first of these kernels is loaded from numba's cache
 
 # Recorded outputs are laid out one row per channel (y[channel, tick]), so that every
 # channel of the trace is a contiguous array without a copy.

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .errors import CannotFinish, InputError
+from .spline import Spline
 
 __all__ = ["MODES", "Amplitude", "FrequencyResponse", "MarginValues", "Margins", "Multisine",
            "RobustnessSettings", "amplitude", "crossover_estimate", "design",
@@ -534,12 +535,6 @@ class MarginValues:
     crossovers: tuple[tuple[float, float], ...]
 
 
-def prewarm() -> None:
-    """Import the splines :func:`margins` reads through (scipy.interpolate: half a second,
-    which a session spends in a thread while its first experiments run)."""
-    import scipy.interpolate  # noqa: F401
-
-
 def margins(omega: np.ndarray, S: np.ndarray,
             phase_reference: np.ndarray | None = None) -> MarginValues:
     """The margins of L = 1 / S - 1 on a grid of increasing frequencies (rad/s).
@@ -578,8 +573,6 @@ def margins(omega: np.ndarray, S: np.ndarray,
     -------
     The :class:`MarginValues`.
     """
-    from scipy.interpolate import CubicSpline
-
     omega = np.asarray(omega, dtype=np.float64)
     S = np.asarray(S, dtype=np.complex128)
     if len(omega) < 4:
@@ -590,7 +583,7 @@ def margins(omega: np.ndarray, S: np.ndarray,
     ph0 = np.unwrap(np.angle(L)) if phase_reference is None else \
         phase_reference + np.angle(L * np.exp(-1j * phase_reference))
     # One spline of the four curves: log |L|, the unwrapped phase, Re L, Im L.
-    spline = CubicSpline(x, np.column_stack([lm0, ph0, L.real, L.imag]))
+    spline = Spline(x, np.column_stack([lm0, ph0, L.real, L.imag]))
 
     def root(i: int, j: int, level: float, y: np.ndarray) -> float:
         """Where curve j (through the points y) takes ``level`` in [x_i, x_i+1]: the root

@@ -82,6 +82,25 @@ def test_multisine_is_periodic_and_lies_on_its_harmonics():
     assert back == exc and np.array_equal(back.one_period(), exc.one_period())
 
 
+@pytest.mark.parametrize("n", [4, 5, 12, 61])
+def test_the_margins_spline_is_scipys_cubic_spline(n):
+    from scipy.interpolate import CubicSpline
+
+    from pilead_fmi.spline import Spline
+
+    rng = np.random.default_rng(n)
+    x = np.cumsum(rng.uniform(0.05, 0.3, n))  # uneven steps, as a log-omega grid with gaps
+    y = np.column_stack([np.sin(3 * x), np.cumsum(rng.normal(size=n)), rng.normal(size=n)])
+    want, got = CubicSpline(x, y), Spline(x, y)
+    assert np.max(np.abs(got.c - want.c)) < 1e-12 * np.max(np.abs(want.c))
+    at = np.concatenate([x, rng.uniform(x[0] - 0.1, x[-1] + 0.1, 200)])  # ends: extrapolated
+    assert np.max(np.abs(got(at) - want(at))) < 1e-12 * np.max(np.abs(want(at)))
+    assert got(float(x[2])).shape == want(float(x[2])).shape == (3,)
+    assert Spline(x, y[:, 0])(at).shape == CubicSpline(x, y[:, 0])(at).shape == at.shape
+    with pytest.raises(ValueError):
+        Spline(x[:3], y[:3])
+
+
 def test_grid_spans_a_tenth_of_the_crossover_to_a_quarter_of_the_sample_rate():
     omega_c = 40.0
     N, h = rb.tone_grid(omega_c, DT, FULL)
