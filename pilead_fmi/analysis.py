@@ -196,10 +196,22 @@ def noise_sigma(x: np.ndarray) -> float:
         return 0.0
     if n < 64:
         return float(np.std(np.diff(x)) / math.sqrt(2.0))
-    w = np.hanning(n)
-    power = np.abs(np.fft.rfft(detrend(x) * w)) ** 2
+    w = hann(n)
+    # Zero-padded to a power of two: a trace's length is often a product of large primes,
+    # where the FFT is 20 times slower. Each bin of the padded periodogram of white noise
+    # is still exponential with the same mean, so the median reads the same sigma.
+    power = np.abs(np.fft.rfft(detrend(x) * w, 1 << (n - 1).bit_length())) ** 2
     floor = power[int(NOISE_BAND * len(power)):]
     return float(math.sqrt(np.median(floor) / math.log(2.0) / np.sum(w * w)))
+
+
+@functools.lru_cache(maxsize=32)
+def hann(n: int) -> np.ndarray:
+    """``np.hanning(n)``, made once for each length (the noise and the spectral peak of a
+    trace use the same one); read-only."""
+    w = np.hanning(n)
+    w.flags.writeable = False
+    return w
 
 
 def lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
@@ -364,7 +376,7 @@ def spectral_peak(y: np.ndarray, dt: float, f_max: float,
     if n < 16:
         return 0.0, 0.0
     x = detrend(y)
-    w = np.hanning(n)
+    w = hann(n)
     nfft = 1 << int(math.ceil(math.log2(2 * n)))
     mag = np.abs(np.fft.rfft(x * w, nfft))
     df = 1.0 / (nfft * dt)
