@@ -254,6 +254,15 @@ def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None)
     ax_nq.plot([-1], [0], "k+", ms=10)
     ax_nq.set(xlim=(-3, 1), ylim=(-3, 1), aspect="equal", xlabel="Re L", ylabel="Im L",
               title="Nyquist, with the circles |1 + L| = 1/Ms")
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    # A 1-2-5 grid labelled in plain numbers (10, 100, 1000 rad/s): the default grid at
+    # every digit and the mathtext labels (10^k, parsed at each draw) were a third of the
+    # figure's time, and it is drawn while the session waits.
+    for ax in (ax_mag, ax_ph):
+        ax.xaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     for ax in (ax_mag, ax_ph, ax_nq):
         ax.grid(alpha=0.3, which="both")
     ax_mag.legend(fontsize=7, loc="lower left")
