@@ -2,12 +2,13 @@
 reading of traces.
 
 numba loads its typing and lowering registries on a process's first compiled call, and on
-the way imports scipy.linalg to probe for a BLAS that ``np.dot`` could call: 0.2-0.35 s of
-the 0.45 s the registries take, on the critical path of every plant process, batch slot
-and replay. None of the kernels does linear algebra, so :func:`ready` loads the registries
-with scipy.linalg out of sight: numba's ``np.dot`` then runs its own loop, and scipy.linalg
-imports as usual afterwards for whoever needs it (python-control, for one). Where it is
-already imported, nothing changes.
+the way imports scipy.linalg to probe for a BLAS (``numba.np.arraymath``, for the inner
+product of ``np.correlate`` and ``np.convolve``): 0.2-0.35 s of the 0.45 s the registries
+take, on the critical path of every plant process, batch slot and replay. None of the
+kernels does linear algebra, so :func:`ready` loads the registries with scipy.linalg out
+of sight: those two then run numba's own loop, and scipy.linalg imports as usual
+afterwards for whoever needs it (python-control; numba's ``np.linalg`` and ``np.dot``,
+which import it when they are compiled). Where it is already imported, nothing changes.
 """
 
 from __future__ import annotations
