@@ -7,9 +7,9 @@ from __future__ import annotations
 import io
 import logging
 import math
-import os
 import pickle
 import queue
+import subprocess
 import threading
 from collections.abc import Mapping
 from pathlib import Path
@@ -391,13 +391,9 @@ class Renderer:
         # this one import on the same two cores.
         # Its stderr (matplotlib's warnings, a crash's stack) is not the user's business:
         # a death is reported in words by finish.
-        null = os.open(os.devnull, os.O_WRONLY)
-        try:
-            self._child = Child("import os; os.nice(10); from pilead_fmi.figures import "
-                                "serve_figures; serve_figures()", stderr=null)
-            self._child.start()
-        finally:
-            os.close(null)
+        self._child = Child("import os; os.nice(10); from pilead_fmi.figures import "
+                            "serve_figures; serve_figures()", stderr=subprocess.DEVNULL)
+        self._child.start()
         self._thread = threading.Thread(target=self._run, daemon=True, name="figures")
         self._thread.start()
 

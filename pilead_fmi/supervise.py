@@ -273,8 +273,11 @@ def child_env() -> dict[str, str]:
 class Child:
     """A supervised child process running ``entry`` (Python code that calls :func:`serve`).
 
-    Started on first use and after it died. ``stderr`` is where the child's own stderr goes
-    (a file descriptor; None: this process's).
+    Started on first use and after it died. ``stderr`` is where the child's own stderr goes:
+    None (this process's), ``subprocess.DEVNULL``, or a file descriptor handed over at the
+    start (the caller then closes its copy, as the plant's output pump does). A child of a
+    handed-over descriptor is started once: after its death that number may be another
+    file's, so its death is reported instead.
     """
 
     def __init__(self, entry: str, stderr: int | None = None):
@@ -284,9 +287,15 @@ class Child:
         self.ready = False
         self.ready_info: Any = None
         self.last_beat: tuple[str, Any] | None = None
+        self._once = stderr is not None and stderr >= 0
+        self._started = False
 
     def start(self) -> None:
         """Start the child; it imports in the background until the first request."""
+        if self._once and self._started:
+            raise ChildDied(death(self.returncode) if self.proc is not None
+                            else "its process was closed")
+        self._started = True
         # A session of its own: Ctrl-C in a terminal reaches the supervisor, which ends the
         # child, rather than the child in the middle of an FMU call.
         self.proc = subprocess.Popen([sys.executable, "-P", "-c", self.entry],

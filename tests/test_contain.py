@@ -205,3 +205,30 @@ def test_the_childs_trace_is_the_in_process_trace_bit_for_bit():
     assert np.any(want.d != 0)
     here = analyze(want, AnalysisSettings(), s.u_range)
     assert repr(response) == repr(here) and response.disturbance is not None
+
+
+def test_a_child_dead_before_its_first_request_is_reported_not_started_on_a_closed_fd():
+    """A child whose stderr was a descriptor handed over at its start (the plant's output
+    pump) cannot be started again once that copy is closed: its death is reported as it
+    is. One whose stderr can be opened again (the figures' /dev/null) is started again."""
+    from pilead_fmi.supervise import Child, ChildDied
+
+    read_end, write_end = os.pipe()
+    child = Child("import os; os._exit(7)", stderr=write_end)
+    child.start()
+    os.close(write_end)  # as the plant process does: the child holds it
+    first = child.proc
+    first.wait()
+    try:
+        with pytest.raises(ChildDied, match="exited with status 7"):
+            child.call("run", None, 5.0)
+    finally:
+        os.close(read_end)
+    assert child.proc is first  # not started again on a number that is no longer its own
+    again = Child("import os; os._exit(7)", stderr=subprocess.DEVNULL)
+    again.start()
+    first = again.proc
+    first.wait()
+    with pytest.raises(ChildDied, match="exited with status 7"):
+        again.call("run", None, 5.0)
+    assert again.proc is not first  # started again, and died again
