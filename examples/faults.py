@@ -191,8 +191,10 @@ def cases() -> list[Case]:
              upfront=True),
         Case("tune --model nosuch", ["tune", *RUN, "--model", "nosuch"]),
         # -- interrupted is not lost
-        Case("tune: Ctrl-C after 2.5 s", tune, keep=KEEP, optional=NOROB,
-             interrupt=(2.5, signal.SIGINT)),
+        # In the middle of the procedure: a whole tune takes 2.3-3 s now (its first
+        # experiment starts at 0.5-0.8 s).
+        Case("tune: Ctrl-C after 1.5 s", tune, keep=KEEP, optional=NOROB,
+             interrupt=(1.5, signal.SIGINT)),
     ]
 
 
