@@ -2,8 +2,8 @@
 ``scipy.interpolate.CubicSpline(x, y)`` makes (not-a-knot ends), in numpy.
 
 Written out because importing scipy.interpolate costs 0.4-0.5 s of a process's CPU (scipy
-parses thousands of docstrings on the way, through scipy.optimize): a session paid it for
-one call a loop, a batch slot and a replay once each. The points are a few dozen
+parses thousands of docstrings on the way, through scipy.optimize), which every tune, batch
+slot and replay paid for the margins of three loops. The points are a few dozen
 frequencies, so the slopes' tridiagonal system is solved densely. Tested against scipy's to
 1e-12.
 """
