@@ -15,16 +15,22 @@ from __future__ import annotations
 
 import functools
 import sys
+import threading
 from typing import Any
 
 __all__ = ["ready"]
 
 
 class _Unseen:
-    """A finder that makes the import of scipy.linalg fail."""
+    """A finder that makes the import of scipy.linalg fail in this thread (another thread
+    importing it meanwhile, python-control for one, gets it)."""
+
+    def __init__(self) -> None:
+        self.thread = threading.get_ident()
 
     def find_spec(self, name: str, path: Any = None, target: Any = None) -> None:
-        if name == "scipy.linalg" or name.startswith("scipy.linalg."):
+        if (name == "scipy.linalg" or name.startswith("scipy.linalg.")) \
+                and threading.get_ident() == self.thread:
             raise ImportError(f"{name} is not looked at while numba loads")
 
 
