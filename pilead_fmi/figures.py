@@ -4,6 +4,7 @@ notebook neither switches the user's backend nor touches their figures)."""
 
 from __future__ import annotations
 
+import atexit
 import io
 import logging
 import math
@@ -365,6 +366,36 @@ DRAW_STALL = 300.0
 """Seconds the figure process may take for one part's PNGs before it counts as hung (they
 take well under a second each)."""
 
+_SPARE: list[Any] = []
+"""Figure processes that finished a session's PNGs, idle, for this process's next session:
+a batch slot runs scenario after scenario, a notebook tune after tune, and each would pay
+matplotlib's import (0.6 s of CPU) again. Closed when this process exits."""
+
+
+def _figure_process() -> Any:
+    """An idle figure process of this process's, or a new one, importing."""
+    from .supervise import Child
+
+    while _SPARE:
+        child = _SPARE.pop()
+        if child.alive():
+            return child
+        child.close()
+    # Niced: the figures wait for the first part anyway, while the plant's process and
+    # this one import on the same two cores.
+    # Its stderr (matplotlib's warnings, a crash's stack) is not the user's business:
+    # a death is reported in words by finish.
+    child = Child("import os; os.nice(10); from pilead_fmi.figures import serve_figures; "
+                  "serve_figures()", stderr=subprocess.DEVNULL)
+    child.start()
+    return child
+
+
+@atexit.register
+def _close_spares() -> None:
+    while _SPARE:
+        _SPARE.pop().close()
+
 
 class Renderer:
     """The session's PNGs, drawn as the procedure goes in a process of their own: each as
@@ -376,24 +407,17 @@ class Renderer:
     process it runs on the core the plant's process mostly leaves idle. It imports there at
     once, beside the plant's start-up, and is sent the result as each part finishes, its
     traces thinned to what draws them (:func:`thinned`). A figure process that dies or
-    hangs costs the PNGs not yet drawn, with a warning, never the session."""
+    hangs costs the PNGs not yet drawn, with a warning, never the session. One that
+    finished is kept idle for this process's next session (:data:`_SPARE`)."""
 
     def __init__(self, result: TuningResult, folder: Path,
                  units: Mapping[str, str] | None = None):
-        from .supervise import Child
-
         self.result, self.folder, self.units = result, folder, units
         self._parts: queue.Queue[tuple[list[str], bytes] | None] = queue.Queue()
         self._thin: dict[int, tuple[Trace, Trace]] = {}
         self._done: dict[str, Path] = {}
         self._error: BaseException | None = None
-        # Niced: the figures wait for the first part anyway, while the plant's process and
-        # this one import on the same two cores.
-        # Its stderr (matplotlib's warnings, a crash's stack) is not the user's business:
-        # a death is reported in words by finish.
-        self._child = Child("import os; os.nice(10); from pilead_fmi.figures import "
-                            "serve_figures; serve_figures()", stderr=subprocess.DEVNULL)
-        self._child.start()
+        self._child = _figure_process()
         self._thread = threading.Thread(target=self._run, daemon=True, name="figures")
         self._thread.start()
 
@@ -439,7 +463,8 @@ class Renderer:
                         "result and the log are complete",
                         str(exc) or "its process stopped answering")
         finally:
-            self._child.close()
+            if self._child.alive():
+                _SPARE.append(self._child)  # for this process's next session
         return [self._done[name] for name, _, _ in FIGURES if name in self._done]
 
     def cancel(self) -> None:

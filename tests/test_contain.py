@@ -232,3 +232,30 @@ def test_a_child_dead_before_its_first_request_is_reported_not_started_on_a_clos
     with pytest.raises(ChildDied, match="exited with status 7"):
         again.call("run", None, 5.0)
     assert again.proc is not first  # started again, and died again
+
+
+def test_the_next_session_of_a_process_draws_in_the_same_figure_process(tmp_path):
+    """A batch slot runs scenario after scenario: the second session's PNGs are drawn by the
+    figure process the first one used (matplotlib imported once), and a figure process that
+    died meanwhile is replaced, its session's PNGs still drawn."""
+    from pilead_fmi import figures
+    from pilead_fmi.api import run_session
+    from pilead_fmi.tuning import TuningSettings
+
+    def session(name: str) -> list[str]:
+        out = run_session(PlantSpec(model="linear_servo"),
+                          TuningSettings(kp0=300.0, robustness="off"), command="zn",
+                          log="off", log_dir=tmp_path, session_id=name, progress=False,
+                          isolate=False)
+        return sorted(p.name for p in out.files if p.suffix == ".png")
+
+    figures._close_spares()
+    first = session("one")
+    assert first and len(figures._SPARE) == 1
+    pid = figures._SPARE[0].proc.pid
+    assert session("two") == first
+    assert [c.proc.pid for c in figures._SPARE] == [pid]
+    figures._SPARE[0].kill()
+    assert session("three") == first
+    assert len(figures._SPARE) == 1 and figures._SPARE[0].proc.pid != pid
+    figures._close_spares()
