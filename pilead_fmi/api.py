@@ -120,7 +120,8 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     session_id : str, optional
         The session folder's name (default: :func:`new_session_id`).
     plots : bool
-        Write the PNGs of Figs. 6-10 (matplotlib figures of their own: no pyplot state).
+        Write the PNGs of Figs. 6-10 and Fig. 11 (matplotlib figures of their own: no pyplot
+        state), drawn in a process of their own that is kept for the next session.
     progress : bool, optional
         The progress display on stderr: None (default) shows a status line on a terminal
         and a line per experiment elsewhere; False is silent.
