@@ -79,6 +79,9 @@ def _finished(fig: Any, fontsize: int = 8, ncol: int = 1) -> Any:
     for ax in fig.axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
+    # The layout is done: without an engine left on the figure, savefig draws it once
+    # (with tight_layout's placeholder it lays the figure out in a draw of its own first).
+    fig.set_layout_engine(None)
     return fig
 
 
