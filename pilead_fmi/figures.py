@@ -468,6 +468,8 @@ class Renderer:
         finally:
             if self._child.alive():
                 _SPARE.append(self._child)  # for this process's next session
+            else:
+                self._child.close()
         return [self._done[name] for name, _, _ in FIGURES if name in self._done]
 
     def cancel(self) -> None:
