@@ -200,9 +200,14 @@ def noise_sigma(x: np.ndarray) -> float:
     # Zero-padded to a power of two: a trace's length is often a product of large primes,
     # where the FFT is 20 times slower. Each bin of the padded periodogram of white noise
     # is still exponential with the same mean, so the median reads the same sigma.
-    power = np.abs(np.fft.rfft(detrend(x) * w, 1 << (n - 1).bit_length())) ** 2
+    power = np.abs(np.fft.rfft(detrend(x) * w, _pow2_at_least(n))) ** 2
     floor = power[int(NOISE_BAND * len(power)):]
     return float(math.sqrt(np.median(floor) / math.log(2.0) / np.sum(w * w)))
+
+
+def _pow2_at_least(n: int) -> int:
+    """The FFT length of n samples zero-padded to a power of two."""
+    return 1 << (n - 1).bit_length()
 
 
 @functools.lru_cache(maxsize=32)
@@ -237,25 +242,22 @@ def lowpass(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     pad = 9  # scipy's 3 (2 sections + 1) for one section with no zero coefficient
     ext = np.concatenate([2.0 * x[0] - x[pad:0:-1], x, 2.0 * x[-1] - x[-2:-pad - 2:-1]])
-    return _kernels()[1](b, a, zi, ext)[pad:-pad]
+    section = _kernels()[1]
+    forwards = section(b, a, zi, ext)
+    return section(b, a, zi, forwards[::-1])[::-1][pad:-pad]
 
 
-def _filtfilt(b, a, zi, x):
-    """One second-order section (direct form II transposed) forwards over x, then backwards
-    over the result, each started in the steady state of its first sample."""
-    y = np.empty_like(x)
-    for rev in range(2):
-        n = x.shape[0]
-        first = y[n - 1] if rev else x[0]
-        z1 = zi[0] * first
-        z2 = zi[1] * first
-        for i in range(n):
-            k = n - 1 - i if rev else i
-            xi = x[k] if not rev else y[k]
-            yi = b[0] * xi + z1
-            z1 = b[1] * xi - a[1] * yi + z2
-            z2 = b[2] * xi - a[2] * yi
-            y[k] = yi
+def _section(b, a, zi, x):
+    """One second-order section (direct form II transposed) over x, started in the steady
+    state of its first sample."""
+    y = np.empty(x.shape[0])
+    z1 = zi[0] * x[0]
+    z2 = zi[1] * x[0]
+    for k in range(x.shape[0]):
+        yk = b[0] * x[k] + z1
+        z1 = b[1] * x[k] - a[1] * yk + z2
+        z2 = b[2] * x[k] - a[2] * yk
+        y[k] = yk
     return y
 
 
@@ -276,7 +278,7 @@ def _kernels() -> tuple[Any, Any]:
     from . import jit
 
     jit.ready()
-    return njit(cache=True)(_turning_points), njit(cache=True)(_filtfilt)
+    return njit(cache=True)(_turning_points), njit(cache=True)(_section)
 
 
 def turning_points(y: np.ndarray, h: float) -> np.ndarray:
@@ -377,7 +379,7 @@ def spectral_peak(y: np.ndarray, dt: float, f_max: float,
         return 0.0, 0.0
     x = detrend(y)
     w = hann(n)
-    nfft = 1 << int(math.ceil(math.log2(2 * n)))
+    nfft = _pow2_at_least(2 * n)
     mag = np.abs(np.fft.rfft(x * w, nfft))
     df = 1.0 / (nfft * dt)
     lo = max(int(math.ceil(cycles / (n * dt) / df)), 1)

@@ -24,6 +24,7 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 
 from .errors import CannotFinish
+from .stops import MAX_EVENT_ITERATIONS, MAX_EVENTS
 
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 """FMI status names by value (``pending`` is FMI 2's asynchronous doStep)."""
@@ -89,7 +90,7 @@ def status_label(status: int) -> str:
 class StepFailed(CannotFinish):
     """A step of the plant failed: the FMU returned ``status`` (error, fatal or an illegal
     value) or asked to terminate (``status`` 3), or its events did not settle
-    (``unsettled``: the loop's :data:`kernel.EVENTS`)."""
+    (``unsettled``: the loop's :data:`~pilead_fmi.stops.EVENTS`)."""
 
     def __init__(self, message: str, status: int, unsettled: bool = False):
         super().__init__(message)
@@ -368,9 +369,7 @@ class ModelExchange(Fmi):
     def _event_iteration(self) -> None:
         """Update the discrete states until the FMU is settled, then back to continuous time
         with the states and indicators read afresh."""
-        from . import kernel
-
-        for _ in range(kernel.MAX_EVENT_ITERATIONS):
+        for _ in range(MAX_EVENT_ITERATIONS):
             need, terminate, _, _, defined, t_next = self._update_discrete_states()
             if terminate:
                 raise StepFailed("the FMU asked to terminate the simulation", 3)
@@ -378,7 +377,7 @@ class ModelExchange(Fmi):
                 break
         else:
             raise StepFailed(f"the FMU's discrete states did not settle in "
-                             f"{kernel.MAX_EVENT_ITERATIONS} iterations", 3)
+                             f"{MAX_EVENT_ITERATIONS} iterations", 3)
         self.t_event = t_next if defined else math.inf
         self.fmu.enterContinuousTimeMode()
         if len(self.x):
@@ -400,13 +399,13 @@ class ModelExchange(Fmi):
     def step(self, t: float, h: float) -> None:
         """One tick on the grid [k h, (k + 1) h] through fmpy's Model Exchange API, with the
         integrator the compiled kernel runs (its source, interpreted)."""
-        from . import integrator, kernel
+        from . import integrator
 
         k = round(t / h)
         j = 0
         fmu = self.fmu
         try:
-            for _ in range(kernel.MAX_EVENTS + 1):
+            for _ in range(MAX_EVENTS + 1):
                 self.t, j, why, _ = integrator.integrate.py_func(
                     lambda comp, time: fmu.setTime(time),
                     lambda comp, p, n: fmu.setContinuousStates(_f64(p), n),
@@ -423,7 +422,7 @@ class ModelExchange(Fmi):
                 self._event_iteration()
         except FMICallException as exc:
             raise StepFailed(str(exc), exc.status) from None
-        raise StepFailed(f"the FMU's events did not settle ({kernel.MAX_EVENTS} in one step)", 0,
+        raise StepFailed(f"the FMU's events did not settle ({MAX_EVENTS} in one step)", 0,
                          unsettled=True)
 
     def _me_entry_points(self, prefix: str, derivatives: str, boolean: type) -> tuple:

@@ -18,7 +18,7 @@ from numba import njit
 
 from . import jit
 from .integrator import REACHED, TERMINATE, integrate
-from .stops import (  # noqa: F401  (re-exported: the codes the kernels return)
+from .stops import (
     CONTACT,
     EVENTS,
     FMU_STATUS,
