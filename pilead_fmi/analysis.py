@@ -172,11 +172,16 @@ motion axis has long rolled off and only the sensor's noise is left."""
 
 def detrend(x: np.ndarray) -> np.ndarray:
     """``x`` less its least-squares line: the line ``np.polyfit(k, x, 1)`` fits, in closed
-    form at a tenth of its cost (it came to half the time of a spectrum)."""
+    form at a tenth of its cost (it came to half the time of a spectrum).
+
+    The sums are numpy's own, not BLAS's dot product: a BLAS pool's threads spin against
+    the other processes of a session for the cores (see
+    :data:`pilead_fmi.supervise.THREAD_VARIABLES`), which a library caller may not have
+    limited. sum k^2 over the centred ticks is n (n^2 - 1) / 12."""
     n = len(x)
     k = np.arange(n, dtype=np.float64) - 0.5 * (n - 1)
     centred = x - np.mean(x)
-    return centred - (np.dot(k, centred) / np.dot(k, k)) * k
+    return centred - (float(np.sum(k * centred)) / (n * (n * n - 1.0) / 12.0)) * k
 
 
 def noise_sigma(x: np.ndarray) -> float:

@@ -500,6 +500,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return USAGE
     terminate_raises()  # SIGTERM (a CI cancel) keeps what ran, as Ctrl-C does
+    from .supervise import one_thread_pools
+
+    one_thread_pools(os.environ)  # before numpy loads its BLAS: see THREAD_VARIABLES
     try:
         return COMMANDS[args.command](args)
     except PileadError as exc:

@@ -28,7 +28,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, MutableMapping
 from typing import Any
 
 STARTUP_TIMEOUT = 300.0
@@ -40,8 +40,9 @@ BEAT_INTERVAL = 0.5
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                     "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS")
-"""Set to 1 in the children unless already set: N children each with a BLAS thread pool of
-N threads would oversubscribe the cores; the loop itself is single-threaded."""
+"""Set to 1 unless already set, in the children and in the command line's own process
+(:func:`one_thread_pools`): the tool spreads its work over the cores in processes of its
+own, and a BLAS pool in each would spin against them. The loop itself is single-threaded."""
 
 
 # -- frames ----------------------------------------------------------------------------------
@@ -263,10 +264,21 @@ def serve(handlers: Mapping[str, Callable[..., Any]], setup: Callable[[], Any] |
 # -- the supervisor's side ------------------------------------------------------------------
 
 
-def child_env() -> dict[str, str]:
-    env = dict(os.environ)
+def one_thread_pools(env: MutableMapping[str, str]) -> MutableMapping[str, str]:
+    """``env`` with each of :data:`THREAD_VARIABLES` set to 1 where it is not set.
+
+    Applied to ``os.environ`` before numpy is imported, it holds for this process too: an
+    OpenBLAS pool of two threads, its threads spinning while the figure process draws on
+    the other core, made the detrending of a replay's 45 traces (two ``np.dot`` each) 16 times
+    slower: 0.64 s against 0.04 s, measured with cProfile."""
     for name in THREAD_VARIABLES:
         env.setdefault(name, "1")
+    return env
+
+
+def child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    one_thread_pools(env)
     return env
 
 

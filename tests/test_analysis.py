@@ -11,6 +11,7 @@ import pytest
 from pilead_fmi.analysis import (
     AnalysisSettings,
     analyze,
+    detrend,
     lowpass,
     noise_sigma,
     phase_margin_deg,
@@ -126,6 +127,14 @@ def test_the_lowpass_is_scipys_butterworth_filtered_forwards_and_backwards(n, cu
     x = np.cumsum(rng.normal(size=n)) + rng.normal(size=n)
     want = sosfiltfilt(butter(2, cutoff_hz * 2 * DT, output="sos"), x)
     assert np.max(np.abs(lowpass(x, cutoff_hz, DT) - want)) < 1e-10 * np.max(np.abs(want))
+
+
+@pytest.mark.parametrize("n", [2, 3, 64, 4097, 100_000])
+def test_detrend_leaves_what_the_least_squares_line_does_not_explain(n):
+    k = np.arange(n)
+    x = np.random.default_rng(n).standard_normal(n) + 0.3 * k - 2.0
+    fit = np.polyval(np.polyfit(k, x, 1), k)
+    assert np.allclose(detrend(x), x - fit, rtol=0, atol=1e-9)
 
 
 def test_white_noise_of_known_sigma():

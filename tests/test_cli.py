@@ -54,6 +54,27 @@ def test_the_quick_exit_still_cleans_up_and_flushes(tmp_path, actuator):
     assert done.returncode == 0 and json.loads(done.stdout)["variables"]
 
 
+def test_the_command_line_gives_blas_one_thread_unless_the_user_chose(actuator):
+    """Set before numpy loads its BLAS: a pool of two threads spins against the figure
+    process for the cores (a replay's detrending ran 16 times slower). A user's own setting
+    stands."""
+    import os
+
+    code = ("import contextlib, io, os, sys\n"
+            "from pilead_fmi import cli\n"
+            "assert 'numpy' not in sys.modules\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    cli.main(['inspect', sys.argv[1]])\n"
+            "print(os.environ['OPENBLAS_NUM_THREADS'], 'numpy' in sys.modules)")
+    for given, want in ((None, "1"), ("2", "2")):
+        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+        if given:
+            env["OPENBLAS_NUM_THREADS"] = given
+        done = subprocess.run([sys.executable, "-c", code, str(actuator)], env=env,
+                              capture_output=True, text=True, check=True)
+        assert done.stdout.split() == [want, "True"]
+
+
 def test_zn_alone_with_json_on_stdout(tmp_path, capsys):
     assert main(["zn", "--log", "off", "--no-plots", "--json", "-", "--log-dir",
                  str(tmp_path)]) == 0
