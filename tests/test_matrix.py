@@ -4,6 +4,8 @@ and line. What runs the scenarios is tested in test_batch.py."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +16,21 @@ from pilead_fmi.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "matrix.toml"
+
+
+def test_a_slot_imports_the_scenario_not_the_command_and_every_public_name_resolves():
+    """The package's names load on first use: a slot's child, which starts before every
+    batch's first scenario, imports its own modules, not the reports and executors."""
+    code = ("import sys\n"
+            "from pilead_fmi.batch.slots import slot_main\n"
+            "from pilead_fmi.batch import scenario, validate\n"
+            "heavy = ('command', 'executors', 'reports')\n"
+            "print([m for m in heavy if f'pilead_fmi.batch.{m}' in sys.modules])\n"
+            "import pilead_fmi.batch as b\n"
+            "print(all(getattr(b, name) is not None for name in b.__all__))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert done.stdout.split("\n")[:2] == ["[]", "True"]
 
 
 def test_example_matrix_has_eight_scenarios_of_mass_and_seed():
