@@ -17,15 +17,16 @@ client only read files and move small specs; the scenarios' processes import the
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ..lazy import exports
 
 _EXPORTS = {"main": "command", "run_matrix": "command", "DaskExecutor": "executors",
             "LocalExecutor": "executors", "Matrix": "matrix", "ScenarioSpec": "matrix",
             "load": "matrix", "write_reports": "reports"}
 """Every public name and the module it lives in, imported on first use: a slot's child
 imports :mod:`.slots` and :mod:`.scenario` alone, not the command's reports and executors
-(a twentieth of a second before every batch's first scenario)."""
+(up to 0.03 s before every batch's first scenario)."""
 
 __all__ = [
     "DaskExecutor",
@@ -39,18 +40,7 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'pilead_fmi.batch' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_EXPORTS})
-
+__getattr__, __dir__ = exports(__name__, _EXPORTS, globals())
 
 if TYPE_CHECKING:
     from .command import main, run_matrix
