@@ -23,6 +23,7 @@ from . import __version__
 from .errors import (
     CANNOT_FINISH,
     INTERRUPTED,
+    OUTPUT_CLOSED,
     TERMINATED,
     USAGE,
     InputError,
@@ -34,7 +35,8 @@ from .errors import (
 from .vocabulary import KP_SCANS, LOG_LEVELS
 
 EPILOG = """exit codes: 0 success, 1 batch criteria failed, 2 usage or input error,
-3 the work could not finish (procedure cannot conclude, FMU failed or crashed)"""
+3 the work could not finish (procedure cannot conclude, FMU failed or crashed),
+130/143 interrupted (Ctrl-C, SIGTERM), 141 stdout's reader left (| head); what ran is kept"""
 
 
 def _numbers(text: str, form: str, count: int | None = None) -> tuple[float, ...]:
@@ -518,10 +520,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"pilead-fmi {args.command}: terminated; what ran so far is kept",
               file=sys.stderr)
         return TERMINATED
+    except BrokenPipeError:  # `| head` has what it wanted: no error to tell, none to print
+        _stdout_to_nowhere()
+        return OUTPUT_CLOSED
     except OSError as exc:
-        print(f"pilead-fmi {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}",
-              file=sys.stderr)
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"pilead-fmi {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return CANNOT_FINISH
+
+
+def _stdout_to_nowhere() -> None:
+    """Point stdout at the null device, so that what is still buffered for a reader who left
+    goes nowhere instead of failing once more at exit."""
+    with contextlib.suppress(OSError, ValueError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 def run() -> None:
@@ -539,8 +551,13 @@ def run() -> None:
         sys.exit(code)
     atexit._run_exitfuncs()  # what the interpreter's exit would call first
     for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):
+        try:
             stream.flush()
+        except BrokenPipeError:
+            _stdout_to_nowhere()
+            code = code or OUTPUT_CLOSED
+        except (OSError, ValueError):
+            pass
     os._exit(code)
 
 

@@ -12,8 +12,8 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "INTERRUPTED", "TERMINATED", "USAGE",
-           "CannotFinish", "InputError", "PileadError", "PlantFailed", "Terminated",
+__all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "INTERRUPTED", "OUTPUT_CLOSED", "TERMINATED",
+           "USAGE", "CannotFinish", "InputError", "PileadError", "PlantFailed", "Terminated",
            "printable", "terminate_raises", "uninterrupted"]
 
 USAGE = 2
@@ -26,6 +26,9 @@ INTERRUPTED = 130
 """Exit code after Ctrl-C (128 + SIGINT), what finished kept."""
 TERMINATED = 143
 """Exit code after SIGTERM (128 + SIGTERM: what CI sends on cancel), what finished kept."""
+OUTPUT_CLOSED = 141
+"""Exit code when the reader of stdout left before the output ended (128 + SIGPIPE, what a
+shell tool gives under ``| head``), what finished kept."""
 
 
 def printable(text: str) -> str:

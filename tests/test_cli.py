@@ -54,6 +54,23 @@ def test_the_quick_exit_still_cleans_up_and_flushes(tmp_path, actuator):
     assert done.returncode == 0 and json.loads(done.stdout)["variables"]
 
 
+@pytest.mark.parametrize("json_flag", [(), ("--json",)], ids=["text", "json"])
+def test_a_reader_that_left_ends_the_command_quietly_with_141(actuator, json_flag):
+    """``| head`` closes the pipe: no error line about a broken pipe, and the exit code a
+    shell tool gives (128 + SIGPIPE). The text (4 kB) is lost in the flush at exit, the JSON
+    (12 kB, more than stdout's buffer) while it is printed."""
+    import os
+
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before the first byte
+    try:
+        done = subprocess.run([sys.executable, "-m", "pilead_fmi.cli", "inspect", *json_flag,
+                               str(actuator)], stdout=write, stderr=subprocess.PIPE, text=True)
+    finally:
+        os.close(write)
+    assert (done.returncode, done.stderr) == (141, "")
+
+
 def test_the_command_line_gives_blas_one_thread_unless_the_user_chose(actuator):
     """Set before numpy loads its BLAS: a pool of two threads spins against the figure
     process for the cores (a replay's detrending ran 16 times slower). A user's own setting
