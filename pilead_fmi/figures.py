@@ -453,23 +453,25 @@ class Renderer:
         """Wait for the drawing, draw what the parts did not announce; the PNGs' paths."""
         from .supervise import ChildDied, ChildTimeout
 
+        idle = False  # only a figure process that answered every request is kept
         self._parts.put(None)
-        self._thread.join()
         try:
+            self._thread.join()
             if self._error is not None:
                 raise self._error
             rest = [name for name, _, _ in FIGURES if name not in self._done]
             if rest:
                 self._draw(rest, thinned(self.result, self._thin))
+            idle = True
         except (ChildDied, ChildTimeout) as exc:
             log.warning("the figures were not all drawn: %s; those drawn are kept, and the "
                         "result and the log are complete",
                         str(exc) or "its process stopped answering")
         finally:
-            if self._child.alive():
+            if idle and self._child.alive():
                 _SPARE.append(self._child)  # for this process's next session
-            else:
-                self._child.close()
+            else:  # dead, or cut short in a request (Ctrl-C): its answer would be the next's
+                self._child.kill()
         return [self._done[name] for name, _, _ in FIGURES if name in self._done]
 
     def cancel(self) -> None:

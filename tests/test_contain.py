@@ -259,3 +259,33 @@ def test_the_next_session_of_a_process_draws_in_the_same_figure_process(tmp_path
     assert session("three") == first
     assert len(figures._SPARE) == 1 and figures._SPARE[0].proc.pid != pid
     figures._close_spares()
+
+
+def test_a_finish_cut_short_by_ctrl_c_does_not_keep_its_figure_process(tmp_path):
+    """Ctrl-C while the session waits for its last PNGs: the figure process is in the middle
+    of a request, and its answer would reach the next session's first request, so it is
+    killed, not kept for the next session (a notebook's next tune)."""
+    import threading
+
+    from pilead_fmi import figures
+    from pilead_fmi.api import run_session
+    from pilead_fmi.tuning import TuningSettings
+
+    out = run_session(PlantSpec(model="linear_servo"),
+                      TuningSettings(kp0=300.0, robustness="off"), command="zn", log="off",
+                      log_dir=tmp_path, session_id="one", progress=False, isolate=False)
+    figures._close_spares()
+    renderer = figures.Renderer(out.result, tmp_path / "two")
+    child = renderer._child
+    child.proc.send_signal(signal.SIGSTOP)  # it cannot answer before the Ctrl-C
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            renderer.finish()
+    finally:
+        timer.cancel()
+        if child.alive():
+            child.proc.send_signal(signal.SIGCONT)
+            child.kill()
+    assert child not in figures._SPARE and child.proc.poll() is not None
