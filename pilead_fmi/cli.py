@@ -546,18 +546,20 @@ def run() -> None:
     library's, in batch), the usual exit waits for it.
     """
     code = main()
+    try:  # what is still buffered, while a reader who left can be told from other errors
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _stdout_to_nowhere()
+        code = code or OUTPUT_CLOSED
+    except (OSError, ValueError):
+        pass
     if any(t.is_alive() and not t.daemon for t in threading.enumerate()
            if t is not threading.main_thread()):
         sys.exit(code)
     atexit._run_exitfuncs()  # what the interpreter's exit would call first
     for stream in (sys.stdout, sys.stderr):
-        try:
+        with contextlib.suppress(OSError, ValueError):
             stream.flush()
-        except BrokenPipeError:
-            _stdout_to_nowhere()
-            code = code or OUTPUT_CLOSED
-        except (OSError, ValueError):
-            pass
     os._exit(code)
 
 
