@@ -28,7 +28,7 @@ from .errors import InputError
 from .loop import play
 from .record import SessionLog, read_session
 from .vocabulary import COMMANDS, LogLevel
-from .wiring import PlantSpec, check_wiring
+from .wiring import DEFAULT_UNITS, PlantSpec, check_wiring
 
 if TYPE_CHECKING:
     from .api import SessionOutput
@@ -225,9 +225,10 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     spec = _against_spec(log, info, input, output, disturbance, params or {})
     inp, out, dist, seed_param = spec.input, spec.output, spec.disturbance, spec.seed_param
     start = dict(spec.params)
+    dt = _tick(log)
     rows = []
     skipped_d = False
-    with Plant(fmu, inp, out, dist, (), start) as plant:
+    with Plant(fmu, inp, out, dist, (), start, dt=dt) as plant:
         for rec in log.experiments:
             tr = rec.trace
             if tr is None:
@@ -258,12 +259,23 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     total = math.sqrt(sum(e * e * k for e, k in zip(rms, n, strict=True)) / sum(n)) if n else None
     return clean({
         "log": str(log.path), "fmu": fmu_name, "sha256": sha, "input": inp, "output": out,
+        "unit": info.variable(out).unit or DEFAULT_UNITS["output"], "dt": dt,
         "disturbance": dist, "start_values": start, "seed_parameter": seed_param,
         "truncated": log.truncated, "disturbance_ignored": skipped_d,
         "experiments": rows, "rms_error": total,
         "peak_error": max((r["peak_error"] for r in rows if r["peak_error"] is not None),
                           default=None),
     })
+
+
+def _tick(log: SessionLog) -> float:
+    """The tick the log's u(t) was applied at: the model is stepped at the same one."""
+    ticks = {rec.trace.dt for rec in log.experiments if rec.trace is not None}
+    if len(ticks) > 1:
+        raise InputError(f"{log.path.name} holds experiments at different ticks "
+                         f"({', '.join(f'{t:g}' for t in sorted(ticks))} s): check a model "
+                         "against a log of one session")
+    return ticks.pop()
 
 
 def model_fit_contained(log: SessionLog, fmu: str | Path, *,
@@ -280,15 +292,16 @@ def model_fit_text(data: dict[str, Any]) -> str:
     """The --against report as a table."""
     from .text import table
 
+    unit = data.get("unit") or DEFAULT_UNITS["output"]
     rows = [(r["index"], r["step"], r["controller"], r["ticks"], r["rms_error"],
              r["peak_error"], r["fmu_error"] or "") for r in data["experiments"]]
-    parts = [table(("#", "step", "controller", "ticks", "rms_error [m]", "peak_error [m]",
-                    "FMU error"), rows,
+    parts = [table(("#", "step", "controller", "ticks", f"rms_error [{unit}]",
+                    f"peak_error [{unit}]", "FMU error"), rows,
                    f"{data['fmu']} driven open loop with the recorded u(t)"
                    + (" and d(t)" if data["disturbance"] else "")
                    + f": output {data['output']!r} against the recorded y_measured")]
-    parts.append(f"all experiments: rms_error = {_g(data['rms_error'])} m, peak_error = "
-                 f"{_g(data['peak_error'])} m")
+    parts.append(f"all experiments: rms_error = {_g(data['rms_error'])} {unit}, peak_error = "
+                 f"{_g(data['peak_error'])} {unit}")
     if data["disturbance_ignored"]:
         parts.append("note: the log has a disturbance d(t), but the FMU has no disturbance "
                      "input (give --disturbance NAME)")

@@ -185,6 +185,18 @@ def test_example_reports(example_runs):
     md = (out / "summary.md").read_text()
     assert "| m=0.8,seed=2 | ✅ pass |" in md
     assert example_runs["step_summary"].read_text() == "earlier step\n" + md + "\n"
+    assert "| Kp [V/m] |" in md and "| Ku [V/m] |" in md  # one plant: the unit in the header
+
+
+def test_a_summary_of_plants_in_different_units_gives_each_gain_its_unit(example_runs):
+    data = summary(example_runs["jobs2"])
+    rotary = data["scenarios"][0]
+    rotary["gain_unit"] = "V/rad"
+    md = reports.markdown(data)
+    assert "| Kp | M [%] | Ku |" in md and "V/m]" not in md
+    kp, ku = rotary["values"]["Kp"], rotary["values"]["Ku"]
+    assert f"| {kp:.4g} V/rad |" in md and f"| {ku:.4g} V/rad |" in md
+    assert md.count(" V/m |") == 2 * (len(data["scenarios"]) - 1)
 
 
 def _junit_matches(out: Path) -> None:

@@ -428,6 +428,25 @@ def test_against_the_builtin_fmu_reproduces_its_log(small, fmus, tmp_path, capsy
     assert "rms_error" in out and "peak_error" in out
 
 
+def test_against_steps_the_model_at_the_logs_own_tick(tmp_path, capsys, actuator):
+    """u(t) of a log recorded with --dt 1e-3 is one value a millisecond: the model checked
+    against it must be stepped at that tick, not at the default 1e-4 s."""
+    spec = api.PlantSpec(dt=1e-3)
+    runner, setup = open_plant(spec)
+    path = tmp_path / "coarse.mcap"
+    meta = api.metadata(spec, setup, TuningSettings(), "test", "full", "2026-01-01T00:00:00Z")
+    with SessionRecorder(path, "full", meta) as rec:
+        session = Session(runner, setup, recorders=[rec])
+        session.run(Experiment(Controller.pi(300, 0.05), 0.009, 0.3, x0=setup.x0,
+                               u_ff=setup.u_ff, step="a"))
+        runner.close()
+    code, out, err = run_cli(capsys, "replay", path, "--against", actuator, "--json", "-")
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["dt"] == 1e-3 and data["unit"] == "m"
+    assert data["experiments"][0]["compared"] == 300 and data["peak_error"] <= 1e-12
+
+
 def test_against_a_log_written_by_another_program(small, tmp_path, capsys, actuator):
     """A bench program's log in our documented schema: its own field order, only some fields,
     the mcap library's own writer, no metadata; experiment messages with just their index."""

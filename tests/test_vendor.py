@@ -306,3 +306,7 @@ criteria = ["zn.Tu in [{0.975 * tu[6e-5]:.6g}, {1.025 * tu[6e-5]:.6g}]"]
     summary = json.loads(capsys.readouterr().out)
     assert code == 0, summary
     assert sorted(s["id"] for s in summary["scenarios"]) == ["motor.J=3e-05", "motor.J=6e-05"]
+    # The summary's gains are in the servo's units, not the built-in actuator's V/m.
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert "| Kp [V/rad] |" in md and "| Ku [V/rad] |" in md and "V/m" not in md
+    assert {s["gain_unit"] for s in summary["scenarios"]} == {"V/rad"}

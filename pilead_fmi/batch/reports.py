@@ -89,6 +89,9 @@ def markdown(report: Mapping[str, Any]) -> str:
     """summary.md: the counts, a table of the scenarios, and what failed."""
     c = report["counts"]
     name = Path(report["matrix"]).name
+    # The gains' unit in the header where the scenarios share one, else in each cell.
+    units = {s.get("gain_unit") for s in report["scenarios"] if s.get("gain_unit")}
+    head = f" [{units.pop()}]" if len(units) == 1 else ""
 
     def esc(text: Any) -> str:
         return _cell(text).replace("|", "\\|").replace("\n", " ")
@@ -97,15 +100,16 @@ def markdown(report: Mapping[str, Any]) -> str:
              f"**{c['scenarios']} scenarios: {c['passed']} passed, {c['failed']} failed, "
              f"{c['errors']} errors** (exit {report['exit_code']}; {report['wall_time']:.1f} s "
              f"on {report['executor']}, {report['slots']} slots)", "",
-             "| scenario | status | Ti [s] | Kp [V/m] | M [%] | Ku [V/m] | criteria | note |",
+             f"| scenario | status | Ti [s] | Kp{head} | M [%] | Ku{head} | criteria | note |",
              "|---|---|---:|---:|---:|---:|---|---|"]
     for s in report["scenarios"]:
         v, crit = s["values"], s["criteria"]
         status = STATUS_MARK[s["status"]] + (f" ({s['error_kind']})" if s["error_kind"] else "")
         ok = f"{sum(x['passed'] for x in crit)}/{len(crit)}" if crit else "-"
+        unit = None if head else s.get("gain_unit")
         lines.append(f"| {esc(s['id'])} | {status} | {esc(_fmt(v.get('Ti')))} | "
-                     f"{esc(_fmt(v.get('Kp')))} | {esc(_fmt(v.get('M')))} | "
-                     f"{esc(_fmt(v.get('Ku')))} | {ok} | {esc(s['reason'] or '')} |")
+                     f"{esc(_fmt(v.get('Kp'), unit))} | {esc(_fmt(v.get('M')))} | "
+                     f"{esc(_fmt(v.get('Ku'), unit))} | {ok} | {esc(s['reason'] or '')} |")
     bad = [s for s in report["scenarios"] if s["status"] != "pass"]
     if bad:
         lines += ["", "<details><summary>failures and errors</summary>", ""]
@@ -116,8 +120,9 @@ def markdown(report: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _fmt(v: Any) -> str:
-    return f"{v:.4g}" if isinstance(v, float) else _cell(v)
+def _fmt(v: Any, unit: str | None = None) -> str:
+    text = f"{v:.4g}" if isinstance(v, float) else _cell(v)
+    return f"{text} {unit}" if unit and v is not None else text
 
 
 def _attachment(out: Path, rel: str) -> str:

@@ -27,6 +27,7 @@ from typing import Any
 from ..cache import cache_root, sha256_file
 from ..errors import CannotFinish, PileadError
 from ..schema import clean
+from ..text import units_of
 from .criteria import evaluate
 from .matrix import ScenarioSpec
 
@@ -58,7 +59,8 @@ def base_summary(spec: ScenarioSpec) -> dict[str, Any]:
             "reason": None, "procedure": spec.procedure, "plant": spec.plant_label,
             "seed": spec.seed, "log": spec.log, "axes": dict(spec.axes), "criteria": [],
             "values": {}, "completed": False, "folder": spec.id, "result_json": None,
-            "log_file": None, "stderr_log": None, "stderr_tail": None, "wall_time": 0.0,
+            "gain_unit": None, "log_file": None, "stderr_log": None, "stderr_tail": None,
+            "wall_time": 0.0,
             "worker": worker(), "process": None}
 
 
@@ -168,6 +170,7 @@ def run_scenario(spec: ScenarioSpec) -> dict[str, Any]:
         summary["values"] = {name: _dig(result, path) for name, path in HEADLINE
                              if _dig(result, path) is not None}
         summary["completed"] = bool(result.get("completed"))
+        summary["gain_unit"] = "/".join(units_of(result.get("plant")))
     summary.update(_files(folder, out))
     summary["wall_time"] = time.monotonic() - t0
     return clean(summary)
