@@ -14,6 +14,7 @@ import json
 import logging
 import math
 import os
+import re
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -84,7 +85,14 @@ def _param(text: str) -> tuple[str, float | bool]:
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse that exits with our usage code 2 and one line."""
+    """argparse that exits with our usage code 2 and one line, and reads a value that starts
+    with a minus and a digit as a value: ``--u-range -24,24``, ``--x-ref -2.5e-3``."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        # Python 3.14's rule (no option of ours looks like a number); 3.11-3.13 took only
+        # plain negative numbers for values, so "-24,24" was an unknown option.
+        self._negative_number_matcher = re.compile(r"-\.?\d")
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(USAGE, f"{self.prog}: error: {message} (see --help)\n")

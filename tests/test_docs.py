@@ -6,6 +6,7 @@ from __future__ import annotations
 import doctest
 import importlib
 import re
+import shlex
 from pathlib import Path
 
 import pytest
@@ -35,3 +36,18 @@ def test_docstring_examples_run(module, tmp_path, monkeypatch):
     found = doctest.testmod(importlib.import_module(f"pilead_fmi.{module}"),
                             optionflags=doctest.ELLIPSIS)
     assert found.attempted > 0 and found.failed == 0
+
+
+def test_readme_command_lines_parse():
+    """Each concrete `pilead-fmi` line of README's shell blocks is one the parser takes as
+    written: `--u-range -24,24` was an unknown option to Python 3.11's argparse."""
+    from pilead_fmi.cli import build_parser
+
+    text = (ROOT / "README.md").read_text()
+    lines = [ln for block in re.findall(r"^```sh\n(.*?)^```", text, flags=re.S | re.M)
+             for ln in block.replace("\\\n", " ").splitlines()]
+    commands = [shlex.split(ln.split("pilead-fmi ", 1)[1].split("#")[0]) for ln in lines
+                if "pilead-fmi " in ln and "[" not in ln and "<" not in ln]
+    assert any("-24,24" in c for c in commands) and len(commands) >= 4
+    for argv in commands:
+        build_parser().parse_args(argv)  # a usage error exits (SystemExit) and fails here

@@ -72,3 +72,13 @@ def test_every_option_refuses_bad_values_without_a_traceback(positionals, tmp_pa
                 walked += 1
     assert walked > 300
     sys.stdout.flush()
+
+
+def test_values_that_start_with_a_minus_are_values():
+    """A drive's range is negative at one end; an offset in scientific notation too."""
+    a = cli.build_parser().parse_args(["tune", "--u-range", "-24,24", "--travel", "-1e-3,0.02",
+                                       "--disturbance-force", "-2.5e-3", "--x0", "-.5"])
+    assert (a.u_range, a.travel, a.disturbance_force, a.x0) == ((-24, 24), (-1e-3, 0.02),
+                                                                -2.5e-3, -0.5)
+    with pytest.raises(SystemExit):  # an unknown option is still one
+        cli.build_parser().parse_args(["tune", "--u-range", "--x-ref", "0.01"])
