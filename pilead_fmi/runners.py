@@ -145,6 +145,7 @@ def _setup(plant: Plant, spec: PlantSpec, references: Sequence[float],
         if prof and prof.mass_parameter and prof.gravity_parameter else None
     return PlantSetup(name=prof.model if prof else plant.info.path.name, x0=rest, u_ff=u_ff,
                       u_range=input_range(spec, plant.info), envelope=_envelope(travel, u_abs_max),
+                      travel=travel,
                       weight=weight, kp0=prof.kp0 if prof else None,
                       units=units(spec, plant.info), disturbance=roles.disturbance,
                       notes=_notes(plant, roles), info=plant.info.to_json())

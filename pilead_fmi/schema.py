@@ -60,6 +60,7 @@ COMMON_SCHEMA: dict[str, Any] = {
     "plant": {"name": S, "fmu": S, "sha256": S, "fmi_version": S, "token": S,
               "start_values": ANY, "x0": N, "u_ff": N, "u_range": [N],
               "envelope": {"y_min": N, "y_max": N, "u_abs_max": N, "stop_on_contact": B},
+              "travel": [N],
               "weight": N, "kp0": N, "units": {"input": S, "output": S, "disturbance": S},
               "disturbance": S},
     "settings": ANY, "experiments": N,
@@ -184,6 +185,7 @@ EXPERIMENT_MESSAGE = {
 EXPERIMENT_REQUIRED = ("index",)
 SETUP = {"name": S, "x0": N, "u_ff": N, "u_range": [N], "weight": N, "kp0": N,
          "envelope": {"y_min": N, "y_max": N, "u_abs_max": N, "stop_on_contact": B},
+         "travel": [N],
          "units": {"input": S, "output": S, "disturbance": S}, "disturbance": S,
          "notes": [S], "info": ANY}
 LOG_METADATA = {"command": S, "tool_version": S, "started": S, "log_level": S,

@@ -40,6 +40,10 @@ class PlantSetup:
         loop gain k is found from it.
     envelope : Envelope
         The safety envelope of every run.
+    travel : (float, float), optional
+        The output's travel (the given one, the built-in plant's end stops, the declared
+        min/max, else the default span around x0): every reference position lies inside it,
+        the envelope a margin beyond it. None where unknown (a log older than the field).
     weight : float, optional
         Weight of the moving part, where known: the default press of Fig. 9 is half of it.
     kp0 : float, optional
@@ -61,6 +65,7 @@ class PlantSetup:
     u_ff: float = 0.0
     u_range: tuple[float, float] | None = None
     envelope: Envelope = Envelope()
+    travel: tuple[float, float] | None = None
     weight: float | None = None
     kp0: float | None = None
     units: dict[str, str] = dataclasses.field(

@@ -970,15 +970,16 @@ def _check_press(session: Session, st: TuningSettings) -> None:
 
 
 def _check_steps(session: Session, st: TuningSettings) -> None:
-    env, x0 = session.setup.envelope, session.setup.x0
-    unit = session.setup.units.get("output", "m")
+    setup, x0 = session.setup, session.setup.x0
+    lo, hi = setup.travel or (setup.envelope.y_min, setup.envelope.y_max)
+    unit = setup.units.get("output", "m")
     for name, x in (("x_ref", st.x_ref), ("zn_x_ref", st.zn_step),
                     *(("compare_steps", x) for x in st.compare_steps),
                     ("compare_x_ref", st.compare_x_ref)):
-        if not env.y_min < x < env.y_max or x == x0:
+        if not lo < x < hi or x == x0:
             raise InputError(f"the reference position {x:g} {unit} lies outside the travel "
-                             f"[{env.y_min:.4g}, {env.y_max:.4g}] {unit} or at the rest "
-                             f"position {x0:g} {unit}: choose a position inside the stroke",
+                             f"[{lo:.4g}, {hi:.4g}] {unit} or at the rest position {x0:g} "
+                             f"{unit}: choose a position inside it (--travel MIN,MAX sets it)",
                              name)
 
 

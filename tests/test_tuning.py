@@ -209,6 +209,10 @@ def run(args, tmp_path, capsys):
     (["--ti0", "-0.1"], "--ti0: must be a positive number"),
     (["--kp-range", "2,1"], "--kp-range: 2 to 1 is empty"),
     (["--x-ref", "0.05"], "--x-ref: the reference position 0.05 m lies outside the travel"),
+    # behind the end stop (0.0215 m), if inside the envelope's margin beyond it
+    (["--x-ref", "0.023"], "--x-ref: the reference position 0.023 m lies outside the travel "
+                           "[-0.0015, 0.0215] m"),
+    (["--travel", "0,0.01", "--x-ref", "0.0105"], "outside the travel [0, 0.01] m"),
     (["--ti-factor", "0.9"], "--ti-factor: must be greater than 1"),
     (["--permanent-band", "1.1,1.2"], "--permanent-band: must satisfy 0 < LO <= 1 <= HI"),
 ])

@@ -109,10 +109,11 @@ def setup_from_json(d: Mapping[str, Any]) -> PlantSetup:
         y_max=inf if env.get("y_max") is None else float(env["y_max"]),
         u_abs_max=inf if env.get("u_abs_max") is None else float(env["u_abs_max"]),
         stop_on_contact=bool(env.get("stop_on_contact", True)))
-    u_range = d.get("u_range")
+    u_range, travel = d.get("u_range"), d.get("travel")
     return PlantSetup(name=d["name"], x0=d.get("x0") or 0.0, u_ff=d.get("u_ff") or 0.0,
                       u_range=tuple(u_range) if u_range is not None else None,
-                      envelope=envelope, weight=d.get("weight"), kp0=d.get("kp0"),
+                      envelope=envelope, travel=tuple(travel) if travel is not None else None,
+                      weight=d.get("weight"), kp0=d.get("kp0"),
                       units=dict(d.get("units") or {"input": "V", "output": "m"}),
                       disturbance=d.get("disturbance"), notes=tuple(d.get("notes") or ()),
                       info=dict(d.get("info") or {}))
