@@ -21,7 +21,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from . import __version__, report
+from . import __version__, outputs, report
 from .analysis import AnalysisSettings
 from .errors import InputError, uninterrupted
 from .plant_process import FMU_TIMEOUT
@@ -156,7 +156,8 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     if command not in COMMANDS:
         raise InputError(f"unknown command {command!r}: use one of {', '.join(COMMANDS)}")
     if json_path is not None:
-        report.check_writable(json_path)
+        outputs.check_writable(json_path)
+    outputs.check_folder(log_dir, "log_dir")
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
     sid = session_id or new_session_id(command)
@@ -215,10 +216,10 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         with uninterrupted():
             try:
                 write_target = folder / "result.json"
-                report.write_json(data, write_target)
+                outputs.write_json(data, write_target)
                 files.append(write_target)
                 if json_path is not None:
-                    report.write_json(data, json_path)
+                    outputs.write_json(data, json_path)
             finally:
                 if recorder is not None:
                     recorder.close(data)

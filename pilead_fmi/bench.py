@@ -46,7 +46,7 @@ from typing import Any
 import fmpy
 import numpy as np
 
-from . import report
+from . import outputs
 from .build import CFLAGS, compiler, compiler_version, models_root
 from .cache import cache_root, digest, locked
 from .control import Controller
@@ -376,7 +376,7 @@ def run(seconds: float = 10.0, repeat: int = 5,
     if not 1 <= repeat <= 1000:
         raise InputError(f"must be 1 to 1000; got {repeat}", "repeat")
     if json is not None:
-        report.check_writable(json)
+        outputs.check_writable(json)
     runner, setup = open_plant(PlantSpec(model="vcm_actuator", fmi=2))
     try:
         plant = runner.plant
@@ -563,7 +563,7 @@ def main(*, json: str | os.PathLike | None = None, repeat: int = 5,
     if batch:
         extra.update(batch_speedup())
     if json is not None:
-        report.write_json(res.to_json() | extra, json)
+        outputs.write_json(res.to_json() | extra, json)
     if json != "-":
         sys.stdout.write(text(res, extra))
     if not res.c_loop_reproduces_fast:

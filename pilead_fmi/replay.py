@@ -53,7 +53,7 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
     False nothing.
     """
     if json is not None:
-        from .report import check_writable
+        from .outputs import check_writable
 
         check_writable(json)
     session_log = read_session(log_file, warn=False)
@@ -67,7 +67,7 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
                                    disturbance=disturbance, params=dict(params or {}),
                                    fmu_timeout=fmu_timeout)
         if json:
-            from .report import write_json
+            from .outputs import write_json
 
             write_json(data, json)
         if json != "-":

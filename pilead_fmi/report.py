@@ -4,10 +4,7 @@ and the figures (:mod:`pilead_fmi.figures`) are made from."""
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -16,13 +13,12 @@ import numpy as np
 
 from . import __version__
 from .analysis import phase_margin_deg, zeta_from_overshoot
-from .errors import InputError
 from .schema import SCHEMA_VERSION, clean, step_key
 from .session import PlantSetup, Run, Session
 from .tuning import Robustness, TuningResult
 
-__all__ = ["NON_REPRODUCIBLE", "check_writable", "lead_noise", "plant_json", "plant_time",
-           "result_json", "robustness_json", "write_json"]
+__all__ = ["NON_REPRODUCIBLE", "lead_noise", "plant_json", "plant_time", "result_json",
+           "robustness_json"]
 
 NON_REPRODUCIBLE = ("session",)
 """Result fields that differ between a live session and its replay: the session block
@@ -154,41 +150,3 @@ def plant_json(setup: PlantSetup, start_values: dict[str, float]) -> dict[str, A
                 k: v for k, v in setup.to_json().items() if k not in ("info", "name", "notes")}}
 
 
-def check_writable(path: str | os.PathLike, field: str = "json") -> None:
-    """Refuse, before any work, a result path that cannot be written: a folder, a file in
-    a folder this user cannot write. ``-`` is stdout."""
-    if str(path) == "-":
-        return
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{p} is a folder: give a file name for the result JSON", field)
-    if p.exists():
-        if not os.access(p, os.W_OK):
-            raise InputError(f"{p} cannot be written (permissions)", field)
-        return
-    parent = next((a for a in p.absolute().parents if a.exists()), Path("/"))
-    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{p} cannot be written: {parent} is not a folder this user can "
-                         "write to", field)
-
-
-def write_json(data: dict[str, Any], path: str | os.PathLike) -> None:
-    """The result JSON at ``path`` (``-``: stdout). A regular file (or a new one) is replaced
-    at once, never left half-written; anything else at ``path`` (a symlink, a FIFO) is
-    written through, as the user who named it expects."""
-    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
-    if str(path) == "-":
-        sys.stdout.write(text)
-        return
-    p = Path(path)
-    if p.is_symlink() or (p.exists() and not p.is_file()):
-        with open(p, "w") as f:
-            f.write(text)
-        return
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, p)
-    finally:
-        tmp.unlink(missing_ok=True)

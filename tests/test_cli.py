@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -99,3 +100,19 @@ def test_zn_alone_with_json_on_stdout(tmp_path, capsys):
     assert set(data["zn"]) >= {"Ku", "Tu", "Kp", "Ti", "Td"}
     assert [e["controller"] for e in data["evaluation"]] == ["PID"]
     assert "ti_search" not in data and data["completed"] is True
+
+
+def test_an_output_folder_that_is_a_file_is_refused_before_anything_runs(tmp_path, capsys):
+    """A typo that names a file as the output folder costs one line, not a whole session
+    that then cannot be written (it was exit 3, 'Not a directory')."""
+    taken = tmp_path / "result.json"
+    taken.write_text("{}")
+    matrix = Path(__file__).resolve().parents[1] / "examples" / "matrix.toml"
+    for argv, option in ((["tune", "--log-dir", taken], "--log-dir"),
+                         (["zn", "--log-dir", taken / "sub"], "--log-dir"),
+                         (["batch", matrix, "--out", taken], "--out")):
+        code = main([str(a) for a in argv])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1, err
+        assert err[0].startswith(f"pilead-fmi {argv[0]}: error: {option}: {taken}"), err
+    assert taken.read_text() == "{}" and not list(tmp_path.glob("*/"))

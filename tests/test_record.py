@@ -378,6 +378,14 @@ def test_replay_with_another_band(live, tmp_path, capsys):
     assert "cannot answer experiment" in line and "needs a live run" in line
 
 
+def test_replay_into_a_file_as_its_folder_is_refused_before_it_runs(live, tmp_path, capsys):
+    taken = tmp_path / "taken"
+    taken.write_text("")
+    code, out, err = run_cli(capsys, "replay", live.path, "--log-dir", taken)
+    assert code == 2 and f"--log-dir: {taken} is a file, not a folder" in one_line(err)
+    assert out == "" and taken.read_text() == ""
+
+
 def test_replay_of_a_truncated_live_log_stops_where_the_log_ends(live, tmp_path, capsys):
     ends = commit_ends(live.path)
     part = tmp_path / "half.mcap"

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import INTERRUPTED, TERMINATED, InputError, Terminated, uninterrupted
+from ..outputs import check_folder
 from ..vocabulary import LogLevel
 from .executors import (
     BatchProgress,
@@ -106,6 +107,7 @@ def main(matrix: str | Path, *, jobs: int = 1, scheduler: str | None = None,
         raise InputError("counts slots on this machine; with a scheduler the cluster's worker "
                          "threads are the slots: leave it out", "jobs")
     out = Path(out)
+    check_folder(out, "out")
     loaded = load(matrix, out=out, timeout=timeout, log=log, max_scenarios=max_scenarios)
     executor: Executor
     if scheduler:

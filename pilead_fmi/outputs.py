@@ -1,0 +1,71 @@
+"""Where a command's results go: the result JSON's file and the output folders, checked
+before any work (a typo must not cost a whole session), and the JSON written so that it is
+never left half-written. Light: the batch client checks its --out before numpy loads."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from .errors import InputError
+
+__all__ = ["check_folder", "check_writable", "write_json"]
+
+
+def check_writable(path: str | os.PathLike, field: str = "json") -> None:
+    """Refuse, before any work, a result path that cannot be written: a folder, a file in
+    a folder this user cannot write. ``-`` is stdout."""
+    if str(path) == "-":
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p} is a folder: give a file name for the result JSON", field)
+    if p.exists():
+        if not os.access(p, os.W_OK):
+            raise InputError(f"{p} cannot be written (permissions)", field)
+        return
+    _creatable(p, field)
+
+
+def check_folder(path: str | os.PathLike, field: str) -> None:
+    """Refuse, before any work, an output folder that is a file or cannot be made."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{p} is a file, not a folder: give a folder to write into", field)
+    if p.is_dir():
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise InputError(f"{p} cannot be written (permissions)", field)
+        return
+    _creatable(p, field)
+
+
+def _creatable(p: Path, field: str) -> None:
+    parent = next((a for a in p.absolute().parents if a.exists()), Path("/"))
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{p} cannot be written: {parent} is not a folder this user can "
+                         "write to", field)
+
+
+def write_json(data: dict[str, Any], path: str | os.PathLike) -> None:
+    """The result JSON at ``path`` (``-``: stdout). A regular file (or a new one) is replaced
+    at once, never left half-written; anything else at ``path`` (a symlink, a FIFO) is
+    written through, as the user who named it expects."""
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    if str(path) == "-":
+        sys.stdout.write(text)
+        return
+    p = Path(path)
+    if p.is_symlink() or (p.exists() and not p.is_file()):
+        with open(p, "w") as f:
+            f.write(text)
+        return
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, p)
+    finally:
+        tmp.unlink(missing_ok=True)
