@@ -17,6 +17,7 @@ import numpy as np
 from .analysis import AnalysisSettings, Response, analyze
 from .errors import PlantFailed
 from .loop import Envelope, Experiment, Runner, Trace
+from .wiring import SEEDS
 
 __all__ = ["PlantSetup", "Progress", "Recorder", "Run", "Session", "seed_for"]
 
@@ -108,7 +109,8 @@ class Progress(Protocol):
 def seed_for(session_seed: int, index: int) -> int:
     """The noise seed of experiment ``index``: the runs of a session see different noise,
     and the same session seed gives the same noise again."""
-    return (session_seed * 1_000_003 + index * 7919) % (2**31 - 1) + 1
+    lo, hi = SEEDS
+    return (session_seed * 1_000_003 + index * 7919) % (hi - lo + 1) + lo
 
 
 class Session:

@@ -84,6 +84,10 @@ class Roles:
         return tuple(dict.fromkeys(n for n in names if n))
 
 
+SEEDS = (1, 2**31 - 1)
+"""The noise seeds an experiment sends to the seed parameter (:func:`pilead_fmi.session.seed_for`):
+the parameter's declared range must take them all."""
+
 WIRED = ("input", "output", "disturbance", "true_output", "contact", "seed_param", "record")
 """The fields that name FMU variables: a built-in plant brings its own."""
 
@@ -372,10 +376,16 @@ def check_wiring(spec: PlantSpec, info: FmuInfo) -> list[InputError]:
             out.append(problem)
     if roles.seed_param is not None:
         v = next((v for v in _settable(info) if v.name == roles.seed_param), None)
+        lo, hi = SEEDS
         if v is None or v.type not in NUMERIC:
             out.append(InputError(f"{info.path.name} has no numeric parameter "
                                   f"{roles.seed_param!r} for the noise seed: name one of its "
                                   "parameters (`pilead-fmi inspect FMU`)", "seed_param"))
+        elif (v.min is not None and v.min > lo) or (v.max is not None and v.max < hi):
+            out.append(InputError(f"{info.path.name}: {v.name!r} takes {v.range_text()}, but "
+                                  f"the noise seeds are whole numbers from {lo} to {hi}: name "
+                                  "the FMU's seed parameter (`pilead-fmi inspect FMU`)",
+                                  "seed_param"))
     for name, value in spec.params.items():
         if problem := _start_problem(info, name, value):
             out.append(problem)

@@ -274,7 +274,9 @@ params.motor.J = [1e-5, 2e-5]
     assert (plant.true_output, plant.seed_param, plant.u_range) == ("y", "K", (-10.0, 10.0))
     found = validate.check_specs(m.scenarios)
     keys = {(field, about_key) for _, field, _, about_key in found}
-    assert keys == {("params.plant.K", True), ("params.flag", True), ("params.motor.J", True)}
+    # K's declared [-1000, 1000] cannot take the noise seeds: the wiring's rules hold here too
+    assert keys == {("params.plant.K", True), ("params.flag", True), ("params.motor.J", True),
+                    ("seed_param", False)}
     lines = path.read_text().splitlines()
     assert m.lines.line_of(m.place(0, "params.plant.K")) == lines.index('"plant.K" = 0.2') + 1
     assert m.lines.line_of(m.place(1, "params.motor.J")[:-1]) == lines.index(

@@ -83,6 +83,10 @@ def test_the_rules_against_the_model_description(actuator):
     assert "no parameter 'noise_sed' to set: did you mean noise_seed" in problems[
         "params.noise_sed"]
     assert "'m' is Float64: give a number, not true" in problems["params.m"]
+    narrow = dataclasses.replace(ok, seed_param="m")  # a numeric parameter of [0.001, 100] kg
+    (problem,) = check_wiring(narrow, info)
+    assert problem.field == "seed_param" and "'m' takes [0.001, 100] kg, but the noise seeds " \
+        "are whole numbers from 1 to 2147483647" in problem.message
 
 
 def test_opening_the_plant_uses_the_same_rules(actuator):
