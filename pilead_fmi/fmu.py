@@ -20,7 +20,7 @@ import shutil
 import stat
 import tempfile
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -151,12 +151,15 @@ class FmuInfo:
     def major(self) -> int:
         return int(self.fmi_version.split(".")[0])
 
-    def variable(self, name: str, role: str = "variable") -> Variable:
-        """The variable called ``name``; unknown names list the close matches."""
+    def variable(self, name: str, role: str = "variable",
+                 fits: Callable[[Variable], bool] | None = None) -> Variable:
+        """The variable called ``name``; an unknown name lists the close matches among the
+        variables that ``fits`` the role it was to play (a parameter is no input)."""
         for v in self.variables:
             if v.name == name:
                 return v
-        close = difflib.get_close_matches(name, [v.name for v in self.variables], n=3)
+        close = difflib.get_close_matches(
+            name, [v.name for v in self.variables if fits is None or fits(v)], n=3)
         hint = f"did you mean {', '.join(close)}?" if close else "see `pilead-fmi inspect FMU`"
         raise InputError(f"{self.path.name} has no {role} {name!r}: {hint}")
 

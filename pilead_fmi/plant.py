@@ -158,7 +158,7 @@ class Plant:
     # -- variables ---------------------------------------------------------------------------
 
     def _port(self, name: str, causality: str, role: str) -> Variable:
-        v = self.info.variable(name, role)
+        v = self.info.variable(name, role, lambda v: v.causality == causality and v.is_float64)
         if v.causality != causality:
             raise InputError(f"{self.info.path.name}: {name!r} has causality {v.causality}, "
                              f"but the {role} must be an {causality}: pick another variable")
@@ -212,7 +212,8 @@ class Plant:
         initialisation, values of the wrong kind, and values outside the declared range
         (:meth:`Variable.start_problem`)."""
         for name, value in values.items():
-            problem = self.info.variable(name, "parameter").start_problem(value)
+            problem = self.info.variable(name, "parameter", lambda v: v.settable
+                                         ).start_problem(value)
             if problem:
                 raise InputError(f"{self.info.path.name}: {problem}", f"params.{name}")
 

@@ -300,7 +300,8 @@ def _type_name(types: tuple[str, ...]) -> str:
 def _port_problem(info: FmuInfo, field: str, name: str) -> InputError | None:
     port = PORTS[field]
     try:
-        v = info.variable(name, port.role)
+        v = info.variable(name, port.role, lambda v: v.causality in port.causalities
+                          and v.type in port.types and not v.dimensions)
     except InputError as exc:
         return InputError(exc.message, field)
     file = info.path.name

@@ -83,6 +83,11 @@ def test_the_rules_against_the_model_description(actuator):
     assert "no parameter 'noise_sed' to set: did you mean noise_seed" in problems[
         "params.noise_sed"]
     assert "'m' is Float64: give a number, not true" in problems["params.m"]
+    # A suggestion is a variable that can play the part: 'noise' is a parameter, no input.
+    (typo,) = check_wiring(dataclasses.replace(ok, input="nois"), info)
+    assert typo.field == "input" and "noise" not in typo.message
+    (typo,) = check_wiring(dataclasses.replace(ok, input="uu"), info)
+    assert "has no input 'uu': did you mean u?" in typo.message
     narrow = dataclasses.replace(ok, seed_param="m")  # a numeric parameter of [0.001, 100] kg
     (problem,) = check_wiring(narrow, info)
     assert problem.field == "seed_param" and "'m' takes [0.001, 100] kg, but the noise seeds " \
