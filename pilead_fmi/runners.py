@@ -122,7 +122,17 @@ def _setup(plant: Plant, spec: PlantSpec, references: Sequence[float],
     """The spec's values where it gives them, else the built-in profile's, else what the
     FMU declares, else the defaults."""
     get: Callable[[str], float] = lambda name: plant.get([name])[0]  # noqa: E731
-    prof, roles = spec.profile, spec.roles()
+    prof, roles, unit = spec.profile, spec.roles(), units(spec, plant.info)
+    travel = spec.travel
+    if travel is None and prof and prof.travel_parameters:
+        travel = (get(prof.travel_parameters[0]), get(prof.travel_parameters[1]))
+    out = plant.output
+    if travel is None and out.min is not None and out.max is not None:
+        travel = (out.min, out.max)
+    if spec.x0 is not None and travel is not None and not travel[0] <= spec.x0 <= travel[1]:
+        raise InputError(f"the rest position {spec.x0:g} {unit['output']} lies outside the "
+                         f"travel [{travel[0]:.4g}, {travel[1]:.4g}] {unit['output']}: give "
+                         "one inside it", "x0")
     if prof is not None and spec.x0 is not None:  # a built-in plant starts where it is told
         plant.start_values[prof.rest_parameter] = spec.x0
         plant.reset()
@@ -132,12 +142,6 @@ def _setup(plant: Plant, spec: PlantSpec, references: Sequence[float],
         rest = get(prof.rest_parameter if prof else roles.output)
     u_ff = spec.u_ff if spec.u_ff is not None else \
         get(prof.u_ff_variable) if prof and prof.u_ff_variable else 0.0
-    travel = spec.travel
-    if travel is None and prof and prof.travel_parameters:
-        travel = (get(prof.travel_parameters[0]), get(prof.travel_parameters[1]))
-    out = plant.output
-    if travel is None and out.min is not None and out.max is not None:
-        travel = (out.min, out.max)
     if travel is None:
         span = DEFAULT_TRAVEL_STEPS * max(abs(x - rest) for x in references)
         travel = (rest - span, rest + span)
@@ -147,7 +151,7 @@ def _setup(plant: Plant, spec: PlantSpec, references: Sequence[float],
                       u_range=input_range(spec, plant.info), envelope=_envelope(travel, u_abs_max),
                       travel=travel,
                       weight=weight, kp0=prof.kp0 if prof else None,
-                      units=units(spec, plant.info), disturbance=roles.disturbance,
+                      units=unit, disturbance=roles.disturbance,
                       notes=_notes(plant, roles), info=plant.info.to_json())
 
 

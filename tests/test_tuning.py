@@ -213,6 +213,8 @@ def run(args, tmp_path, capsys):
     (["--x-ref", "0.023"], "--x-ref: the reference position 0.023 m lies outside the travel "
                            "[-0.0015, 0.0215] m"),
     (["--travel", "0,0.01", "--x-ref", "0.0105"], "outside the travel [0, 0.01] m"),
+    (["--x0", "0.05"], "--x0: the rest position 0.05 m lies outside the travel [-0.0015, "
+                       "0.0215] m"),  # was the FMU's refusal at initialisation, exit 3
     (["--ti-factor", "0.9"], "--ti-factor: must be greater than 1"),
     (["--permanent-band", "1.1,1.2"], "--permanent-band: must satisfy 0 < LO <= 1 <= HI"),
 ])
