@@ -435,7 +435,7 @@ class Renderer:
         from .supervise import RemoteError
 
         try:
-            drawn = self._child.call("draw", (data, self.units, str(self.folder), names),
+            drawn = self._child.call("draw", (data, self.units, str(self.folder.absolute()), names),
                                      DRAW_STALL)
         except RemoteError as exc:
             raise exc.error or exc from None

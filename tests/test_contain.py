@@ -234,26 +234,32 @@ def test_a_child_dead_before_its_first_request_is_reported_not_started_on_a_clos
     assert again.proc is not first  # started again, and died again
 
 
-def test_the_next_session_of_a_process_draws_in_the_same_figure_process(tmp_path):
+def test_the_next_session_of_a_process_draws_in_the_same_figure_process(tmp_path,
+                                                                       monkeypatch):
     """A batch slot runs scenario after scenario: the second session's PNGs are drawn by the
     figure process the first one used (matplotlib imported once), and a figure process that
-    died meanwhile is replaced, its session's PNGs still drawn."""
+    died meanwhile is replaced, its session's PNGs still drawn. A notebook that changed its
+    folder between two sessions gets the PNGs in its relative log_dir, where it looks."""
     from pilead_fmi import figures
     from pilead_fmi.api import run_session
     from pilead_fmi.tuning import TuningSettings
 
-    def session(name: str) -> list[str]:
+    def session(name: str, log_dir: Path = tmp_path) -> list[str]:
         out = run_session(PlantSpec(model="linear_servo"),
                           TuningSettings(kp0=300.0, robustness="off"), command="zn",
-                          log="off", log_dir=tmp_path, session_id=name, progress=False,
+                          log="off", log_dir=log_dir, session_id=name, progress=False,
                           isolate=False)
+        assert all(p.is_file() for p in out.files)
         return sorted(p.name for p in out.files if p.suffix == ".png")
 
     figures._close_spares()
     first = session("one")
     assert first and len(figures._SPARE) == 1
     pid = figures._SPARE[0].proc.pid
-    assert session("two") == first
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    assert session("two", Path("logs")) == first
+    assert sorted(p.name for p in (tmp_path / "elsewhere/logs/two").glob("*.png")) == first
     assert [c.proc.pid for c in figures._SPARE] == [pid]
     figures._SPARE[0].kill()
     assert session("three") == first

@@ -35,7 +35,8 @@ def test_an_fmu_that_needs_1_ms_runs_at_dt_1_ms(faulty, tmp_path):
     # the MCAP timeline runs on the same tick: 1 ms between ticks, in whole ns
     assert log.metadata["timeline"]["tick_ns"] == 100_000  # the default, for other tools
     done = pilead("replay", str(next(tmp_path.glob("*-zn-*/session.mcap"))), "--log", "off",
-                  "--no-plots", "--json", str(tmp_path / "replay.json"))
+                  "--no-plots", "--json", str(tmp_path / "replay.json"), "--log-dir",
+                  str(tmp_path / "replays"))
     replayed = json.loads((tmp_path / "replay.json").read_text())
     for k in ("zn", "runs", "evaluation"):
         assert replayed.get(k) == live.get(k)
