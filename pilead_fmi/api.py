@@ -23,7 +23,7 @@ from typing import Any
 
 from . import __version__, outputs, report
 from .analysis import AnalysisSettings
-from .errors import InputError, uninterrupted
+from .errors import CannotFinish, InputError, uninterrupted
 from .plant_process import FMU_TIMEOUT
 from .progress import TerminalProgress
 from .runners import ChildRunner, open_plant
@@ -192,6 +192,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         renderer.units = setup.units
         session.part_listeners.append(renderer.part_finished)
     error: BaseException | None = None
+    unwritten: CannotFinish | None = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
         meta = log_metadata or metadata(plant, setup, settings, command, log, started)
@@ -219,7 +220,12 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 outputs.write_json(data, write_target)
                 files.append(write_target)
                 if json_path is not None:
-                    outputs.write_json(data, json_path)
+                    try:
+                        outputs.write_json(data, json_path)
+                    except OSError as exc:  # checked before the session; a disk fills up
+                        unwritten = CannotFinish(
+                            f"the result JSON could not be written to {json_path} "
+                            f"({exc.strerror or exc}): it is in {write_target}")
             finally:
                 if recorder is not None:
                     recorder.close(data)
@@ -232,6 +238,8 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 renderer.cancel()
     if error is not None:
         raise error
+    if unwritten is not None:
+        raise unwritten
     return SessionOutput(data, result, session, folder, files, text_report(data))
 
 

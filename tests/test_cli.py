@@ -116,3 +116,16 @@ def test_an_output_folder_that_is_a_file_is_refused_before_anything_runs(tmp_pat
         assert code == 2 and len(err) == 1, err
         assert err[0].startswith(f"pilead-fmi {argv[0]}: error: {option}: {taken}"), err
     assert taken.read_text() == "{}" and not list(tmp_path.glob("*/"))
+
+
+def test_a_result_json_that_cannot_be_written_keeps_the_session(tmp_path, capsys):
+    """The --json file passed the check before the session, and the disk is full when it is
+    written: one line saying where the result is; the session's result and plots are kept."""
+    code = main(["zn", "--log", "off", "--json", "/dev/full", "--log-dir", str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    (folder,) = tmp_path.iterdir()
+    assert code == 3 and err[-1] == (
+        "pilead-fmi zn: error: the result JSON could not be written to /dev/full (No space "
+        f"left on device): it is in {folder / 'result.json'}")
+    assert json.loads((folder / "result.json").read_text())["completed"] is True
+    assert {p.name for p in folder.glob("*.png")} == {"fig10_pid.png", "fig11_margins.png"}
