@@ -158,6 +158,33 @@ settings.zn_factor = 1.1
     ).index("settings.zn_factor = 1.1") + 1
 
 
+def test_scenarios_whose_short_ids_clash_get_exact_ones(tmp_path, faulty):
+    """An id is a folder: two drives of one file name, or two values alike to 6 digits,
+    must not share one (the second scenario's result overwrote the first's)."""
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        (tmp_path / sub / "drive.fmu").write_bytes(faulty.read_bytes())
+    path = tmp_path / "m.toml"
+    path.write_text("""
+[scenario]
+input = "u"
+output = "y"
+procedure = "zn"
+settings.kp0 = 100.0
+[matrix]
+fmu = ["a/drive.fmu", "b/drive.fmu"]
+settings.zn_factor = [1.25, 1.2500001, 1.5]
+""")
+    ids = [s.id for s in matrix.load(path).scenarios]
+    assert ids == [f"fmu={d}_drive,zn_factor={z}" for d in "ab"
+                   for z in ("1.25", "1.2500001", "1.5")]
+    path.write_text(path.read_text() + '[[include]]\nid = "fmu=a_drive,zn_factor=1.5"\n'
+                    'seed = 3\n')
+    with pytest.raises(InputError, match=r"m.toml:11: include\[0\].id: a scenario "
+                                         "'fmu=a_drive,zn_factor=1.5' already exists"):
+        matrix.load(path)
+
+
 def test_toml_lines_of_nested_keys():
     text = '''# comment
 [a]

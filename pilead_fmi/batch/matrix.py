@@ -89,10 +89,12 @@ class Draft:
     axes: dict[str, Any] = dataclasses.field(default_factory=dict)
     id: str | None = None
     where: TomlPath = ("scenario",)
+    named: bool = False
+    """The id is the user's (an include's id = "..."), not made from the axis values."""
 
     def copy(self) -> Draft:
         return Draft(dict(self.fields), dict(self.origin), list(self.criteria), dict(self.axes),
-                     self.id, self.where)
+                     self.id, self.where, self.named)
 
     def merge(self, other: Draft) -> None:
         self.fields.update(other.fields)
@@ -153,16 +155,17 @@ class Axis:
         return same(self.values[index], value)
 
 
-def id_part(value: Any) -> str:
-    """An axis value as it appears in a scenario id: short, file-name safe."""
+def id_part(value: Any, exact: bool = False) -> str:
+    """An axis value as it appears in a scenario id: short, file-name safe; ``exact`` where
+    the short one is another scenario's too (every digit of a float, a file's whole path)."""
     if isinstance(value, bool):
         text = str(value).lower()
     elif isinstance(value, float):
-        text = f"{value:.6g}"
+        text = repr(value) if exact else f"{value:.6g}"
     elif isinstance(value, list):
-        text = "_".join(id_part(v) for v in value)
+        text = "_".join(id_part(v, exact) for v in value)
     elif isinstance(value, str) and (value.endswith(".fmu") or "/" in value):
-        text = Path(value).stem
+        text = str(Path(value).with_suffix("")) if exact else Path(value).stem
     else:
         text = str(value)
     text = re.sub(r"[^A-Za-z0-9._+-]", "_", text)
@@ -378,6 +381,32 @@ def load(path: str | Path, out: str | Path = "batch-out", timeout: float = 600.0
                   {sha: p for sha, p in fmus.items()}, lines)
 
 
+def _axes_id(axes: Mapping[str, Any], exact: bool = False) -> str:
+    return ",".join(f"{id_part(k)}={id_part(v, exact)}" for k, v in axes.items())
+
+
+def _distinct_ids(drafts: list[Draft], errors: MatrixErrors) -> None:
+    """Each scenario's id is its folder: where two short ids are one (1.25 and 1.2500001,
+    a/drive.fmu and b/drive.fmu), those scenarios are named by their exact values; an id
+    still taken is an error at the later scenario."""
+    def taken() -> set[str]:
+        ids = [d.id for d in drafts]
+        return {i for i in ids if ids.count(i) > 1}
+
+    clash = taken()
+    for d in drafts:
+        if d.id in clash and not d.named and d.axes:
+            d.id = _axes_id(d.axes, exact=True)
+    clash, seen = taken(), set()
+    for d in drafts:
+        if d.id in clash and d.id in seen:
+            errors.add((*d.where, "id") if d.named else d.where,
+                       f"a scenario {d.id!r} already exists: give this "
+                       + ("include another id" if d.named else "one an id of its own in an "
+                          "[[include]]") + ' (id = "...")')
+        seen.add(d.id)
+
+
 def _expand(base: Draft, axes: list[Axis], data: Mapping[str, Any],
             errors: MatrixErrors) -> list[Draft]:
     names = {a.name: a for a in axes}
@@ -401,7 +430,7 @@ def _expand(base: Draft, axes: list[Axis], data: Mapping[str, Any],
 
     drafts = [d for _, d in combos]
     for d in drafts:
-        d.id = ",".join(f"{id_part(k)}={id_part(v)}" for k, v in d.axes.items()) or "scenario"
+        d.id = _axes_id(d.axes) or "scenario"
     for n, table in enumerate(data.get("include", [])):
         where = ("include", n)
         leaves = list(_leaves(table, where))
@@ -426,14 +455,14 @@ def _expand(base: Draft, axes: list[Axis], data: Mapping[str, Any],
         for name, (k, value, at) in want.items():
             _apply(d, names[name], k, value, origin=at)
         d.merge(extra)
-        d.id = idv[0] if idv else (",".join(f"{id_part(names[k].label)}={id_part(v)}"
-                                            for k, (_, v, _) in want.items())
-                                   or f"include-{n + 1}")
-        if any(o.id == d.id for o in drafts):
-            errors.add(idv[1] if idv else where, f"a scenario {d.id!r} already exists: give "
-                       "this include another id = \"...\"")
+        d.id = idv[0] if idv else _axes_id(d.axes) or f"include-{n + 1}"
+        d.named = bool(idv)
+        if idv and any(o.id == d.id for o in drafts):
+            errors.add(idv[1], f"a scenario {d.id!r} already exists: give this include "
+                       "another id = \"...\"")
             continue
         drafts.append(d)
+    _distinct_ids(drafts, errors)
     return drafts
 
 
