@@ -82,6 +82,19 @@ class AnalysisSettings:
     max_frequency_fraction: float = 0.25
 
     def __post_init__(self) -> None:
+        for name in ("permanent_band", "settle_bands"):
+            pair = getattr(self, name)
+            if not (isinstance(pair, tuple | list) and len(pair) == 2):
+                raise InputError(f"must be two numbers LO, HI (got {pair!r})", name)
+        for name, (low, high, what) in _SETTING_RANGES.items():
+            values = getattr(self, name)
+            for v in values if isinstance(values, tuple | list) else (values,):
+                if isinstance(v, bool) or not isinstance(v, int | float) or \
+                        not (math.isfinite(v) and low < v <= high):
+                    raise InputError(f"must be {what} (got {v!r})", name)
+        for name in ("skip_cycles", "min_fit_cycles"):
+            if not isinstance(getattr(self, name), int):
+                raise InputError(f"must be a whole number (got {getattr(self, name)!r})", name)
         lo, hi = self.permanent_band
         if not 0 < lo <= 1 <= hi:
             raise InputError(f"must satisfy 0 < LO <= 1 <= HI (got {lo:g}, {hi:g})",
@@ -100,6 +113,28 @@ class AnalysisSettings:
     def to_json(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v
                 for k, v in dataclasses.asdict(self).items()}
+
+
+_SETTING_RANGES = {
+    "permanent_band": (0.0, math.inf, "a positive number"),
+    "limit_cycle_tolerance": (0.0, 0.5, "in (0, 0.5]"),
+    "hysteresis_sigmas": (0.0, math.inf, "a positive number"),
+    "hysteresis_fraction": (0.0, 0.5, "in (0, 0.5] of the step"),
+    "skip_cycles": (-1.0, math.inf, "0 or more"),
+    "min_fit_cycles": (1.0, math.inf, "2 or more"),
+    "late_fraction": (0.0, 1.0, "in (0, 1]"),
+    "lowpass_factor": (0.0, math.inf, "a positive number"),
+    "lowpass_hz": (0.0, math.inf, "a positive frequency in Hz"),
+    "settle_bands": (0.0, 1.0, "fractions of the step in (0, 1]"),
+    "band_noise_sigmas": (0.0, math.inf, "a positive number"),
+    "hunting_plateau_fraction": (0.0, 1.0, "in (0, 1]"),
+    "plateau_speed_fraction": (0.0, 1.0, "in (0, 1]"),
+    "plateau_lowpass_factor": (0.0, math.inf, "a positive number"),
+    "rest_fraction": (0.0, 1.0, "in (0, 1]"),
+    "frequency_tolerance": (0.0, math.inf, "a positive number"),
+    "max_frequency_fraction": (0.0, 0.5, "in (0, 0.5]"),
+}
+"""(low, high, what): every analysis setting is a finite number in (low, high]."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -99,7 +99,10 @@ def open_plant(spec: PlantSpec = PlantSpec(), *, references: Sequence[float] = (
     >>> runner.close()
     """
     file = spec.fmu or build_fmu(spec.model, spec.fmi).path
-    info = inspect_fmu(file)
+    try:
+        info = inspect_fmu(file)
+    except InputError as exc:  # a missing or broken FMU file is the fault of that field
+        raise exc if exc.field or not spec.fmu else exc.within("fmu") from None
     problems = check_wiring(spec, info)
     if problems:
         raise problems[0]

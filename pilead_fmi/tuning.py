@@ -183,13 +183,20 @@ class TuningSettings:
 
     def __post_init__(self) -> None:
         # Each problem names its field; the command line and a matrix spell it their way.
+        for name, size in (("kp_range", 2), ("overshoot_band", 2), ("compare_steps", None)):
+            v = getattr(self, name)
+            if not (isinstance(v, tuple | list) and (len(v) == size if size else v)
+                    and all(isinstance(x, int | float) and not isinstance(x, bool)
+                            and math.isfinite(x) for x in v)):
+                raise InputError(f"must be {'two' if size else 'one or more'} finite numbers "
+                                 f"(got {v!r})", name)
         for name in ("ti0", "refine", "periods", "coarse_periods", "min_duration",
                      "max_duration",
                      "step_duration", "pid_filter_hz", "disturbance_hold",
                      "disturbance_duration"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise InputError(f"must be a positive number (got {v})", name)
+                raise InputError(f"must be a positive number (got {v!r})", name)
         # Bounds to what the loop can run: a run's ticks are allocated before it starts.
         for name, top, why in (("ti0", MAX_TI, "s"), ("max_duration", MAX_EXPERIMENT_SECONDS, "s"),
                                ("step_duration", MAX_EXPERIMENT_SECONDS, "s"),
@@ -208,11 +215,11 @@ class TuningSettings:
                         ("compare_x_ref", self.compare_x_ref),
                         *(("compare_steps", x) for x in self.compare_steps)):
             if v is not None and not (isinstance(v, int | float) and math.isfinite(v)):
-                raise InputError(f"must be a reference position, a finite number (got {v})",
+                raise InputError(f"must be a reference position, a finite number (got {v!r})",
                                  name)
         if self.kp0 is not None and self.kp0 != "auto" and not (
                 isinstance(self.kp0, int | float) and math.isfinite(self.kp0) and self.kp0 > 0):
-            raise InputError(f"must be a positive number or auto (got {self.kp0})", "kp0")
+            raise InputError(f"must be a positive number or auto (got {self.kp0!r})", "kp0")
         if not 0 < self.k_overshoot < 100:
             raise InputError(f"must lie in (0, 100) % (got {self.k_overshoot})", "k_overshoot")
         if not 0 < self.k_start <= 1:
@@ -225,13 +232,16 @@ class TuningSettings:
         for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and 1 < v <= 100):
-                raise InputError(f"must be greater than 1 and at most 100 (got {v})", name)
+                raise InputError(f"must be greater than 1 and at most 100 (got {v!r})", name)
         lo, hi = self.kp_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= 1 <= hi and lo < hi):
             raise InputError(f"{lo:g} to {hi:g} is empty or does not contain 1: step 2 scans "
                              "Kp_bar times LO to HI, with 0 < LO <= 1 <= HI, e.g. 0.1 to 10",
                              "kp_range")
         blo, bhi = self.overshoot_band
+        if not 0 < blo < bhi < 100:
+            raise InputError(f"must be LO < HI in (0, 100) % (got {blo:g}, {bhi:g})",
+                             "overshoot_band")
         if not blo <= self.overshoot_target <= bhi:
             raise InputError(f"must lie inside the overshoot band {blo:g} to {bhi:g} %",
                              "overshoot_target")

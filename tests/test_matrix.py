@@ -107,6 +107,15 @@ def test_bad_matrix_names_key_and_line(tmp_path, old, new, message):
     assert "\n" not in str(err.value)
 
 
+def test_analysis_settings_are_checked_before_anything_runs(tmp_path):
+    """lowpass_hz = 0 passed the check and failed in its scenario as a LinAlgError."""
+    m = matrix.load(bad(tmp_path, "seed = [1, 2]", "settings.analysis.lowpass_hz = [50, 0]"))
+    found = validate.check_specs(m.scenarios)
+    assert {(i, field) for i, field, _, _ in found} == {(1, "settings.analysis.lowpass_hz"),
+                                                        (3, "settings.analysis.lowpass_hz")}
+    assert all("must be a positive frequency in Hz (got 0)" in text for _, _, text, _ in found)
+
+
 # -- the matrix language ----------------------------------------------------------------------
 
 

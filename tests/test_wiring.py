@@ -98,6 +98,9 @@ def test_opening_the_plant_uses_the_same_rules(actuator):
     with pytest.raises(InputError) as err:
         open_plant(PlantSpec(fmu=str(actuator), input="u", output="contact"))
     assert err.value.field == "output" and "is Boolean, but the output" in err.value.message
+    with pytest.raises(InputError) as err:  # a library caller learns which field is at fault
+        open_plant(PlantSpec(fmu="nope.fmu", input="u", output="y"))
+    assert err.value.field == "fmu" and "nope.fmu not found" in err.value.message
 
 
 def test_settings_name_their_field_without_command_line_spelling():
@@ -272,3 +275,16 @@ def test_progress_off_a_terminal_is_a_line_per_experiment(tmp_path, capsys):
     assert main([*args, "--quiet"]) == 0
     (quiet,) = capsys.readouterr().err.splitlines()
     assert quiet.startswith("session written to")
+
+
+@pytest.mark.parametrize("kwargs,field,message", [
+    ({"compare_steps": 0.01}, "compare_steps", "must be one or more finite numbers (got 0.01)"),
+    ({"kp_range": (0.1,)}, "kp_range", "must be two finite numbers (got (0.1,))"),
+    ({"kp0": "300"}, "kp0", "must be a positive number or auto (got '300')"),
+    ({"overshoot_band": (40, 30)}, "overshoot_band", "must be LO < HI in (0, 100) %"),
+])
+def test_a_notebooks_settings_of_the_wrong_shape_are_input_errors(kwargs, field, message):
+    """Not a TypeError from deep inside, nor a string shown as if it were a number."""
+    with pytest.raises(InputError) as err:
+        TuningSettings(**kwargs)
+    assert err.value.field == field and message in err.value.message
