@@ -252,6 +252,9 @@ def test_criteria_select_and_compare():
     assert ev("evaluation[-1].metrics.overshoot == 30")["passed"]
     assert not ev("evaluation[controller=PID].metrics.overshoot < 100")["passed"]
     assert ev("zn.Ku >= 1300")["passed"] and not ev("zn.Ku > 1300")["passed"]
+    for text in ("Kp > 1e400", "Kp > nan"):  # TOML reads both as floats, neither is a bound
+        with pytest.raises(criteria.CriterionError, match="'>' needs a number, got no finite"):
+            criteria.parse_criterion(text)
 
 
 # -- bounded and contained -------------------------------------------------------------------

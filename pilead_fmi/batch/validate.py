@@ -36,7 +36,7 @@ def kind_of(v: Any) -> str:
     if isinstance(v, int):
         return f"an integer ({v})"
     if isinstance(v, float):
-        return f"a number ({v:g})"
+        return f"a number ({v:g})" if math.isfinite(v) else f"no finite number ({v:g})"
     if isinstance(v, str):
         return f"a string ({v!r})"
     if isinstance(v, list):
