@@ -11,6 +11,7 @@ to ``<log_dir>/<session>/session.mcap`` (``log="full" | "summary" | "off"``), an
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as _dt
 import functools
@@ -178,9 +179,11 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 setup = runner.setup
             else:
                 runner, setup = open_plant(plant, references=settings.references)
-    except BaseException:
+    except BaseException:  # the plant did not open: no session, and no folder of one
         if renderer is not None:
             renderer.cancel()
+            with contextlib.suppress(OSError):
+                folder.rmdir()
         raise
     assert setup is not None
     files: list[Path] = []

@@ -264,18 +264,37 @@ class Plant:
 
     def _probe_step(self) -> None:
         """One step of ``dt`` right away, so that an FMU that cannot take it is named at once,
-        with the step it declares."""
+        with a step it takes; one that takes no step at all failed, whatever the tick."""
         try:
             self.do_step(0.0)
         except CannotFinish as exc:
+            detail, name = str(exc).split(": ", 1)[-1], self.info.path.name
             declared = self.info.default_experiment.get("stepSize")
-            says = f"; it declares a step of {declared:g} s (defaultExperiment stepSize)" \
-                if declared and not math.isclose(declared, self.dt, rel_tol=1e-9) else ""
-            raise InputError(f"{self.info.path.name} cannot take a communication step of "
-                             f"{self.dt:g} s (the loop runs at {1 / self.dt:g} Hz): "
-                             f"{str(exc).split(': ', 1)[-1]}{says}; run the loop at a tick it "
-                             "takes", "dt") from None
+            taken = self._first_step_taken(declared)
+            if taken is None:
+                raise CannotFinish(f"{name} failed its first step ({detail}), at the loop's "
+                                   f"tick of {self.dt:g} s and at coarser ones: check its "
+                                   "parameters (--param) and its log (-v)") from None
+            takes = (f"the step it declares, {taken:g} s (defaultExperiment stepSize)"
+                     if taken == declared else f"one of {taken:g} s")
+            raise InputError(f"{name} cannot take a communication step of {self.dt:g} s (the "
+                             f"loop runs at {1 / self.dt:g} Hz): {detail}; it takes {takes}: "
+                             "run the loop at a tick it takes", "dt") from None
         self.reset()
+
+    def _first_step_taken(self, declared: float | None) -> float | None:
+        """The first of the declared step and 10x, 100x the tick that the FMU takes from its
+        initial state, else None (it fails whatever the step: its parameters, its model)."""
+        tried = sorted({h for h in (declared, 10 * self.dt, 100 * self.dt) if h and h > self.dt},
+                       key=lambda h: (h != declared, h))
+        for h in tried:
+            try:
+                self.reset()
+                self.fmi.step(0.0, h)
+                return h
+            except CannotFinish:
+                continue
+        return None
 
     def flush_log(self) -> None:
         """Pass the FMU's buffered log messages on to Python logging."""

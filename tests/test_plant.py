@@ -167,7 +167,20 @@ def test_fmu_that_cannot_take_the_loop_step(faulty, tmp_path, capsys):
                         tmp_path)
     line = one_line(err)
     assert code == 2 and "cannot take a communication step of 0.0001 s" in line
-    assert "minimum of 0.001 s" in line
+    assert "minimum of 0.001 s" in line and "it takes one of 0.001 s" in line
+
+
+def test_fmu_that_fails_its_first_step_at_any_tick_is_not_told_to_change_it(faulty, tmp_path,
+                                                                           capsys):
+    """An FMU whose parameters make every step fail: the tick is not the fault (it was a
+    --dt usage error, whatever --dt)."""
+    plotted = [a for a in TUNE if a != "--no-plots"]  # the figure process starts first
+    code, err = run_cli([*plotted, "--fmu", str(faulty), "--param", "fail_time=0"], capsys,
+                        tmp_path)
+    line = one_line(err)
+    assert code == 3 and "--dt" not in line, line
+    assert "failed its first step" in line and "check its parameters (--param)" in line
+    assert not list((tmp_path / "logs").glob("*"))  # no session ran: no empty folder of one
 
 
 def test_unknown_parameter(faulty, tmp_path, capsys):
@@ -280,8 +293,8 @@ def test_a_failed_probe_step_names_the_declared_step(fmus, tmp_path, capsys):
     line = one_line(err)
     assert code == 2 and "cannot take a communication step of 0.0001 s" in line
     assert line.startswith("pilead-fmi tune: error: --dt: ")
-    assert line.endswith("it declares a step of 0.001 s (defaultExperiment stepSize); run the "
-                         "loop at a tick it takes")
+    assert line.endswith("it takes the step it declares, 0.001 s (defaultExperiment "
+                         "stepSize): run the loop at a tick it takes")
 
 
 # -- parameters ----------------------------------------------------------------------------
