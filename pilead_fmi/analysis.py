@@ -405,14 +405,17 @@ def oscillation(ys: np.ndarray, t: np.ndarray, h: float, s: AnalysisSettings) ->
 
 
 def spectral_peak(y: np.ndarray, dt: float, f_max: float,
-                  cycles: float = 2.0) -> tuple[float, float]:
+                  cycles: float = 2.0, interior: bool = False) -> tuple[float, float]:
     """The strongest sinusoid in ``y``: its frequency (rad/s) and amplitude.
 
     The peak of the periodogram of the detrended, Hann-windowed signal, zero-padded to
     twice its length and refined by a parabola through the log magnitudes of the three
     bins at the peak (about 0.1 % of the frequency for ten cycles in the window).
     Frequencies below ``cycles`` periods in the window and above ``f_max`` (Hz) are not
-    looked at. (0, 0) for a window too short to hold one.
+    looked at. (0, 0) for a window too short to hold one, and, with ``interior``, for a
+    maximum at the lowest frequency looked at that the spectrum still rises below: the
+    leakage of what lies below the band (a short window's share of the step's own rise),
+    not a sinusoid.
     """
     n = len(y)
     if n < 16:
@@ -427,6 +430,8 @@ def spectral_peak(y: np.ndarray, dt: float, f_max: float,
     if hi <= lo:
         return 0.0, 0.0
     i = lo + int(np.argmax(mag[lo:hi + 1]))
+    if interior and i == lo and mag[lo - 1] >= mag[lo]:
+        return 0.0, 0.0
     shift = 0.0
     if 0 < i < len(mag) - 1 and min(mag[i - 1:i + 2]) > 0:
         a, b, c = np.log(mag[i - 1:i + 2])
@@ -592,14 +597,21 @@ class _Reading:
     note: str | None
 
 
+MIN_EARLY_SAMPLES = 64
+"""The shortest first part of a response whose spectrum is looked at for the step's own
+ringing (:func:`_read_oscillation`)."""
+
+
 def _read_oscillation(y: np.ndarray, t: np.ndarray, dt: float, sigma: float, step: float,
                       s: AnalysisSettings) -> _Reading:
     """The oscillation of a step response, at whatever frequency it comes.
 
     The spectrum of the response picks the low-pass first: a cutoff of lowpass_factor x
     the strongest oscillation that the turning points could see (a swing above the
-    hysteresis), over the whole response and over its later half (where a limit cycle
-    stands alone once the step's transient has gone), never below lowpass_hz. A sustained
+    hysteresis), over the whole response, over its later half (where a limit cycle
+    stands alone once the step's transient has gone) and over its first half, quarter, ...
+    (where a short ringing of the step stands out before it dies away), never below
+    lowpass_hz. A sustained
     oscillation smaller than 2 % of the step but well above the noise lowers the hysteresis
     to its own amplitude, so that its cycles are not merged. The turning points' frequency
     is then checked against the spectral peak of the very cycles they fitted, where the
@@ -610,6 +622,19 @@ def _read_oscillation(y: np.ndarray, t: np.ndarray, dt: float, sigma: float, ste
     h = max(h_noise, s.hysteresis_fraction * step)
     half = len(y) // 2
     peaks = [spectral_peak(y, dt, f_max), spectral_peak(y[half:], dt, f_max)]
+    # The step's own ringing sits at the start of the window, where the Hann taper is nil,
+    # and a short one is diluted by the whole run: it is looked for in the first half,
+    # quarter, ... of the response too, down to MIN_EARLY_SAMPLES. A ringing keeps its
+    # frequency from one of these windows to the next; what a short window makes of the
+    # step's own shape moves with the window's length, and is no oscillation.
+    early = []
+    n = half
+    while n >= MIN_EARLY_SAMPLES:
+        early.append(spectral_peak(y[:n], dt, f_max, interior=True))
+        n //= 2
+    for longer, shorter in zip(early, early[1:], strict=False):
+        if longer[0] > 0 and abs(shorter[0] / longer[0] - 1) <= s.frequency_tolerance:
+            peaks += [longer, shorter]
     seen = [w for w, amp in peaks if 2 * amp > h]
     cutoff = max([s.lowpass_hz] + [s.lowpass_factor * w / (2 * math.pi) for w in seen])
     w_late, amp_late = peaks[1]

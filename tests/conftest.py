@@ -48,6 +48,19 @@ def faulty(fmus):
 def dc_servo() -> Path:
     """The vendor's DC servo (tests/vendor/dc_servo.py) exported by pythonfmu, once per test
     session, into the session's cache: an FMU from another exporter, as a user brings it."""
+    return export_vendor("dc_servo", "DCServo")
+
+
+@pytest.fixture(scope="session")
+def ringing_axis() -> Path:
+    """The bare axis of tests/vendor/ringing_axis.py, whose P loop rings fast and briefly,
+    exported by pythonfmu once per test session."""
+    return export_vendor("ringing_axis", "RingingAxis")
+
+
+def export_vendor(module: str, name: str) -> Path:
+    """tests/vendor/MODULE.py exported by pythonfmu into the session's cache as NAME.fmu
+    (skips where pythonfmu is missing or ships no binary for this platform)."""
     try:
         import fmpy
         import pythonfmu
@@ -59,13 +72,13 @@ def dc_servo() -> Path:
                     f"(only {', '.join(sorted(p.name for p in shipped.iterdir()))}): it cannot "
                     "build an FMU that runs here")
     out = Path(os.environ["PILEAD_FMI_TEST_CACHE"]) / "vendor"
-    fmu = out / "DCServo.fmu"
+    fmu = out / f"{name}.fmu"
     if not fmu.is_file():
         out.mkdir(exist_ok=True)
         # In a process of its own: the exporter imports the model's module to describe it.
         done = subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f",
-                               str(VENDOR / "dc_servo.py"), "-d", str(out)],
+                               str(VENDOR / f"{module}.py"), "-d", str(out)],
                               capture_output=True, text=True, timeout=300, cwd=out)
         assert done.returncode == 0 and fmu.is_file(), \
-            f"pythonfmu could not export tests/vendor/dc_servo.py:\n{done.stdout}{done.stderr}"
+            f"pythonfmu could not export tests/vendor/{module}.py:\n{done.stdout}{done.stderr}"
     return fmu

@@ -102,6 +102,18 @@ def test_spectral_peak_of_a_pure_sine():
     assert spectral_peak(np.zeros(8), DT, 2500) == (0.0, 0.0)
 
 
+def test_an_interior_spectral_peak_is_a_sinusoid_not_the_leakage_of_a_rise():
+    """A short window on a smooth rise peaks at the lowest frequency looked at, the leakage
+    of what lies below: no sinusoid. A ringing in the same window is an interior peak."""
+    t = np.arange(300) * DT
+    rise = 1.0 - np.exp(-t / 0.01)
+    assert spectral_peak(rise, DT, 2500)[1] > 0  # a peak is always found ...
+    assert spectral_peak(rise, DT, 2500, interior=True) == (0.0, 0.0)  # ... but not a sinusoid
+    ring = rise + 0.5 * np.exp(-t / 0.02) * np.sin(2 * math.pi * 111.0 * t)
+    w, amp = spectral_peak(ring, DT, 2500, interior=True)
+    assert w == pytest.approx(2 * math.pi * 111.0, rel=0.05) and amp > 0.1
+
+
 def test_stick_slip_wave_is_hunting():
     # Friction's limit cycle: the part sticks most of the period, then slips across.
     f, a = 2.0, 0.05 * X_REF

@@ -21,6 +21,7 @@ import pytest
 from scipy.linalg import expm
 
 from pilead_fmi import api
+from pilead_fmi.analysis import analyze
 from pilead_fmi.cli import main
 from pilead_fmi.control import Controller
 from pilead_fmi.loop import Experiment
@@ -310,3 +311,33 @@ criteria = ["zn.Tu in [{0.975 * tu[6e-5]:.6g}, {1.025 * tu[6e-5]:.6g}]"]
     md = (tmp_path / "out" / "summary.md").read_text()
     assert "| Kp [V/rad] |" in md and "| Ku [V/rad] |" in md and "V/m" not in md
     assert {s["gain_unit"] for s in summary["scenarios"]} == {"V/rad"}
+
+
+# -- a fast, lightly damped P loop whose short ringing a slow-axis low-pass would hide ------
+
+
+def test_a_short_fast_ringing_reads_the_same_with_sensor_noise(ringing_axis):
+    """The bare axis of tests/vendor/ringing_axis.py at Kp = 111: its P step rings near
+    111 Hz with about 90 % overshoot and is gone within 0.2 s of the 2 s run. The spectrum of
+    the whole run cannot see so short a ringing (diluted over the run, and where the Hann
+    taper is nil), so the low-pass stayed at its 50 Hz floor; with sensor noise of 1 % of
+    the step the hysteresis (6 sigma) then stood above what the filter left of the ringing,
+    and the run read "none", M 6 %. The spectra of the response's first parts see it."""
+    x_ref, kp = 0.009, 111.1
+    readings = {}
+    for sigma in (0.0, 1e-4):
+        runner = ChildRunner(PlantSpec(fmu=str(ringing_axis), input="u", output="y_mm",
+                                       seed_param="seed", params={"noise": sigma}),
+                             references=(x_ref,))
+        try:
+            run = runner.run(Experiment(Controller.p(kp), x_ref, 2.0), 0, 1)
+        finally:
+            runner.close()
+        readings[sigma] = analyze(run, u_range=(-10.0, 10.0))
+    clean, noisy = readings[0.0], readings[1e-4]
+    assert clean.verdict == "decaying" and 85 < clean.overshoot < 95, clean
+    assert abs(clean.omega_osc / (2 * math.pi * 111) - 1) < 0.05, clean.omega_osc
+    assert noisy.noise > 5e-5  # the noise is there, and read
+    assert noisy.verdict == "decaying", noisy
+    assert abs(noisy.overshoot - clean.overshoot) < 2.0, (noisy.overshoot, clean.overshoot)
+    assert noisy.overshoot_final > 80  # the loop-gain search sees a P loop far past 10 %
