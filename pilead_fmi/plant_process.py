@@ -37,7 +37,8 @@ tried (OpenModelica with CVODE inside) takes 0.15 ms and its initialisation well
 second; the largest legitimate stall is a first initialisation that extracts or compiles."""
 
 OUTPUT_LINES = 2000
-"""The most lines of an FMU's own output kept between two experiments (the rest counted)."""
+"""The most lines of an FMU's own output kept between two experiments: the first half (its
+banner, its initialisation) and the last (what led to an error); those between counted."""
 
 _PLANT_CHILD = "from pilead_fmi.runners import serve_plant; serve_plant()"
 
@@ -71,7 +72,8 @@ class _Output:
 
     def __init__(self) -> None:
         self.read_fd, self.write_fd = os.pipe()
-        self._lines: collections.deque[str] = collections.deque(maxlen=OUTPUT_LINES)
+        self._head: list[str] = []
+        self._lines: collections.deque[str] = collections.deque(maxlen=OUTPUT_LINES // 2)
         self.dropped = 0
         self.tail: collections.deque[str] = collections.deque(maxlen=3)
         """The FMU's own last lines (not the crash report), beside the error they explain."""
@@ -86,9 +88,11 @@ class _Output:
                 line = printable(raw.decode(errors="replace").rstrip("\r\n"))
                 fmu_log.info("%s", line)
                 with self._lock:
-                    if len(self._lines) == self._lines.maxlen:
-                        self.dropped += 1
-                    self._lines.append(line)
+                    if len(self._head) < OUTPUT_LINES // 2:
+                        self._head.append(line)
+                    else:
+                        self.dropped += len(self._lines) == self._lines.maxlen
+                        self._lines.append(line)
                     # faulthandler's report of a crash ends what the FMU itself printed
                     self._crashed = self._crashed or line.startswith("Fatal Python error")
                     if not self._crashed and line.strip():
@@ -96,10 +100,10 @@ class _Output:
 
     def drain(self) -> list[str]:
         with self._lock:
-            lines, self._lines = list(self._lines), collections.deque(maxlen=OUTPUT_LINES)
-            if self.dropped:
-                lines.append(f"({self.dropped} more lines of FMU output not kept)")
-                self.dropped = 0
+            gap = [f"({self.dropped} more lines of FMU output not kept)"] if self.dropped else []
+            lines = self._head + gap + list(self._lines)
+            self._head, self.dropped = [], 0
+            self._lines = collections.deque(maxlen=OUTPUT_LINES // 2)
         return lines
 
     def settle(self) -> None:

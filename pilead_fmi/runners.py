@@ -145,13 +145,20 @@ def _setup(plant: Plant, spec: PlantSpec, references: Sequence[float],
         rest = get(prof.rest_parameter if prof else roles.output)
     u_ff = spec.u_ff if spec.u_ff is not None else \
         get(prof.u_ff_variable) if prof and prof.u_ff_variable else 0.0
+    u_range = input_range(spec, plant.info)
+    if u_range is not None and not u_range[0] < u_ff < u_range[1]:
+        # At an end of its range the drive pushes one way only: no loop can hold the axis.
+        where = "at an end of" if u_ff in u_range else "outside"
+        raise InputError(f"u = {u_ff:g} {unit['input']} at rest lies {where} the drive's "
+                         f"range [{u_range[0]:g}, {u_range[1]:g}] {unit['input']}: give the "
+                         "input that holds the axis at rest, inside the range", "u_ff")
     if travel is None:
         span = DEFAULT_TRAVEL_STEPS * max(abs(x - rest) for x in references)
         travel = (rest - span, rest + span)
     weight = get(prof.mass_parameter) * get(prof.gravity_parameter) \
         if prof and prof.mass_parameter and prof.gravity_parameter else None
     return PlantSetup(name=prof.model if prof else plant.info.path.name, x0=rest, u_ff=u_ff,
-                      u_range=input_range(spec, plant.info), envelope=_envelope(travel, u_abs_max),
+                      u_range=u_range, envelope=_envelope(travel, u_abs_max),
                       travel=travel,
                       weight=weight, kp0=prof.kp0 if prof else None,
                       units=unit, disturbance=roles.disturbance,

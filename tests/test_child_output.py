@@ -47,3 +47,20 @@ def test_prints_in_the_child_arrive_while_it_runs(monkeypatch):
     finally:
         child.close()
     thread.join(5)
+
+
+def test_a_chatty_fmus_first_and_last_lines_are_kept():
+    """Of an FMU that prints a line a step, the log keeps the beginning (its banner, its
+    initialisation) and the end (what led to an error), and counts what lies between."""
+    from pilead_fmi.plant_process import OUTPUT_LINES, _Output
+
+    out = _Output()
+    n = 3 * OUTPUT_LINES
+    with os.fdopen(out.write_fd, "w") as w:
+        w.write("".join(f"line {k}\n" for k in range(n)))
+    out._thread.join(timeout=10)
+    lines = out.drain()
+    half = OUTPUT_LINES // 2
+    assert lines[0] == "line 0" and lines[half - 1] == f"line {half - 1}"
+    assert lines[half] == f"({n - OUTPUT_LINES} more lines of FMU output not kept)"
+    assert lines[-1] == f"line {n - 1}" and len(lines) == OUTPUT_LINES + 1

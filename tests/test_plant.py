@@ -170,6 +170,17 @@ def test_fmu_that_cannot_take_the_loop_step(faulty, tmp_path, capsys):
     assert "minimum of 0.001 s" in line and "it takes one of 0.001 s" in line
 
 
+@pytest.mark.parametrize("extra,where", [([], "at an end of"), (["--u-ff", "20"], "outside")])
+def test_a_rest_input_the_drive_cannot_hold_is_refused(faulty, tmp_path, capsys, extra, where):
+    """A 0..10 V drive resting at u = 0 pushes one way only: every P run left the travel
+    and the k search ended saying the gain was wrong."""
+    code, err = run_cli([*TUNE, "--fmu", str(faulty), "--u-range", "0,10", *extra], capsys,
+                        tmp_path)
+    assert code == 2 and one_line(err).startswith(
+        f"pilead-fmi tune: error: --u-ff: u = {extra[-1] if extra else 0} V at rest lies "
+        f"{where} the drive's range [0, 10] V")
+
+
 def test_fmu_that_fails_its_first_step_at_any_tick_is_not_told_to_change_it(faulty, tmp_path,
                                                                            capsys):
     """An FMU whose parameters make every step fail: the tick is not the fault (it was a
