@@ -33,7 +33,7 @@ def test_an_fmu_that_needs_1_ms_runs_at_dt_1_ms(faulty, tmp_path):
     trace = log.experiments[0].trace
     assert trace.dt == 0.001 and np.allclose(np.diff(trace.t), 0.001)
     # the MCAP timeline runs on the same tick: 1 ms between ticks, in whole ns
-    assert log.metadata["timeline"]["tick_ns"] == 100_000  # the default, for other tools
+    assert log.metadata["timeline"]["tick_ns"] == 1_000_000  # the session's own tick
     done = pilead("replay", str(next(tmp_path.glob("*-zn-*/session.mcap"))), "--log", "off",
                   "--no-plots", "--json", str(tmp_path / "replay.json"), "--log-dir",
                   str(tmp_path / "replays"))

@@ -18,6 +18,7 @@ import sys
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from scipy.linalg import expm
 
 from pilead_fmi import api
@@ -259,6 +260,15 @@ def test_tune_finds_the_loop_gain_from_the_declared_range_in_declared_units(dc_s
     assert " m]" not in text and "[m " not in text and "V/m" not in text
     assert not [d for d in r["decisions"] if "V/m" in d or " m," in d]
     assert any("V/rad" in d for d in r["decisions"])
+    # ... and so do the log's ticks, for Foxglove and other readers
+    with open(out.folder / "session.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    (ticks,) = [c for c in summary.channels.values() if c.topic == "/ticks"]
+    units = json.loads(ticks.metadata["units"])
+    assert (units["y_measured"], units["e"], units["u"], units["d"]) == ("rad", "rad", "V", "N.m")
+    (schema,) = [s for s in summary.schemas.values() if s.id == ticks.schema_id]
+    assert "measured position, read before the tick's controller step, rad" in \
+        schema.data.decode()
     # The effort table's saturated fraction is read against the drive's +-24 V, not the
     # safety envelope's 10 kV: the ZN-PID's derivative kick saturates the drive.
     (pid,) = [e for e in r["evaluation"] if e["controller"] == "PID"]

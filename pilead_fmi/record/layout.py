@@ -142,14 +142,26 @@ def field_names(channels: Sequence[str]) -> list[str]:
     return out
 
 
-def tick_schema_text(channels: Sequence[str]) -> str:
+PORT_OF = {"r": "output", "y_measured": "output", "y_true": "output", "e": "output",
+           "u": "input", "d": "disturbance"}
+"""Which port's unit each base channel is in."""
+
+
+def channel_units(ports: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The base channels' units in the plant's (``setup.units``: the output's, the input's,
+    the disturbance's), :data:`UNITS` where it gives none."""
+    ports = ports or {}
+    return {k: ports.get(PORT_OF.get(k, "")) or v for k, v in UNITS.items()}
+
+
+def tick_schema_text(channels: Sequence[str], units: Mapping[str, str] = UNITS) -> str:
     """The ros1msg definition of a tick with these channels (comments carry the units)."""
     lines = ["# pilead-fmi: one tick of the closed loop (SI units; docs/mcap-schema.md)",
              "uint32 experiment  # index of the experiment in the session",
              "uint32 tick  # index of the tick in the experiment"]
     for f, name in zip(field_names(channels), channels, strict=True):
         what = DESCRIPTIONS.get(name, f"FMU output {name!r}")
-        unit = UNITS.get(name)
+        unit = units.get(name)
         lines.append(f"float64 {f}  # {what}" + (f", {unit}" if unit and unit != "1" else ""))
     return "\n".join(lines) + "\n"
 

@@ -43,7 +43,7 @@ from .layout import (
     TICK_NS,
     TICK_SCHEMA,
     TICK_TOPIC,
-    UNITS,
+    channel_units,
     field_names,
     metadata_strings,
     parse_ros1_schema,
@@ -80,9 +80,15 @@ class SessionRecorder:
         self._file = McapFile(self.path, compression)
         self._closed = False
         self._error: BaseException | None = None
+        given = dict(metadata or {})
+        # The ticks' units and spacing are the session's plant's (a rad axis, --dt 1e-3).
+        setup, plant = given.get("setup"), given.get("plant")
+        self._units = channel_units(setup.get("units") if isinstance(setup, dict) else None)
+        dt = plant.get("dt") if isinstance(plant, dict) else None
         meta = {"format_version": FORMAT_VERSION, "timeline": {
-            "tick_ns": TICK_NS, "gap_ns": GAP_NS, "note_spacing_ns": NOTE_SPACING_NS},
-            "log_level": level, **dict(metadata or {})}
+            "tick_ns": tick_ns(dt) if isinstance(dt, int | float) and dt > 0 else TICK_NS,
+            "gap_ns": GAP_NS, "note_spacing_ns": NOTE_SPACING_NS},
+            "log_level": level, **given}
         try:
             self._file.metadata(METADATA_NAME, metadata_strings(meta))
             sid = self._file.schema(EXPERIMENT_SCHEMA, "jsonschema",
@@ -233,13 +239,13 @@ class SessionRecorder:
     def _tick_layout(self, trace: Trace) -> None:
         """The tick schema and channel, from the first recorded trace's channels."""
         self._channels = tuple(trace.channels)
-        text = tick_schema_text(self._channels)
+        text = tick_schema_text(self._channels, self._units)
         payload = parse_ros1_schema(text)
         self._record_type = record_type(payload)
         sid = self._file.schema(TICK_SCHEMA, "ros1msg", text.encode())
         fields = dict(zip(field_names(self._channels), self._channels, strict=True))
         self._tick_channel = self._file.channel(TICK_TOPIC, "ros1", sid, {
-            "fields": json.dumps(fields), "units": json.dumps(UNITS)})
+            "fields": json.dumps(fields), "units": json.dumps(self._units)})
         self._fields = list(fields.items())
 
     def _write_ticks(self, trace: Trace, start: int) -> None:
