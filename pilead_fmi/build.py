@@ -123,12 +123,11 @@ def model_token(src: Path) -> str:
     return "{" + str(uuid.UUID(key[:32])) + "}"
 
 
-def _run(cmd: list[str], what: str, cwd: Path) -> str:
+def _run(cmd: list[str], what: str, cwd: Path, logfile: Path) -> str:
     log.debug("%s", " ".join(cmd))
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd)
     if done.returncode != 0:
-        logfile = cwd / "build.log"
-        logfile.write_text(done.stdout + done.stderr)
+        logfile.write_text(" ".join(cmd) + "\n\n" + done.stdout + done.stderr)
         first = next((ln for ln in done.stderr.splitlines() if "error" in ln), done.stderr.strip())
         raise InputError(f"{what} failed: {first[:300]} (full log: {logfile})")
     return done.stdout
@@ -173,9 +172,13 @@ def _build_in(tmp: Path, src: Path, name: str, fmi_version: int, cc: list[str],
     model_c = [str(p) for p in sorted(src.glob("*.c"))]
     includes = ["-I", str(common), "-I", str(src), "-I", str(headers)]
     describer = tmp / "describe"
+    # Beside the build's folder, which goes with the failure: the user reads it after.
+    logfile = tmp.parent / f"build-fmi{fmi_version}.log"
+    logfile.unlink(missing_ok=True)
     _run([*cc, *CFLAGS, *includes, str(common / "describe.c"), *model_c, "-lm",
-          "-o", str(describer)], f"compiling the variable table of {name}", tmp)
-    info = json.loads(_run([str(describer)], f"reading the variable table of {name}", tmp))
+          "-o", str(describer)], f"compiling the variable table of {name}", tmp, logfile)
+    info = json.loads(_run([str(describer)], f"reading the variable table of {name}", tmp,
+                           logfile))
     _check_table(info, name)
     info = _exported(info)
 
@@ -185,7 +188,8 @@ def _build_in(tmp: Path, src: Path, name: str, fmi_version: int, cc: list[str],
     binary.parent.mkdir(parents=True)
     glue = [str(common / "fmu_core.c"), str(common / f"fmi{fmi_version}_glue.c")]
     _run([*cc, *CFLAGS, "-shared", *includes, f'-DMODEL_TOKEN="{token}"', *glue, *model_c,
-          "-lm", "-o", str(binary)], f"compiling the FMI {fmi_version} binary of {name}", tmp)
+          "-lm", "-o", str(binary)], f"compiling the FMI {fmi_version} binary of {name}", tmp,
+         logfile)
 
     (root / "sources").mkdir()
     shipped = sources + _headers(fmi_version)

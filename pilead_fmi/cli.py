@@ -162,7 +162,8 @@ def _process_options(p: argparse.ArgumentParser) -> None:
 def _tuning_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("procedure (SI units, the paper's symbols)")
     g.add_argument("--kp0", type=_gain, metavar="K|auto",
-                   help="the loop gain k = Kp_bar of Section 2 in V/m, from which steps 1, 2 "
+                   help="the loop gain k = Kp_bar of Section 2, in the input's unit per the "
+                        "output's (V/m on the built-in actuator), from which steps 1, 2 "
                         "and the ZN search start; auto finds it from P step responses (the "
                         "gain with a 10 %% overshoot; needs the input's range). Default: 300 "
                         "on the built-in actuator (the paper's), auto on every other plant")

@@ -251,6 +251,8 @@ class PlantSpec:
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
+        if self.fmu:  # an FMU file's spec names no built-in model (the default is no fact)
+            del d["model"]
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
     @classmethod

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import zipfile
+from pathlib import Path
 
 import fmpy
 import numpy as np
@@ -122,6 +123,20 @@ def test_no_compiler_is_one_clear_line(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path))
     assert main(["build-fmu", "--model", "linear_servo", "--fmi", "2"]) == 2
     assert capsys.readouterr().err.strip().endswith("no C compiler found: set CC or install gcc")
+
+
+def test_a_model_that_does_not_compile_points_to_a_log_that_is_there(tmp_path, monkeypatch,
+                                                                      capsys):
+    """The full log was in the build's temporary folder, removed with the failure."""
+    monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path / "cache"))
+    model = tmp_path / "broken"
+    model.mkdir()
+    (model / "model.c").write_text("int x = ;\n")
+    assert main(["build-fmu", "--model", str(model)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "model.c:1:9: error" in line and line.endswith(".log)")
+    logfile = Path(line.rsplit("(full log: ", 1)[1][:-1])
+    assert logfile.is_file() and "model.c:1:9: error" in logfile.read_text()
 
 
 @pytest.mark.parametrize("model", ["vcm_actuator", "linear_servo"])

@@ -94,6 +94,11 @@ def test_the_rules_against_the_model_description(actuator):
         "are whole numbers from 1 to 2147483647" in problem.message
 
 
+def test_an_fmu_files_spec_records_no_built_in_model():
+    spec = PlantSpec(fmu="drive.fmu", input="u", output="y")
+    assert "model" not in spec.to_json() and PlantSpec.from_json(spec.to_json()) == spec
+
+
 def test_opening_the_plant_uses_the_same_rules(actuator):
     with pytest.raises(InputError) as err:
         open_plant(PlantSpec(fmu=str(actuator), input="u", output="contact"))
