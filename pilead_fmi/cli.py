@@ -159,7 +159,9 @@ def _process_options(p: argparse.ArgumentParser) -> None:
                         "of the FMU then ends the tool, and its prints reach stdout)")
 
 
-def _tuning_options(p: argparse.ArgumentParser) -> None:
+def _tuning_options(p: argparse.ArgumentParser, steps: bool = True) -> None:
+    """The procedure's options; without ``steps`` (zn) none of those only steps 1-3 and the
+    PI / PI-Lead comparison read, so that zn refuses them rather than ignore them."""
     g = p.add_argument_group("procedure (SI units, the paper's symbols)")
     g.add_argument("--kp0", type=_gain, metavar="K|auto",
                    help="the loop gain k = Kp_bar of Section 2, in the input's unit per the "
@@ -167,23 +169,25 @@ def _tuning_options(p: argparse.ArgumentParser) -> None:
                         "and the ZN search start; auto finds it from P step responses (the "
                         "gain with a 10 %% overshoot; needs the input's range). Default: 300 "
                         "on the built-in actuator (the paper's), auto on every other plant")
-    g.add_argument("--ti0", type=float, help="first integrator time Ti0 in s (default 0.1)")
-    g.add_argument("--ti-factor", type=float, help="Ti is divided by this per step-1 run "
-                   "(default 1.25)")
-    g.add_argument("--kp-factor", type=float, help="Kp step factor of step 2 (default 1.15)")
-    g.add_argument("--kp-range", type=_pair, metavar="LO,HI",
-                   help="step 2 scans Kp_bar x [LO, HI] (default 0.1,10)")
-    g.add_argument("--kp-scan", choices=KP_SCANS,
-                   help="step 2 stops scanning down once the choice is certain (auto, "
-                        "default) or scans the whole of Fig. 7 (full)")
+    if steps:
+        g.add_argument("--ti0", type=float, help="first integrator time Ti0 in s (default 0.1)")
+        g.add_argument("--ti-factor", type=float, help="Ti is divided by this per step-1 run "
+                       "(default 1.25)")
+        g.add_argument("--kp-factor", type=float, help="Kp step factor of step 2 (default 1.15)")
+        g.add_argument("--kp-range", type=_pair, metavar="LO,HI",
+                       help="step 2 scans Kp_bar x [LO, HI] (default 0.1,10)")
+        g.add_argument("--kp-scan", choices=KP_SCANS,
+                       help="step 2 stops scanning down once the choice is certain (auto, "
+                            "default) or scans the whole of Fig. 7 (full)")
     g.add_argument("--x-ref", type=float, metavar="X",
                    help="the reference position x_ref of the tuning runs, absolute: each step "
                         "goes from the rest position x0 to it (default 0.009 m)")
     g.add_argument("--zn-x-ref", type=float, metavar="X",
                    help="the reference position of the ZN runs (default --x-ref)")
-    g.add_argument("--compare-steps", type=_positions, metavar="X1,X2,...",
-                   help="the reference positions of the PI / PI-Lead comparison, Fig. 8 "
-                        "(default 0.005,0.01,0.015 m)")
+    if steps:
+        g.add_argument("--compare-steps", type=_positions, metavar="X1,X2,...",
+                       help="the reference positions of the PI / PI-Lead comparison, Fig. 8 "
+                            "(default 0.005,0.01,0.015 m)")
     g.add_argument("--compare-x-ref", type=float, metavar="X",
                    help="the reference position of Figs. 9 and 10 and of the robustness runs "
                         "(default 0.01 m)")
@@ -244,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    " and run its step response.")
     _plant_options(z)
     _process_options(z)
-    _tuning_options(z)
+    _tuning_options(z, steps=False)
     _output_options(z)
 
     r = sub.add_parser("replay", epilog=EPILOG, help="re-run the procedure on a session log",

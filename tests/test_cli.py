@@ -129,3 +129,14 @@ def test_a_result_json_that_cannot_be_written_keeps_the_session(tmp_path, capsys
         f"left on device): it is in {folder / 'result.json'}")
     assert json.loads((folder / "result.json").read_text())["completed"] is True
     assert {p.name for p in folder.glob("*.png")} == {"fig10_pid.png", "fig11_margins.png"}
+
+
+def test_zn_refuses_the_options_only_tune_reads(capsys):
+    """zn runs no step 1-3 nor the PI / PI-Lead comparison: their options were accepted and
+    silently had no effect."""
+    for option in ("--ti0 0.5", "--kp-scan full", "--compare-steps 0.001,0.002"):
+        with pytest.raises(SystemExit) as done:
+            main(["zn", *option.split()])
+        err = capsys.readouterr().err.strip()
+        assert done.value.code == 2
+        assert err == f"pilead-fmi: error: unrecognized arguments: {option} (see --help)"
