@@ -30,7 +30,7 @@ from .progress import TerminalProgress
 from .runners import ChildRunner, open_plant
 from .session import PlantSetup, Session
 from .text import text_report
-from .tuning import TuningResult, TuningSettings, zn_only
+from .tuning import TuningResult, TuningSettings, check, zn_only
 from .tuning import tune as _tune
 from .vocabulary import COMMANDS, LOG_LEVELS, Command, LogLevel
 from .wiring import PlantSpec
@@ -206,6 +206,8 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
             # The session keeps its own copy of the list it was given: add to that one.
             session.recorders.append(recorder)
             files.append(folder / "session.mcap")
+        # A setting this plant cannot run is the session's one line, before its notes.
+        check(session, settings, press=command != "zn")
         for message in setup.notes:  # what opening the plant found
             session.note(message)
         procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),

@@ -804,10 +804,8 @@ def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
         given = setup.kp0
     if given is not None:
         return LoopGain(float(given), "given")
-    if setup.u_range is None:
-        raise InputError(f"{setup.name} declares no range for its input, which finding the "
-                         "loop gain k needs: give the drive's limits LO, HI (or give kp0)",
-                         "u_range")
+    _check_range(session, st)
+    assert setup.u_range is not None
     span = setup.u_range[1] - setup.u_range[0]
     step = abs(st.x_ref - setup.x0)
     k = st.k_start * span / step
@@ -912,8 +910,7 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
     what it found. The PI-Lead steps and the ZN baseline are independent: where one cannot
     conclude, the other still runs, and the comparison takes what they gave; the procedure
     then ends with CannotFinish naming the parts that did not finish."""
-    _check_steps(session, st)
-    _check_press(session, st)
+    check(session, st)
     result = result if result is not None else TuningResult(st)
     result.loop_gain = loop_gain(session, st)
     kp0 = result.loop_gain.value
@@ -956,7 +953,7 @@ def _finish(result: TuningResult) -> None:
 def zn_only(session: Session, st: TuningSettings,
             result: TuningResult | None = None) -> TuningResult:
     """The baseline alone (``pilead-fmi zn``), with its step response."""
-    _check_steps(session, st)
+    check(session, st, press=False)
     result = result if result is not None else TuningResult(st)
     result.loop_gain = loop_gain(session, st)
 
@@ -970,6 +967,25 @@ def zn_only(session: Session, st: TuningSettings,
     _robustness_part(session, st, result)
     _finish(result)
     return result
+
+
+def check(session: Session, st: TuningSettings, press: bool = True) -> None:
+    """What the settings ask of this plant, before its first experiment: every reference
+    position inside the travel, the press of Fig. 9 where there is an input for it
+    (``press``), the drive's range where the loop gain k is to be found."""
+    _check_steps(session, st)
+    if press:
+        _check_press(session, st)
+    _check_range(session, st)
+
+
+def _check_range(session: Session, st: TuningSettings) -> None:
+    setup = session.setup
+    found = st.kp0 == "auto" or (st.kp0 is None and setup.kp0 is None)
+    if found and setup.u_range is None:
+        raise InputError(f"{setup.name} declares no range for its input, which finding the "
+                         "loop gain k needs: give the drive's limits LO, HI (or give kp0)",
+                         "u_range")
 
 
 def _check_press(session: Session, st: TuningSettings) -> None:

@@ -253,9 +253,12 @@ def test_the_press_on_a_plant_without_a_disturbance_input_is_refused(vendor, tmp
                                  "(disturbance), or leave the force out")
 
 
-def test_no_range_and_no_gain_says_which_to_give(faulty, tmp_path, capsys):
+@pytest.mark.parametrize("quiet", [["--quiet"], []], ids=["quiet", "progress"])
+def test_no_range_and_no_gain_says_which_to_give(faulty, tmp_path, capsys, quiet):
+    """One line, progress or not: the setting is checked before the session's notes (the
+    seed's, here) reach stderr."""
     code = main(["zn", "--fmu", str(faulty), "--input", "u", "--output", "y", "--log", "off",
-                 "--quiet", "--log-dir", str(tmp_path)])
+                 *quiet, "--log-dir", str(tmp_path)])
     (err,) = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and err.startswith("pilead-fmi zn: error: --u-range: faulty-fmi2.fmu "
                                         "declares no range for its input")
