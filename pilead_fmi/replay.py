@@ -166,9 +166,13 @@ def _against_spec(log: SessionLog, info: Any, input: str | None, output: str | N
                   disturbance: str | None, params: Mapping[str, float | bool]) -> PlantSpec:
     """The FMU's wiring: the options, else the log's plant's names; the log's start values
     where the FMU has such parameters, then ``params``; the seed where the log's plant took
-    it and the FMU has that parameter, so that the same FMU reproduces the recorded noise."""
+    it and the FMU has that parameter, so that the same FMU reproduces the recorded noise;
+    the log's interface (Model Exchange and its RK4 sub-steps) where the FMU has it."""
+    from .plant import INTERFACES
+
     meta = log.metadata.get("plant")
-    roles = PlantSpec.from_json(meta).roles() if isinstance(meta, dict) and meta else None
+    recorded_spec = PlantSpec.from_json(meta) if isinstance(meta, dict) and meta else None
+    roles = recorded_spec.roles() if recorded_spec else None
     inp = input or (roles.input if roles else None)
     out = output or (roles.output if roles else None)
     if not inp or not out:
@@ -183,8 +187,11 @@ def _against_spec(log: SessionLog, info: Any, input: str | None, output: str | N
     recorded = (meta.get("params") or {}) if isinstance(meta, dict) else {}
     start = {k: v for k, v in recorded.items() if k in settable} | dict(params)
     seed = roles.seed_param if roles and roles.seed_param in settable else None
+    how = {}
+    if recorded_spec and INTERFACES.get(recorded_spec.interface) in info.interfaces:
+        how = {"interface": recorded_spec.interface, "me_substeps": recorded_spec.me_substeps}
     spec = PlantSpec(fmu=str(info.path), input=inp, output=out, disturbance=dist,
-                     seed_param=seed, params=start)
+                     seed_param=seed, params=start, **how)
     problems = check_wiring(spec, info)
     if problems:
         raise problems[0]
@@ -228,7 +235,9 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     dt = _tick(log)
     rows = []
     skipped_d = False
-    with Plant(fmu, inp, out, dist, (), start, dt=dt) as plant:
+    how = {"interface": spec.interface} | (
+        {"me_substeps": spec.me_substeps} if spec.me_substeps else {})
+    with Plant(fmu, inp, out, dist, (), start, dt=dt, **how) as plant:
         for rec in log.experiments:
             tr = rec.trace
             if tr is None:
@@ -260,6 +269,7 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     return clean({
         "log": str(log.path), "fmu": fmu_name, "sha256": sha, "input": inp, "output": out,
         "unit": info.variable(out).unit or DEFAULT_UNITS["output"], "dt": dt,
+        "interface": plant.interface,
         "disturbance": dist, "start_values": start, "seed_parameter": seed_param,
         "truncated": log.truncated, "disturbance_ignored": skipped_d,
         "experiments": rows, "rms_error": total,
@@ -297,7 +307,8 @@ def model_fit_text(data: dict[str, Any]) -> str:
              r["peak_error"], r["fmu_error"] or "") for r in data["experiments"]]
     parts = [table(("#", "step", "controller", "ticks", f"rms_error [{unit}]",
                     f"peak_error [{unit}]", "FMU error"), rows,
-                   f"{data['fmu']} driven open loop with the recorded u(t)"
+                   f"{data['fmu']} ({data.get('interface') or 'CoSimulation'}) driven open "
+                   "loop with the recorded u(t)"
                    + (" and d(t)" if data["disturbance"] else "")
                    + f": output {data['output']!r} against the recorded y_measured")]
     parts.append(f"all experiments: rms_error = {_g(data['rms_error'])} {unit}, peak_error = "

@@ -436,10 +436,13 @@ def test_against_the_builtin_fmu_reproduces_its_log(small, fmus, tmp_path, capsy
     assert "rms_error" in out and "peak_error" in out
 
 
-def test_against_steps_the_model_at_the_logs_own_tick(tmp_path, capsys, actuator):
+@pytest.mark.parametrize("how,interface", [({"dt": 1e-3}, "CoSimulation"),
+                                           ({"interface": "me"}, "ModelExchange")])
+def test_against_runs_the_model_as_the_log_ran_it(tmp_path, capsys, actuator, how, interface):
     """u(t) of a log recorded with --dt 1e-3 is one value a millisecond: the model checked
-    against it must be stepped at that tick, not at the default 1e-4 s."""
-    spec = api.PlantSpec(dt=1e-3)
+    against it must be stepped at that tick, not at the default 1e-4 s; a log of the Model
+    Exchange interface is reproduced by the same FMU's Model Exchange, not its CS."""
+    spec = api.PlantSpec(**how)
     runner, setup = open_plant(spec)
     path = tmp_path / "coarse.mcap"
     meta = api.metadata(spec, setup, TuningSettings(), "test", "full", "2026-01-01T00:00:00Z")
@@ -451,8 +454,9 @@ def test_against_steps_the_model_at_the_logs_own_tick(tmp_path, capsys, actuator
     code, out, err = run_cli(capsys, "replay", path, "--against", actuator, "--json", "-")
     assert code == 0, err
     data = json.loads(out)
-    assert data["dt"] == 1e-3 and data["unit"] == "m"
-    assert data["experiments"][0]["compared"] == 300 and data["peak_error"] <= 1e-12
+    assert data["dt"] == spec.dt and data["unit"] == "m" and data["interface"] == interface
+    assert data["experiments"][0]["compared"] == round(0.3 / spec.dt)
+    assert data["peak_error"] <= 1e-12
 
 
 def test_against_a_log_written_by_another_program(small, tmp_path, capsys, actuator):
