@@ -188,6 +188,23 @@ def test_example_reports(example_runs):
     assert "| Kp [V/m] |" in md and "| Ku [V/m] |" in md  # one plant: the unit in the header
 
 
+def test_a_finished_scenario_whose_summary_was_lost_is_judged_from_its_result(
+        example_runs, small_example):
+    """A Dask scheduler that died took the summaries of scenarios that had finished: their
+    result.json is complete, and they are judged from it, not reported as crashed."""
+    out = example_runs["jobs1"]
+    spec = matrix.load(small_example, out=out).scenarios[0]
+    kept = next(s for s in summary(out)["scenarios"] if s["id"] == spec.id)
+    lost = scenario.error_summary(spec, "crash", "the connection to the Dask scheduler was "
+                                  "lost: FutureCancelledError")
+    assert (lost["status"], lost["error_kind"]) == (kept["status"], None) == ("pass", None)
+    assert lost["criteria"] == kept["criteria"] and lost["values"] == kept["values"]
+    assert lost["result_json"] == kept["result_json"] and "judged from its result.json" in \
+        lost["reason"] and "scheduler was lost" in lost["reason"]
+    never = scenario.error_summary(dataclasses.replace(spec, id="never-ran"), "crash", "lost")
+    assert never["status"] == "error" and never["result_json"] is None
+
+
 def test_a_summary_of_plants_in_different_units_gives_each_gain_its_unit(example_runs):
     data = summary(example_runs["jobs2"])
     rotary = data["scenarios"][0]

@@ -226,9 +226,13 @@ class DaskExecutor:
                 spec = futures[f]
                 try:
                     summary = f.result()
-                except Exception as exc:  # the worker itself was lost
-                    summary = error_summary(spec, "crash", f"the Dask worker failed: "
-                                            f"{type(exc).__name__}: {exc}")
+                except Exception as exc:  # the worker, or the scheduler, was lost
+                    lost = ("the connection to the Dask scheduler was lost"
+                            if "scheduler-connection-lost" in str(exc)
+                            else "the Dask worker failed")
+                    detail = " ".join(str(exc).split())  # Dask's message spans lines
+                    summary = error_summary(spec, "crash",
+                                            f"{lost}: {type(exc).__name__}: {detail}")
                 done(summary)
         except BaseException:  # Ctrl-C: drop what has not started
             self.client.cancel(list(futures))

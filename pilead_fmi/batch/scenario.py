@@ -65,13 +65,46 @@ def base_summary(spec: ScenarioSpec) -> dict[str, Any]:
 
 
 def error_summary(spec: ScenarioSpec, kind: str, reason: str) -> dict[str, Any]:
-    """The summary of a scenario that did not come back from its process."""
+    """The summary of a scenario that did not come back from its process. One whose
+    session finished (its result.json complete: the summary, not the work, was lost with a
+    Dask scheduler or a process that died after it) is judged from that result."""
     s = base_summary(spec)
     s.update(status="error", error_kind=kind, reason=reason)
     folder = Path(spec.out) / spec.id
     if folder.is_dir():
+        result = _read_result(folder)
+        if result is not None:
+            _add_result(s, result)
+            if result.get("completed"):
+                _judge(s, spec, result)
+                s["reason"] = "; ".join(filter(None, [s["reason"], (
+                    f"its session finished, but its summary was lost ({reason}): judged "
+                    "from its result.json")]))
         s.update(_files(folder, Path(spec.out)))
     return s
+
+
+def _read_result(folder: Path) -> dict[str, Any] | None:
+    with contextlib.suppress(OSError, ValueError):
+        data = json.loads((folder / "result.json").read_text())
+        return data if isinstance(data, dict) else None
+    return None
+
+
+def _judge(summary: dict[str, Any], spec: ScenarioSpec, result: Mapping[str, Any]) -> None:
+    """pass or fail by the scenario's criteria, and why it failed."""
+    checks = [evaluate(c, result) for c in spec.criteria]
+    failed = [c for c in checks if not c["passed"]]
+    summary.update(status="fail" if failed else "pass", error_kind=None, criteria=checks,
+                   reason="; ".join(c["message"] for c in failed) or None)
+
+
+def _add_result(summary: dict[str, Any], result: Mapping[str, Any]) -> None:
+    """The headline numbers of a result, whether its session finished or stopped."""
+    summary["values"] = {name: _dig(result, path) for name, path in HEADLINE
+                         if _dig(result, path) is not None}
+    summary["completed"] = bool(result.get("completed"))
+    summary["gain_unit"] = "/".join(units_of(result.get("plant")))
 
 
 def _files(folder: Path, out: Path) -> dict[str, Any]:
@@ -152,25 +185,17 @@ def run_scenario(spec: ScenarioSpec) -> dict[str, Any]:
                                       log_dir=out, session_id=spec.id, plots=spec.plots,
                                       progress=False, isolate=False)
             result = session.result
-            checks = [evaluate(c, result) for c in spec.criteria]
-            failed = [c for c in checks if not c["passed"]]
-            summary.update(status="fail" if failed else "pass", criteria=checks,
-                           reason="; ".join(c["message"] for c in failed) or None)
+            _judge(summary, spec, result)
         except PileadError as exc:
             summary.update(status="error", error_kind="exception", reason=str(exc))
         except Exception as exc:
             traceback.print_exc()
             summary.update(status="error", error_kind="exception",
                            reason=f"{type(exc).__name__}: {exc}")
-    result_path = folder / "result.json"
-    if result is None and result_path.is_file():  # what a stopped procedure left
-        with contextlib.suppress(OSError, ValueError):
-            result = json.loads(result_path.read_text())
+    if result is None:  # what a stopped procedure left
+        result = _read_result(folder)
     if result is not None:
-        summary["values"] = {name: _dig(result, path) for name, path in HEADLINE
-                             if _dig(result, path) is not None}
-        summary["completed"] = bool(result.get("completed"))
-        summary["gain_unit"] = "/".join(units_of(result.get("plant")))
+        _add_result(summary, result)
     summary.update(_files(folder, out))
     summary["wall_time"] = time.monotonic() - t0
     return clean(summary)
