@@ -99,16 +99,6 @@ class AnalysisSettings:
         if not 0 < lo <= 1 <= hi:
             raise InputError(f"must satisfy 0 < LO <= 1 <= HI (got {lo:g}, {hi:g})",
                              "permanent_band")
-        if self.min_fit_cycles < 2:
-            raise InputError(f"must be 2 or more (got {self.min_fit_cycles})", "min_fit_cycles")
-        if self.skip_cycles < 0:
-            raise InputError(f"must be 0 or more (got {self.skip_cycles})", "skip_cycles")
-        if not 0 < self.max_frequency_fraction <= 0.5:
-            raise InputError(f"must lie in (0, 0.5] (got {self.max_frequency_fraction})",
-                             "max_frequency_fraction")
-        if self.frequency_tolerance <= 0:
-            raise InputError(f"must be positive (got {self.frequency_tolerance})",
-                             "frequency_tolerance")
 
     def to_json(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v

@@ -28,7 +28,7 @@ from .errors import InputError
 from .loop import play
 from .record import SessionLog, read_session
 from .vocabulary import COMMANDS, LogLevel
-from .wiring import DEFAULT_UNITS, PlantSpec, check_wiring
+from .wiring import DEFAULT_UNITS, PlantSpec, check_wiring, units
 
 if TYPE_CHECKING:
     from .api import SessionOutput
@@ -187,9 +187,9 @@ def _against_spec(log: SessionLog, info: Any, input: str | None, output: str | N
     recorded = (meta.get("params") or {}) if isinstance(meta, dict) else {}
     start = {k: v for k, v in recorded.items() if k in settable} | dict(params)
     seed = roles.seed_param if roles and roles.seed_param in settable else None
-    how = {}
+    how: dict[str, Any] = {"dt": _tick(log)}
     if recorded_spec and INTERFACES.get(recorded_spec.interface) in info.interfaces:
-        how = {"interface": recorded_spec.interface, "me_substeps": recorded_spec.me_substeps}
+        how |= {"interface": recorded_spec.interface, "me_substeps": recorded_spec.me_substeps}
     spec = PlantSpec(fmu=str(info.path), input=inp, output=out, disturbance=dist,
                      seed_param=seed, params=start, **how)
     problems = check_wiring(spec, info)
@@ -232,12 +232,9 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     spec = _against_spec(log, info, input, output, disturbance, params or {})
     inp, out, dist, seed_param = spec.input, spec.output, spec.disturbance, spec.seed_param
     start = dict(spec.params)
-    dt = _tick(log)
     rows = []
     skipped_d = False
-    how = {"interface": spec.interface} | (
-        {"me_substeps": spec.me_substeps} if spec.me_substeps else {})
-    with Plant(fmu, inp, out, dist, (), start, dt=dt, **how) as plant:
+    with Plant(fmu, inp, out, dist, (), start, **spec.stepping()) as plant:
         for rec in log.experiments:
             tr = rec.trace
             if tr is None:
@@ -268,7 +265,7 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     total = math.sqrt(sum(e * e * k for e, k in zip(rms, n, strict=True)) / sum(n)) if n else None
     return clean({
         "log": str(log.path), "fmu": fmu_name, "sha256": sha, "input": inp, "output": out,
-        "unit": info.variable(out).unit or DEFAULT_UNITS["output"], "dt": dt,
+        "unit": units(spec, info)["output"], "dt": spec.dt,
         "interface": plant.interface,
         "disturbance": dist, "start_values": start, "seed_parameter": seed_param,
         "truncated": log.truncated, "disturbance_ignored": skipped_d,

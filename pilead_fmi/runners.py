@@ -107,10 +107,8 @@ def open_plant(spec: PlantSpec = PlantSpec(), *, references: Sequence[float] = (
     if problems:
         raise problems[0]
     roles = spec.roles()
-    how = {"interface": spec.interface, "dt": spec.dt} | (
-        {"me_substeps": spec.me_substeps} if spec.me_substeps else {})
     plant = Plant(file, roles.input, roles.output, roles.disturbance, roles.extras, spec.params,
-                  **how)
+                  **spec.stepping())
     try:
         setup = _setup(plant, spec, references, u_abs_max)
     except BaseException:

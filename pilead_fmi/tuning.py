@@ -20,7 +20,7 @@ from .analysis import AnalysisSettings, phase_margin_deg, zeta_from_overshoot
 from .control import Controller
 from .errors import CannotFinish, InputError, PlantFailed
 from .loop import MAX_EXPERIMENT_SECONDS, Experiment, Pulse
-from .session import Run, Session
+from .session import PlantSetup, Run, Session
 from .vocabulary import KP_SCANS, ROBUSTNESS_MODES, KpScan, RobustnessMode
 
 __all__ = ["PARTS", "GainScan", "LoopGain", "Robustness", "TuningResult", "TuningSettings",
@@ -799,9 +799,7 @@ def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
     of the reference, and its damping shows in how far it overshoots where it stops.
     """
     setup = session.setup
-    given = st.kp0 if st.kp0 != "auto" else None
-    if given is None and st.kp0 is None:
-        given = setup.kp0
+    given = _given_gain(setup, st)
     if given is not None:
         return LoopGain(float(given), "given")
     _check_range(session, st)
@@ -979,10 +977,17 @@ def check(session: Session, st: TuningSettings, press: bool = True) -> None:
     _check_range(session, st)
 
 
+def _given_gain(setup: PlantSetup, st: TuningSettings) -> float | None:
+    """The loop gain k as given (kp0, else the built-in plant's own), None where it is to
+    be found ("auto", or a plant that has none)."""
+    if st.kp0 == "auto":
+        return None
+    return st.kp0 if st.kp0 is not None else setup.kp0
+
+
 def _check_range(session: Session, st: TuningSettings) -> None:
     setup = session.setup
-    found = st.kp0 == "auto" or (st.kp0 is None and setup.kp0 is None)
-    if found and setup.u_range is None:
+    if _given_gain(setup, st) is None and setup.u_range is None:
         raise InputError(f"{setup.name} declares no range for its input, which finding the "
                          "loop gain k needs: give the drive's limits LO, HI (or give kp0)",
                          "u_range")

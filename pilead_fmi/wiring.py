@@ -249,6 +249,12 @@ class PlantSpec:
         return Roles(self.input, self.output, self.disturbance, self.true_output,
                      self.contact, self.seed_param, self.record)
 
+    def stepping(self) -> dict[str, Any]:
+        """How :class:`~pilead_fmi.plant.Plant` steps the FMU (its keywords): the interface,
+        the tick and, where given, Model Exchange's RK4 sub-steps."""
+        return {"interface": self.interface, "dt": self.dt} | (
+            {"me_substeps": self.me_substeps} if self.me_substeps else {})
+
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         if self.fmu:  # an FMU file's spec names no built-in model (the default is no fact)

@@ -30,6 +30,7 @@ errors come back here to be placed on their lines (:meth:`Matrix.place`).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import difflib
 import hashlib
@@ -389,17 +390,13 @@ def _distinct_ids(drafts: list[Draft], errors: MatrixErrors) -> None:
     """Each scenario's id is its folder: where two short ids are one (1.25 and 1.2500001,
     a/drive.fmu and b/drive.fmu), those scenarios are named by their exact values; an id
     still taken is an error at the later scenario."""
-    def taken() -> set[str]:
-        ids = [d.id for d in drafts]
-        return {i for i in ids if ids.count(i) > 1}
-
-    clash = taken()
+    counts = collections.Counter(d.id for d in drafts)  # up to MAX_SCENARIOS of them
     for d in drafts:
-        if d.id in clash and not d.named and d.axes:
+        if counts[d.id] > 1 and not d.named and d.axes:
             d.id = _axes_id(d.axes, exact=True)
-    clash, seen = taken(), set()
+    seen: set[str | None] = set()
     for d in drafts:
-        if d.id in clash and d.id in seen:
+        if d.id in seen:
             errors.add((*d.where, "id") if d.named else d.where,
                        f"a scenario {d.id!r} already exists: give this "
                        + ("include another id" if d.named else "one an id of its own in an "
