@@ -34,7 +34,7 @@ _EXPORTS = {
     "Plant": "plant", "inspect_fmu": "plant", "FmuInfo": "plant",
     "build_fmu": "build",
     "read_session": "record", "SessionLog": "record",
-    "model_fit": "replay",
+    "model_fit": "model_check",
     "PileadError": "errors", "InputError": "errors", "CannotFinish": "errors",
     "PlantFailed": "errors",
 }
@@ -53,9 +53,9 @@ if TYPE_CHECKING:
     from .control import Controller
     from .errors import CannotFinish, InputError, PileadError, PlantFailed
     from .loop import Envelope, Experiment, Pulse, Trace, Wiring, simulate
+    from .model_check import model_fit
     from .plant import FmuInfo, Plant, inspect_fmu
     from .record import SessionLog, read_session
-    from .replay import model_fit
     from .runners import FmuRunner, LogRunner, open_plant
     from .session import PlantSetup, Run, Session
     from .tuning import TuningResult, TuningSettings

@@ -329,8 +329,8 @@ def _run(payload: tuple[Experiment, int, int | None, Any], beat: Any) -> dict[st
 
 
 def _model_fit(payload: tuple[str, str, dict[str, Any]], beat: Any) -> dict[str, Any]:
+    from .model_check import model_fit
     from .record import read_session
-    from .replay import model_fit
 
     log_path, fmu, kwargs = payload
     with beat.doing("reading the log"):

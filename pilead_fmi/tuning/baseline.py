@@ -1,0 +1,107 @@
+"""The Ziegler-Nichols ultimate-sensitivity PID (Section 4, eq. 4.3) and the comparison
+of the controllers."""
+
+from __future__ import annotations
+
+import math
+
+from ..control import Controller
+from ..loop import Pulse
+from ..session import Run, Session
+from .results import Ultimate
+from .runs import gain_unit, run_once
+from .settings import WARNING, TuningSettings
+from .ultimate import ultimate_search
+
+PID_FILTER_NYQUIST = 0.4
+"""The PID's Butterworth may sit at most at this fraction of the loop's Nyquist frequency
+(the paper's 1 kHz at 10 kHz is 0.2 of it); beyond, it moves down to it."""
+
+
+def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
+                    omega: float | None) -> tuple[Ultimate, Controller]:
+    """The baseline (Section 4): raise a P gain to the ultimate Ku, read Tu; PID with
+    Kp = 0.6 Ku, Ti = 0.5 Tu, Td = 0.125 Tu and a Butterworth F(s), eq. (4.3). No
+    anti-windup, as in the paper: the derivative kick saturates the amplifier."""
+    session.note(f"Ziegler-Nichols: P control from Kp = {kp0:g} up")
+    unit = gain_unit(session)
+    ult = ultimate_search(session, st, kp0, st.zn_factor, Controller.p, st.zn_step,
+                          "Ziegler-Nichols", "Kp", unit, first_omega=omega)
+    Tu = 2 * math.pi / ult.omega
+    filter_hz = st.pid_filter_hz
+    dt = ult.runs[-1].trace.dt
+    if filter_hz > PID_FILTER_NYQUIST * 0.5 / dt:  # a coarser loop (--dt) than the paper's
+        filter_hz = PID_FILTER_NYQUIST * 0.5 / dt
+        session.note(f"Ziegler-Nichols: the {st.pid_filter_hz:g} Hz filter lies too close to "
+                     f"the Nyquist frequency of the {dt:g} s loop; F(s) at {filter_hz:g} Hz",
+                     WARNING)
+    pid = Controller.pid(0.6 * ult.value, 0.5 * Tu, 0.125 * Tu, st.pid_filter_order,
+                         filter_hz)
+    session.note(f"Ziegler-Nichols: Ku = {ult.value:.4g} {unit}, Tu = {Tu:.4g} s: "
+                 f"{pid.equation()}")
+    return ult, pid
+
+
+def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Controller,
+            pid: Controller | None) -> list[tuple[str, Run]]:
+    """Section 4: PI against PI-Lead at each step (Fig. 8) and under the disturbance (Fig. 9),
+    PI-Lead against ZN-PID (Fig. 10)."""
+    out: list[tuple[str, Run]] = []
+    session.note("comparison: PI against PI-Lead, then ZN-PID")
+    for x in st.compare_steps:
+        for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
+            out.append((name, run_once(session, c, x, st.step_duration, "comparison")))
+    setup = session.setup
+    force = st.disturbance_force
+    if force is None and setup.weight is not None:
+        force = -0.5 * setup.weight
+    if force:
+        start = _press_time(session, st, out)
+        press = Pulse(start, st.disturbance_hold, st.disturbance_ramp, force)
+        recovery = st.disturbance_duration - (st.disturbance_start + 2 * st.disturbance_ramp
+                                              + st.disturbance_hold)
+        duration = round(press.end + recovery, 4)
+        for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
+            out.append((name, run_once(session, c, st.compare_x_ref, duration,
+                                          "disturbance", press)))
+    elif setup.disturbance is None:
+        session.note(f"comparison: no disturbance run: {setup.name} has no disturbance input "
+                     "(name it with --disturbance NAME; disturbance in a matrix)", WARNING)
+    else:
+        session.note(f"comparison: no disturbance run: {setup.name} does not say what the "
+                     f"moving part weighs, and the press of Fig. 9 is half of it: give the "
+                     f"force on {setup.disturbance!r} (--disturbance-force N; "
+                     "settings.disturbance_force in a matrix)", WARNING)
+    if pid is not None:
+        if st.compare_x_ref not in st.compare_steps:
+            out.append(("PI-Lead", run_once(session, pi_lead, st.compare_x_ref,
+                                            st.step_duration, "comparison")))
+        out.append(("PID", run_once(session, pid, st.compare_x_ref, st.step_duration,
+                                    "comparison")))
+    return out
+
+
+PRESS_MARGIN = 0.2
+"""The press comes at least this long (s) after both step responses have settled in the
+2 % band, as the paper's engineer waits before pressing the cartridge down."""
+
+
+def _press_time(session: Session, st: TuningSettings, steps: list[tuple[str, Run]]) -> float:
+    """When to press: ``disturbance_start``, or later where the responses at that reference
+    settle later (both controllers are pressed at the same time, for a fair comparison)."""
+    settled = [r.experiment.step_time + r.response.settling_time_2 for _, r in steps
+               if r.experiment.x_ref == st.compare_x_ref
+               and r.response.settling_time_2 is not None]
+    unsettled = [n for n, r in steps if r.experiment.x_ref == st.compare_x_ref
+                 and r.response.settling_time_2 is None]
+    if unsettled:
+        session.note(f"comparison: {', '.join(unsettled)} did not settle in the 2 % band at "
+                     f"{st.compare_x_ref:g} {session.setup.units.get('output', 'm')}; the press "
+                     f"comes at {st.disturbance_start:g} s",
+                     WARNING)
+        return st.disturbance_start
+    start = max([st.disturbance_start] + [math.ceil(10 * (t + PRESS_MARGIN)) / 10
+                                           for t in settled])
+    if start > st.disturbance_start:
+        session.note(f"comparison: the responses settle late; the press comes at {start:g} s")
+    return start

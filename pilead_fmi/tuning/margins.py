@@ -1,0 +1,174 @@
+"""The robustness part: the measured margins of every final loop."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from .. import robustness as rb
+from ..control import Controller
+from ..errors import CannotFinish, PlantFailed
+from ..loop import Experiment
+from ..session import Run, Session
+from .results import Robustness, TuningResult
+from .runs import run_once
+from .settings import WARNING, TuningSettings
+
+
+def robustness(session: Session, st: TuningSettings, result: TuningResult) -> None:
+    """The margins of every final loop (PI, PI-Lead, ZN-PID), measured one after another
+    (:func:`loop_robustness`) into ``result.robustness``; a loop that cannot be measured is
+    reported and the others still are (then CannotFinish names it).
+
+    Parameters
+    ----------
+    session : the session.
+    st : the procedure's settings; ``st.robustness`` picks the design.
+    result : the procedure's result so far: its controllers and comparison runs.
+    """
+    settings = rb.MODES[st.robustness]
+    assert settings is not None
+    failed = []
+    for name, c in (("PI", result.pi), ("PI-Lead", result.pi_lead), ("PID", result.pid)):
+        if c is None:
+            continue
+        steps = [r for n, r in result.evaluation if n == name]
+        try:
+            result.robustness[name] = loop_robustness(session, st, settings, name, c, steps)
+        except PlantFailed:
+            raise
+        except CannotFinish as exc:
+            failed.append(f"{name}: {exc}")
+            session.note(f"robustness of {name}: {exc}", logging.ERROR)
+    if failed:
+        raise CannotFinish("; ".join(failed))
+
+
+def loop_robustness(session: Session, st: TuningSettings, settings: rb.RobustnessSettings,
+                    name: str, controller: Controller, steps: Sequence[Run] = ()) -> Robustness:
+    """Measure one loop's margins: its step to ``compare_x_ref`` (taken from ``steps`` where
+    the comparison ran it), then the same step with a multisine added to u once it has
+    settled; the amplitude halved where the run leaves the envelope or saturates the input.
+
+    The design reads the step response: omega_c from the shortest rise time among the
+    loop's step responses, the transient from its 2 % settling time, the rest input u0 and
+    the controller's own noise from its final part.
+
+    Parameters
+    ----------
+    session : the session the experiments run through (and are recorded by).
+    st : the procedure's settings (``compare_x_ref``, ``step_duration``).
+    settings : the robustness experiment's design (:data:`pilead_fmi.robustness.MODES`).
+    name : the loop's name in the result (``PI``, ``PI-Lead``, ``PID``).
+    controller : the loop's controller.
+    steps : the loop's step responses already run (the comparison's).
+
+    Returns
+    -------
+    The loop's :class:`Robustness`; CannotFinish where it cannot be measured.
+    """
+    setup = session.setup
+    x_ref = st.compare_x_ref
+    plain = [r for r in steps if r.experiment.disturbance is None
+             and r.experiment.excitation is None]
+    op = next((r for r in plain if r.experiment.x_ref == x_ref), None)
+    if op is None:
+        op = run_once(session, controller, x_ref, st.step_duration, "robustness (step)")
+        plain.append(op)
+    r = op.response
+    settle = r.settling_time_2 if r.settling_time_2 is not None else r.settling_time_5
+    if not r.decays or settle is None:
+        raise CannotFinish(f"its step to {x_ref:g} m does not settle ({r.verdict}): no "
+                           "operating point to excite it at")
+    rises = [p.response.rise_time for p in plain if p.response.rise_time]
+    omega = rb.crossover_estimate(min(rises) if rises else None, settings)
+    dt = op.trace.dt
+    start = op.experiment.step_tick(dt) + math.ceil(settle / dt)
+    unit = rb.design(omega, dt, start, settings)
+    discard = rb.discarded_periods(unit.period, settle / dt, settings)
+    u0, sigma_u = rb.rest(op.trace.u, session.analysis.rest_fraction)
+    u_range, source = _input_range(session, controller, op)
+    amp = rb.amplitude(unit, u0, u_range, sigma_u, settings, source)
+    excitation = unit.scaled(amp.value)
+    ticks = start + (discard + settings.periods) * unit.period
+    w = unit.omegas(dt)
+    session.note(f"robustness of {name}: omega_c ~ {omega:.3g} rad/s from the rise time "
+                 f"{min(rises):.3g} s; a multisine of {len(w)} tones from {w[0]:.3g} to "
+                 f"{w[-1]:.4g} rad/s, period {unit.period * dt:.4g} s, {discard} + "
+                 f"{settings.periods} periods from {start * dt:.3g} s; amplitude {amp.why}")
+    duration = 0.0
+    for attempt in range(settings.max_halvings + 1):
+        run = session.run(Experiment(controller, x_ref, ticks * dt, x0=setup.x0, u_ff=setup.u_ff,
+                                     step="robustness", excitation=excitation))
+        duration += run.trace.n * dt
+        why = _unusable(run, excitation, setup.u_range)
+        if why is None:
+            break
+        if attempt == settings.max_halvings:
+            raise CannotFinish(f"run {run.index} {why} even at {excitation.amplitude:.3g} V a "
+                               f"tone, after halving {attempt} times")
+        excitation = excitation.scaled(0.5)
+        session.note(f"robustness of {name}: run {run.index} {why}: halving the amplitude to "
+                     f"{excitation.amplitude:.3g} V a tone", WARNING)
+    why_amp = amp.why if excitation.amplitude == amp.value else \
+        f"{excitation.amplitude:.3g} V a tone, halved from {amp.why}"
+    m = rb.estimate(run.trace.u, excitation, discard, dt, settings, amplitude_why=why_amp,
+                    run_index=run.index)
+    v, sd = m.values, m.sd
+    left = int(len(m.response.omega) - m.response.used.sum())
+    session.note(f"robustness of {name}: " + ", ".join(filter(None, [
+        _pm(v.pm_deg, sd["pm_deg"], "pm", "deg"), _pm(v.gm_db, sd["gm_db"], "gm", "dB"),
+        _pm(v.ms, sd["ms"], "Ms", ""), _pm(v.delay_margin, sd["delay_margin"], "delay margin", "s"),
+        _pm(v.omega_c, sd["omega_c"], "omega_c", "rad/s")]))
+        + (f"; {left} points below SNR {settings.min_snr:g} left out" if left else ""))
+    if m.distortion > settings.distortion_note:
+        session.note(f"robustness of {name}: the plant answers nonlinearly at this amplitude "
+                     f"(distortion {100 * m.distortion:.2g} % of |S| around the crossover, as "
+                     "friction makes): these are the margins of its best linear approximation at "
+                     "this excitation, and they change with its amplitude; the uncertainties "
+                     "include the distortion", WARNING)
+    return Robustness(m, op, run, duration)
+
+
+def _pm(value: float | None, sd: float | None, label: str, unit: str) -> str:
+    if value is None:
+        return f"{label} none in the grid"
+    return f"{label} = {value:.4g}" + (f" +- {sd:.2g}" if sd is not None else "") + \
+        (f" {unit}" if unit else "")
+
+
+def _input_range(session: Session, controller: Controller, op: Run
+                 ) -> tuple[tuple[float, float], str]:
+    """The range the excitation must keep u inside: the plant's input range where known;
+    else the effort the session's decaying P and PI step responses already asked of the
+    plant (|u - u_ff| at most), which the plant took; else Kp |step| of the loop itself."""
+    setup = session.setup
+    if setup.u_range is not None:
+        return setup.u_range, "the input's range"
+    efforts = [float(np.nanmax(np.abs(r.trace.u - r.experiment.u_ff))) for r in session.runs
+               if r.experiment.controller.kind in ("P", "PI") and r.experiment.excitation is None
+               and r.experiment.disturbance is None and r.response.decays
+               and not r.trace.aborted and r.trace.n]
+    if efforts:
+        e, source = max(efforts), "the effort of the session's P and PI steps"
+    else:
+        e = controller.Kp * abs(op.experiment.step_size)
+        source = "Kp |step| of this loop"
+    return (setup.u_ff - e, setup.u_ff + e), source
+
+
+def _unusable(run: Run, excitation: rb.Multisine, u_range: tuple[float, float] | None
+              ) -> str | None:
+    """Why a robustness run cannot be read: stopped by the envelope, or its input left the
+    plant's range once the excitation began (the loop is then no longer the linear one)."""
+    if run.trace.aborted:
+        return f"was stopped ({run.trace.aborted})"
+    if u_range is not None:
+        u = run.trace.u[excitation.start:]
+        out = float(np.mean((u < u_range[0]) | (u > u_range[1])))
+        if out > 0:
+            return f"saturated the input ({100 * out:.2g} % of the excited ticks)"
+    return None

@@ -1,0 +1,82 @@
+"""What the procedure found: the ultimate points, the loop gain, the gain scan, the
+robustness of each loop, and the whole TuningResult."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from .. import robustness as rb
+from ..control import Controller
+from ..session import Run
+from .settings import TuningSettings
+
+
+@dataclasses.dataclass
+class Ultimate:
+    """Where a gain-like parameter makes the loop oscillate permanently."""
+
+    value: float  # the ultimate parameter: 1/Ti (rad/s) or Kp (V/m)
+    omega: float  # the oscillation frequency there, rad/s
+    bracket: tuple[float, float]
+    runs: list[Run]
+    backed_off: int = 0
+
+
+@dataclasses.dataclass
+class LoopGain:
+    """Section 2's loop gain k = Kp_bar: given, or found from P step responses."""
+
+    value: float
+    source: str  # "given" or "found"
+    runs: list[Run] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class GainScan:
+    Kp: float
+    M: float
+    zeta: float
+    phi_m_deg: float
+    points: list[tuple[float, Run]]
+    confirmation: Run
+    note: str | None = None
+    """Why the choice is marginal (on an edge of the scan, M never crossing the target)."""
+
+
+PARTS = ("pilead", "zn", "comparison", "robustness")
+"""The independent parts of ``tune``: the paper's steps 1-3, the Ziegler-Nichols baseline,
+the comparison of Section 4 (which runs with whatever controllers the others gave), and
+the robustness experiment on each of those controllers."""
+
+
+@dataclasses.dataclass
+class Robustness:
+    """The measured robustness of one final loop: its margins, the step response at the
+    operating point the experiment was designed from, and the robustness run itself."""
+
+    margins: rb.Margins
+    step: Run
+    run: Run
+    duration: float
+    """Plant time of the robustness runs of this loop (repeats included), s."""
+
+
+@dataclasses.dataclass
+class TuningResult:
+    """Everything the procedure found; :mod:`pilead_fmi.report` turns it into JSON."""
+
+    settings: TuningSettings
+    loop_gain: LoopGain | None = None
+    ti_search: Ultimate | None = None
+    Ti: float | None = None
+    gain: GainScan | None = None
+    pi: Controller | None = None
+    pi_lead: Controller | None = None
+    zn: Ultimate | None = None
+    pid: Controller | None = None
+    evaluation: list[tuple[str, Run]] = dataclasses.field(default_factory=list)
+    robustness: dict[str, Robustness] = dataclasses.field(default_factory=dict)
+    parts: dict[str, bool] = dataclasses.field(default_factory=dict)
+    """Which of :data:`PARTS` this command ran and whether each finished."""
+    errors: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Why a part did not finish."""

@@ -1,0 +1,258 @@
+"""The procedure's settings (TuningSettings) and their checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from typing import Any
+
+from ..analysis import AnalysisSettings
+from ..errors import InputError
+from ..loop import MAX_EXPERIMENT_SECONDS
+from ..vocabulary import KP_SCANS, ROBUSTNESS_MODES, KpScan, RobustnessMode
+
+WARNING = logging.WARNING
+
+
+MAX_TI = 1000.0
+"""The largest first integrator time, s: a PI whose integrator acts over hours is a P."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TuningSettings:
+    """The procedure's settings, in the paper's symbols and SI units (the output's and the
+    input's own units where the plant declares others).
+
+    Parameters
+    ----------
+    kp0 : float or "auto" or None
+        The initial loop gain k = Kp_bar of Section 2: a number, ``"auto"`` to find it from
+        the plant (see :func:`loop_gain`), or None for the plant's own (the built-in
+        actuator's is the paper's 300 V/m; every other plant finds it).
+    k_overshoot : float
+        The P step's overshoot, %, at which the found k stands. 10 %: the paper's k = 300
+        gives 9 % on our actuator, a P loop with about 58 deg of phase margin.
+    k_start : float
+        The found k starts where the whole step error asks for this fraction of the input's
+        range: small enough that no plant's first run saturates the drive or leaves the
+        travel, and the target is then a few runs of ``k_factor`` away.
+    k_factor : float
+        The search for k raises (or lowers) the P gain by this factor a run.
+    k_retries, k_backoff : int, float
+        Where step 2 finds the band unreachable, k is divided by ``k_backoff`` and steps 1
+        and 2 redone, at most ``k_retries`` times: a lag-dominated plant reaches the band
+        only from a k with more phase margin.
+    ti0 : float
+        The first integrator time Ti0 of step 1, s (the paper's 0.1).
+    ti_factor : float
+        Step 1 divides Ti by this factor from run to run. 1.25 reaches the paper's ultimate
+        point from 0.1 s in six runs and leaves a 25 % bracket for the refinement.
+    kp_factor : float
+        Step 2 multiplies (then divides) Kp by this factor from run to run.
+    kp_range : (float, float)
+        The gain scan stays within Kp_bar x [lo, hi] (delta_Kp of eq. 3.3).
+    kp_scan : {"auto", "full"}
+        ``"auto"`` stops the scan down once the choice is certain (the target is bracketed
+        on the rising branch with the band behind it, or M has passed its minimum and risen
+        again); ``"full"`` scans the whole of Fig. 7.
+    x_ref : float
+        The reference position of the tuning experiments, absolute: each step goes from the
+        rest position x0 to it (0.009 m in the paper, from x0 = 0).
+    zn_x_ref : float, optional
+        The reference position of the Ziegler-Nichols experiments (default ``x_ref``).
+    zn_factor : float
+        The ZN search multiplies the P gain by this factor from run to run.
+    refine : float
+        The ultimate points are refined until known to this fraction.
+    overshoot_band, overshoot_target : (float, float), float
+        Eq. (3.3a): the gain is chosen where the interpolated M(Kp) on the high-gain branch
+        crosses the target, in percent.
+    alpha, lead_decades, K_L : float
+        The Lead of Section 3.3: omega_max = 10**lead_decades / Ti (eq. 3.7).
+    periods : float
+        A refining run of the searches for an ultimate point lasts this many periods of the
+        expected oscillation: the growth per cycle is fitted on its later half.
+    coarse_periods : float
+        A run of the searches before the ultimate point is bracketed lasts this many: it
+        need only tell a decaying response from one that is not (one that still oscillates
+        at its end is repeated longer). Six instead of ten take 30 % of the plant time off
+        a default tune, with the same Ti, Kp, Ku and Tu.
+    min_duration, max_duration : float
+        Bounds of a run's duration, s.
+    step_duration : float
+        Duration of the gain scan's and the comparison's step runs, s.
+    backoffs : int
+        Times step 1 doubles Ti0 when the first run already oscillates.
+    max_runs : int
+        The most runs a search may take before it gives up.
+    compare_steps : tuple of float
+        The reference positions of Fig. 8.
+    compare_x_ref : float
+        The reference position of Figs. 9 and 10.
+    disturbance_force : float, optional
+        The press of Fig. 9, in the disturbance input's unit (N; negative: down). Default
+        half the weight where the plant's is known (the built-in actuator's), else no press.
+    disturbance_start, disturbance_hold, disturbance_ramp : float
+        When the press comes at the earliest (later when the step responses settle later),
+        how long it is held, how fast it is applied and released, s.
+    disturbance_duration : float
+        Duration of the disturbance runs with the earliest press, s (a later press extends
+        them by as much).
+    pid_filter_order, pid_filter_hz : int, float
+        The Butterworth F(s) of eq. (4.3).
+    robustness : {"full", "quick", "off"}
+        The robustness experiment on every final loop (:mod:`pilead_fmi.robustness`):
+        ``full``, ``quick`` (a coarser grid and fewer periods, for batch) or ``off``.
+    seed : int
+        The session seed of the sensor noise.
+    analysis : AnalysisSettings
+        The thresholds that read a response.
+
+    Raises
+    ------
+    InputError
+        A setting out of its range, with ``field`` naming it.
+
+    Examples
+    --------
+    >>> st = TuningSettings(kp0="auto", x_ref=0.01, seed=3)
+    >>> st.zn_step, st.kp_range
+    (0.01, (0.1, 10.0))
+    >>> TuningSettings(ti_factor=0.9)
+    Traceback (most recent call last):
+    ...
+    pilead_fmi.errors.InputError: ti_factor: must be greater than 1 and at most 100 (got 0.9)
+    """
+
+    kp0: float | str | None = None
+    k_overshoot: float = 10.0
+    k_start: float = 0.05
+    k_factor: float = 1.5
+    k_retries: int = 3
+    k_backoff: float = 2.0
+    ti0: float = 0.1
+    ti_factor: float = 1.25
+    kp_factor: float = 1.15
+    kp_range: tuple[float, float] = (0.1, 10.0)
+    kp_scan: KpScan = "auto"
+    x_ref: float = 0.009
+    zn_x_ref: float | None = None
+    zn_factor: float = 1.25
+    refine: float = 0.01
+    overshoot_band: tuple[float, float] = (30.0, 40.0)
+    overshoot_target: float = 35.0
+    alpha: float = 0.1
+    lead_decades: float = 1.5
+    K_L: float = 1.0
+    periods: float = 10.0
+    coarse_periods: float = 6.0
+    min_duration: float = 1.0
+    max_duration: float = 12.0
+    step_duration: float = 2.0
+    backoffs: int = 3
+    max_runs: int = 40
+    compare_steps: tuple[float, ...] = (0.005, 0.010, 0.015)
+    compare_x_ref: float = 0.010
+    disturbance_force: float | None = None
+    disturbance_start: float = 1.5
+    disturbance_hold: float = 1.0
+    disturbance_ramp: float = 0.02
+    disturbance_duration: float = 4.0
+    pid_filter_order: int = 2
+    pid_filter_hz: float = 1000.0
+    robustness: RobustnessMode = "full"
+    seed: int = 0
+    analysis: AnalysisSettings = AnalysisSettings()
+
+    def __post_init__(self) -> None:
+        # Each problem names its field; the command line and a matrix spell it their way.
+        for name, size in (("kp_range", 2), ("overshoot_band", 2), ("compare_steps", None)):
+            v = getattr(self, name)
+            if not (isinstance(v, tuple | list) and (len(v) == size if size else v)
+                    and all(isinstance(x, int | float) and not isinstance(x, bool)
+                            and math.isfinite(x) for x in v)):
+                raise InputError(f"must be {'two' if size else 'one or more'} finite numbers "
+                                 f"(got {v!r})", name)
+        for name in ("ti0", "refine", "periods", "coarse_periods", "min_duration",
+                     "max_duration",
+                     "step_duration", "pid_filter_hz", "disturbance_hold",
+                     "disturbance_duration"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InputError(f"must be a positive number (got {v!r})", name)
+        # Bounds to what the loop can run: a run's ticks are allocated before it starts.
+        for name, top, why in (("ti0", MAX_TI, "s"), ("max_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("step_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("disturbance_duration", MAX_EXPERIMENT_SECONDS, "s"),
+                               ("periods", 1000.0, "periods"), ("refine", 0.5, "")):
+            if getattr(self, name) > top:
+                unit = f" {why}" if why else ""
+                raise InputError(f"must be at most {top:g}{unit} (got {getattr(self, name):g})",
+                                 name)
+        for name in ("max_runs", "backoffs", "k_retries", "pid_filter_order", "seed"):
+            v = getattr(self, name)
+            low = 1 if name in ("max_runs", "pid_filter_order") else 0
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise InputError(f"must be a whole number of at least {low} (got {v!r})", name)
+        for name, v in (("x_ref", self.x_ref), ("zn_x_ref", self.zn_x_ref),
+                        ("compare_x_ref", self.compare_x_ref),
+                        *(("compare_steps", x) for x in self.compare_steps)):
+            if v is not None and not (isinstance(v, int | float) and math.isfinite(v)):
+                raise InputError(f"must be a reference position, a finite number (got {v!r})",
+                                 name)
+        if self.kp0 is not None and self.kp0 != "auto" and not (
+                isinstance(self.kp0, int | float) and math.isfinite(self.kp0) and self.kp0 > 0):
+            raise InputError(f"must be a positive number or auto (got {self.kp0!r})", "kp0")
+        if not 0 < self.k_overshoot < 100:
+            raise InputError(f"must lie in (0, 100) % (got {self.k_overshoot})", "k_overshoot")
+        if not 0 < self.k_start <= 1:
+            raise InputError(f"must lie in (0, 1] (got {self.k_start})", "k_start")
+        if self.kp_scan not in KP_SCANS:
+            raise InputError(f"must be auto or full (got {self.kp_scan!r})", "kp_scan")
+        if self.robustness not in ROBUSTNESS_MODES:
+            raise InputError(f"must be one of {', '.join(ROBUSTNESS_MODES)} "
+                             f"(got {self.robustness!r})", "robustness")
+        for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and 1 < v <= 100):
+                raise InputError(f"must be greater than 1 and at most 100 (got {v!r})", name)
+        lo, hi = self.kp_range
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= 1 <= hi and lo < hi):
+            raise InputError(f"{lo:g} to {hi:g} is empty or does not contain 1: step 2 scans "
+                             "Kp_bar times LO to HI, with 0 < LO <= 1 <= HI, e.g. 0.1 to 10",
+                             "kp_range")
+        blo, bhi = self.overshoot_band
+        if not 0 < blo < bhi < 100:
+            raise InputError(f"must be LO < HI in (0, 100) % (got {blo:g}, {bhi:g})",
+                             "overshoot_band")
+        if not blo <= self.overshoot_target <= bhi:
+            raise InputError(f"must lie inside the overshoot band {blo:g} to {bhi:g} %",
+                             "overshoot_target")
+        if not 0 < self.alpha < 1:
+            raise InputError(f"must lie in (0, 1) (got {self.alpha})", "alpha")
+        if self.min_duration > self.max_duration:
+            raise InputError(f"must not exceed max_duration ({self.max_duration:g} s)",
+                             "min_duration")
+        if self.disturbance_force is not None and not math.isfinite(self.disturbance_force):
+            raise InputError(f"must be a finite number (got {self.disturbance_force})",
+                             "disturbance_force")
+        if self.disturbance_start + 2 * self.disturbance_ramp + self.disturbance_hold >= \
+                self.disturbance_duration:
+            raise InputError("must leave room for the press: disturbance_start + 2 "
+                             "disturbance_ramp + disturbance_hold is not less",
+                             "disturbance_duration")
+
+    @property
+    def zn_step(self) -> float:
+        return self.zn_x_ref if self.zn_x_ref is not None else self.x_ref
+
+    @property
+    def references(self) -> tuple[float, ...]:
+        """Every reference position the procedure commands (each must lie in the travel)."""
+        return (self.x_ref, self.zn_step, *self.compare_steps, self.compare_x_ref)
+
+    def to_json(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["analysis"] = self.analysis.to_json()
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}

@@ -1,0 +1,159 @@
+"""The paper's three steps (Section 3): integrator time Ti (3.1), gain Kp (3.2), Lead (3.3)."""
+
+from __future__ import annotations
+
+import math
+
+from ..analysis import phase_margin_deg, zeta_from_overshoot
+from ..control import Controller
+from ..errors import CannotFinish
+from ..session import Run, Session
+from .results import GainScan, Ultimate
+from .runs import run_lengthened
+from .settings import WARNING, TuningSettings
+from .ultimate import ultimate_search
+
+
+def integrator_time(session: Session, st: TuningSettings, kp0: float) -> tuple[Ultimate, float]:
+    """Step 1 (Section 3.1, Table 1): lower Ti at Kp = Kp_bar until the output oscillates
+    permanently; Ti = 10 / max(omega_gc_bar, omega_pi_bar), eq. (3.2)."""
+    session.note(f"step 1, integrator time: PI with Kp = {kp0:g}, Ti from {st.ti0:g} s down")
+    ult = ultimate_search(
+        session, st, 1.0 / st.ti0, st.ti_factor, lambda w: Controller.pi(kp0, 1.0 / w),
+        st.x_ref, "step 1", "1/Ti", "rad/s", first_omega=1.0 / st.ti0)
+    Ti = 10.0 / max(ult.omega, ult.value)
+    session.note(f"step 1: Ti = 10 / max({ult.omega:.4g}, {ult.value:.4g}) = {Ti:.4g} s, eq. (3.2)")
+    return ult, Ti
+
+
+class BandUnreachable(CannotFinish):
+    """Step 2 found no gain in the overshoot band: the procedure lowers k and tries again."""
+
+
+def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
+         omega: float | None) -> GainScan:
+    """Step 2 (Section 3.2, Fig. 7): scan Kp up, then down, from Kp_bar; choose on the
+    high-gain branch where the interpolated M(Kp) crosses the target (eq. 3.3a)."""
+    band_lo, band_hi = st.overshoot_band
+    lo_lim, hi_lim = kp0 * st.kp_range[0], kp0 * st.kp_range[1]
+    # A step of the tuned-for loop: it settles well within step_duration (a run that does
+    # not is repeated longer), so the ultimate oscillation's periods do not set its length.
+    duration = st.step_duration
+    points: list[tuple[float, Run]] = []
+    session.note(f"step 2, gain: PI with Ti = {Ti:.4g} s, Kp from {kp0:g} up, then down")
+
+    def scan(direction: float) -> None:
+        kp = kp0 if direction > 0 else kp0 / st.kp_factor
+        previous = None
+        while lo_lim * (1 - 1e-9) <= kp <= hi_lim * (1 + 1e-9):
+            run = run_lengthened(session, st, Controller.pi(kp, Ti), st.x_ref, duration,
+                                 "step 2", settle=True)
+            points.append((kp, run))
+            r = run.response
+            if not r.decays:
+                session.note(f"step 2: Kp = {kp:.4g} does not decay ({r.verdict}); stop this way")
+                return
+            if r.overshoot > band_hi and previous is not None and r.overshoot > previous:
+                return
+            if direction < 0 and st.kp_scan == "auto" and _u_established(points, st):
+                session.note(f"step 2: M(Kp) is known enough at Kp = {kp:.4g}; the scan stops "
+                             "(--kp-scan full scans all of Fig. 7)")
+                return
+            previous = r.overshoot
+            kp = kp * st.kp_factor if direction > 0 else kp / st.kp_factor
+
+    scan(+1)
+    scan(-1)
+    chosen, note = _choose_gain(points, st)
+    if chosen is None:
+        table = ", ".join(f"{kp:.4g}: {r.response.overshoot:.1f} % {r.response.verdict}"
+                          for kp, r in sorted(points, key=lambda p: p[0]))
+        raise BandUnreachable(f"step 2: overshoot band [{band_lo:g}, {band_hi:g}] % unreachable "
+                              f"on the high-gain branch at Kp_bar = {kp0:.4g} (Kp: M = {table})")
+    if note:
+        session.note(f"step 2: {note}", WARNING)
+    Kp = chosen
+    confirm = run_lengthened(session, st, Controller.pi(Kp, Ti), st.x_ref, duration,
+                             "step 2 (chosen)", settle=True)
+    M = confirm.response.overshoot
+    if not band_lo <= M <= band_hi:
+        session.note(f"step 2: at the interpolated Kp = {Kp:.4g} the measured M is {M:.1f} %, "
+                     f"outside [{band_lo:g}, {band_hi:g}] %", WARNING)
+        note = "; ".join(filter(None, [note, f"the measured M at the chosen Kp is {M:.1f} %, "
+                                             f"outside [{band_lo:g}, {band_hi:g}] %"]))
+    zeta = zeta_from_overshoot(M / 100.0)
+    phi = phase_margin_deg(zeta)
+    session.note(f"step 2: Kp = {Kp:.4g} with M = {M:.1f} %: zeta = {zeta:.3f}, phi_m = "
+                 f"{phi:.1f} deg (the paper's estimate, eqs. 3.4-3.5)")
+    return GainScan(Kp, M, zeta, phi, points, confirm, note)
+
+
+def _candidate(run: Run) -> bool:
+    r = run.response
+    return r.decays and r.settling_time_5 is not None
+
+
+def _u_established(points: list[tuple[float, Run]], st: TuningSettings) -> bool:
+    """Whether the scan down can stop: the target is bracketed on the rising branch and the
+    scan has gone below the band, or M has passed its minimum and risen again (nothing
+    lower can be chosen, and the band may lie out of reach on the high-gain branch)."""
+    cands = sorted((kp, run.response.overshoot) for kp, run in points if _candidate(run))
+    if len(cands) < 2:
+        return False
+    ms = [m for _, m in cands]
+    i_min = min(range(len(ms)), key=ms.__getitem__)
+    risen = i_min > 0 and ms[0] > ms[i_min] + 0.5 * (st.overshoot_band[1] -
+                                                       st.overshoot_band[0])
+    below = ms[0] < st.overshoot_band[0]
+    bracketed = _bracket(cands[i_min:], st.overshoot_target) is not None
+    return risen or (below and bracketed)
+
+
+def _bracket(branch: list[tuple[float, float]], target: float) -> float | None:
+    """The Kp where M, interpolated along a rising branch, reaches the target."""
+    for (k1, m1), (k2, m2) in zip(branch, branch[1:], strict=False):
+        if m1 <= target <= m2 and m2 > m1:
+            return k1 + (target - m1) / (m2 - m1) * (k2 - k1)
+    return None
+
+
+def _choose_gain(points: list[tuple[float, Run]],
+                 st: TuningSettings) -> tuple[float | None, str | None]:
+    """The Kp on the high-gain branch of M(Kp) where the interpolated M is the target, and
+    a note where the choice is marginal (None: none in the band)."""
+    cands = sorted((kp, run.response.overshoot) for kp, run in points if _candidate(run))
+    if not cands:
+        return None, None
+    scanned = sorted(kp for kp, _ in points)
+    i_min = min(range(len(cands)), key=lambda i: cands[i][1])
+    branch = cands[i_min:]
+    target = st.overshoot_target
+    chosen = _bracket(branch, target)
+    note = None
+    if chosen is None:
+        inside = [(abs(m - target), k, m) for k, m in branch
+                  if st.overshoot_band[0] <= m <= st.overshoot_band[1]]
+        if not inside:
+            return None, None
+        _, chosen, m = min(inside)
+        note = (f"M never crosses {target:g} % on the high-gain branch; Kp = {chosen:.4g} is the "
+                f"scanned gain nearest to it (M = {m:.1f} %)")
+    if chosen <= scanned[0] * (1 + 1e-9) or chosen >= scanned[-1] * (1 - 1e-9) or \
+            i_min == 0 and chosen <= cands[1][0]:
+        edge = "lowest" if chosen <= scanned[0] * (1 + 1e-9) or i_min == 0 else "highest"
+        note = "; ".join(filter(None, [note, f"the chosen Kp = {chosen:.4g} lies at the {edge} "
+                                             "gain of the scan: the band may lie beyond it"]))
+    return chosen, note
+
+
+def lead(Kp: float, Ti: float, st: TuningSettings) -> Controller:
+    """Step 3 (Section 3.3): alpha = 0.1, omega_max = 10**1.5 / Ti (eq. 3.7), K_L = 1.
+
+    By eq. (3.7) tau = 1 / (sqrt(alpha) omega_max) = Ti / 10 for the defaults, hence
+    L(s) = (Ti s / 10 + 1) / (Ti s / 100 + 1), as the paper's worked eq. (4.2). Its eq.
+    (3.8) prints 10**1.5/Ti and 10**0.5/Ti as the coefficients of s, which has the wrong
+    dimension (and the pole below the zero, a lag): a misprint.
+    """
+    omega_max = 10.0**st.lead_decades / Ti
+    tau = 1.0 / (math.sqrt(st.alpha) * omega_max)
+    return Controller.pi_lead(Kp, Ti, tau, st.alpha, st.K_L)

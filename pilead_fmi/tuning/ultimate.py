@@ -1,0 +1,159 @@
+"""The search for an ultimate point (a permanent oscillation), shared by step 1 (in 1/Ti)
+and the Ziegler-Nichols baseline (in Kp)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+from ..analysis import AnalysisSettings
+from ..control import Controller
+from ..errors import CannotFinish
+from ..session import Run, Session
+from .results import Ultimate
+from .runs import duration_for, run_lengthened
+from .settings import WARNING, TuningSettings
+
+
+def unstable(run: Run, analysis: AnalysisSettings,
+             runs: Sequence[tuple[float, Run]] = (), value: float | None = None) -> bool:
+    """Past the ultimate point: growing (a fitted growth per cycle of 1 or more, or a run
+    the envelope stopped), or the saturated loop's limit cycle, whose amplitude the input's
+    range holds at growth 1 (within the limit-cycle tolerance) whatever the gain.
+
+    ``runs`` (the search's other runs, by ``value``) tell a limit cycle from a linear loop
+    whose u merely passes a range the plant does not enforce: where a run at a higher value
+    grows clearly (past the tolerance), the loop is still linear at these amplitudes, and
+    this run's growth must reach 1 itself.
+    """
+    r = run.response
+    if r.verdict in ("diverging", "aborted"):
+        return True
+    if r.verdict != "permanent" or r.growth is None:
+        return False
+    tol = analysis.limit_cycle_tolerance
+    held = r.limit_cycle and (value is None or not any(
+        v > value and o.response.growth is not None and o.response.growth > 1.0 + tol
+        and o.response.verdict in ("permanent", "diverging", "aborted") for v, o in runs))
+    return r.growth >= (1.0 - tol if held else 1.0)
+
+
+def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
+              analysis: AnalysisSettings) -> tuple[float, float]:
+    """Where the fitted growth per cycle crosses 1, and the oscillation frequency there.
+
+    Log growth is interpolated linearly in log value between the nearest run below the
+    ultimate point and the nearest past it that both read a growth (extrapolated from the
+    two nearest below it when no run past it did, e.g. where the envelope stopped them),
+    and kept inside the final bracket [lo, hi]. A limit cycle past the point reads growth
+    1 too: its crossing is the bracket's upper end, where the limit cycle began.
+    """
+    def usable(r: Run) -> bool:
+        g = r.response.growth
+        return g is not None and g > 0 and r.response.omega_osc > 0 and \
+            r.response.verdict != "hunting"
+
+    below = sorted((v, r) for v, r in runs if v <= lo and not unstable(r, analysis, runs, v)
+                   and usable(r))
+    above = sorted((v, r) for v, r in runs if v >= hi and unstable(r, analysis, runs, v)
+                   and usable(r))
+    pair = None
+    if below and above:
+        pair = below[-1], above[0]
+    elif len(below) >= 2:
+        pair = below[-2], below[-1]
+    if pair is None:
+        ref = next((r for v, r in runs if v == hi), None) or next(r for v, r in runs if v == lo)
+        return hi, ref.response.omega_osc
+    (a, ra), (b, rb) = pair
+    ga, gb = math.log(ra.response.growth), math.log(rb.response.growth)
+    if gb <= ga:
+        return (hi, rb.response.omega_osc) if above else (hi, ra.response.omega_osc)
+    f = -ga / (gb - ga)
+    value = math.exp(math.log(a) + f * (math.log(b) - math.log(a)))
+    value = min(max(value, lo), hi)
+    f = (math.log(value) - math.log(a)) / (math.log(b) - math.log(a))
+    wa, wb = ra.response.omega_osc, rb.response.omega_osc
+    omega = math.exp(math.log(wa) + f * (math.log(wb) - math.log(wa)))
+    return value, omega
+
+
+def ultimate_search(session: Session, st: TuningSettings, start: float, factor: float,
+                    make: Callable[[float], Controller], x_ref: float, label: str,
+                    name: str, unit: str, first_omega: float | None) -> Ultimate:
+    """Raise a parameter by ``factor`` from ``start`` until the run stops decaying, then
+    refine to ``st.refine`` where the fitted growth per cycle crosses 1.
+
+    ``make`` builds the controller for a value; larger values are less stable.
+    """
+    runs: list[tuple[float, Run]] = []
+    omega = first_omega
+
+    def trial(value: float, tag: str, periods: float | None = None) -> Run:
+        nonlocal omega
+        run = run_lengthened(session, st, make(value), x_ref,
+                             duration_for(st, omega, periods=periods), tag)
+        runs.append((value, run))
+        if run.response.omega_osc > 0 and run.response.verdict != "hunting":
+            omega = max(run.response.omega_osc, omega or 0.0)
+        return run
+
+    value = start
+    backed_off = 0
+    run = trial(value, f"{label}", st.coarse_periods)
+    while not run.response.decays:
+        if backed_off >= st.backoffs:
+            raise CannotFinish(f"{label}: the loop does not decay even at {name} = {value:.4g} "
+                               f"{unit} after backing off {backed_off} times: the loop gain is "
+                               "too high for this plant; give a lower --kp0 (or --kp0 auto)")
+        backed_off += 1
+        value /= 2.0
+        session.note(f"{label}: the first run at {name} = {2 * value:.4g} {unit} does not decay "
+                     f"({run.response.verdict}); backing off to {value:.4g} {unit}", WARNING)
+        run = trial(value, f"{label}", st.coarse_periods)
+    lo = (value, run)
+    hi = None
+    while hi is None:
+        if len(runs) >= st.max_runs:
+            raise CannotFinish(f"{label}: still decaying at {name} = {value:.4g} {unit} after "
+                               f"{len(runs)} runs: this loop shows no ultimate point (a plant "
+                               "without dead time or lag to speak of); the method needs one")
+        value *= factor
+        run = trial(value, label, st.coarse_periods)
+        if unstable(run, session.analysis):
+            hi = (value, run)
+            r = run.response
+            tol = session.analysis.limit_cycle_tolerance
+            if r.limit_cycle and r.growth is not None and r.growth <= 1.0 + tol:
+                # Held at growth 1 by the input's range, or a linear loop near its ultimate
+                # point whose u passes a range the plant does not enforce? One step further
+                # tells: a limit cycle stays at 1, a linear loop grows clearly; and the
+                # refinement then reads every run between by the same light.
+                further = trial(value * factor, label, st.coarse_periods)
+                if not unstable(run, session.analysis, runs, value):
+                    lo, hi = (value, run), (value * factor, further)
+        else:
+            if run.response.verdict == "permanent":
+                session.note(f"{label}: {name} = {value:.4g} {unit} oscillates permanently but "
+                             f"still decays slowly (growth {run.response.growth:.3f}); one step "
+                             "more brackets growth 1")
+            lo = (value, run)
+    session.note(f"{label}: first non-decaying run at {name} = {hi[0]:.4g} {unit} "
+                 f"({hi[1].response.verdict}); refining between {lo[0]:.4g} and {hi[0]:.4g}")
+    while hi[0] / lo[0] - 1 > st.refine:
+        if len(runs) >= st.max_runs:
+            raise CannotFinish(f"{label}: refinement took more than {st.max_runs} runs")
+        mid = math.sqrt(lo[0] * hi[0])
+        run = trial(mid, f"{label} (refine)")
+        if unstable(run, session.analysis, runs, mid):
+            hi = (mid, run)
+        else:
+            lo = (mid, run)
+    value, omega_bar = _crossing(runs, lo[0], hi[0], session.analysis)
+    if not omega_bar > 0:
+        raise CannotFinish(f"{label}: the runs at the ultimate {name} = {value:.4g} {unit} show "
+                           "no oscillation frequency; the output may be too coarse or noisy "
+                           "to read: see the runs in the log")
+    session.note(f"{label}: ultimate {name} = {value:.4g} {unit}, oscillating at "
+                 f"{omega_bar:.4g} rad/s")
+    return Ultimate(value, omega_bar, (lo[0], hi[0]), [r for _, r in runs], backed_off)
