@@ -45,7 +45,7 @@ class SessionOutput:
     Attributes
     ----------
     result : dict
-        The result JSON (README, "The result JSON"; :mod:`pilead_fmi.schema`).
+        The result JSON (docs/result-json.md; :mod:`pilead_fmi.schema`).
     tuning : TuningResult or None
         The procedure's objects: the runs behind Table 1, M(Kp), the controllers.
     session : Session

@@ -1,6 +1,6 @@
-"""The result JSON of a session (README documents it; :mod:`pilead_fmi.schema` holds its
-layout): what a session leaves for machines, and what the tables (:mod:`pilead_fmi.text`)
-and the figures (:mod:`pilead_fmi.figures`) are made from."""
+"""The result JSON of a session (docs/result-json.md documents it; :mod:`pilead_fmi.schema`
+holds its layout): what a session leaves for machines, and what the tables
+(:mod:`pilead_fmi.text`) and the figures (:mod:`pilead_fmi.figures`) are made from."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def _run_json(run: Run) -> dict[str, Any]:
 
 def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
                 extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The result JSON documented in README (SI units; M and overshoot in percent)."""
+    """The result JSON documented in docs/result-json.md (SI units; M and overshoot in percent)."""
     out: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "tool_version": __version__}
     out.update(extra or {})
     out["plant"] = plant
@@ -115,7 +115,7 @@ def plant_time(runs: Sequence[Run]) -> tuple[dict[str, float], dict[str, int]]:
 
 
 def robustness_json(result: TuningResult, name: str, r: Robustness) -> dict[str, Any]:
-    """One loop's measured margins (README: the result JSON's ``robustness``), with the
+    """One loop's measured margins (docs/result-json.md: ``robustness``), with the
     paper's estimate from the overshoot beside them: for the PI the result's M and phi_m_deg
     (step 2, eqs. 3.4-3.5), for the others eqs. (3.4)-(3.5) on their step's overshoot."""
     d = r.margins.to_json()

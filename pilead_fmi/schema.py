@@ -1,6 +1,6 @@
 """The layout of the result JSON (what :func:`pilead_fmi.report.result_json` writes and
-README documents) as data: a dict is a table, ``[x]`` a list of x, a string the type of a
-leaf. Batch criteria are checked against it before anything runs; the tests check a real
+docs/result-json.md documents) as data: a dict is a table, ``[x]`` a list of x, a string the
+type of a leaf. Batch criteria are checked against it before anything runs; the tests check a real
 result against it."""
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ MARGINS: dict[str, Any] = {
     "points": [{"omega": N, "re": N, "im": N, "coherence": N, "snr": N, "distortion": N,
                 "used": B}],
 }
-"""One loop's measured robustness (``robustness.<loop>``, README)."""
+"""One loop's measured robustness (``robustness.<loop>``, docs/result-json.md)."""
 EVALUATION_KEYS = {"controller": S, "x_ref": N, "disturbance": B, "index": N, "verdict": S,
                    "metrics": _METRICS}
 PROCEDURE_CONTROLLERS = {"pilead": ("PI", "PI-Lead"), "zn": ("PID",),

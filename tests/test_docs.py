@@ -1,5 +1,6 @@
-"""The documentation runs: README's Python blocks, and the examples in the public API's
-docstrings, each as written."""
+"""The documentation runs: the Python blocks of README and of the pages in docs/, the
+`pilead-fmi` lines of their shell blocks, and the examples in the public API's docstrings,
+each as written."""
 
 from __future__ import annotations
 
@@ -12,10 +13,20 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+PAGES = sorted((ROOT / "docs").glob("*.md"))
 
 
 def python_blocks(markdown: str) -> list[str]:
     return re.findall(r"^```python\n(.*?)^```", markdown, flags=re.S | re.M)
+
+
+def command_lines(markdown: str) -> list[list[str]]:
+    """The concrete `pilead-fmi` lines of a page's shell blocks (no `[OPTION]` or `<PLACE>`),
+    as argv lists."""
+    lines = [ln for block in re.findall(r"^```sh\n(.*?)^```", markdown, flags=re.S | re.M)
+             for ln in block.replace("\\\n", " ").splitlines()]
+    return [shlex.split(ln.split("pilead-fmi ", 1)[1].split("#")[0]) for ln in lines
+            if "pilead-fmi " in ln and "[" not in ln and "<" not in ln]
 
 
 def test_readme_python_blocks_run(tmp_path, monkeypatch, capsys):
@@ -39,15 +50,47 @@ def test_docstring_examples_run(module, tmp_path, monkeypatch):
 
 
 def test_readme_command_lines_parse():
-    """Each concrete `pilead-fmi` line of README's shell blocks is one the parser takes as
-    written: `--u-range -24,24` was an unknown option to Python 3.11's argparse."""
+    """Each concrete `pilead-fmi` line of README's and docs/' shell blocks is one the parser
+    takes as written: `--u-range -24,24` was an unknown option to Python 3.11's argparse."""
     from pilead_fmi.cli import build_parser
 
-    text = (ROOT / "README.md").read_text()
-    lines = [ln for block in re.findall(r"^```sh\n(.*?)^```", text, flags=re.S | re.M)
-             for ln in block.replace("\\\n", " ").splitlines()]
-    commands = [shlex.split(ln.split("pilead-fmi ", 1)[1].split("#")[0]) for ln in lines
-                if "pilead-fmi " in ln and "[" not in ln and "<" not in ln]
-    assert any("-24,24" in c for c in commands) and len(commands) >= 4
+    readme = command_lines((ROOT / "README.md").read_text())
+    commands = readme + [c for page in PAGES for c in command_lines(page.read_text())]
+    assert any("-24,24" in c for c in readme) and len(commands) >= 4
     for argv in commands:
         build_parser().parse_args(argv)  # a usage error exits (SystemExit) and fails here
+
+
+@pytest.fixture(scope="module")
+def session_log(tmp_path_factory) -> Path:
+    """A real session log for the pages that read one (`session.mcap` in their examples): two
+    short steps on the built-in actuator, recorded in full."""
+    from pilead_fmi import Controller, Experiment, PlantSpec, TuningSettings, api, open_plant
+    from pilead_fmi.record import SessionRecorder
+    from pilead_fmi.session import Session
+
+    path = tmp_path_factory.mktemp("docs-session") / "session.mcap"
+    runner, setup = open_plant()
+    meta = api.metadata(PlantSpec(), setup, TuningSettings(), "test", "full",
+                        "2026-01-01T00:00:00+00:00")
+    recorder = SessionRecorder(path, "full", meta)
+    session = Session(runner, setup, recorders=[recorder])
+    for kp in (300, 450):
+        session.run(Experiment(Controller.pi(kp, 0.3), 0.01, 0.3, x0=setup.x0,
+                               u_ff=setup.u_ff, step="docs"))
+    runner.close()
+    recorder.close({"completed": True})
+    return path
+
+
+@pytest.mark.parametrize("page", [p for p in PAGES if python_blocks(p.read_text())],
+                         ids=lambda p: p.name)
+def test_docs_python_blocks_run(page, session_log, tmp_path, monkeypatch, capsys):
+    """A page's Python blocks run in order in one namespace, in a folder holding a session
+    log as `session.mcap`, and print what they show."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "session.mcap").symlink_to(session_log)
+    namespace = {"__name__": "docs"}
+    for i, code in enumerate(python_blocks(page.read_text())):
+        exec(compile(code, f"docs/{page.name}, python block {i + 1}", "exec"), namespace)
+    assert capsys.readouterr().out.strip()
