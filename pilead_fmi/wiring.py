@@ -25,6 +25,7 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from . import builtin
+from .checks import Check, check_all
 from .errors import InputError
 
 if TYPE_CHECKING:
@@ -188,42 +189,17 @@ class PlantSpec:
         put("travel", _pair(self.travel, "travel", "the output's travel"))
         put("u_ff", _finite(self.u_ff, "u_ff"))
         put("x0", _finite(self.x0, "x0"))
-        dt = _finite(self.dt, "dt")
-        if dt is None or not MIN_DT <= dt <= MAX_DT or abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
-            raise InputError(f"must be a tick of {MIN_DT:g} to {MAX_DT:g} s, a whole number of "
-                             f"microseconds, got {self.dt!r}", "dt")
-        put("dt", round(dt * 1e6) / 1e6)
-        if self.interface not in ("auto", "cs", "me"):
-            raise InputError(f"must be auto, cs or me, got {self.interface!r}", "interface")
-        if self.me_substeps is not None and not (
-                isinstance(self.me_substeps, int) and not isinstance(self.me_substeps, bool)
-                and 1 <= self.me_substeps <= 1000):  # plant.MAX_SUBSTEPS, not imported here
-            # (importing the plant would load fmpy and numpy into batch's light client)
-            raise InputError(f"must be a whole number from 1 to 1000, got {self.me_substeps!r}",
-                             "me_substeps")
-        for name in ("input", "output", "disturbance", "true_output", "contact", "seed_param"):
-            v = getattr(self, name)
-            if v is not None and not (isinstance(v, str) and v.strip()):
-                raise InputError(f"must name a variable, got {v!r}", name)
-        for v in self.record:
-            if not (isinstance(v, str) and v.strip()):
-                raise InputError(f"must name outputs, got {v!r}", "record")
-        if self.disturbance is not None and self.disturbance == self.input:
-            raise InputError(f"{self.disturbance!r} is the control input already: the "
-                             "disturbance needs an input of its own (or leave it out)",
-                             "disturbance")
+        _finite(self.dt, "dt")
+        check_all(self, _SPEC_CHECKS)
+        put("dt", round(self.dt * 1e6) / 1e6)
         for name, value in self.params.items():
             if not (isinstance(name, str) and name.strip()):
                 raise InputError(f"a start value needs a parameter name, got {name!r}",
                                  "params")
             if not isinstance(value, bool) and _finite(value, f"params.{name}") is None:
                 raise InputError("needs a value", f"params.{name}")
+        check_all(self, _BUILTIN_CHECKS)
         if self.fmu is None:
-            if self.model not in builtin.PROFILES:
-                raise InputError(f"unknown built-in plant {self.model!r}: use one of "
-                                 f"{', '.join(builtin.MODELS)}, or an FMU file", "model")
-            if self.fmi not in (2, 3):
-                raise InputError(f"unknown FMI version {self.fmi!r}: use 2 or 3", "fmi")
             given = next((n for n in WIRED if getattr(self, n)), None)
             if given:
                 raise InputError(f"{self.model} is a built-in plant with its own wiring; a "
@@ -273,6 +249,46 @@ class PlantSpec:
                          [n for n in extras if n != d.get("contact")])
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+
+def _tick(v: Any, _: Any) -> bool:
+    """A tick of MIN_DT to MAX_DT s, a whole number of microseconds."""
+    return v is not None and MIN_DT <= v <= MAX_DT and abs(v * 1e6 - round(v * 1e6)) <= 1e-6
+
+
+def _named(v: Any, _: Any) -> bool:
+    return isinstance(v, str) and bool(v.strip())
+
+
+_SPEC_CHECKS = (
+    Check("dt", _tick, f"must be a tick of {MIN_DT:g} to {MAX_DT:g} s, a whole number of "
+          "microseconds, got {v!r}"),
+    Check("interface", lambda v, _: v in ("auto", "cs", "me"),
+          "must be auto, cs or me, got {v!r}"),
+    # 1000 is plant.MAX_SUBSTEPS, not imported here: the plant would load fmpy and numpy
+    # into batch's light client.
+    Check("me_substeps", lambda v, _: v is None or (
+        isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 1000),
+        "must be a whole number from 1 to 1000, got {v!r}"),
+    *(Check(name, lambda v, _: v is None or _named(v, _), "must name a variable, got {v!r}")
+      for name in ("input", "output", "disturbance", "true_output", "contact", "seed_param")),
+    Check("record", _named, "must name outputs, got {v!r}", each=True),
+    Check("disturbance", lambda v, s: v is None or v != s.input,
+          "{v!r} is the control input already: the disturbance needs an input of its own "
+          "(or leave it out)"),
+)
+"""The checks of :class:`PlantSpec` that are one field's (or two's), in the order made; the
+start values are checked after them, then what a built-in plant or an FMU file needs."""
+
+_BUILTIN_CHECKS = (
+    # A built-in plant by its name and FMI version (an FMU file has its own).
+    Check("model", lambda v, s: s.fmu is not None or v in builtin.PROFILES,
+          "unknown built-in plant {v!r}: use one of " + ", ".join(builtin.MODELS)
+          + ", or an FMU file"),
+    Check("fmi", lambda v, s: s.fmu is not None or v in (2, 3),
+          "unknown FMI version {v!r}: use 2 or 3"),
+)
+"""What a built-in plant needs: checked after the start values."""
 
 
 # -- the rules against the model description -----------------------------------------------

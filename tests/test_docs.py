@@ -40,7 +40,7 @@ def test_readme_python_blocks_run(tmp_path, monkeypatch, capsys):
     assert len(list((tmp_path / "logs").glob("*/session.mcap"))) == 1
 
 
-@pytest.mark.parametrize("module", ["errors", "wiring", "tuning", "control", "analysis",
+@pytest.mark.parametrize("module", ["errors", "checks", "wiring", "tuning", "control", "analysis",
                                     "session", "runners", "api"])
 def test_docstring_examples_run(module, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

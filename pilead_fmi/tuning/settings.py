@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
+from collections.abc import Callable
 from typing import Any
 
 from ..analysis import AnalysisSettings
-from ..errors import InputError
+from ..checks import Check, check_all, number
 from ..loop import MAX_EXPERIMENT_SECONDS
 from ..vocabulary import KP_SCANS, ROBUSTNESS_MODES, KpScan, RobustnessMode
 
@@ -167,81 +167,7 @@ class TuningSettings:
 
     def __post_init__(self) -> None:
         # Each problem names its field; the command line and a matrix spell it their way.
-        for name, size in (("kp_range", 2), ("overshoot_band", 2), ("compare_steps", None)):
-            v = getattr(self, name)
-            if not (isinstance(v, tuple | list) and (len(v) == size if size else v)
-                    and all(isinstance(x, int | float) and not isinstance(x, bool)
-                            and math.isfinite(x) for x in v)):
-                raise InputError(f"must be {'two' if size else 'one or more'} finite numbers "
-                                 f"(got {v!r})", name)
-        for name in ("ti0", "refine", "periods", "coarse_periods", "min_duration",
-                     "max_duration",
-                     "step_duration", "pid_filter_hz", "disturbance_hold",
-                     "disturbance_duration"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise InputError(f"must be a positive number (got {v!r})", name)
-        # Bounds to what the loop can run: a run's ticks are allocated before it starts.
-        for name, top, why in (("ti0", MAX_TI, "s"), ("max_duration", MAX_EXPERIMENT_SECONDS, "s"),
-                               ("step_duration", MAX_EXPERIMENT_SECONDS, "s"),
-                               ("disturbance_duration", MAX_EXPERIMENT_SECONDS, "s"),
-                               ("periods", 1000.0, "periods"), ("refine", 0.5, "")):
-            if getattr(self, name) > top:
-                unit = f" {why}" if why else ""
-                raise InputError(f"must be at most {top:g}{unit} (got {getattr(self, name):g})",
-                                 name)
-        for name in ("max_runs", "backoffs", "k_retries", "pid_filter_order", "seed"):
-            v = getattr(self, name)
-            low = 1 if name in ("max_runs", "pid_filter_order") else 0
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise InputError(f"must be a whole number of at least {low} (got {v!r})", name)
-        for name, v in (("x_ref", self.x_ref), ("zn_x_ref", self.zn_x_ref),
-                        ("compare_x_ref", self.compare_x_ref),
-                        *(("compare_steps", x) for x in self.compare_steps)):
-            if v is not None and not (isinstance(v, int | float) and math.isfinite(v)):
-                raise InputError(f"must be a reference position, a finite number (got {v!r})",
-                                 name)
-        if self.kp0 is not None and self.kp0 != "auto" and not (
-                isinstance(self.kp0, int | float) and math.isfinite(self.kp0) and self.kp0 > 0):
-            raise InputError(f"must be a positive number or auto (got {self.kp0!r})", "kp0")
-        if not 0 < self.k_overshoot < 100:
-            raise InputError(f"must lie in (0, 100) % (got {self.k_overshoot})", "k_overshoot")
-        if not 0 < self.k_start <= 1:
-            raise InputError(f"must lie in (0, 1] (got {self.k_start})", "k_start")
-        if self.kp_scan not in KP_SCANS:
-            raise InputError(f"must be auto or full (got {self.kp_scan!r})", "kp_scan")
-        if self.robustness not in ROBUSTNESS_MODES:
-            raise InputError(f"must be one of {', '.join(ROBUSTNESS_MODES)} "
-                             f"(got {self.robustness!r})", "robustness")
-        for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and 1 < v <= 100):
-                raise InputError(f"must be greater than 1 and at most 100 (got {v!r})", name)
-        lo, hi = self.kp_range
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= 1 <= hi and lo < hi):
-            raise InputError(f"{lo:g} to {hi:g} is empty or does not contain 1: step 2 scans "
-                             "Kp_bar times LO to HI, with 0 < LO <= 1 <= HI, e.g. 0.1 to 10",
-                             "kp_range")
-        blo, bhi = self.overshoot_band
-        if not 0 < blo < bhi < 100:
-            raise InputError(f"must be LO < HI in (0, 100) % (got {blo:g}, {bhi:g})",
-                             "overshoot_band")
-        if not blo <= self.overshoot_target <= bhi:
-            raise InputError(f"must lie inside the overshoot band {blo:g} to {bhi:g} %",
-                             "overshoot_target")
-        if not 0 < self.alpha < 1:
-            raise InputError(f"must lie in (0, 1) (got {self.alpha})", "alpha")
-        if self.min_duration > self.max_duration:
-            raise InputError(f"must not exceed max_duration ({self.max_duration:g} s)",
-                             "min_duration")
-        if self.disturbance_force is not None and not math.isfinite(self.disturbance_force):
-            raise InputError(f"must be a finite number (got {self.disturbance_force})",
-                             "disturbance_force")
-        if self.disturbance_start + 2 * self.disturbance_ramp + self.disturbance_hold >= \
-                self.disturbance_duration:
-            raise InputError("must leave room for the press: disturbance_start + 2 "
-                             "disturbance_ramp + disturbance_hold is not less",
-                             "disturbance_duration")
+        check_all(self, _CHECKS)
 
     @property
     def zn_step(self) -> float:
@@ -256,3 +182,105 @@ class TuningSettings:
         d = dataclasses.asdict(self)
         d["analysis"] = self.analysis.to_json()
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+def _numbers(size: int | None) -> Callable[[Any, Any], bool]:
+    """Two finite numbers (``size`` 2), or one or more (None)."""
+    return lambda v, _: (isinstance(v, tuple | list) and (len(v) == size if size else bool(v))
+                         and all(number(x) and not isinstance(x, bool) for x in v))
+
+
+def _positive(v: Any, _: Any) -> bool:
+    return number(v) and v > 0
+
+
+def _at_most(top: float) -> Callable[[Any, Any], bool]:
+    return lambda v, _: v <= top
+
+
+def _whole(low: int) -> Callable[[Any, Any], bool]:
+    return lambda v, _: not isinstance(v, bool) and isinstance(v, int) and v >= low
+
+
+def _reference(v: Any, _: Any) -> bool:
+    return v is None or number(v)
+
+
+def _inside(low: float, high: float, closed_high: bool = False) -> Callable[[Any, Any], bool]:
+    """In (low, high), or (low, high] with ``closed_high``."""
+    return lambda v, _: number(v) and low < v and (v <= high if closed_high else v < high)
+
+
+def _among(words: tuple[str, ...]) -> Callable[[Any, Any], bool]:
+    return lambda v, _: v in words
+
+
+def _factor(v: Any, _: Any) -> bool:
+    return number(v) and 1 < v <= 100
+
+
+def _kp_range(v: tuple[float, float], _: Any) -> bool:
+    lo, hi = v
+    return 0 < lo <= 1 <= hi and lo < hi
+
+
+def _press_fits(v: float, s: TuningSettings) -> bool:
+    return s.disturbance_start + 2 * s.disturbance_ramp + s.disturbance_hold < v
+
+
+_POSITIVE = "must be a positive number (got {v!r})"
+_WHOLE = "must be a whole number of at least {low} (got {{v!r}})"
+_AT_MOST = "must be at most {top:g}{unit} (got {{v:g}})"
+_FACTOR = "must be greater than 1 and at most 100 (got {v!r})"
+_REFERENCE = "must be a reference position, a finite number (got {v!r})"
+
+_CHECKS: tuple[Check, ...] = (
+    # The shapes first: the rules below read the elements.
+    Check("kp_range", _numbers(2), "must be two finite numbers (got {v!r})"),
+    Check("overshoot_band", _numbers(2), "must be two finite numbers (got {v!r})"),
+    Check("compare_steps", _numbers(None), "must be one or more finite numbers (got {v!r})"),
+    *(Check(name, _positive, _POSITIVE)
+      for name in ("ti0", "refine", "periods", "coarse_periods", "min_duration", "max_duration",
+                   "step_duration", "pid_filter_hz", "disturbance_hold",
+                   "disturbance_duration")),
+    # Bounds to what the loop can run: a run's ticks are allocated before it starts.
+    *(Check(name, _at_most(top), _AT_MOST.format(top=top, unit=unit))
+      for name, top, unit in (("ti0", MAX_TI, " s"),
+                              ("max_duration", MAX_EXPERIMENT_SECONDS, " s"),
+                              ("step_duration", MAX_EXPERIMENT_SECONDS, " s"),
+                              ("disturbance_duration", MAX_EXPERIMENT_SECONDS, " s"),
+                              ("periods", 1000.0, " periods"), ("refine", 0.5, ""))),
+    *(Check(name, _whole(low), _WHOLE.format(low=low))
+      for name, low in (("max_runs", 1), ("backoffs", 0), ("k_retries", 0),
+                        ("pid_filter_order", 1), ("seed", 0))),
+    *(Check(name, _reference, _REFERENCE) for name in ("x_ref", "zn_x_ref", "compare_x_ref")),
+    Check("compare_steps", _reference, _REFERENCE, each=True),
+    Check("kp0", lambda v, _: v is None or v == "auto" or _positive(v, _),
+          "must be a positive number or auto (got {v!r})"),
+    Check("k_overshoot", _inside(0, 100), "must lie in (0, 100) % (got {v})"),
+    Check("k_start", _inside(0, 1, closed_high=True), "must lie in (0, 1] (got {v})"),
+    Check("kp_scan", _among(KP_SCANS), "must be auto or full (got {v!r})"),
+    Check("robustness", _among(ROBUSTNESS_MODES),
+          "must be one of " + ", ".join(ROBUSTNESS_MODES) + " (got {v!r})"),
+    *(Check(name, _factor, _FACTOR)
+      for name in ("ti_factor", "kp_factor", "zn_factor", "k_factor", "k_backoff")),
+    Check("kp_range", _kp_range,
+          "{v[0]:g} to {v[1]:g} is empty or does not contain 1: step 2 scans Kp_bar times LO "
+          "to HI, with 0 < LO <= 1 <= HI, e.g. 0.1 to 10"),
+    Check("overshoot_band", lambda v, _: 0 < v[0] < v[1] < 100,
+          "must be LO < HI in (0, 100) % (got {v[0]:g}, {v[1]:g})"),
+    Check("overshoot_target",
+          lambda v, s: number(v) and s.overshoot_band[0] <= v <= s.overshoot_band[1],
+          "must lie inside the overshoot band {s.overshoot_band[0]:g} to "
+          "{s.overshoot_band[1]:g} %"),
+    Check("alpha", _inside(0, 1), "must lie in (0, 1) (got {v})"),
+    Check("min_duration", lambda v, s: v <= s.max_duration,
+          "must not exceed max_duration ({s.max_duration:g} s)"),
+    Check("disturbance_force", lambda v, _: v is None or number(v),
+          "must be a finite number (got {v})"),
+    Check("disturbance_duration", _press_fits,
+          "must leave room for the press: disturbance_start + 2 disturbance_ramp + "
+          "disturbance_hold is not less"),
+)
+"""Every check of :class:`TuningSettings`, in the order they are made: the first that fails
+names its field. Error messages are part of the interface (the command line prints them)."""
