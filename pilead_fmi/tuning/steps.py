@@ -140,7 +140,8 @@ def _choose_gain(points: list[tuple[float, Run]],
                 f"scanned gain nearest to it (M = {m:.1f} %)")
     if chosen <= scanned[0] * (1 + 1e-9) or chosen >= scanned[-1] * (1 - 1e-9) or \
             i_min == 0 and chosen <= cands[1][0]:
-        edge = "lowest" if chosen <= scanned[0] * (1 + 1e-9) or i_min == 0 else "highest"
+        # At the scan's highest gain on a branch that only rises, the band lies higher.
+        edge = "highest" if chosen >= scanned[-1] * (1 - 1e-9) > scanned[0] else "lowest"
         note = "; ".join(filter(None, [note, f"the chosen Kp = {chosen:.4g} lies at the {edge} "
                                              "gain of the scan: the band may lie beyond it"]))
     return chosen, note
