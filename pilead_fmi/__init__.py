@@ -21,6 +21,8 @@ _EXPORTS = {
     # a whole session
     "tune": "api", "zn": "api", "run_session": "api", "SessionOutput": "api",
     "settings_from": "api",
+    # a session's controller to the drive: JSON, C, controller FMU, SSP (docs/export.md)
+    "export": "export",
     # what to run it on, and how
     "PlantSpec": "wiring", "check_wiring": "wiring",
     "TuningSettings": "tuning", "TuningResult": "tuning",
@@ -51,6 +53,7 @@ if TYPE_CHECKING:
     from .api import SessionOutput, run_session, settings_from, tune, zn
     from .build import build_fmu
     from .control import Controller
+    from .export import export
     from .errors import CannotFinish, InputError, PileadError, PlantFailed
     from .loop import Envelope, Experiment, Pulse, Trace, Wiring, simulate
     from .model_check import model_fit

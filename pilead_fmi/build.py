@@ -314,7 +314,12 @@ def _header_attrs(info: dict) -> dict[str, str]:
 
 def _default_experiment(info: dict) -> ET.Element:
     return ET.Element("DefaultExperiment", startTime="0.0", stopTime=_fmt(info["stop_time"]),
-                      stepSize="0.0001")
+                      stepSize=_fmt(info.get("step_size", 1e-4)))
+
+
+def _variable_step(info: dict) -> str:
+    """canHandleVariableCommunicationStepSize: false for a model that takes one step only."""
+    return "false" if info.get("fixed_step") else "true"
 
 
 def _model_description_2(info: dict, token: str, c_files: list[str]) -> ET.Element:
@@ -322,7 +327,8 @@ def _model_description_2(info: dict, token: str, c_files: list[str]) -> ET.Eleme
                       numberOfEventIndicators=str(len(info["event_indicators"])),
                       **_header_attrs(info))
     interfaces = (("ModelExchange", {}),) if info["model_exchange"] else ()
-    interfaces += (("CoSimulation", {"canHandleVariableCommunicationStepSize": "true"}),)
+    interfaces += (("CoSimulation",
+                    {"canHandleVariableCommunicationStepSize": _variable_step(info)}),)
     for tag, attrs in interfaces:
         element = ET.SubElement(root, tag, modelIdentifier=info["name"],
                                 canNotUseMemoryManagementFunctions="true", **attrs)
@@ -360,7 +366,7 @@ def _model_description_3(info: dict, token: str, c_files: list[str]) -> ET.Eleme
         ET.SubElement(root, "ModelExchange", modelIdentifier=info["name"],
                       needsCompletedIntegratorStep="true")
     ET.SubElement(root, "CoSimulation", modelIdentifier=info["name"],
-                  canHandleVariableCommunicationStepSize="true", hasEventMode="false",
+                  canHandleVariableCommunicationStepSize=_variable_step(info), hasEventMode="false",
                   providesIntermediateUpdate="false")
     root.append(_units(info))
     root.append(_default_experiment(info))

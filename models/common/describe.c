@@ -44,6 +44,9 @@ int main(void) {
     put_string(model_description);
     printf(", \"stop_time\": ");
     put_number(model_stop_time);
+    printf(", \"step_size\": ");
+    put_number(model_step_size);
+    printf(", \"fixed_step\": %s", model_fixed_step ? "true" : "false");
     printf(", \"variables\": [");
     for (unsigned vr = 0; vr < model_n_variables; vr++) {
         const ModelVariable *v = &model_variables[vr];

@@ -106,6 +106,8 @@ extern const unsigned model_n_variables;
 extern const char *const model_name;
 extern const char *const model_description;
 extern const double model_stop_time;
+extern const double model_step_size; /* the DefaultExperiment's step (MODEL_STEP_SIZE) */
+extern const int model_fixed_step;   /* 1: the model steps by model_step_size only */
 extern const int model_exchange; /* 1 if the model implements the Model Exchange part */
 extern const unsigned model_n_states, model_n_event_indicators;
 extern const unsigned model_state_vr[], model_derivative_vr[], model_indicator_vr[];
@@ -149,6 +151,16 @@ enum { MODEL_EVENT_INDICATORS(PILEAD_INDICATOR_INDEX) N_EVENT_INDICATORS };
     Status model_event(Instance *inst, Event *event) { return (void)inst, (void)event, ST_ERROR; }
 #endif
 
+/* Optional: MODEL_STEP_SIZE, the step the FMU's DefaultExperiment names (default the loop's
+ * tick, 1e-4 s), and MODEL_FIXED_STEP 1 for a model that takes no other step (a sampled
+ * controller): its FMU says it cannot handle a variable communication step size. */
+#ifndef MODEL_STEP_SIZE
+#define MODEL_STEP_SIZE 1e-4
+#endif
+#ifndef MODEL_FIXED_STEP
+#define MODEL_FIXED_STEP 0
+#endif
+
 /* Expands, once in the model file, into the tables that the glue and the builder read. */
 #define PILEAD_DEFINE_MODEL                                                         \
     const ModelVariable model_variables[] = {MODEL_VARIABLES(PILEAD_VAR_INFO)};     \
@@ -156,6 +168,8 @@ enum { MODEL_EVENT_INDICATORS(PILEAD_INDICATOR_INDEX) N_EVENT_INDICATORS };
     const char *const model_name = MODEL_NAME;                                      \
     const char *const model_description = MODEL_DESCRIPTION;                        \
     const double model_stop_time = MODEL_STOP_TIME;                                 \
+    const double model_step_size = MODEL_STEP_SIZE;                                 \
+    const int model_fixed_step = MODEL_FIXED_STEP;                                  \
     PILEAD_DEFINE_MODEL_EXCHANGE
 #endif
 
