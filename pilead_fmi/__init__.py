@@ -53,8 +53,8 @@ if TYPE_CHECKING:
     from .api import SessionOutput, run_session, settings_from, tune, zn
     from .build import build_fmu
     from .control import Controller
-    from .export import export
     from .errors import CannotFinish, InputError, PileadError, PlantFailed
+    from .export import export
     from .loop import Envelope, Experiment, Pulse, Trace, Wiring, simulate
     from .model_check import model_fit
     from .plant import FmuInfo, Plant, inspect_fmu

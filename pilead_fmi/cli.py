@@ -305,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--batch", action="store_true",
                    help="also time `batch --jobs 2` against `--jobs 1` on 4 default tunes")
 
+    _export_parser(sub)
+
     m = sub.add_parser("batch", epilog=EPILOG, help="run a TOML matrix of co-simulations",
                        description="Expand a scenario matrix and run every scenario in its own "
                                    "child process, locally or on a Dask cluster; write summary "
@@ -328,6 +330,69 @@ def build_parser() -> argparse.ArgumentParser:
                         "show a worker (default 30)")
     m.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
     return p
+
+
+def _limits(text: str) -> str | tuple[float, float]:
+    return text if text in ("drive", "none") else _numbers(text, "drive, none or LO,HI", 2)
+
+
+def _export_parser(sub: Any) -> None:
+    e = sub.add_parser("export", epilog=EPILOG, help="a session's controller for the drive: "
+                       "JSON, C, controller FMU, SSP",
+                       description="Discretise a session's controller at the drive's rate "
+                                   "(Tustin, as the tool's loop) with output limits and "
+                                   "anti-windup, and write it as JSON, C99, a controller FMU "
+                                   "(FMI 2.0 and 3.0) and an SSP package of the closed loop "
+                                   "(docs/export.md).")
+    e.add_argument("session", metavar="SESSION",
+                   help="a result.json, a session folder or its session.mcap")
+    e.add_argument("controller", metavar="CONTROLLER", nargs="?",
+                   help="PI, PI-Lead or PID (default: the session's recommended one; a "
+                        "result without one: PI-Lead, else PI, else PID)")
+    e.add_argument("--formats", default="json,c,fmu,ssp", metavar="F1,F2,...",
+                   help="some of json, c, fmu, ssp (default: all)")
+    e.add_argument("--out", default="export", metavar="DIR",
+                   help="the folder to write into (default export)")
+    e.add_argument("--rate", type=float, metavar="HZ",
+                   help="the drive's sample rate (default: the session's tick)")
+    e.add_argument("--prewarp", type=float, metavar="HZ",
+                   help="prewarp Tustin at this frequency (default: plain Tustin, as the loop)")
+    e.add_argument("--limits", type=_limits, default="drive", metavar="drive|none|LO,HI",
+                   help="output limits: the session's drive range (default), none (as the "
+                        "tool ran its loops) or LO,HI")
+    e.add_argument("--anti-windup", choices=("back-calculation", "clamping", "none"),
+                   default="back-calculation",
+                   help="how the states stay bounded while u is limited (default "
+                        "back-calculation)")
+    e.add_argument("--aw-gain", type=float, default=1.0, metavar="G",
+                   help="back-calculation gain: Kaw = G B / D (default 1: the controller runs "
+                        "on its own zeros while saturated)")
+    e.add_argument("--fmi", dest="fmi_versions", type=int, choices=(2, 3), action="append",
+                   help="FMI version of the controller FMU (default: 2 and 3)")
+    e.add_argument("--json", action="store_true", help="print the export JSON on stdout")
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from .export import export
+
+    done = export(args.session, args.controller, rate=args.rate, formats=args.formats,
+                  out=args.out, prewarp=args.prewarp, limits=args.limits,
+                  anti_windup=args.anti_windup, aw_gain=args.aw_gain,
+                  fmi_versions=tuple(args.fmi_versions or (2, 3)))
+    if args.json:
+        from .export.discrete import design_json
+
+        print(json.dumps(design_json(done.design), indent=2))
+    else:
+        for paths in done.files.values():
+            for path in paths:
+                print(path)
+    for note in done.notes:
+        print(f"pilead-fmi export: note: {note}", file=sys.stderr)
+    d = done.design
+    print(f"{d.name} at {d.rate:g} Hz (order {d.order}, anti-windup {d.anti_windup}) written "
+          f"to {args.out}", file=sys.stderr)
+    return 0
 
 
 TUNING_OPTIONS = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref",
@@ -488,7 +553,7 @@ def spelling(parser: argparse.ArgumentParser) -> Callable[[str], str]:
 
 COMMANDS = {"tune": cmd_session, "zn": cmd_session, "inspect": cmd_inspect,
             "build-fmu": cmd_build, "bench": cmd_bench, "replay": cmd_replay,
-            "batch": cmd_batch}
+            "batch": cmd_batch, "export": cmd_export}
 
 
 def _subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser:

@@ -172,7 +172,8 @@ def _json(src: SessionSource, d: DiscreteDesign, files: dict[str, list[Path]],
             "session": {"id": src.session_id, "label": src.label,
                         "plant": plant.get("name"), "fmu_sha256": plant.get("sha256"),
                         "comparison_index": src.comparison_index(d.name),
-                        "recommended": src.result.get("recommended")},
+                        **({"recommended": src.result["recommended"]}
+                           if "recommended" in src.result else {})},
             "controller": design_json(d),
             "files": {k: [p.name for p in v] for k, v in files.items()},
             "notes": notes}

@@ -77,13 +77,12 @@ class SessionSource:
         known = {k.lower(): k for k in NAMES}
         canon = known.get(name.lower().replace("_", "-"))
         if canon is None:
-            raise InputError(f"unknown controller {name!r}: use one of {', '.join(NAMES)}",
-                             "controller")
+            raise InputError(f"unknown controller {name!r}: use one of {', '.join(NAMES)}")
         params = (self.result.get("controllers") or {}).get(canon)
         if params is None:
             have = ", ".join(self.names()) or "none"
             raise InputError(f"{self.label} has no {canon} controller (it has: {have}): name "
-                             "one it has", "controller")
+                             "one it has")
         fields = {k: v for k, v in params.items() if k != "equation"}
         if fields.get("kind") not in KINDS:
             raise InputError(f"{self.label}: its {canon} controller has no kind", "controller")
@@ -148,7 +147,7 @@ def load_session(session: Any) -> SessionSource:
     p = Path(session)
     if not p.exists():
         raise InputError(f"{p} not found: give a result.json, a session folder or its "
-                         "session.mcap", "session")
+                         "session.mcap")
     if p.is_dir():
         result_file = p / "result.json"
         log = _log_beside(p)
