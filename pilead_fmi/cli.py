@@ -361,9 +361,9 @@ def _export_parser(sub: Any) -> None:
                    help="output limits: the session's drive range (default), none (as the "
                         "tool ran its loops) or LO,HI")
     e.add_argument("--anti-windup", choices=("back-calculation", "clamping", "none"),
-                   default="back-calculation",
                    help="how the states stay bounded while u is limited (default "
-                        "back-calculation)")
+                        "back-calculation where the controller's zeros are stable, else "
+                        "clamping)")
     e.add_argument("--aw-gain", type=float, default=1.0, metavar="G",
                    help="back-calculation gain: Kaw = G B / D (default 1: the controller runs "
                         "on its own zeros while saturated)")

@@ -304,6 +304,43 @@ def test_a_gain_retuned_in_the_fmu_is_designed_anew(session, exported):
         assert np.max(np.abs(u - trace.u[:2000])) > 1e-3  # the retune took
 
 
+@pytest.mark.parametrize("controller, anti_windup", [
+    (Controller.p(300.0), "none"), (Controller.pi(450, 0.31), "back-calculation"),
+    (Controller.pid(774, 0.049, 0.012), "clamping")])
+def test_every_kind_builds_an_fmu_that_steps_and_retunes(controller, anti_windup, tmp_path):
+    """P, PI and PID (with limits) as FMUs, FMI 2 and 3: validated, stepped on a noisy error
+    they match the Python controller bit for bit, and with Kp retuned its redesign."""
+    from fmpy.validation import validate_fmu
+
+    from pilead_fmi.export.fmu import build_controller_fmu
+
+    rng = np.random.default_rng(1)
+    y = 0.03 * np.sin(2 * np.pi * 5e-4 * np.arange(2000)) + 1e-5 * rng.standard_normal(2000)
+    r = np.zeros(2000)
+    d = design(controller, 1e-4, limits=(0, 10), u_ff=2.0, anti_windup=anti_windup)
+    retuned = design(dataclasses.replace(controller, Kp=0.7 * controller.Kp), 1e-4,
+                     limits=(0, 10), u_ff=2.0, anti_windup=anti_windup)
+    want, want_retuned = (x.controller_object().run(r - y) for x in (d, retuned))
+    assert np.any(want == 10.0) and np.any((want > 0) & (want < 10.0))  # limited, not always
+    for v in (2, 3):
+        path = build_controller_fmu(d, v, tmp_path)
+        assert validate_fmu(str(path)) == []
+        assert np.array_equal(step_fmu(path, r, y), want)
+        u = step_fmu(path, r, y, {"Kp": 0.7 * controller.Kp})
+        assert np.max(np.abs(u - want_retuned)) <= 1e-9 * np.max(np.abs(want_retuned))
+
+
+def test_a_pid_with_limits_takes_clamping_by_default(session, tmp_path):
+    """The ZN PID's Butterworth filter puts two zeros on the unit circle: back-calculation
+    cannot run on them, so the default anti-windup is clamping, and the export says so."""
+    done = pilead_fmi.export(session.folder, "PID", formats="json", out=tmp_path)
+    assert done.design.anti_windup == "clamping"
+    assert any("clamping" in n for n in done.notes)
+    with pytest.raises(InputError, match="not stable"):
+        pilead_fmi.export(session.folder, "PID", formats="json", out=tmp_path,
+                          anti_windup="back-calculation")
+
+
 # -- SSP and an engine we did not write -------------------------------------------------------
 
 

@@ -81,7 +81,7 @@ def _limits(limits: Any, src: SessionSource) -> tuple[float, float] | None:
 def export(session: Any, controller: str | None = None, *, rate: float | None = None,
            formats: str | Sequence[str] = FORMATS, out: str | Path = "export",
            prewarp: float | None = None, limits: Any = "drive",
-           anti_windup: str = "back-calculation", aw_gain: float = 1.0,
+           anti_windup: str | None = None, aw_gain: float = 1.0,
            fmi_versions: Sequence[int] = (2, 3)) -> Exported:
     """Export a session's controller for a drive.
 
@@ -104,8 +104,10 @@ def export(session: Any, controller: str | None = None, *, rate: float | None = 
     limits : "drive", "none" or (float, float)
         Output limits: the session's drive range (default), none (as the tool ran its
         loops), or [u_min, u_max].
-    anti_windup : {"back-calculation", "clamping", "none"}
-        What keeps the states from winding up while u is limited.
+    anti_windup : {"back-calculation", "clamping", "none"}, optional
+        What keeps the states from winding up while u is limited. Default: back-calculation
+        where the controller's zeros are stable (the saturated controller runs on them),
+        else clamping (a ZN PID's filter puts zeros on the unit circle), said in the notes.
     aw_gain : float
         The back-calculation gain (Kaw = aw_gain * B / D).
     fmi_versions : sequence of int
@@ -121,18 +123,26 @@ def export(session: Any, controller: str | None = None, *, rate: float | None = 
     name, ctl = src.controller(controller)
     session_dt, tick_source = src.tick()
     dt = _rate_dt(rate, session_dt)
-    if anti_windup not in ANTI_WINDUPS:
+    if anti_windup is not None and anti_windup not in ANTI_WINDUPS:
         raise InputError(f"unknown anti-windup {anti_windup!r}: use one of "
                          f"{', '.join(ANTI_WINDUPS)}", "anti_windup")
     if prewarp is not None and not (isinstance(prewarp, int | float) and prewarp > 0):
         raise InputError(f"must be a frequency in Hz > 0, got {prewarp!r}", "prewarp")
-    d = design(ctl, dt, name=name, prewarp_hz=prewarp, u_ff=src.u_ff(),
-               limits=_limits(limits, src), anti_windup=anti_windup, aw_gain=aw_gain)
+    notes = []
+    kw = {"name": name, "prewarp_hz": prewarp, "u_ff": src.u_ff(),
+          "limits": _limits(limits, src), "aw_gain": aw_gain}
+    try:
+        d = design(ctl, dt, anti_windup=anti_windup or "back-calculation", **kw)
+    except InputError as exc:
+        if anti_windup is not None or exc.field not in ("anti_windup", "aw_gain"):
+            raise
+        d = design(ctl, dt, anti_windup="clamping", **kw)
+        notes.append(f"anti-windup: clamping, as back-calculation cannot run the {name} "
+                     f"({exc.message})")
     folder = Path(out)
     from ..outputs import check_folder
 
     check_folder(folder, "out")
-    notes = []
     if rate is None:
         notes.append(f"the rate is the session's tick, {1 / session_dt:g} Hz, from "
                      f"{tick_source}")

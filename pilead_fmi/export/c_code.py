@@ -16,7 +16,7 @@ from pathlib import Path
 from .. import __version__
 from .discrete import DiscreteDesign
 
-__all__ = ["c_prefix", "c_sources", "write_c"]
+__all__ = ["c_number", "c_prefix", "c_sources", "write_c"]
 
 
 def c_prefix(d: DiscreteDesign) -> str:
@@ -24,7 +24,7 @@ def c_prefix(d: DiscreteDesign) -> str:
     return "pilead_" + d.name.lower().replace("-", "_")
 
 
-def _num(x: float) -> str:
+def c_number(x: float) -> str:
     if math.isinf(x):
         return "INFINITY" if x > 0 else "-INFINITY"
     text = repr(float(x))
@@ -32,7 +32,7 @@ def _num(x: float) -> str:
 
 
 def _vector(v) -> str:
-    return "{" + ", ".join(_num(x) for x in v) + "}" if len(v) else "{0.0}"
+    return "{" + ", ".join(c_number(x) for x in v) + "}" if len(v) else "{0.0}"
 
 
 def c_sources(d: DiscreteDesign, session: str | None = None) -> tuple[str, str]:
@@ -65,8 +65,8 @@ def c_sources(d: DiscreteDesign, session: str | None = None) -> tuple[str, str]:
 #define {P}_H
 
 #define {P}_ORDER {n}
-#define {P}_RATE {_num(d.rate)}
-#define {P}_DT {_num(d.dt)}
+#define {P}_RATE {c_number(d.rate)}
+#define {P}_DT {c_number(d.dt)}
 
 /* The coefficients: {p}_design holds the exported ones; a copy with other values (limits,
  * a retuned design) runs through {p}_step_with(). */
@@ -108,11 +108,11 @@ const {p}_coeffs {p}_design = {{
     {A},
     {_vector(d.B)},
     {_vector(d.C)},
-    {_num(d.D)},
+    {c_number(d.D)},
     {_vector(d.Kaw)},
-    {_num(d.u_ff)},
-    {_num(d.u_min)},
-    {_num(d.u_max)},
+    {c_number(d.u_ff)},
+    {c_number(d.u_min)},
+    {c_number(d.u_max)},
     {1 if d.anti_windup == "clamping" else 0},
 }};
 

@@ -67,6 +67,8 @@ class DiscreteDesign:
     anti_windup : {"back-calculation", "clamping", "none"}
     aw_gain : float
         The back-calculation gain (Kaw = aw_gain * B / D); 0 for the others.
+
+    Without limits, or without states (P), the anti-windup is "none".
     Kaw : array
         The back-calculation vector the states take ``u_sat - u`` with.
     """
@@ -178,7 +180,7 @@ def design(controller: Controller, dt: float, *, name: str | None = None,
                           np.ascontiguousarray(A, dtype=np.float64),
                           np.ascontiguousarray(B, dtype=np.float64),
                           np.ascontiguousarray(C, dtype=np.float64), float(D), float(u_ff), lo,
-                          hi, anti_windup if limited else "none", gain,
+                          hi, anti_windup if limited and n else "none", gain,
                           np.ascontiguousarray(Kaw, dtype=np.float64))
 
 
