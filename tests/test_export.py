@@ -366,6 +366,13 @@ def test_the_ssp_wires_the_sessions_plant_and_the_controller(session, exported):
     assert saved["controller"]["state_space"]["D"] == exported.done.design.D
 
 
+def test_an_ssp_alone_leaves_no_fmu_beside_it(session, tmp_path):
+    done = pilead_fmi.export(session.folder, "PI", formats="ssp", out=tmp_path, fmi_versions=(2,))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pilead_pi.ssp"]
+    with zipfile.ZipFile(done.files["ssp"][0]) as z:
+        assert "resources/pilead_pi-fmi2.fmu" in z.namelist()
+
+
 def test_libcosim_runs_the_loop_as_the_session_ran_it(session, exported):
     """libcosim (libcosimpy) loads the SSP and runs plant and controller FMU closed loop;
     with the session's reference it reproduces the recorded comparison run: measured

@@ -150,19 +150,23 @@ def export(session: Any, controller: str | None = None, *, rate: float | None = 
     from .c_code import c_prefix
 
     stem = c_prefix(d)
-    fmus: list[Path] = []
     if "fmu" in fmts or "ssp" in fmts:
+        import tempfile
+
         from .fmu import build_controller_fmu
 
-        fmus = [build_controller_fmu(d, v, folder, src.session_id) for v in fmi_versions]
-        if "fmu" in fmts:
-            files["fmu"] = fmus
+        with tempfile.TemporaryDirectory(prefix="pilead-fmi-export-") as tmp:
+            # The FMUs go into the folder where asked for, else only into the SSP.
+            where = folder if "fmu" in fmts else Path(tmp)
+            fmus = [build_controller_fmu(d, v, where, src.session_id) for v in fmi_versions]
+            if "fmu" in fmts:
+                files["fmu"] = fmus
+            if "ssp" in fmts:
+                files["ssp"] = [_write_ssp(src, d, folder / f"{stem}.ssp", fmus, notes)]
     if "c" in fmts:
         from .c_code import write_c
 
         files["c"] = write_c(d, folder, src.session_id)
-    if "ssp" in fmts:
-        files["ssp"] = [_write_ssp(src, d, folder / f"{stem}.ssp", fmus, notes)]
     if "json" in fmts:
         from ..outputs import write_json
 

@@ -67,6 +67,10 @@ def plant_file(src: Any, index: int | None) -> PlantFile:
         recorded = (meta.get("fmu") or {}).get("path")
         if not path.is_file() and recorded:
             path = Path(recorded)
+    if spec.interface == "me":
+        note = ((note + "; ") if note else "") + (
+            "the session ran the plant's Model Exchange interface (integrated by the tool); "
+            "an SSP engine runs its Co-Simulation interface")
     params: dict[str, Any] = dict(spec.params)
     prof = spec.profile
     if spec.x0 is not None and prof is not None:
