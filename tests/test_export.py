@@ -373,7 +373,8 @@ def test_an_ssp_alone_leaves_no_fmu_beside_it(session, tmp_path):
         assert "resources/pilead_pi-fmi2.fmu" in z.namelist()
 
 
-def test_libcosim_runs_the_loop_as_the_session_ran_it(session, exported):
+@pytest.mark.parametrize("name", NAMES)
+def test_libcosim_runs_the_loop_as_the_session_ran_it(session, name, tmp_path):
     """libcosim (libcosimpy) loads the SSP and runs plant and controller FMU closed loop;
     with the session's reference it reproduces the recorded comparison run: measured
     position and u within 1e-9. libcosim's fixed-step algorithm is Jacobi (every FMU steps
@@ -383,19 +384,29 @@ def test_libcosim_runs_the_loop_as_the_session_ran_it(session, exported):
     loop's total delay (docs/export.md, "Checked by libcosim")."""
     pytest.importorskip("libcosimpy", reason="libcosimpy does not install on this platform "
                         "(it ships wheels for Linux and Windows x86-64): pip install libcosimpy")
-    rec = session.runs["PI-Lead"]
-    got = run_in_libcosim(exported.done.files["ssp"][0], rec, delay_parameter="delay")
+    done = pilead_fmi.export(session.folder, name, formats="ssp", out=tmp_path, limits="none",
+                             fmi_versions=(2,))
+    rec = session.runs[name]
+    got = run_in_libcosim(done.files["ssp"][0], rec, delay_parameter="delay")
     trace = rec.trace
     assert np.max(np.abs(got["y"] - trace.y_measured)) <= 1e-9
     assert np.max(np.abs(got["u"] - trace.u)) <= 1e-9
     # the true position lags by the one step the engine's order adds
     assert np.max(np.abs(got["x"][1:] - trace.y_true[:-1])) <= 1e-9
+    print(f"{name}: max |y - y_rec| {np.max(np.abs(got['y'] - trace.y_measured)):.3g} m, "
+          f"max |u - u_rec| {np.max(np.abs(got['u'] - trace.u)):.3g} V over {trace.n} ticks")
+    if name == "PI-Lead":  # as the SSP stands, the engine's loop has that one sample more
+        as_is = run_in_libcosim(done.files["ssp"][0], rec, delay_parameter="delay",
+                                shorten=False)
+        assert np.max(np.abs(as_is["u"] - trace.u)) > 1e-3
 
 
-def run_in_libcosim(ssp: Path, rec, delay_parameter: str) -> dict[str, np.ndarray]:
+def run_in_libcosim(ssp: Path, rec, delay_parameter: str,
+                    shorten: bool = True) -> dict[str, np.ndarray]:
     """The SSP run by libcosim as the session ran its experiment ``rec``: the reference x0
     until the step, x_ref from it (libcosim's override manipulator), the plant's dead time
-    one sample shorter. Returns y, u (at the tool's ticks) and the true position x."""
+    one sample shorter (``shorten``). Returns y, u (at the tool's ticks) and the true
+    position x."""
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -415,7 +426,8 @@ def run_in_libcosim(ssp: Path, rec, delay_parameter: str) -> dict[str, np.ndarra
         plant_fmu = next(n for n in z.namelist() if n.startswith("resources/vcm"))
         delay = next(float(v.start) for v in read_model_description(
             z.open(plant_fmu)).modelVariables if v.name == delay_parameter)
-    execution.real_initial_value(plant, refs["plant"][delay_parameter], delay - trace.dt)
+    if shorten:
+        execution.real_initial_value(plant, refs["plant"][delay_parameter], delay - trace.dt)
     execution.real_initial_value(ctl, refs["controller"]["r"], exp.x0)
     n = trace.n
     observer = CosimObserver.create_time_series(buffer_size=n + 8)
