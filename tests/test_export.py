@@ -125,6 +125,21 @@ def test_another_rate_and_prewarping(session):
         assert (abs(h[0] / target - 1) < 1e-9) == ok
 
 
+@pytest.mark.parametrize("controller", [Controller.pi(450, 0.31),
+                                        Controller.pi_lead(450, 0.31, 0.031),
+                                        Controller.pid(774, 0.049, 0.012)])
+def test_the_sections_are_the_state_space(controller):
+    """The JSON's second-order sections have the state space's frequency response."""
+    from scipy.signal import freqz_zpk, sosfreqz, ss2zpk
+
+    d = design(controller, 1e-4)
+    w = np.geomspace(1e-4, 3.0, 40)  # rad/sample
+    _, h_sos = sosfreqz(d.sos(), worN=w)
+    _, h_ss = freqz_zpk(*ss2zpk(d.A, d.B.reshape(-1, 1), d.C.reshape(1, -1), d.D), worN=w)
+    assert np.max(np.abs(h_sos / h_ss - 1)) < 1e-7
+    assert d.sos().shape == ((d.order + 1) // 2, 6)
+
+
 def test_bad_rates_and_settings_are_refused():
     c = Controller.pi(450, 0.31)
     for dt in (0.0, -1e-4, math.nan, 1e-9):

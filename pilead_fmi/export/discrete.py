@@ -103,10 +103,17 @@ class DiscreteDesign:
     def sos(self) -> np.ndarray:
         """C(z) as second-order sections, rows ``[b0, b1, b2, 1, a1, a2]`` in z^-1 (scipy's
         layout; the gain in the first section): the linear part, without limits."""
-        from scipy.signal import ss2tf, tf2sos
-
         if self.order == 0:
             return np.array([[self.D, 0.0, 0.0, 1.0, 0.0, 0.0]])
+        if self.order <= 2 and self.D != 0:
+            # One section, without scipy.signal (seconds to import on a loaded machine):
+            # den = det(zI - A), num = D det(zI - A + B C / D) (the determinant lemma).
+            den = np.poly(self.A)
+            num = self.D * np.poly(self.A - np.outer(self.B, self.C) / self.D)
+            pad = [0.0] * (2 - self.order)
+            return np.array([[*num, *pad, *den, *pad]]) / den[0]
+        from scipy.signal import ss2tf, tf2sos
+
         num, den = ss2tf(self.A, self.B.reshape(-1, 1), self.C.reshape(1, -1), self.D)
         return tf2sos(num[0], den)
 
