@@ -1,7 +1,8 @@
 """The command line: thin commands over the library.
 
 Exit codes (the same for every command): 0 success; 1 batch criteria failed; 2 usage or
-input error; 3 the work could not finish (the procedure cannot conclude, the FMU failed).
+input error; 3 the work could not finish (the procedure cannot conclude, the FMU failed);
+4 tune finished but recommends no controller whose verdict is ok.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from . import __version__
 from .errors import (
     CANNOT_FINISH,
     INTERRUPTED,
+    NOT_OK,
     OUTPUT_CLOSED,
     TERMINATED,
     USAGE,
@@ -37,6 +39,7 @@ from .vocabulary import KP_SCANS, LOG_LEVELS
 
 EPILOG = """exit codes: 0 success, 1 batch criteria failed, 2 usage or input error,
 3 the work could not finish (procedure cannot conclude, FMU failed or crashed),
+4 tune finished but no controller it recommends is ok (see its verdicts),
 130/143 interrupted (Ctrl-C, SIGTERM), 141 stdout's reader left (| head); what ran is kept"""
 
 
@@ -452,7 +455,23 @@ def cmd_session(args: argparse.Namespace) -> int:
     if args.json != "-":
         sys.stdout.write(out.text)
     print(f"session written to {out.folder}", file=sys.stderr)
-    return 0
+    return _exit_by_verdict(args.command, out.result)
+
+
+def _exit_by_verdict(command: str, result: dict[str, Any]) -> int:
+    """``tune`` exits 0 only where it recommends a controller whose verdict is ok; the
+    ZN-PID (``zn``) is a baseline and never decides."""
+    if command != "tune":
+        return 0
+    rec = result.get("recommended") or {}
+    name = rec.get("controller")
+    verdict = (result.get("verdicts") or {}).get(name or "", {}).get("verdict")
+    if verdict == "ok":
+        return 0
+    what = f"the {name} it recommends is {verdict}" if name else "it recommends no controller"
+    print(f"pilead-fmi {command}: {what}: {one_line(rec.get('why', 'no verdicts'))}",
+          file=sys.stderr)
+    return NOT_OK
 
 
 def _declared(value: float | None) -> str | None:

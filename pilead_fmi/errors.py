@@ -12,9 +12,9 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "INTERRUPTED", "OUTPUT_CLOSED", "TERMINATED",
-           "USAGE", "CannotFinish", "InputError", "PileadError", "PlantFailed", "Terminated",
-           "printable", "terminate_raises", "uninterrupted"]
+__all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "INTERRUPTED", "NOT_OK", "OUTPUT_CLOSED",
+           "TERMINATED", "USAGE", "CannotFinish", "InputError", "PileadError", "PlantFailed",
+           "Terminated", "printable", "terminate_raises", "uninterrupted"]
 
 USAGE = 2
 """Exit code of a usage or input error: missing or broken file, unknown variable, bad setting."""
@@ -22,6 +22,10 @@ CANNOT_FINISH = 3
 """Exit code when the work could not finish: the procedure cannot conclude, the FMU failed."""
 CRITERIA_FAILED = 1
 """Exit code of `batch` when a scenario's criteria failed."""
+NOT_OK = 4
+"""Exit code of `tune` when it finished but recommends no controller whose verdict is ok
+(docs/verdicts.md): every controller it built is unstable, unsettled, fragile or not
+measured on this plant."""
 INTERRUPTED = 130
 """Exit code after Ctrl-C (128 + SIGINT), what finished kept."""
 TERMINATED = 143

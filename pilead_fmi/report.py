@@ -63,9 +63,10 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
         out.update({"Kp": g.Kp, "M": g.M, "zeta": g.zeta, "phi_m_deg": g.phi_m_deg,
                     "phi_m_note": "the paper's estimate from M by eqs. (3.4)-(3.5)",
                     "gain_note": g.note})
-    if result.pi_lead:
-        c = result.pi_lead
-        out["lead"] = {"tau": c.tau, "alpha": c.alpha, "K_L": c.K_L}
+    lead_run = result.pi_lead or result.lead_paper
+    if lead_run:
+        out["lead"] = {"tau": lead_run.tau, "alpha": lead_run.alpha, "K_L": lead_run.K_L}
+    out.update(guards_json(result))
     if result.zn:
         z, pid = result.zn, result.pid
         out["zn"] = {"Ku": z.value, "Tu": 2 * math.pi / z.omega, "Kp": pid.Kp, "Ti": pid.Ti,
@@ -86,6 +87,9 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     if result.robustness:
         out["robustness"] = {name: robustness_json(result, name, r)
                              for name, r in result.robustness.items()}
+    out["verdicts"] = {n: v.to_json() for n, v in result.verdicts.items()}
+    if result.recommended is not None:
+        out["recommended"] = result.recommended.to_json()
     out["runs"] = [
         {"index": r.index, "step": r.experiment.step,
          "controller": r.experiment.controller.params(), "x_ref": r.experiment.x_ref,
@@ -100,6 +104,34 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     out["plant_time"], out["experiments_by_step"] = plant_time(session.runs)
     out["decisions"] = [msg for _, msg in session.notes]
     return clean(out)
+
+
+def guards_json(result: TuningResult) -> dict[str, Any]:
+    """The paper's PI and Lead beside the ones run (docs/verdicts.md): ``lead_paper`` (the
+    paper's Lead, with its loop predicted from the PI's measured one and whether it ran),
+    ``lead_guard`` (the Lead run and why), ``pi_paper`` and ``room`` where the PI of step 2
+    was given room."""
+    out: dict[str, Any] = {}
+    if result.lead_paper is not None:
+        g = result.lead_guard
+        c = result.lead_paper
+        out["lead_paper"] = {"equation": c.equation(), **c.params(),
+                             "run": result.pi_lead == c,
+                             "predicted": g.paper_predicted.to_json() if g else None}
+        if g is not None:
+            out["lead_guard"] = {"adapted": g.adapted, "why": g.why, "run": g.chosen is not None,
+                                 "predicted": g.predicted.to_json() if g.predicted else None}
+    room = result.room
+    if room is not None:
+        out["room"] = {"Kp_paper": room.paper.Kp, "Kp": room.Kp, "M_branch": room.M_branch,
+                       "why": room.why,
+                       "predicted": room.predicted.to_json() if room.predicted else None}
+    if result.pi_paper is not None:
+        c = result.pi_paper
+        out["pi_paper"] = {"equation": c.equation(), **c.params()}
+        if result.pi_paper_robustness is not None:
+            out["pi_paper"]["robustness"] = result.pi_paper_robustness.margins.to_json()
+    return out
 
 
 def plant_time(runs: Sequence[Run]) -> tuple[dict[str, float], dict[str, int]]:

@@ -72,7 +72,12 @@ COMMON_SCHEMA: dict[str, Any] = {
               "disturbance": B, "verdict": S, "reason": S, "omega_osc": N, "growth": N,
               "overshoot": N}], "ticks": N, "decisions": [S], "completed": B,
     "error": S,
+    "verdicts": {n: {"verdict": S, "why": S} for n in ("PI", "PI-Lead", "PID")},
+    "recommended": {"controller": S, "why": S},
 }
+PREDICTED = {"stable": B, "winding": N, "pm_deg": N, "gm_db": N, "ms": N, "delay_margin_s": N,
+             "omega_c": N}
+"""A loop predicted from the PI's measured one (docs/verdicts.md)."""
 PILEAD_SCHEMA: dict[str, Any] = {
     "ti_search": [{"omega_pi": N, "Ti": N, **_RUN}], "omega_pi_bar": N, "omega_gc_bar": N,
     "ti_backoffs": N, "Ti": N,
@@ -80,6 +85,10 @@ PILEAD_SCHEMA: dict[str, Any] = {
     "Kp": N, "M": N, "zeta": N, "phi_m_deg": N, "phi_m_note": S, "gain_note": S,
     "lead": {"tau": N, "alpha": N, "K_L": N},
     "lead_noise": {"u_noise_PI": N, "u_noise_PI_Lead": N, "ratio": N},
+    "lead_paper": {"equation": S, "kind": S, "Kp": N, "Ti": N, "tau": N, "alpha": N, "K_L": N,
+                   "run": B, "predicted": PREDICTED},
+    "lead_guard": {"adapted": S, "why": S, "run": B, "predicted": PREDICTED},
+    "room": {"Kp_paper": N, "Kp": N, "M_branch": N, "why": S, "predicted": PREDICTED},
 }
 ZN_SCHEMA: dict[str, Any] = {
     "zn": {"Ku": N, "Tu": N, "Kp": N, "Ti": N, "Td": N, "filter_order": N, "filter_hz": N,
@@ -108,6 +117,7 @@ def result_schema(procedure: str) -> dict[str, Any]:
     schema = dict(COMMON_SCHEMA)
     if procedure in ("pilead", "both"):
         schema.update(PILEAD_SCHEMA)
+        schema["pi_paper"] = {**CONTROLLERS["PI"], "robustness": MARGINS}
     if procedure in ("zn", "both"):
         schema.update(ZN_SCHEMA)
     names = PROCEDURE_CONTROLLERS[procedure]

@@ -81,16 +81,20 @@ def text_report(data: dict[str, Any]) -> str:
             m = e["metrics"]
             d = m.get("disturbance") or {}
             key = (e["controller"], e["x_ref"], "yes" if e["disturbance"] else "")
-            step_rows.append((*key, m["overshoot"], m["rise_time"], m["settling_time_2"],
-                              m["settling_time_5"], m["steady_state_error"], m["iae"],
-                              d.get("peak_pressed"), d.get("peak_released"),
-                              d.get("recovery_time")))
+            if e["verdict"] in NOT_STABLE:  # no metric of a run that did not stay stable
+                step_rows.append((*key, e["verdict"], *[None] * 9))
+            else:
+                step_rows.append((*key, "", m["overshoot"], m["rise_time"], m["settling_time_2"],
+                                  m["settling_time_5"], m["steady_state_error"], m["iae"],
+                                  d.get("peak_pressed"), d.get("peak_released"),
+                                  d.get("recovery_time")))
             u_rows.append((*key, m["u_peak"], m["u_tv"], m["u_noise"], m["sat_fraction"]))
         head = ("controller", f"x_ref [{Y}]", "dist")
-        parts.append(table((*head, "M [%]", "t_r [s]", "t_s2 [s]", "t_s5 [s]", f"e_ss [{Y}]",
-                            f"IAE [{Y} s]", f"pressed [{Y}]", f"released [{Y}]",
+        parts.append(table((*head, "run", "M [%]", "t_r [s]", "t_s2 [s]", "t_s5 [s]",
+                            f"e_ss [{Y}]", f"IAE [{Y} s]", f"pressed [{Y}]", f"released [{Y}]",
                             "recovery [s]"),
-                           step_rows, "Section 4: the response (t_s '-': not settled; "
+                           step_rows, "Section 4: the response (t_s '-': not settled; run: a "
+                           "run that did not stay stable, whose response has no metrics; "
                            "disturbance: peak deviation while pressed and after release)"))
         parts.append(table((*head, f"|u| max [{U}]", f"TV(u) [{U}]", f"u noise [{U}]",
                             "saturated"),
@@ -106,6 +110,8 @@ def text_report(data: dict[str, Any]) -> str:
         n = data["lead_noise"]
         parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} {U} (PI) -> "
                      f"{n['u_noise_PI_Lead']:.3g} {U} (PI-Lead), x{n['ratio']:.3g}")
+    if data.get("verdicts"):
+        parts.append(verdicts_text(data))
     if data.get("plant_time"):
         rows = [(step, data["experiments_by_step"][step], sec)
                 for step, sec in data["plant_time"].items()]
@@ -116,6 +122,30 @@ def text_report(data: dict[str, Any]) -> str:
     if unfinished:
         parts.append(f"not finished: {', '.join(unfinished)} (see the error below)")
     return "\n\n".join(parts) + "\n"
+
+
+NOT_STABLE = ("aborted", "diverging", "permanent")
+"""Run verdicts of a loop that did not stay stable (pilead_fmi.tuning.verdicts)."""
+
+
+def verdicts_text(data: dict[str, Any]) -> str:
+    """The verdict on every controller, the paper's Lead and PI beside the ones run where
+    they were guarded, and the controller recommended."""
+    rows = [(name, v["verdict"], v["why"]) for name, v in data["verdicts"].items()]
+    out = [table(("controller", "verdict", "why"), rows,
+                 "Verdicts (docs/verdicts.md; the ZN-PID is a baseline, never recommended)")]
+    lp, guard = data.get("lead_paper"), data.get("lead_guard")
+    if lp and guard and not lp.get("run"):
+        out.append(f"the paper's Lead: {lp['equation'].split(',  ')[-1]}; {guard['why']}")
+    room = data.get("room")
+    if room:
+        out.append(f"PI with room: {room['why']}")
+    rec = data.get("recommended")
+    if rec is not None:
+        name = rec["controller"]
+        out.append(f"recommended: {name}: {rec['why']}" if name else
+                   f"recommended: none: {rec['why']}")
+    return "\n".join(out)
 
 
 def plus_minus(value: float | None, sd: float | None, digits: int = 3) -> str:

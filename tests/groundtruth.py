@@ -5,6 +5,7 @@ applied over [k dt, (k + 1) dt]), with the controller discretised as the loop do
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -164,3 +165,113 @@ def margins(c: Controller, K: float, T: float, tau: float) -> dict[str, float | 
     return {"pm_deg": pm, "gm_db": gain_margin_db(c, K, T, tau),
             "ms": peak_sensitivity(c, K, T, tau), "delay_margin_s": math.radians(pm) / wc,
             "omega_c": wc}
+
+
+# -- any linear plant in state space: the two-mass servo, dead time over lag ----------------
+
+
+def two_mass_ss(K: float, T: float, w_anti: float, zeta_anti: float, w_res: float,
+                zeta_res: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """tests/models/two_mass as (A, B, C): states q, q' of D(s) q = u, velocity, position."""
+    wz, wp = w_anti, w_res
+    # u2 = N(s) q = (wp/wz)^2 (u - q - 2 zeta_res q'/wp) + 2 zeta_anti q'/wz + q
+    r = (wp / wz) ** 2
+    A = np.array([[0.0, 1.0, 0.0, 0.0],
+                  [-wp**2, -2 * zeta_res * wp, 0.0, 0.0],
+                  [K / T * (1 - r), K / T * (2 * zeta_anti / wz - r * 2 * zeta_res / wp),
+                   -1.0 / T, 0.0],
+                  [0.0, 0.0, 1.0, 0.0]])
+    B = np.array([0.0, wp**2, K / T * r, 0.0])
+    C = np.array([0.0, 0.0, 0.0, 1.0])
+    return A, B, C
+
+
+def lag_ss(K: float, T: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """K / (s (T s + 1)) as (A, B, C): position, velocity."""
+    return (np.array([[0.0, 1.0], [0.0, -1.0 / T]]), np.array([0.0, K / T]),
+            np.array([1.0, 0.0]))
+
+
+@dataclasses.dataclass(frozen=True)
+class SampledPlant:
+    """A continuous plant (A, B, C) under the zero-order hold at DT, with a dead time of
+    whole samples, as the FMUs of tests/models and models/ run under the loop."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    tau: float = 0.0
+
+    @functools.cached_property
+    def discrete(self) -> tuple[np.ndarray, np.ndarray]:
+        n = len(self.B)
+        M = expm(np.block([[self.A, self.B[:, None]], [np.zeros((1, n + 1))]]) * DT)
+        return M[:n, :n], M[:n, n]
+
+    @property
+    def delay(self) -> int:
+        return int(round(self.tau / DT))
+
+    def G(self, w: np.ndarray) -> np.ndarray:
+        Ad, Bd = self.discrete
+        z = np.exp(1j * np.asarray(w, dtype=np.float64) * DT)
+        n = len(Bd)
+        x = np.linalg.solve(z[:, None, None] * np.eye(n) - Ad, np.broadcast_to(
+            Bd.astype(complex)[:, None], (len(z), n, 1)))[:, :, 0]
+        return (x @ self.C) * z ** (-self.delay)
+
+    def L(self, c: Controller, w: np.ndarray) -> np.ndarray:
+        """C(z) G(z) of the sampled loop at ``w`` (rad/s)."""
+        d = c.discretize(DT)
+        z = np.exp(1j * np.asarray(w, dtype=np.float64) * DT)
+        n = len(d.B)
+        if n:
+            x = np.linalg.solve(z[:, None, None] * np.eye(n) - d.A, np.broadcast_to(
+                d.B.astype(complex)[:, None], (len(z), n, 1)))[:, :, 0]
+            Cz = x @ d.C + d.D
+        else:
+            Cz = np.full(len(z), d.D)
+        return Cz * self.G(w)
+
+    def pole_radius(self, c: Controller) -> float:
+        """The largest |z| of the closed loop's poles (>= 1: not stable)."""
+        Ad, Bd = self.discrete
+        np_, D = len(Bd), self.delay
+        d = c.discretize(DT)
+        nc = len(d.B)
+        n = np_ + D + nc
+        y = np.zeros(n)  # the measured output: the plant's, or the end of the delay line
+        if D:
+            y[np_ + D - 1] = 1.0
+        else:
+            y[:np_] = self.C
+        u = np.zeros(n)
+        u[np_ + D:] = d.C
+        u -= d.D * y
+        A = np.zeros((n, n))
+        A[:np_, :] = np.outer(Bd, u)
+        A[:np_, :np_] += Ad
+        if D:
+            A[np_, :np_] = self.C
+            for i in range(1, D):
+                A[np_ + i, np_ + i - 1] = 1.0
+        A[np_ + D:, np_ + D:] = d.A
+        A[np_ + D:, :] -= np.outer(d.B, y)
+        return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+    def margins(self, c: Controller) -> dict[str, float | bool | None]:
+        """The exact margins of the sampled loop on a dense grid up to the Nyquist frequency:
+        stable, pm_deg (the worst over the gain crossovers, wrapped to (-180, 180]), gm_db
+        (the smallest over the crossings of the negative real axis with |L| < 1), ms."""
+        w = np.logspace(-1, math.log10(0.999 * NYQUIST), 200_000)
+        L = self.L(c, w)
+        mag = np.abs(L)
+        cross = np.flatnonzero((mag[:-1] >= 1) != (mag[1:] >= 1))
+        pms = [math.degrees(math.remainder(float(np.angle(L[i])) + math.pi, 2 * math.pi))
+               for i in cross]
+        ph = np.angle(L)
+        neg = np.flatnonzero((np.sign(L.imag[:-1]) != np.sign(L.imag[1:])) & (L.real[:-1] < 0))
+        gms = [-20 * math.log10(mag[i]) for i in neg if mag[i] < 1]
+        del ph
+        return {"stable": self.pole_radius(c) < 1.0, "pm_deg": min(pms) if pms else None,
+                "gm_db": min(gms) if gms else None, "ms": float(np.max(1 / np.abs(1 + L)))}

@@ -42,14 +42,17 @@ def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
     return ult, pid
 
 
-def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Controller,
+def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Controller | None,
             pid: Controller | None) -> list[tuple[str, Run]]:
     """Section 4: PI against PI-Lead at each step (Fig. 8) and under the disturbance (Fig. 9),
-    PI-Lead against ZN-PID (Fig. 10)."""
+    PI-Lead against ZN-PID (Fig. 10); the PI alone where no PI-Lead is to be run (its guard
+    found none that keeps the bounds)."""
     out: list[tuple[str, Run]] = []
-    session.note("comparison: PI against PI-Lead, then ZN-PID")
+    pair = [(n, c) for n, c in (("PI", pi), ("PI-Lead", pi_lead)) if c is not None]
+    session.note("comparison: PI against PI-Lead, then ZN-PID" if pi_lead is not None else
+                 "comparison: the PI (no PI-Lead to run), then ZN-PID")
     for x in st.compare_steps:
-        for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
+        for name, c in pair:
             out.append((name, run_once(session, c, x, st.step_duration, "comparison")))
     setup = session.setup
     force = st.disturbance_force
@@ -61,7 +64,7 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
         recovery = st.disturbance_duration - (st.disturbance_start + 2 * st.disturbance_ramp
                                               + st.disturbance_hold)
         duration = round(press.end + recovery, 4)
-        for name, c in (("PI", pi), ("PI-Lead", pi_lead)):
+        for name, c in pair:
             out.append((name, run_once(session, c, st.compare_x_ref, duration,
                                           "disturbance", press)))
     elif setup.disturbance is None:
@@ -73,7 +76,7 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
                      f"force on {setup.disturbance!r} (--disturbance-force N; "
                      "settings.disturbance_force in a matrix)", WARNING)
     if pid is not None:
-        if st.compare_x_ref not in st.compare_steps:
+        if pi_lead is not None and st.compare_x_ref not in st.compare_steps:
             out.append(("PI-Lead", run_once(session, pi_lead, st.compare_x_ref,
                                             st.step_duration, "comparison")))
         out.append(("PID", run_once(session, pid, st.compare_x_ref, st.step_duration,

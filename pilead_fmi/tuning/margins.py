@@ -33,14 +33,15 @@ def robustness(session: Session, st: TuningSettings, result: TuningResult) -> No
     assert settings is not None
     failed = []
     for name, c in (("PI", result.pi), ("PI-Lead", result.pi_lead), ("PID", result.pid)):
-        if c is None:
-            continue
+        if c is None or name in result.robustness or name in result.unmeasured:
+            continue  # measured before step 3 (the PI's), or found unmeasurable there
         steps = [r for n, r in result.evaluation if n == name]
         try:
             result.robustness[name] = loop_robustness(session, st, settings, name, c, steps)
         except PlantFailed:
             raise
         except CannotFinish as exc:
+            result.unmeasured[name] = str(exc)
             failed.append(f"{name}: {exc}")
             session.note(f"robustness of {name}: {exc}", logging.ERROR)
     if failed:

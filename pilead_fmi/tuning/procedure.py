@@ -13,17 +13,22 @@ from ..control import Controller
 from ..errors import CannotFinish, InputError, PlantFailed
 from ..session import Session
 from .baseline import compare, ziegler_nichols
+from .guards import guard_lead, pi_room
 from .loop_gain import check_range, loop_gain
-from .margins import robustness
+from .margins import loop_robustness, robustness
 from .results import PARTS, TuningResult
-from .runs import gain_unit, run_once
+from .runs import gain_unit, run_lengthened, run_once
 from .settings import WARNING, TuningSettings
 from .steps import BandUnreachable, gain, integrator_time, lead
+from .verdicts import judge, recommend
 
 
 def pilead(session: Session, st: TuningSettings, result: TuningResult, kp0: float) -> None:
     """Steps 1-3; where step 2 finds the band unreachable, k is lowered and steps 1 and 2
-    are redone (``k_retries`` times at most), as an engineer would."""
+    are redone (``k_retries`` times at most), as an engineer would. Where the robustness
+    part is asked for, the PI's loop is measured before step 3: the PI gets room where it
+    needs it, and the paper's Lead is checked on the PI-Lead loop predicted from it
+    (:mod:`.guards`) before it is run on the axis."""
     k = kp0
     for attempt in range(st.k_retries + 1):
         result.ti_search, result.Ti = integrator_time(session, st, k)
@@ -42,8 +47,78 @@ def pilead(session: Session, st: TuningSettings, result: TuningResult, kp0: floa
     if result.loop_gain is not None and k != result.loop_gain.value:
         result.loop_gain = dataclasses.replace(result.loop_gain, value=k)
     result.pi = Controller.pi(result.gain.Kp, result.Ti)
-    result.pi_lead = lead(result.gain.Kp, result.Ti, st)
-    session.note(f"step 3, Lead: {result.pi_lead.equation()}")
+    if _measure(session, st, result, "PI"):
+        _room(session, st, result)
+    result.lead_paper = lead(result.pi.Kp, result.Ti, st)
+    session.note(f"step 3, Lead: {result.lead_paper.equation()}")
+    measured = result.robustness.get("PI")
+    if measured is None:
+        result.pi_lead = result.lead_paper
+        session.note("step 3: the Lead is not checked against the PI's loop (its margins were "
+                     "not measured)", WARNING if rb.MODES[st.robustness] is not None
+                     else logging.INFO)
+        return
+    g = guard_lead(measured.margins, result.pi, result.lead_paper, _dt(session), st)
+    result.lead_guard, result.pi_lead = g, g.chosen
+    p = g.paper_predicted.to_json()
+    session.note(f"step 3: the paper's PI-Lead predicted on the PI's measured loop: "
+                 f"{_predicted_text(p)}")
+    if g.chosen is None:
+        session.note(f"step 3: {g.why}: the PI-Lead is not run on the axis", WARNING)
+    elif g.adapted:
+        session.note(f"step 3: {g.why}: {g.chosen.equation()}", WARNING)
+
+
+def _dt(session: Session) -> float:
+    return session.runs[-1].trace.dt
+
+
+def _predicted_text(p: dict[str, Any]) -> str:
+    def f(key: str, unit: str) -> str:
+        return f"{p[key]:.3g}{unit}" if p.get(key) is not None else "none"
+
+    return (("stable" if p["stable"] else "NOT stable") + f", PM {f('pm_deg', ' deg')}, "
+            f"GM {f('gm_db', ' dB')}, Ms {f('ms', '')}")
+
+
+def _measure(session: Session, st: TuningSettings, result: TuningResult, name: str) -> bool:
+    """The robustness of one loop, measured into ``result.robustness`` where the part is
+    asked for; where it cannot be, the reason goes to ``result.unmeasured``."""
+    settings = rb.MODES[st.robustness]
+    if settings is None:
+        return False
+    c = result.pi if name == "PI" else result.pi_lead
+    try:
+        result.robustness[name] = loop_robustness(session, st, settings, name, c)
+    except PlantFailed:
+        raise
+    except CannotFinish as exc:
+        result.unmeasured[name] = str(exc)
+        session.note(f"robustness of {name}: {exc}", WARNING)
+        return False
+    return True
+
+
+def _room(session: Session, st: TuningSettings, result: TuningResult) -> None:
+    """Item 3 of issue 21: a PI whose measured GM or Ms breaks the bounds gets a lower Kp
+    along the measured M(Kp) branch; the paper's PI and its margins are kept beside it."""
+    branch = sorted((kp, r.response.overshoot) for kp, r in result.gain.points
+                    if r.response.decays and r.response.settling_time_5 is not None)
+    measured = result.robustness["PI"]
+    room = pi_room(measured.margins, result.pi, branch, _dt(session), st, gain_unit(session))
+    if room is None:
+        return
+    result.room = room
+    if room.Kp is None:
+        session.note(f"step 2, room: {room.why}", WARNING)
+        return
+    session.note(f"step 2, room: {room.why}", WARNING)
+    result.pi_paper, result.pi_paper_robustness = result.pi, measured
+    result.pi = Controller.pi(room.Kp, result.Ti)
+    del result.robustness["PI"]
+    run_lengthened(session, st, result.pi, st.x_ref, st.step_duration, "step 2 (room)",
+                   settle=True)
+    _measure(session, st, result, "PI")
 
 
 def _part(session: Session, result: TuningResult, name: str, fn: Callable[[], Any]) -> bool:
@@ -85,17 +160,50 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
             result.zn, result.pid = ziegler_nichols(session, st, kp0, omega)
 
         _part(session, result, "zn", zn_part)
-    if result.pi_lead is not None or result.pid is not None:
+    if result.pi is not None or result.pid is not None:
         _part(session, result, "comparison", lambda: _compare_what_is_there(session, st, result))
     else:
         result.parts["comparison"] = False
     _robustness_part(session, st, result)
-    _finish(result)
+    _judge(session, st, result, recommend_one=True)
+    # A loop whose margins could not be measured is judged 'not measured', and the exit
+    # code follows the verdicts: that is no reason to say the work could not finish.
+    _finish(result, but=("robustness",))
     return result
 
 
+def _judge(session: Session, st: TuningSettings, result: TuningResult,
+           recommend_one: bool) -> None:
+    """A verdict on every controller there is, and (``tune``) the one recommended."""
+    if not session.runs:
+        return
+    dt, asked = _dt(session), rb.MODES[st.robustness] is not None
+    guard = result.lead_guard
+    for name, c in (("PI", result.pi), ("PI-Lead", result.pi_lead or result.lead_paper),
+                    ("PID", result.pid)):
+        if c is None:
+            continue
+        runs = [r for n, r in result.evaluation if n == name]
+        rob = result.robustness.get(name)
+        predicted = guard.paper_predicted if name == "PI-Lead" and guard is not None \
+            and guard.chosen is None else None
+        why = result.unmeasured.get(name) or result.errors.get("comparison")
+        result.verdicts[name] = judge(name, runs, rob.margins.values if rob else None, dt,
+                                      asked=asked, unmeasured=why, predicted=predicted,
+                                      units=session.setup.units)
+        v = result.verdicts[name]
+        session.note(f"verdict on the {name}: {v.verdict}: {v.why}",
+                     logging.INFO if v.verdict == "ok" else WARNING)
+    if recommend_one:
+        result.recommended = recommend({n: v for n, v in result.verdicts.items()
+                                        if n != "PID"},
+                                       guard.adapted if guard is not None else None)
+        session.note(f"recommended: {result.recommended.controller or 'none'}: "
+                     f"{result.recommended.why}")
+
+
 def _compare_what_is_there(session: Session, st: TuningSettings, result: TuningResult) -> None:
-    if result.pi_lead is not None:
+    if result.pi is not None:
         result.evaluation = compare(session, st, result.pi, result.pi_lead, result.pid)
         return
     if "pilead" in result.parts:  # it ran (tune) and did not finish
@@ -104,8 +212,8 @@ def _compare_what_is_there(session: Session, st: TuningSettings, result: TuningR
                                           st.step_duration, "comparison"))]
 
 
-def _finish(result: TuningResult) -> None:
-    failed = [p for p in PARTS if p in result.parts and not result.parts[p]]
+def _finish(result: TuningResult, but: tuple[str, ...] = ()) -> None:
+    failed = [p for p in PARTS if p in result.parts and not result.parts[p] and p not in but]
     if failed:
         why = "; ".join(result.errors.get(p, f"{p}: not run") for p in failed)
         raise CannotFinish(f"{', '.join(failed)} did not finish: {why}")
@@ -126,6 +234,7 @@ def zn_only(session: Session, st: TuningSettings,
     else:
         result.parts["comparison"] = False
     _robustness_part(session, st, result)
+    _judge(session, st, result, recommend_one=False)
     _finish(result)
     return result
 

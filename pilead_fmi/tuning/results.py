@@ -4,6 +4,7 @@ robustness of each loop, and the whole TuningResult."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 from .. import robustness as rb
 from ..control import Controller
@@ -80,3 +81,19 @@ class TuningResult:
     """Which of :data:`PARTS` this command ran and whether each finished."""
     errors: dict[str, str] = dataclasses.field(default_factory=dict)
     """Why a part did not finish."""
+    unmeasured: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Why the robustness of a loop could not be measured, by its name."""
+    pi_paper: Controller | None = None
+    """The PI of step 2 where the PI with room replaced it (``pi`` is the one run)."""
+    room: Any = None
+    """The PI with room (:class:`~pilead_fmi.tuning.guards.Room`), where it was needed."""
+    pi_paper_robustness: Robustness | None = None
+    """The measured robustness of ``pi_paper``."""
+    lead_paper: Controller | None = None
+    """The paper's PI-Lead (step 3); ``pi_lead`` is the one run (adapted, or None)."""
+    lead_guard: Any = None
+    """The Lead's guard (:class:`~pilead_fmi.tuning.guards.LeadGuard`), where it ran."""
+    verdicts: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """The :class:`~pilead_fmi.tuning.verdicts.Verdict` of each controller."""
+    recommended: Any = None
+    """The :class:`~pilead_fmi.tuning.verdicts.Recommendation` (``tune`` only)."""

@@ -1,0 +1,84 @@
+/*
+ * Dead time over lag (tests only): G(s) = K exp(-s tau) / (s (T s + 1)) with the dead time
+ * several times the lag, on an axis that measures in millimetres (its units are declared,
+ * so every message must speak mm) with a drive declared +-10 V. The lag is integrated
+ * exactly for piecewise-constant input, as models/linear_servo does: the samples are those
+ * of the zero-order-hold discretisation of G(s).
+ */
+#define MODEL_NAME "dead_time_lag"
+#define MODEL_DESCRIPTION "Integrator, first-order lag and a long dead time, in mm (tests)"
+#define MODEL_STOP_TIME 2.0
+
+#define MODEL_VARIABLES(X)                                                                     \
+    X(time, REAL, INDEPENDENT, CONTINUOUS, "s", 0.0, NAN, NAN, "Simulation time")              \
+    X(u, REAL, INPUT, CONTINUOUS, "V", 0.0, -10.0, 10.0, "Drive command")                      \
+    X(y, REAL, OUTPUT, CONTINUOUS, "mm", 0.0, NAN, NAN, "Measured position")                   \
+    X(y_true, REAL, OUTPUT, CONTINUOUS, "mm", 0.0, NAN, NAN, "Position without the sensor")    \
+    X(gain, REAL, PARAMETER, FIXED, "mm/(V.s)", 70.0, -1e6, 1e6, "Velocity gain K")            \
+    X(lag, REAL, PARAMETER, FIXED, "s", 0.005, 1e-6, 1e3, "Time constant T")                  \
+    X(dead_time, REAL, PARAMETER, FIXED, "s", 0.015, 0.0, 1.0,                                \
+      "Dead time tau, rounded to whole sample periods")                                       \
+    X(noise_amplitude, REAL, PARAMETER, FIXED, "mm", 0.0, 0.0, 1e3,                           \
+      "Amplitude of the uniform, zero-mean sensor noise")                                     \
+    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0, "Seed of the noise")   \
+    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")
+
+#include <math.h>
+#include <stdlib.h>
+
+#include "pilead_model.h"
+#include "sensor.h"
+
+PILEAD_DEFINE_MODEL
+
+typedef struct {
+    Sensor sensor;
+    double rate;
+} State;
+
+Status model_initialize(Instance *inst) {
+    State *s = calloc(1, sizeof *s);
+    if (!s) return ST_FATAL;
+    inst->model = s;
+    V(y_true) = 0.0;
+    if (sensor_init(&s->sensor, V(dead_time), V(sample_period), V(noise_amplitude), 0.0, V(seed),
+                    0.0) != 0)
+        return ST_FATAL;
+    V(y) = s->sensor.output;
+    return ST_OK;
+}
+
+/* Exact solution of T w' = K u - w, p' = w over h at constant u. */
+static void advance(Instance *inst, State *s, double u, double h) {
+    double w_inf = V(gain) * u, e = exp(-h / V(lag));
+    V(y_true) += w_inf * h + (s->rate - w_inf) * V(lag) * (1.0 - e);
+    s->rate = w_inf + (s->rate - w_inf) * e;
+}
+
+Status model_do_step(Instance *inst, double t, double h) {
+    State *s = inst->model;
+    double t_end = t + h;
+    if (h / s->sensor.period > PILEAD_MAX_WORK) {
+        log_message(inst, ST_ERROR, "logStatusError",
+                    "a step of %g s takes %.3g sensor samples, more than %g: take shorter steps",
+                    h, h / s->sensor.period, PILEAD_MAX_WORK);
+        return ST_ERROR;
+    }
+    while (t < t_end) {
+        double next = (double)s->sensor.k * s->sensor.period;
+        double t_to = next > t && next < t_end - 1e-9 * s->sensor.period ? next : t_end;
+        advance(inst, s, V(u), t_to - t);
+        t = t_to;
+        sensor_update(&s->sensor, t, V(y_true));
+    }
+    V(y) = s->sensor.output;
+    return ST_OK;
+}
+
+void model_free(Instance *inst) {
+    State *s = inst->model;
+    if (!s) return;
+    sensor_free(&s->sensor);
+    free(s);
+    inst->model = NULL;
+}
