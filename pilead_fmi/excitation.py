@@ -284,7 +284,7 @@ class Amplitude:
 
 def amplitude(unit: Multisine, u0: float, u_range: tuple[float, float], sigma_u: float,
               settings: RobustnessSettings, range_source: str = "the input's range",
-              periods: int | None = None) -> Amplitude:
+              periods: int | None = None, unit_name: str = "V") -> Amplitude:
     """The tone amplitude: the largest for which the input stays inside its range.
 
     s_max x peak(w) + noise_sigmas x sigma_u <= range_fraction x room, where room is the
@@ -303,7 +303,9 @@ def amplitude(unit: Multisine, u0: float, u_range: tuple[float, float], sigma_u:
     settings : the experiment's settings.
     range_source : what ``u_range`` is, for the reason.
     periods : periods averaged (default ``settings.periods``).
+    unit_name : the input's unit, for the messages.
     """
+    V = unit_name
     lo, hi = u_range
     room = min(u0 - lo, hi - u0)
     noise = settings.noise_sigmas * sigma_u
@@ -313,18 +315,18 @@ def amplitude(unit: Multisine, u0: float, u_range: tuple[float, float], sigma_u:
     if not budget > 0:
         raise CannotFinish(
             f"robustness: no room for an excitation: {100 * settings.range_fraction:g} % of "
-            f"the {room:.3g} V from the rest input u0 = {u0:.4g} V to the nearer limit of "
-            f"{range_source} [{lo:.4g}, {hi:.4g}] V, less {settings.noise_sigmas:g} sigma of "
-            f"the controller's own noise on u ({noise:.3g} V), leaves nothing")
+            f"the {room:.3g} {V} from the rest input u0 = {u0:.4g} {V} to the nearer limit of "
+            f"{range_source} [{lo:.4g}, {hi:.4g}] {V}, less {settings.noise_sigmas:g} sigma of "
+            f"the controller's own noise on u ({noise:.3g} {V}), leaves nothing")
     a = budget / (settings.s_max * peak1)
     P = periods or settings.periods
     se = 2.0 * sigma_u / math.sqrt(unit.period * P)  # of a tone's amplitude, white noise
     snr = a / se if se > 0 else math.inf
-    why = (f"{a:.3g} V a tone ({len(unit.harmonics)} tones, rms {a * rms1:.3g} V, peak "
-           f"{a * peak1:.3g} V): {settings.s_max:g} x the peak plus {settings.noise_sigmas:g} "
-           f"sigma of u at rest ({sigma_u:.3g} V) fill {100 * settings.range_fraction:g} % of "
-           f"the {room:.3g} V from u0 = {u0:.4g} V to the nearer limit of {range_source} "
-           f"[{lo:.4g}, {hi:.4g}] V; predicted SNR at |S| = 1: "
+    why = (f"{a:.3g} {V} a tone ({len(unit.harmonics)} tones, rms {a * rms1:.3g} {V}, peak "
+           f"{a * peak1:.3g} {V}): {settings.s_max:g} x the peak plus {settings.noise_sigmas:g} "
+           f"sigma of u at rest ({sigma_u:.3g} {V}) fill {100 * settings.range_fraction:g} % of "
+           f"the {room:.3g} {V} from u0 = {u0:.4g} {V} to the nearer limit of {range_source} "
+           f"[{lo:.4g}, {hi:.4g}] {V}; predicted SNR at |S| = 1: "
            + (f"{snr:.3g}" if math.isfinite(snr) else "no noise"))
     if snr < settings.min_snr:
         why += f", below {settings.min_snr:g}: points will be left out"

@@ -211,9 +211,13 @@ class LogRunner:
                    else "it holds no run of that specification")
             cut = (f"; the log is truncated after {len(self.log.experiments)} experiments"
                    if self.log.truncated else "")
+            try:
+                Y = self.log.setup().units.get("output", "m")
+            except InputError:  # no setup recorded: the SI default
+                Y = "m"
             raise CannotFinish(
                 f"{self.log.path.name} cannot answer experiment {index} ({experiment.step or 'run'}"
-                f": {c.kind} {what}, x_ref = {experiment.x_ref:g} m, {experiment.duration:g} s): "
+                f": {c.kind} {what}, x_ref = {experiment.x_ref:g} {Y}, {experiment.duration:g} s): "
                 f"{why}{cut}; the procedure with these settings needs a live run")
         best = min(fits, key=lambda r: (r.seed != seed, r.index != index,
                                         r.experiment.ticks(dt) if r.experiment else 0))

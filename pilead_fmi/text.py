@@ -120,7 +120,9 @@ def text_report(data: dict[str, Any]) -> str:
                            "Plant time (what a slow FMU or a real axis pays for)"))
     unfinished = [p for p, done in (data.get("completed_parts") or {}).items() if not done]
     if unfinished:
-        parts.append(f"not finished: {', '.join(unfinished)} (see the error below)")
+        where = "see the error below" if data.get("error") else \
+            "the verdicts say which loop was not measured"
+        parts.append(f"not finished: {', '.join(unfinished)} ({where})")
     return "\n\n".join(parts) + "\n"
 
 

@@ -12,6 +12,8 @@ import pytest
 
 TESTS = Path(__file__).resolve().parent
 FAULTY = TESTS / "models" / "faulty"
+TWO_MASS = TESTS / "models" / "two_mass"
+DEAD_TIME_LAG = TESTS / "models" / "dead_time_lag"
 VENDOR = TESTS / "vendor"
 
 # One FMU cache for the whole session, shared with the child processes the tests start,
@@ -42,6 +44,23 @@ def actuator(fmus):
 @pytest.fixture(scope="session")
 def faulty(fmus):
     return fmus[("faulty", 2)]
+
+
+@pytest.fixture(scope="session")
+def two_mass() -> Path:
+    """tests/models/two_mass (FMI 2): a stiff servo with a motor-side antiresonance and
+    resonance, built once per test session."""
+    from pilead_fmi.build import build_fmu
+
+    return build_fmu(str(TWO_MASS), 2).path
+
+
+@pytest.fixture(scope="session")
+def dead_time_lag() -> Path:
+    """tests/models/dead_time_lag (FMI 2): dead time over lag, in mm, built once."""
+    from pilead_fmi.build import build_fmu
+
+    return build_fmu(str(DEAD_TIME_LAG), 2).path
 
 
 @pytest.fixture(scope="session")

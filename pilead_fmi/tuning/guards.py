@@ -23,13 +23,15 @@ import dataclasses
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 from .. import robustness as rb
 from ..control import Controller
-from .prediction import Prediction, predict
+from .prediction import Prediction, controller_response, predict
 from .settings import TuningSettings
 from .verdicts import GM_MIN_DB, MS_MAX, faults
 
-__all__ = ["LeadGuard", "Room", "guard_lead", "lead_candidates", "pi_room"]
+__all__ = ["LeadGuard", "Room", "guard_lead", "lead_candidates", "pi_room", "resonance"]
 
 ALPHAS = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7)
 """The Lead's alpha the adaptation tries (the paper's 0.1 first: phase lead 55 deg down to
@@ -38,6 +40,22 @@ OMEGA_MAX_FACTORS = (1.0, 0.7, 0.5, 1.4, 2.0)
 """Where its maximum phase lead goes, relative to the paper's omega_max = 10**1.5 / Ti."""
 K_LS = (1.0, 0.85, 0.7, 0.6, 0.5)
 """Its gain K_L (the paper's 1: a lower one lowers the loop's gain at every frequency)."""
+PEAK_RATIO = 1.2
+"""A measured point of |L| above the crossover this much above both its neighbours is a
+resonance peak. The grid (12 % apart, 26 % in quick) can read such a peak several dB low
+(a zeta 0.03 peak is 6 % wide), so an adapted Lead must not raise the loop's gain there:
+its prediction cannot be trusted to show how close the peak comes to -1."""
+
+
+def resonance(measured: rb.Margins) -> float | None:
+    """The frequency (rad/s) of the highest resonance peak of the measured |L| above the
+    crossover (see PEAK_RATIO), or None."""
+    r = measured.response
+    w, mag = r.omega[r.used], np.abs(r.L[r.used])
+    above = measured.values.omega_c or 0.0
+    peaks = [i for i in range(1, len(w) - 1) if w[i] > above
+             and mag[i] > PEAK_RATIO * max(mag[i - 1], mag[i + 1])]
+    return float(w[max(peaks, key=lambda i: mag[i])]) if peaks else None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,7 +124,11 @@ def guard_lead(measured: rb.Margins, pi: Controller, paper: Controller, dt: floa
                          "the paper's Lead keeps the bounds on the PI's measured loop")
     best: tuple[float, Controller, Prediction] | None = None
     floor = measured.values.omega_c or 0.0
+    peak = resonance(measured)
     for c in lead_candidates(paper, st)[1:]:
+        if peak is not None and abs(controller_response(c, np.array([peak]), dt)[0] /
+                                    controller_response(pi, np.array([peak]), dt)[0]) > 1.0:
+            continue  # it would raise a resonance the grid may read low
         p = predict(measured, pi, c, dt)
         if _lead_faults(p, pi_ms, dt) or p.values is None or p.values.pm_deg is None \
                 or (p.values.omega_c or 0.0) < floor:
@@ -114,10 +136,13 @@ def guard_lead(measured: rb.Margins, pi: Controller, paper: Controller, dt: floa
         if best is None or p.values.pm_deg > best[0] + 1e-9:
             best = (p.values.pm_deg, c, p)
     why = f"the paper's Lead, predicted on the PI's measured loop: {'; '.join(bad)}"
+    if peak is not None:
+        why += (f" (the PI's loop shows a resonance at ~{peak:.3g} rad/s, which no adapted "
+                "Lead may raise)")
     if best is None:
         return LeadGuard(paper, first, None, None, None,
                          f"{why}; no Lead of the paper's structure keeps the bounds with a "
-                         "crossover no lower than the PI's")
+                         "crossover no lower than the PI's: use the PI")
     _, c, p = best
     changed = _what_changed(paper, c)
     return LeadGuard(paper, first, c, p, changed,

@@ -72,6 +72,7 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
     The loop's :class:`Robustness`; CannotFinish where it cannot be measured.
     """
     setup = session.setup
+    U, Y = setup.units.get("input", "V"), setup.units.get("output", "m")
     x_ref = st.compare_x_ref
     plain = [r for r in steps if r.experiment.disturbance is None
              and r.experiment.excitation is None]
@@ -82,7 +83,7 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
     r = op.response
     settle = r.settling_time_2 if r.settling_time_2 is not None else r.settling_time_5
     if not r.decays or settle is None:
-        raise CannotFinish(f"its step to {x_ref:g} m does not settle ({r.verdict}): no "
+        raise CannotFinish(f"its step to {x_ref:g} {Y} does not settle ({r.verdict}): no "
                            "operating point to excite it at")
     rises = [p.response.rise_time for p in plain if p.response.rise_time]
     omega = rb.crossover_estimate(min(rises) if rises else None, settings)
@@ -92,7 +93,7 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
     discard = rb.discarded_periods(unit.period, settle / dt, settings)
     u0, sigma_u = rb.rest(op.trace.u, session.analysis.rest_fraction)
     u_range, source = _input_range(session, controller, op)
-    amp = rb.amplitude(unit, u0, u_range, sigma_u, settings, source)
+    amp = rb.amplitude(unit, u0, u_range, sigma_u, settings, source, unit_name=U)
     excitation = unit.scaled(amp.value)
     ticks = start + (discard + settings.periods) * unit.period
     w = unit.omegas(dt)
@@ -109,13 +110,13 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
         if why is None:
             break
         if attempt == settings.max_halvings:
-            raise CannotFinish(f"run {run.index} {why} even at {excitation.amplitude:.3g} V a "
+            raise CannotFinish(f"run {run.index} {why} even at {excitation.amplitude:.3g} {U} a "
                                f"tone, after halving {attempt} times")
         excitation = excitation.scaled(0.5)
         session.note(f"robustness of {name}: run {run.index} {why}: halving the amplitude to "
-                     f"{excitation.amplitude:.3g} V a tone", WARNING)
+                     f"{excitation.amplitude:.3g} {U} a tone", WARNING)
     why_amp = amp.why if excitation.amplitude == amp.value else \
-        f"{excitation.amplitude:.3g} V a tone, halved from {amp.why}"
+        f"{excitation.amplitude:.3g} {U} a tone, halved from {amp.why}"
     m = rb.estimate(run.trace.u, excitation, discard, dt, settings, amplitude_why=why_amp,
                     run_index=run.index)
     v, sd = m.values, m.sd
