@@ -22,6 +22,7 @@ from .loop import Trace
 from .session import Run
 from .text import plus_minus, units_of
 from .tuning import TuningResult
+from .tuning.verdicts import UNSTABLE_RUNS
 
 __all__ = ["FIGURES", "Renderer", "figure", "figures", "margins_figure", "plots"]
 
@@ -121,6 +122,13 @@ def fig7(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
     return None
 
 
+def _named(name: str, run: Any) -> str:
+    """A controller's name in a legend, with the run's verdict where it did not stay
+    stable (pilead_fmi.tuning.verdicts): such a run is no response to read metrics from."""
+    v = run.response.verdict
+    return f"{name} ({v}: unstable)" if v in UNSTABLE_RUNS else name
+
+
 def fig8(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
     """Fig. 8: PI against PI-Lead at each comparison step."""
     U, Y = units_of({"units": units})
@@ -132,7 +140,7 @@ def fig8(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         for name, r in steps:
             ax.plot(r.trace.t, r.trace.y_measured, lw=0.8,
                     color="C0" if name == "PI" else "C1",
-                    label=f"{name}, x_ref = {r.experiment.x_ref:g} {Y}")
+                    label=f"{_named(name, r)}, x_ref = {r.experiment.x_ref:g} {Y}")
             ax.plot(r.trace.t, r.trace.r, "k--", lw=0.5)
         ax.set(xlabel="t [s]", ylabel=f"x [{Y}]",
                title="Fig. 8: PI C(s) against PI-Lead C(s)L(s)")
@@ -149,7 +157,7 @@ def fig9(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         fig = figure(figsize=(8, 5))
         ax, axd = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1]})
         for name, r in dist:
-            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=_named(name, r))
         ax.plot(dist[0][1].trace.t, dist[0][1].trace.r, "k--", lw=0.5)
         axd.plot(dist[0][1].trace.t, dist[0][1].trace.d, "k", lw=0.8)
         ax.set(ylabel=f"x [{Y}]", title="Fig. 9: response to the external disturbance")
@@ -169,8 +177,8 @@ def fig10(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         fig = figure(figsize=(8, 6))
         ax, axu = fig.subplots(2, 1, sharex=True)
         for name, r in pair:
-            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=name)
-            axu.plot(r.trace.t, r.trace.u, lw=0.6, label=name)
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=_named(name, r))
+            axu.plot(r.trace.t, r.trace.u, lw=0.6, label=_named(name, r))
         ax.plot(pair[0][1].trace.t, pair[0][1].trace.r, "k--", lw=0.5)
         ax.set(ylabel=f"x [{Y}]", title="Fig. 10: PI-Lead against ZN-PID")
         axu.set(xlabel="t [s]", ylabel=f"u [{U}]")

@@ -261,17 +261,17 @@ class SampledPlant:
 
     def margins(self, c: Controller) -> dict[str, float | bool | None]:
         """The exact margins of the sampled loop on a dense grid up to the Nyquist frequency:
-        stable, pm_deg (the worst over the gain crossovers, wrapped to (-180, 180]), gm_db
+        stable, pm_deg (the worst over the gain crossovers, each the distance of L to -1
+        along the unit circle there), gm_db
         (the smallest over the crossings of the negative real axis with |L| < 1), ms."""
         w = np.logspace(-1, math.log10(0.999 * NYQUIST), 200_000)
         L = self.L(c, w)
         mag = np.abs(L)
         cross = np.flatnonzero((mag[:-1] >= 1) != (mag[1:] >= 1))
-        pms = [math.degrees(math.remainder(float(np.angle(L[i])) + math.pi, 2 * math.pi))
-               for i in cross]
-        ph = np.angle(L)
+        # each crossover's distance to -1 along the unit circle (a crossover on a resonance,
+        # far from -1, has nearly 180 deg)
+        pms = [180.0 - abs(math.degrees(float(np.angle(L[i])))) for i in cross]
         neg = np.flatnonzero((np.sign(L.imag[:-1]) != np.sign(L.imag[1:])) & (L.real[:-1] < 0))
         gms = [-20 * math.log10(mag[i]) for i in neg if mag[i] < 1]
-        del ph
         return {"stable": self.pole_radius(c) < 1.0, "pm_deg": min(pms) if pms else None,
                 "gm_db": min(gms) if gms else None, "ms": float(np.max(1 / np.abs(1 + L)))}

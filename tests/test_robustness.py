@@ -425,7 +425,10 @@ def test_tune_measures_every_loop_on_the_linear_servo(tmp_path, capsys):
         assert "the effort of the session's P and PI steps" in m["amplitude_why"]
         assert m["step_index"] < m["index"] and m["duration"] > 0
     steps = [run["step"] for run in r["runs"]]
-    assert steps.count("robustness") == 3 and "robustness (step)" not in steps
+    # The PI's loop is measured before step 3 (the Lead is predicted from it), at a step of
+    # its own; the others at their comparison steps.
+    assert steps.count("robustness") == 3 and steps.count("robustness (step)") == 1
+    assert steps.index("robustness (step)") < steps.index("comparison")
 
 
 def test_robustness_off_and_bad_values(tmp_path, capsys):

@@ -31,7 +31,7 @@ def tune(fmu, params, args, tmp_path, capsys):
 
 def controller(params):
     return Controller.from_params({k: v for k, v in params.items()
-                                   if k not in ("equation", "run", "predicted")})
+                                   if k not in ("equation", "run", "predicted", "robustness")})
 
 
 def check_against_exact(r, plant: SampledPlant):

@@ -12,8 +12,11 @@ runs           one experiment, lengthened to the oscillation it expects
 ultimate       the search for an ultimate point, shared by step 1 and Ziegler-Nichols
 loop_gain      Section 2's loop gain k
 steps          steps 1-3: Ti, Kp, the Lead
+prediction     a controller's loop predicted from another's measured loop, model-free
+guards         the PI with room and the Lead guarded, from the PI's measured loop
 baseline       the Ziegler-Nichols PID and the comparison of Section 4
 margins        the robustness of every final loop
+verdicts       a verdict on every controller, and the one recommended
 procedure      ``tune``: the parts in order, and the checks before a run
 =============  ==========================================================================
 """
