@@ -71,13 +71,25 @@ class LeadGuard:
     why: str
 
 
-def _lead_faults(p: Prediction, pi_ms: float, dt: float) -> list[str]:
+SLACK_SDS = 2.0
+"""The paper's Lead is kept where its predicted loop misses a bound by less than this many
+standard deviations of the PI's measured margin (noise and distortion: 0.6 dB of GM on
+the built-in actuator, whose friction the linear prediction does not see); the experiment
+then judges it. An adapted Lead must keep the bounds themselves."""
+
+
+def _slack(measured: rb.Margins) -> dict[str, float]:
+    return {k: SLACK_SDS * (measured.sd.get(k) or 0.0) for k in ("pm_deg", "gm_db", "ms")}
+
+
+def _lead_faults(p: Prediction, pi_ms: float, dt: float,
+                 slack: dict[str, float] | None = None) -> list[str]:
     if not p.stable:
         return ["its loop is not stable"]
     if p.values is None:
         return ["its margins cannot be read on the measured points"]
-    out = faults(p.values, dt)
-    if p.values.ms > pi_ms:
+    out = faults(p.values, dt, slack)
+    if p.values.ms > pi_ms + (slack or {}).get("ms", 0.0):
         out.append(f"Ms {p.values.ms:.3g} above the PI's {pi_ms:.3g}")
     return out
 
@@ -118,7 +130,7 @@ def guard_lead(measured: rb.Margins, pi: Controller, paper: Controller, dt: floa
     """
     pi_ms = measured.values.ms
     first = predict(measured, pi, paper, dt)
-    bad = _lead_faults(first, pi_ms, dt)
+    bad = _lead_faults(first, pi_ms, dt, _slack(measured))
     if not bad:
         return LeadGuard(paper, first, paper, first, None,
                          "the paper's Lead keeps the bounds on the PI's measured loop")

@@ -85,16 +85,19 @@ class Recommendation:
         return {"controller": self.controller, "why": self.why}
 
 
-def faults(v: MarginValues, dt: float) -> list[str]:
-    """The bounds the margins ``v`` break, each in words (empty: none)."""
+def faults(v: MarginValues, dt: float, slack: Mapping[str, float] | None = None) -> list[str]:
+    """The bounds the margins ``v`` break, each in words (empty: none); ``slack`` (by
+    ``pm_deg``, ``gm_db``, ``ms``) widens them, for a prediction within a measurement's
+    own uncertainty of a bound."""
+    sl = {"pm_deg": 0.0, "gm_db": 0.0, "ms": 0.0, **(slack or {})}
     out = []
-    if v.pm_deg is not None and v.pm_deg < PM_MIN_DEG:
+    if v.pm_deg is not None and v.pm_deg < PM_MIN_DEG - sl["pm_deg"]:
         at = f" at {v.omega_c:.3g} rad/s" if v.omega_c else ""
         out.append(f"phase margin {v.pm_deg:.3g} deg{at} < {PM_MIN_DEG:g} deg")
-    if v.gm_db is not None and v.gm_db < GM_MIN_DB:
+    if v.gm_db is not None and v.gm_db < GM_MIN_DB - sl["gm_db"]:
         at = f" at {v.omega_180:.3g} rad/s" if v.omega_180 else ""
         out.append(f"gain margin {v.gm_db:.3g} dB{at} < {GM_MIN_DB:g} dB")
-    if v.ms > MS_MAX:
+    if v.ms > MS_MAX + sl["ms"]:
         out.append(f"Ms {v.ms:.3g} at {v.omega_ms:.3g} rad/s > {MS_MAX:g}")
     if v.delay_margin is not None and v.delay_margin < DELAY_MARGIN_TICKS * dt:
         out.append(f"delay margin {v.delay_margin:.3g} s < {DELAY_MARGIN_TICKS:g} tick")
