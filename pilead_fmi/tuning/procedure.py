@@ -188,7 +188,7 @@ def _judge(session: Session, st: TuningSettings, result: TuningResult,
         predicted = guard.paper_predicted if name == "PI-Lead" and guard is not None \
             and guard.chosen is None else None
         why = result.unmeasured.get(name) or result.errors.get("comparison")
-        result.verdicts[name] = judge(name, runs, rob.margins.values if rob else None, dt,
+        result.verdicts[name] = judge(runs, rob.margins.values if rob else None, dt,
                                       asked=asked, unmeasured=why, predicted=predicted,
                                       units=session.setup.units)
         v = result.verdicts[name]

@@ -116,20 +116,19 @@ def _unstable_why(bad: Sequence[Run], units: Mapping[str, str]) -> str:
     r = bad[0]
     resp = r.response
     what = {"aborted": f"was stopped ({resp.reason})" if resp.reason else "was stopped",
-            "diverging": "diverged", "permanent": "oscillated permanently"}[resp.verdict]
-    at = f" at ~{resp.omega_osc:.3g} rad/s" if resp.omega_osc else ""
+            "diverging": "diverged", "permanent": "kept oscillating"}[resp.verdict]
+    at = f", oscillating at ~{resp.omega_osc:.3g} rad/s" if resp.omega_osc else ""
     return (f"{len(bad)} of its runs did not stay stable: run {r.index} {what}{at}, "
             f"|u| up to {resp.u_peak:.3g} {U}")
 
 
-def judge(name: str, runs: Sequence[Run], margins: MarginValues | None, dt: float, *,
+def judge(runs: Sequence[Run], margins: MarginValues | None, dt: float, *,
           asked: bool, unmeasured: str | None = None, predicted: Any = None,
           units: Mapping[str, str] | None = None) -> Verdict:
     """The verdict on one controller from what was measured of it.
 
     Parameters
     ----------
-    name : the controller's name (``PI``, ``PI-Lead``, ``PID``).
     runs : its comparison runs (step responses, the press).
     margins : its measured margins (None: not measured).
     dt : the loop's tick, s.
@@ -157,7 +156,7 @@ def judge(name: str, runs: Sequence[Run], margins: MarginValues | None, dt: floa
         return Verdict("not measured", "not run")
     bad = [r for r in runs if r.response.verdict in UNSTABLE_RUNS]
     if bad:
-        return Verdict("unstable", f"{name} destabilises this plant: {_unstable_why(bad, units)}")
+        return Verdict("unstable", f"it destabilises this plant: {_unstable_why(bad, units)}")
     unsettled = [r for r in runs if r.response.settling_time_2 is None
                  and r.response.settling_time_5 is None]
     if unsettled:
