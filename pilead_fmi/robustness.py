@@ -178,7 +178,8 @@ def frequency_response(u: np.ndarray, excitation: Multisine, discard: int, perio
 class MarginValues:
     """The margins of one frequency response of L (None where the grid does not show one).
 
-    pm_deg : the phase margin, the worst over the gain crossovers, deg.
+    pm_deg : the phase margin, the smallest distance from -1 along the unit circle over the
+        gain crossovers, deg (never negative: a measured loop is a stable one).
     gm_db : the gain margin, the smallest over the crossings of the negative real axis
         with |L| < 1, dB.
     ms : max |S|.
@@ -212,16 +213,19 @@ def margins(omega: np.ndarray, S: np.ndarray,
     on the branch where arg L lies in (-360, 0] deg at the first gain crossover (the
     convention of a phase margin in (-180, 180] deg there).
 
-    - Gain crossovers: |L| = 1; pm = 180 deg + arg L there, with arg L unwrapped: the extra
-      phase lag that would bring L onto -1 (a crossover on a resonance, above the -180 deg
-      line, has more than 180 deg); the worst is the phase margin, its frequency omega_c.
+    - Gain crossovers: |L| = 1; each crossover's margin is 180 deg + arg L there, wrapped
+      to (-180, 180] (``crossovers``): where L lies on the unit circle relative to -1. The
+      phase margin is the smallest |margin|, the Nyquist curve's distance to -1 along the
+      unit circle (a resonance's crossovers a turn below read -151 deg unwrapped, and lie
+      151 deg from -1); its frequency is omega_c.
     - Phase crossings: arg L an odd multiple of 180 deg (L on the negative real axis); the
       gain margin is the smallest -20 log10 |L| there with |L| < 1 (None: no crossing
       in the grid).
     - Ms = max |S| = 1 / min |1 + L|: the point of the splined Nyquist curve nearest -1,
       between the neighbours of the measured point nearest it.
-    - The delay margin: the smallest pm / omega over the crossovers, the extra delay
-      exp(-j omega D) that closes the phase margin (the loop's own sampling delay is in L).
+    - The delay margin: the smallest lag / omega over the crossovers, the extra delay
+      exp(-j omega D) that turns L onto -1 (lag = the margin, or 360 deg less |margin|
+      where the margin is negative; the loop's own sampling delay is in L).
 
     ``phase_reference`` (an unwrapped phase of L at the same points, rad) fixes the branch:
     the phase is then the reference plus the angle of L against it, so that a perturbed L
@@ -267,12 +271,18 @@ def margins(omega: np.ndarray, S: np.ndarray,
     # would flip between -180 and +180 deg from one noise draw to the next.
     first = float(spline(found[0])[1]) if found else ph0[0]
     shift = -2.0 * math.pi * math.ceil(first / (2.0 * math.pi))
-    crossovers = [(math.exp(xc), math.degrees(float(spline(xc)[1]) + shift) + 180.0)
+    crossovers = [(math.exp(xc), wrap_deg(math.degrees(float(spline(xc)[1]) + shift) + 180.0))
                   for xc in found]
     pm_deg = omega_c = delay = None
     if crossovers:
-        omega_c, pm_deg = min(crossovers, key=lambda c: c[1])
-        delay = min(math.radians(max(p, 0.0)) / w for w, p in crossovers)
+        # The crossover that matters is the one where L passes nearest -1 along the unit
+        # circle: on a resonance |L| crosses 1 again far from -1 (its unwrapped phase a
+        # turn below), and that crossover's margin is its distance, not -151 deg.
+        omega_c, pm = min(crossovers, key=lambda c: abs(c[1]))
+        pm_deg = abs(pm)
+        # The extra lag exp(-j omega D) turns L clockwise: to -1 by pm, or by 360 - |pm|
+        # where L lies past it (a negative margin).
+        delay = min(math.radians(p if p >= 0 else p + 360.0) / w for w, p in crossovers)
     gm_db = omega_180 = None
     band = np.floor((ph0 - math.pi) / (2 * math.pi))  # the odd multiple of pi below
     cross = np.flatnonzero(band[:-1] != band[1:])
@@ -296,6 +306,16 @@ def margins(omega: np.ndarray, S: np.ndarray,
     ms, omega_ms = 1.0 / math.sqrt(float(d2[m])), math.exp(float(fine[m]))
     return MarginValues(pm_deg, gm_db, ms, delay, omega_c, omega_180, omega_ms,
                         tuple(crossovers))
+
+
+def wrap_deg(angle: float) -> float:
+    """An angle in degrees wrapped to (-180, 180]."""
+    a = math.fmod(angle, 360.0)
+    if a > 180.0:
+        a -= 360.0
+    elif a <= -180.0:
+        a += 360.0
+    return a
 
 
 @dataclasses.dataclass(frozen=True)

@@ -263,7 +263,7 @@ def test_the_worst_of_several_crossovers():
     lm = np.log(np.abs(L(dense)))
     ph = np.unwrap(np.angle(L(dense)))
     i = np.flatnonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))
-    truth = [(dense[j], 180 + math.degrees(ph[j])) for j in i]
+    truth = [(dense[j], rb.wrap_deg(180 + math.degrees(ph[j]))) for j in i]
     assert len(truth) == 3
     N, h = rb.tone_grid(40.0, DT, FULL)
     w = 2 * math.pi * h / (N * DT)
@@ -271,10 +271,38 @@ def test_the_worst_of_several_crossovers():
     assert len(v.crossovers) == 3
     for (w1, p1), (w2, p2) in zip(v.crossovers, truth, strict=True):
         assert w1 == pytest.approx(w2, rel=2e-3) and p1 == pytest.approx(p2, abs=1.0)
-    worst = min(truth, key=lambda c: c[1])
-    assert v.pm_deg == pytest.approx(worst[1], abs=0.2) and v.omega_c == pytest.approx(
+    worst = min(truth, key=lambda c: abs(c[1]))
+    assert v.pm_deg == pytest.approx(abs(worst[1]), abs=0.2) and v.omega_c == pytest.approx(
         worst[0], rel=1e-3)
-    assert v.delay_margin == pytest.approx(min(math.radians(p) / w for w, p in truth), rel=3e-3)
+    assert v.delay_margin == pytest.approx(min(math.radians(p % 360) / w for w, p in truth),
+                                           rel=3e-3)
+
+
+def test_a_resonance_a_turn_below_does_not_make_the_phase_margin_negative():
+    # A PI loop on an axis with a lightly damped load-side resonance at 600 rad/s: |L|
+    # crosses 1 near 100 rad/s (the crossover that matters, 43 deg) and twice more on the
+    # resonance's peak, where L lies far from -1 but its unwrapped phase 90 deg below
+    # -360 (reported as a margin of -269 deg).
+    def L(w):
+        s = 1j * w
+        return (100 / s * (1 + 30 / s) * np.exp(-0.005 * s)
+                * 600**2 / (s * s + 2 * 0.01 * 600 * s + 600**2))
+
+    dense = np.logspace(0, 4, 400_000)
+    Ld = L(dense)
+    ph = np.unwrap(np.angle(Ld))
+    i = np.flatnonzero(np.diff(np.sign(np.log(np.abs(Ld)))) != 0)
+    unwrapped = [180 + math.degrees(ph[j]) for j in i]
+    assert len(i) == 3 and min(unwrapped) < -180  # what was reported as the margin
+    assert np.min(np.abs(1 + Ld)) > 0.5  # the Nyquist curve keeps well away from -1
+    distance = [abs(rb.wrap_deg(p)) for p in unwrapped]
+    N, h = rb.tone_grid(60.0, DT, FULL)
+    w = 2 * math.pi * h / (N * DT)
+    v = rb.margins(w, 1 / (1 + L(w)))
+    assert v.pm_deg >= 0
+    assert v.pm_deg == pytest.approx(min(distance), abs=0.3)
+    assert v.omega_c == pytest.approx(dense[i[int(np.argmin(distance))]], rel=2e-3)
+    assert all(-180 < p <= 180 for _, p in v.crossovers)
 
 
 def test_distortion_is_read_between_the_tones():
