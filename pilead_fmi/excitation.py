@@ -61,6 +61,12 @@ class RobustnessSettings:
     max_period : the longest period, s: a crossover estimate so low that the period would be
         longer means the loop's step response is no guide.
     phase_seed, phase_draws : the tones' random phases (:func:`random_phases`).
+    travel_probe, travel_fraction : where a run leaves the travel, a short run (the transient
+        and one period) at ``travel_probe`` of the amplitude measures the position swing, and
+        the amplitude is scaled so that the swing fills ``travel_fraction`` of the room from
+        the operating point to the nearer end of the travel (a linear loop's swing scales
+        with the amplitude; half leaves room for the periods' crest factors and the step's
+        own overshoot).
     distortion_note : a median nonlinear distortion above this fraction of |S| between half
         the crossover and twice the phase crossing is reported: the margins are then those of
         the plant's best linear approximation at this excitation, and change with its
@@ -85,6 +91,8 @@ class RobustnessSettings:
     phase_seed: int = 0
     phase_draws: int = 8
     distortion_note: float = 0.02
+    travel_probe: float = 0.125
+    travel_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         if self.periods < 2:

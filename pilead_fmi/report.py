@@ -42,6 +42,10 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
         lg = result.loop_gain
         out["Kp_bar"] = lg.value
         out["kp_bar_source"] = lg.source
+        if lg.x_ref is not None and lg.x_ref != result.settings.x_ref:
+            out["tuning_x_ref"] = lg.x_ref  # the step the drive's linear range allowed
+        if lg.reason:
+            out["kp_bar_reason"] = lg.reason
         out["k_search"] = [{"Kp": r.experiment.controller.Kp, "M": r.response.overshoot_final,
                             "verdict": r.response.verdict, "index": r.index} for r in lg.runs]
     if result.ti_search:
@@ -90,6 +94,9 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     out["verdicts"] = {n: v.to_json() for n, v in result.verdicts.items()}
     if result.recommended is not None:
         out["recommended"] = result.recommended.to_json()
+    if result.robustness_status:
+        # Per loop: measured, not measured (no excitation the travel holds), or failed.
+        out["robustness_status"] = dict(result.robustness_status)
     out["runs"] = [
         {"index": r.index, "step": r.experiment.step,
          "controller": r.experiment.controller.params(), "x_ref": r.experiment.x_ref,

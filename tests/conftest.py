@@ -14,6 +14,8 @@ TESTS = Path(__file__).resolve().parent
 FAULTY = TESTS / "models" / "faulty"
 TWO_MASS = TESTS / "models" / "two_mass"
 DEAD_TIME_LAG = TESTS / "models" / "dead_time_lag"
+CLIPPING = TESTS / "models" / "clipping_drive"
+RESONANT = TESTS / "models" / "resonant_servo"
 VENDOR = TESTS / "vendor"
 
 # One FMU cache for the whole session, shared with the child processes the tests start,
@@ -61,6 +63,22 @@ def dead_time_lag() -> Path:
     from pilead_fmi.build import build_fmu
 
     return build_fmu(str(DEAD_TIME_LAG), 2).path
+
+
+@pytest.fixture(scope="session")
+def clipping_drive() -> Path:
+    """tests/models/clipping_drive: a linear servo behind a drive that clips (and slews)."""
+    from pilead_fmi.build import build_fmu
+
+    return build_fmu(str(CLIPPING), 2).path
+
+
+@pytest.fixture(scope="session")
+def resonant_servo() -> Path:
+    """tests/models/resonant_servo: a linear servo with a lightly damped resonance."""
+    from pilead_fmi.build import build_fmu
+
+    return build_fmu(str(RESONANT), 2).path
 
 
 @pytest.fixture(scope="session")

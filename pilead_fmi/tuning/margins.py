@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Sequence
@@ -13,6 +14,7 @@ from ..control import Controller
 from ..errors import CannotFinish, PlantFailed
 from ..loop import Experiment
 from ..session import Run, Session
+from ..stops import ABORT_REASONS, TRAVEL
 from .results import Robustness, TuningResult
 from .runs import run_once
 from .settings import WARNING, TuningSettings
@@ -38,14 +40,31 @@ def robustness(session: Session, st: TuningSettings, result: TuningResult) -> No
         steps = [r for n, r in result.evaluation if n == name]
         try:
             result.robustness[name] = loop_robustness(session, st, settings, name, c, steps)
+            result.robustness_status[name] = {"status": MEASURED, "reason": None}
         except PlantFailed:
             raise
+        except TravelExceeded as exc:
+            # The loop is as good as its steps showed; only its margins are unknown.
+            result.robustness_status[name] = {"status": NOT_MEASURED, "reason": str(exc)}
+            result.unmeasured[name] = str(exc)
+            session.note(f"robustness of {name}: not measured: {exc}", WARNING)
         except CannotFinish as exc:
             result.unmeasured[name] = str(exc)
+            result.robustness_status[name] = {"status": FAILED, "reason": str(exc)}
             failed.append(f"{name}: {exc}")
             session.note(f"robustness of {name}: {exc}", logging.ERROR)
     if failed:
         raise CannotFinish("; ".join(failed))
+
+
+MEASURED, NOT_MEASURED, FAILED = "measured", "not measured", "failed"
+"""A loop's ``robustness_status``: its margins measured; not measured, because no excitation
+the travel holds could be found (the tune does not fail for it); or the experiment failed."""
+
+
+class TravelExceeded(CannotFinish):
+    """No excitation amplitude keeps the position inside the travel: the loop's margins are
+    not measured, and the tune goes on."""
 
 
 def loop_robustness(session: Session, st: TuningSettings, settings: rb.RobustnessSettings,
@@ -102,6 +121,8 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
                  f"{w[-1]:.4g} rad/s, period {unit.period * dt:.4g} s, {discard} + "
                  f"{settings.periods} periods from {start * dt:.3g} s; amplitude {amp.why}")
     duration = 0.0
+    budgeted = None
+    U = setup.units.get("input", "V")
     for attempt in range(settings.max_halvings + 1):
         run = session.run(Experiment(controller, x_ref, ticks * dt, x0=setup.x0, u_ff=setup.u_ff,
                                      step="robustness", excitation=excitation))
@@ -109,14 +130,33 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
         why = _unusable(run, excitation, setup.u_range)
         if why is None:
             break
+        if _left_travel(run) and budgeted is None:
+            # The travel, not the drive, limits the excitation: size it from the position
+            # swing of a short run at a small amplitude (one period after the transient),
+            # which a linear loop scales with the amplitude.
+            budgeted, spent = _travel_budget(session, st, settings, controller, excitation,
+                                             (start + (discard + 1) * unit.period) * dt)
+            duration += spent
+            if budgeted is None:
+                break
+            excitation = excitation.scaled(budgeted.value / excitation.amplitude)
+            session.note(f"robustness of {name}: run {run.index} {why}: {budgeted.why}", WARNING)
+            continue
         if attempt == settings.max_halvings:
-            raise CannotFinish(f"run {run.index} {why} even at {excitation.amplitude:.3g} {U} a "
-                               f"tone, after halving {attempt} times")
+            break
         excitation = excitation.scaled(0.5)
         session.note(f"robustness of {name}: run {run.index} {why}: halving the amplitude to "
                      f"{excitation.amplitude:.3g} {U} a tone", WARNING)
+    if why is not None:
+        message = f"run {run.index} {why} even at {excitation.amplitude:.3g} {U} a tone" + (
+            f", sized from the travel ({budgeted.why})" if budgeted is not None else
+            f", after halving {attempt} times")
+        if _left_travel(run):
+            raise TravelExceeded(message)
+        raise CannotFinish(message)
     why_amp = amp.why if excitation.amplitude == amp.value else \
-        f"{excitation.amplitude:.3g} {U} a tone, halved from {amp.why}"
+        f"{excitation.amplitude:.3g} {U} a tone, " + (
+            budgeted.why if budgeted is not None else f"halved from {amp.why}")
     m = rb.estimate(run.trace.u, excitation, discard, dt, settings, amplitude_why=why_amp,
                     run_index=run.index)
     v, sd = m.values, m.sd
@@ -133,6 +173,56 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
                      "this excitation, and they change with its amplitude; the uncertainties "
                      "include the distortion", WARNING)
     return Robustness(m, op, run, duration)
+
+
+def _left_travel(run: Run) -> bool:
+    return run.trace.aborted == ABORT_REASONS[TRAVEL]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Budget:
+    value: float  # the tone amplitude, in the input's unit
+    why: str
+
+
+def _travel_budget(session: Session, st: TuningSettings, settings: rb.RobustnessSettings,
+                   controller: Controller, excitation: rb.Multisine,
+                   duration: float) -> tuple[_Budget | None, float]:
+    """The tone amplitude the travel allows: the excitation at a ``travel_probe`` fraction of
+    its amplitude over ``duration`` s (the transient and one period), its largest position swing
+    from the operating point scaled to ``travel_fraction`` of the room to the nearer end of
+    the travel. None where even the probe leaves it; and the plant time spent."""
+    setup = session.setup
+    env = setup.envelope
+    x_ref = st.compare_x_ref
+    room = min(x_ref - env.y_min, env.y_max - x_ref)
+    unit = setup.units.get("output", "m")
+    U = setup.units.get("input", "V")
+    spent = 0.0
+    probe = excitation.scaled(settings.travel_probe)
+    for _ in range(settings.max_halvings + 1):
+        run = session.run(Experiment(controller, x_ref, round(duration, 6),
+                                     x0=setup.x0, u_ff=setup.u_ff, step="robustness (travel)",
+                                     excitation=probe))
+        spent += run.trace.n * run.trace.dt
+        if not run.trace.aborted:
+            break
+        probe = probe.scaled(0.5)
+    else:
+        return None, spent
+    y = run.trace.y_measured[probe.start:]
+    swing = float(np.nanmax(np.abs(y - x_ref))) if len(y) else 0.0
+    noise = session.analysis.band_noise_sigmas * run.response.noise
+    moved = max(swing - noise, 0.0)
+    if not moved > 0:
+        return _Budget(excitation.amplitude, "the probe did not move the position"), spent
+    value = min(excitation.amplitude,
+                probe.amplitude * settings.travel_fraction * (room - noise) / moved)
+    why = (f"sized from the travel: at {probe.amplitude:.3g} {U} a tone the position swung "
+           f"{swing:.3g} {unit} from {x_ref:g} {unit}; {value:.3g} {U} a tone keeps it within "
+           f"{100 * settings.travel_fraction:g} % of the {room:.3g} {unit} to the nearer end of "
+           f"the travel [{env.y_min:.4g}, {env.y_max:.4g}] {unit}")
+    return _Budget(value, why), spent
 
 
 def _pm(value: float | None, sd: float | None, label: str, unit: str) -> str:

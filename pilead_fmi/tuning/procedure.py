@@ -14,7 +14,7 @@ from ..errors import CannotFinish, InputError, PlantFailed
 from ..session import Session
 from .baseline import compare, ziegler_nichols
 from .guards import guard_lead, pi_room
-from .loop_gain import check_range, loop_gain
+from .loop_gain import check_range, loop_gain, tuning_settings
 from .margins import loop_robustness, robustness
 from .results import PARTS, TuningResult
 from .runs import gain_unit, run_lengthened, run_once
@@ -30,8 +30,10 @@ def pilead(session: Session, st: TuningSettings, result: TuningResult, kp0: floa
     needs it, and the paper's Lead is checked on the PI-Lead loop predicted from it
     (:mod:`.guards`) before it is run on the axis."""
     k = kp0
+    found = result.loop_gain is not None and result.loop_gain.source == "found"
     for attempt in range(st.k_retries + 1):
-        result.ti_search, result.Ti = integrator_time(session, st, k)
+        result.ti_search, result.Ti = integrator_time(session, st, k, _too_high(session, k,
+                                                                                found))
         try:
             result.gain = gain(session, st, k, result.Ti, result.ti_search.omega)
             break
@@ -121,6 +123,18 @@ def _room(session: Session, st: TuningSettings, result: TuningResult) -> None:
     _measure(session, st, result, "PI")
 
 
+def _too_high(session: Session, k: float, found: bool) -> str:
+    """What to do where step 1 diverges even after backing off, for this k: a found k was
+    taken from P steps that may have saturated the drive; a given one is the user's."""
+    unit = gain_unit(session)
+    if found:
+        return (f"the loop gain k = {k:.4g} {unit} found from the P steps is too high for a PI "
+                f"on this plant: give --kp0 {k / 3:.3g} (a third of it), or a smaller step "
+                "(--x-ref nearer the rest position) where the drive saturates on it")
+    return (f"the loop gain k = {k:.4g} {unit} is too high for this plant: give a lower --kp0 "
+            "(or --kp0 auto to find it)")
+
+
 def _part(session: Session, result: TuningResult, name: str, fn: Callable[[], Any]) -> bool:
     """Run one part; a part that cannot conclude is recorded, and the others go on. A plant
     that failed (the FMU, not the method) stops them all."""
@@ -150,6 +164,8 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
     result = result if result is not None else TuningResult(st)
     result.loop_gain = loop_gain(session, st)
     kp0 = result.loop_gain.value
+    # The tuning step the loop gain search sized (where the drive limited the user's).
+    st = tuning_settings(st, result.loop_gain)
     _part(session, result, "pilead", lambda: pilead(session, st, result, kp0))
     if zn:
         omega = result.ti_search.omega if result.ti_search else None
@@ -225,6 +241,7 @@ def zn_only(session: Session, st: TuningSettings,
     check(session, st, press=False)
     result = result if result is not None else TuningResult(st)
     result.loop_gain = loop_gain(session, st)
+    st = tuning_settings(st, result.loop_gain)
 
     def zn_part() -> None:
         result.zn, result.pid = ziegler_nichols(session, st, result.loop_gain.value, None)

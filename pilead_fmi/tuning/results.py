@@ -30,6 +30,12 @@ class LoopGain:
     value: float
     source: str  # "given" or "found"
     runs: list[Run] = dataclasses.field(default_factory=list)
+    x_ref: float | None = None
+    """The tuning step's reference position: the user's, or halved where the drive limited
+    the P step (steps 1 and 2 and the ZN search run on it)."""
+    reason: str | None = None
+    """Why k was taken below the ultimate gain, where a sustained oscillation ended the
+    search (None: the overshoot rule found it)."""
 
 
 @dataclasses.dataclass
@@ -77,6 +83,10 @@ class TuningResult:
     pid: Controller | None = None
     evaluation: list[tuple[str, Run]] = dataclasses.field(default_factory=list)
     robustness: dict[str, Robustness] = dataclasses.field(default_factory=dict)
+    robustness_status: dict[str, dict[str, str | None]] = dataclasses.field(
+        default_factory=dict)
+    """Per loop: ``status`` ("measured", "not measured" where no excitation the travel holds
+    was found, "failed") and its ``reason``; a loop not measured does not fail the part."""
     parts: dict[str, bool] = dataclasses.field(default_factory=dict)
     """Which of :data:`PARTS` this command ran and whether each finished."""
     errors: dict[str, str] = dataclasses.field(default_factory=dict)

@@ -39,6 +39,23 @@ class TuningSettings:
         travel, and the target is then a few runs of ``k_factor`` away.
     k_factor : float
         The search for k raises (or lowers) the P gain by this factor a run.
+    k_saturation : float
+        A P run of the search for k that commands u beyond the drive's declared range for
+        more than this fraction of its ticks overshoots as the drive lets it, not as the
+        loop would: it is repeated on half the step. 2 %: the few ticks of a step's first
+        kick do not count.
+    k_step_halvings : int
+        The search for k halves the tuning step at most this many times (a sixteenth of it).
+    k_linearity : float
+        Once k is found, the same P loop on half the step: where the full step's rise time
+        exceeds the half step's by more than this fraction, the drive limits the step
+        (clipping inside its declared range, or slewing) and the search is redone on the
+        half step. 10 %: a linear loop's rise time does not depend on the step, noise moves
+        it by a few percent, friction makes the smaller step the slower one.
+    k_ultimate_ratio : float
+        A sustained oscillation above a decaying run ends the search for k (the P loop's
+        ultimate gain lies between them); k is then that gain divided by this. 3: a gain
+        margin of 9.5 dB, about where the paper's k = 300 lies on its actuator (Ku 1290).
     k_retries, k_backoff : int, float
         Where step 2 finds the band unreachable, k is divided by ``k_backoff`` and steps 1
         and 2 redone, at most ``k_retries`` times: a lag-dominated plant reaches the band
@@ -129,6 +146,10 @@ class TuningSettings:
     k_overshoot: float = 10.0
     k_start: float = 0.05
     k_factor: float = 1.5
+    k_saturation: float = 0.02
+    k_step_halvings: int = 4
+    k_linearity: float = 0.1
+    k_ultimate_ratio: float = 3.0
     k_retries: int = 3
     k_backoff: float = 2.0
     ti0: float = 0.1
@@ -252,7 +273,11 @@ _CHECKS: tuple[Check, ...] = (
                               ("periods", 1000.0, " periods"), ("refine", 0.5, ""))),
     *(Check(name, _whole(low), _WHOLE.format(low=low))
       for name, low in (("max_runs", 1), ("backoffs", 0), ("k_retries", 0),
-                        ("pid_filter_order", 1), ("seed", 0))),
+                        ("k_step_halvings", 0), ("pid_filter_order", 1), ("seed", 0))),
+    Check("k_saturation", _inside(0, 1, closed_high=True), "must lie in (0, 1] (got {v})"),
+    Check("k_linearity", _inside(0, 10, closed_high=True), "must lie in (0, 10] (got {v})"),
+    Check("k_ultimate_ratio", _inside(1, 100, closed_high=True),
+          "must lie in (1, 100] (got {v})"),
     *(Check(name, _reference, _REFERENCE) for name in ("x_ref", "zn_x_ref", "compare_x_ref")),
     Check("compare_steps", _reference, _REFERENCE, each=True),
     Check("kp0", lambda v, _: v is None or v == "auto" or _positive(v, _),

@@ -80,11 +80,14 @@ def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
 
 def ultimate_search(session: Session, st: TuningSettings, start: float, factor: float,
                     make: Callable[[float], Controller], x_ref: float, label: str,
-                    name: str, unit: str, first_omega: float | None) -> Ultimate:
+                    name: str, unit: str, first_omega: float | None,
+                    too_high: str | None = None) -> Ultimate:
     """Raise a parameter by ``factor`` from ``start`` until the run stops decaying, then
     refine to ``st.refine`` where the fitted growth per cycle crosses 1.
 
     ``make`` builds the controller for a value; larger values are less stable.
+    ``too_high`` is the remedy named where the first runs do not decay even after backing
+    off (default: a lower --kp0).
     """
     runs: list[tuple[float, Run]] = []
     omega = first_omega
@@ -103,9 +106,10 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     run = trial(value, f"{label}", st.coarse_periods)
     while not run.response.decays:
         if backed_off >= st.backoffs:
+            hint = too_high or ("the loop gain is too high for this plant; give a lower "
+                                "--kp0 (or --kp0 auto)")
             raise CannotFinish(f"{label}: the loop does not decay even at {name} = {value:.4g} "
-                               f"{unit} after backing off {backed_off} times: the loop gain is "
-                               "too high for this plant; give a lower --kp0 (or --kp0 auto)")
+                               f"{unit} after backing off {backed_off} times: {hint}")
         backed_off += 1
         value /= 2.0
         session.note(f"{label}: the first run at {name} = {2 * value:.4g} {unit} does not decay "

@@ -1,0 +1,101 @@
+/*
+ * A linear servo K exp(-s tau) / (s (T s + 1)) behind a drive that clips and slews (tests
+ * only): the command is clipped to +-clip (which may lie inside the declared +-10 V of the
+ * input, as a drive whose supply is lower than its command range does) and the applied
+ * voltage moves by at most slew V/s (0: no rate limit). Between the drive and the sensor
+ * the plant is linear_servo's, integrated exactly for the applied voltage held over a
+ * tick; the applied voltage is an output (u_applied). Co-simulation only.
+ */
+#define MODEL_NAME "clipping_drive"
+#define MODEL_DESCRIPTION "Linear servo behind a drive that clips at +-clip and slews at slew V/s"
+#define MODEL_STOP_TIME 2.0
+
+#define MODEL_VARIABLES(X)                                                                     \
+    X(time, REAL, INDEPENDENT, CONTINUOUS, "s", 0.0, NAN, NAN, "Simulation time")              \
+    X(command, REAL, INPUT, CONTINUOUS, "V", 0.0, -10.0, 10.0, "Drive command")               \
+    X(load, REAL, INPUT, CONTINUOUS, "V", 0.0, NAN, NAN, "Input-referred disturbance")        \
+    X(position, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Measured output")             \
+    X(position_true, REAL, OUTPUT, CONTINUOUS, "m", 0.0, NAN, NAN, "Output without the sensor") \
+    X(u_applied, REAL, OUTPUT, CONTINUOUS, "V", 0.0, NAN, NAN, "Voltage the drive applies")  \
+    X(gain, REAL, PARAMETER, FIXED, "m/(V.s)", 0.07, -1e3, 1e3, "Velocity gain K")             \
+    X(lag, REAL, PARAMETER, FIXED, "s", 0.016, 1e-6, 1e3, "Time constant T")                  \
+    X(dead_time, REAL, PARAMETER, FIXED, "s", 0.012, 0.0, 1.0, "Dead time tau")               \
+    X(clip, REAL, PARAMETER, FIXED, "V", 10.0, 1e-6, 1e6, "The drive clips its command here")  \
+    X(slew, REAL, PARAMETER, FIXED, "V/s", 0.0, 0.0, 1e9, "Slew-rate limit (0: none)")        \
+    X(noise_amplitude, REAL, PARAMETER, FIXED, "m", 0.0, 0.0, 1.0, "Uniform sensor noise")    \
+    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0, "Noise seed")           \
+    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")   \
+    X(p0, REAL, PARAMETER, FIXED, "m", 0.0, -1e3, 1e3, "Initial position")                    \
+    X(rate, REAL, LOCAL, CONTINUOUS, "m/s", 0.0, NAN, NAN, "Velocity")
+
+#include <stdlib.h>
+
+#include "pilead_model.h"
+#include "sensor.h"
+
+PILEAD_DEFINE_MODEL
+
+typedef struct {
+    Sensor sensor;
+} State;
+
+Status model_initialize(Instance *inst) {
+    State *s = calloc(1, sizeof *s);
+    if (!s) return ST_FATAL;
+    inst->model = s;
+    V(position_true) = V(p0);
+    V(rate) = 0.0;
+    V(u_applied) = 0.0;
+    if (sensor_init(&s->sensor, V(dead_time), V(sample_period), V(noise_amplitude), 0.0, V(seed),
+                    V(position_true)) != 0)
+        return ST_FATAL;
+    V(position) = s->sensor.output;
+    return ST_OK;
+}
+
+static void advance(Instance *inst, double u, double h) {
+    double w_inf = V(gain) * u;
+    double e = exp(-h / V(lag));
+    V(position_true) += w_inf * h + (V(rate) - w_inf) * V(lag) * (1.0 - e);
+    V(rate) = w_inf + (V(rate) - w_inf) * e;
+}
+
+/* The drive: clipped to +-clip, then moved towards it by at most slew h. */
+static double drive(Instance *inst, double h) {
+    double u = V(command) + V(load);
+    double c = V(clip);
+    u = u > c ? c : u < -c ? -c : u;
+    if (V(slew) > 0.0) {
+        double d = u - V(u_applied), m = V(slew) * h;
+        u = V(u_applied) + (d > m ? m : d < -m ? -m : d);
+    }
+    return u;
+}
+
+Status model_do_step(Instance *inst, double t, double h) {
+    State *s = inst->model;
+    double t_end = t + h;
+    if (h / s->sensor.period > PILEAD_MAX_WORK) {
+        log_message(inst, ST_ERROR, "logStatusError", "a step of %g s is too long", h);
+        return ST_ERROR;
+    }
+    double u = drive(inst, h);
+    V(u_applied) = u;
+    while (t < t_end) {
+        double next = (double)s->sensor.k * s->sensor.period;
+        double t_to = next > t && next < t_end - 1e-9 * s->sensor.period ? next : t_end;
+        advance(inst, u, t_to - t);
+        t = t_to;
+        sensor_update(&s->sensor, t, V(position_true));
+    }
+    V(position) = s->sensor.output;
+    return ST_OK;
+}
+
+void model_free(Instance *inst) {
+    State *s = inst->model;
+    if (!s) return;
+    sensor_free(&s->sensor);
+    free(s);
+    inst->model = NULL;
+}
