@@ -13,7 +13,8 @@ import numpy as np
 from .errors import CannotFinish, InputError
 
 __all__ = ["MODES", "Amplitude", "Multisine", "RobustnessSettings", "amplitude",
-           "crossover_estimate", "design", "discarded_periods", "random_phases", "tone_grid"]
+           "crossover_estimate", "design", "discarded_periods", "random_phases",
+           "refined_design", "tone_grid"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +68,12 @@ class RobustnessSettings:
         the operating point to the nearer end of the travel (a linear loop's swing scales
         with the amplitude; half leaves room for the periods' crest factors and the step's
         own overshoot).
+    refine_ratio, refine_spacing, refine_periods : a used point whose |L| (or |S|) exceeds
+        both neighbours' and their mean by more than ``refine_ratio`` is a sharp peak (a
+        resonance of damping 0.03 is 6 % wide, half the grid's 12 % spacing, and the grid
+        steps over it: a gain margin 3.7 dB off); the band between its neighbours is measured
+        again in a second run, every harmonic of a period whose harmonics lie
+        ``refine_spacing`` of the peak apart, over ``refine_periods`` periods.
     distortion_note : a median nonlinear distortion above this fraction of |S| between half
         the crossover and twice the phase crossing is reported: the margins are then those of
         the plant's best linear approximation at this excitation, and change with its
@@ -93,6 +100,9 @@ class RobustnessSettings:
     distortion_note: float = 0.02
     travel_probe: float = 0.125
     travel_fraction: float = 0.5
+    refine_ratio: float = 1.1
+    refine_spacing: float = 0.01
+    refine_periods: int = 3
 
     def __post_init__(self) -> None:
         if self.periods < 2:
@@ -357,6 +367,31 @@ def design(omega_c: float, dt: float, start: int, settings: RobustnessSettings) 
     """
     N, h = tone_grid(omega_c, dt, settings)
     return Multisine(int(start), N, tuple(int(x) for x in h), 1.0,
+                     tuple(float(p) for p in random_phases(h, N, settings)))
+
+
+def refined_design(bands: Sequence[tuple[float, float]], dt: float, start: int,
+                   settings: RobustnessSettings) -> Multisine:
+    """The multisine of the second, denser run over ``bands`` (rad/s), 1 V a tone: every
+    harmonic inside them of a period whose harmonics lie ``refine_spacing`` x the lowest
+    band's top apart (at most ``max_period``).
+
+    Parameters
+    ----------
+    bands : the (lo, hi) bands around sharp peaks (:func:`pilead_fmi.robustness.sharp_peaks`).
+    dt : the tick, s.
+    start : the tick at which the excitation begins.
+    settings : ``refine_spacing``, ``max_period``, the phases.
+    """
+    step = settings.refine_spacing * min(hi for _, hi in bands)
+    period_s = min(2.0 * math.pi / step, settings.max_period)
+    N = int(round(period_s / dt))
+    d = 2.0 * math.pi / (N * dt)
+    h = sorted({k for lo, hi in bands for k in range(max(1, math.ceil(lo / d)),
+                                                      min(math.floor(hi / d), N // 2 - 1) + 1)})
+    if not h:
+        raise CannotFinish("robustness: the bands to refine hold no harmonic")
+    return Multisine(int(start), N, tuple(h), 1.0,
                      tuple(float(p) for p in random_phases(h, N, settings)))
 
 

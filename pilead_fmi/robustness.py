@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -39,14 +40,16 @@ from .excitation import (
     design,
     discarded_periods,
     random_phases,
+    refined_design,
     tone_grid,
 )
 from .spline import Spline
 
 __all__ = ["MODES", "Amplitude", "FrequencyResponse", "MarginValues", "Margins", "Multisine",
            "RobustnessSettings", "amplitude", "crossover_estimate", "design",
-           "discarded_periods", "estimate", "frequency_response", "margins", "random_phases",
-           "rest", "tone_grid", "uncertainty"]
+           "discarded_periods", "estimate", "frequency_response", "from_response", "margins",
+           "merge", "random_phases", "refined_design", "rest", "sharp_peaks", "tone_grid",
+           "uncertainty", "wrap_deg"]
 
 
 # -- the reading ---------------------------------------------------------------------------
@@ -331,6 +334,9 @@ class Margins:
     periods: int
     amplitude_why: str = ""
     run_index: int | None = None
+    refined: tuple[tuple[float, float], ...] = ()
+    """The bands (rad/s) around sharp peaks of |L| measured again on a denser grid, in a
+    second run (:func:`sharp_peaks`); their points replace the coarse grid's there."""
 
     @property
     def distortion(self) -> float:
@@ -360,6 +366,7 @@ class Margins:
             "period": self.excitation.period, "tones": len(self.excitation.harmonics),
             "periods": self.periods, "discarded": self.discard,
             "points_used": int(np.sum(r.used)), "index": self.run_index,
+            "refined": [list(b) for b in self.refined],
             "points": [{"omega": float(r.omega[i]), "re": float(L[i].real),
                         "im": float(L[i].imag), "coherence": float(r.coherence[i]),
                         "snr": float(r.snr[i]), "distortion": float(r.distortion[i]),
@@ -434,6 +441,67 @@ def estimate(u: np.ndarray, excitation: Multisine, discard: int, dt: float,
     values = margins(fr.omega[fr.used], fr.S[fr.used])
     return Margins(values, uncertainty(fr, settings), fr, excitation, discard, P,
                    amplitude_why, run_index)
+
+
+def sharp_peaks(response: FrequencyResponse, settings: RobustnessSettings
+                ) -> list[tuple[float, float]]:
+    """Bands around the sharp peaks of |L| and of |S| that the grid may step over: a used
+    point whose magnitude exceeds both its used neighbours', and their mean by more than
+    ``refine_ratio`` (a lightly damped resonance; a loop's own broad peak of |S| does not),
+    spans from the neighbour below to the neighbour above.
+
+    Parameters
+    ----------
+    response : the coarse run's frequency response.
+    settings : ``refine_ratio``.
+
+    Returns
+    -------
+    The bands (lo, hi) in rad/s, merged where they overlap; empty where none.
+    """
+    u = np.flatnonzero(response.used)
+    w = response.omega[u]
+    bands: list[tuple[float, float]] = []
+    for mag in (np.abs(response.L[u]), np.abs(response.S[u])):
+        for k in range(1, len(u) - 1):
+            if mag[k] > mag[k - 1] and mag[k] > mag[k + 1] and \
+                    mag[k] > settings.refine_ratio * 0.5 * (mag[k - 1] + mag[k + 1]):
+                bands.append((float(w[k - 1]), float(w[k + 1])))
+    merged: list[tuple[float, float]] = []
+    for lo, hi in sorted(bands):
+        if merged and lo <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(hi, merged[-1][1]))
+        else:
+            merged.append((lo, hi))
+    return merged
+
+
+def merge(coarse: FrequencyResponse, fine: FrequencyResponse,
+          bands: Sequence[tuple[float, float]]) -> FrequencyResponse:
+    """The coarse response with its points inside ``bands`` replaced by the fine run's."""
+    def inside(w: np.ndarray) -> np.ndarray:
+        return np.any([(w >= lo) & (w <= hi) for lo, hi in bands], axis=0)
+
+    keep, take = ~inside(coarse.omega), inside(fine.omega)
+    fields = ("omega", "S", "se", "sd_nl", "coherence", "snr", "used")
+    parts = {f: np.concatenate([getattr(coarse, f)[keep], getattr(fine, f)[take]])
+             for f in fields}
+    order = np.argsort(parts["omega"], kind="stable")
+    return FrequencyResponse(**{f: v[order] for f, v in parts.items()})
+
+
+def from_response(fr: FrequencyResponse, excitation: Multisine, discard: int, periods: int,
+                  settings: RobustnessSettings, amplitude_why: str = "",
+                  run_index: int | None = None,
+                  refined: tuple[tuple[float, float], ...] = ()) -> Margins:
+    """The :class:`Margins` of a (merged) frequency response."""
+    if int(np.sum(fr.used)) < 4:
+        raise CannotFinish(f"robustness: only {int(np.sum(fr.used))} of {len(fr.omega)} points "
+                           f"reach an SNR of {settings.min_snr:g}: the excitation is too small "
+                           "against the noise")
+    values = margins(fr.omega[fr.used], fr.S[fr.used])
+    return Margins(values, uncertainty(fr, settings), fr, excitation, discard, periods,
+                   amplitude_why, run_index, refined)
 
 
 def rest(u: np.ndarray, fraction: float) -> tuple[float, float]:

@@ -275,3 +275,64 @@ class SampledPlant:
         gms = [-20 * math.log10(mag[i]) for i in neg if mag[i] < 1]
         return {"stable": self.pole_radius(c) < 1.0, "pm_deg": min(pms) if pms else None,
                 "gm_db": min(gms) if gms else None, "ms": float(np.max(1 / np.abs(1 + L)))}
+# -- the resonant servo (tests/models/resonant_servo), through python-control ---------------
+
+
+def resonant_plant(K: float, T: float, wp: float, zp: float, wz: float, zz: float):
+    """The continuous plant of tests/models/resonant_servo without its dead time, as a
+    python-control state-space system (the model's own realisation)."""
+    import control
+
+    a0, a1 = wp * wp, 2 * zp * wp
+    if wz > 0:
+        g = wp * wp / (wz * wz)
+        d, b1, b0 = g, g * (2 * zz * wz - a1), a0 * (1 - g)
+    else:
+        d, b1, b0 = 0.0, 0.0, a0
+    A = np.array([[0, 1, 0, 0], [-a0, -a1, 0, 0], [K * b0 / T, K * b1 / T, -1 / T, 0],
+                  [0, 0, 1, 0]], dtype=float)
+    B = np.array([[0], [1], [K * d / T], [0]], dtype=float)
+    return control.ss(A, B, np.array([[0, 0, 0, 1.0]]), 0)
+
+
+def resonant_loop(c: Controller, plant: dict, w: np.ndarray) -> np.ndarray:
+    """L(exp(j w dt)) of the sampled loop around the resonant servo: the plant's ZOH
+    discretisation by python-control, its dead time in whole samples, the controller as
+    the loop discretises it."""
+    import control
+
+    Gd = control.c2d(resonant_plant(plant["gain"], plant["lag"], plant["wp"], plant["zp"],
+                                    plant["wz"], plant["zz"]), DT, "zoh")
+    z = np.exp(1j * np.asarray(w, dtype=np.float64) * DT)
+    Ad, Bd, Cd = (np.asarray(m, dtype=float) for m in (Gd.A, Gd.B, Gd.C))
+    x = np.linalg.solve(z[:, None, None] * np.eye(len(Ad)) - Ad, np.broadcast_to(
+        Bd.astype(complex), (len(z), *Bd.shape)))[:, :, 0]
+    G = (x @ Cd[0]) * z ** (-int(round(plant["dead_time"] / DT)))
+    d = c.discretize(DT)
+    n = len(d.B)
+    if n:
+        x = np.linalg.solve(z[:, None, None] * np.eye(n) - d.A, np.broadcast_to(
+            d.B.astype(complex)[:, None], (len(z), n, 1)))[:, :, 0]
+        C = x @ d.C + d.D
+    else:
+        C = np.full(len(z), d.D)
+    return C * G
+
+
+def resonant_margins(c: Controller, plant: dict) -> dict[str, float | None]:
+    """The exact gain margin (dB), Ms and phase margin (deg, at the crossover nearest -1)
+    of the sampled loop around the resonant servo, on a grid dense enough (300 000 points
+    up to the Nyquist frequency, 0.004 % apart) that they are known to well under 0.01 dB
+    and 0.01 %."""
+    w = np.logspace(-1, math.log10(0.999 * NYQUIST), 300_000)
+    L = resonant_loop(c, plant, w)
+    ph = np.unwrap(np.angle(L))
+    band = np.floor((ph - math.pi) / (2 * math.pi))
+    cross = np.flatnonzero(band[:-1] != band[1:])
+    g = -20 * np.log10(np.abs(L[cross]))
+    g = g[g > 0]
+    lm = np.log(np.abs(L))
+    xc = np.flatnonzero((lm[:-1] >= 0) != (lm[1:] >= 0))
+    pm = [abs(math.remainder(180 + math.degrees(ph[i]), 360)) for i in xc]
+    return {"gm_db": float(g.min()) if len(g) else None,
+            "ms": float(np.max(np.abs(1 / (1 + L)))), "pm_deg": min(pm) if pm else None}

@@ -118,3 +118,28 @@ def test_a_loop_the_travel_cannot_hold_is_not_measured(monkeypatch):
     status = result.robustness_status["PI-Lead"]
     assert status["status"] == "not measured" and "travel" in status["reason"]
     assert "PI-Lead" not in result.robustness
+
+
+@pytest.mark.parametrize("Kp", [800.0, 1000.0])
+def test_a_sharp_resonance_is_measured_on_a_denser_grid(resonant_servo, Kp):
+    """A stiff servo with a motor-side antiresonance / resonance at 300 / 450 rad/s (zeta
+    0.03, a peak 6 % wide): the 12 %-spaced grid stepped over it and read the gain margin
+    0.9 dB high (Kp 800) or 0.8 dB low (Kp 1000). A second run measures the band around
+    the peak on every harmonic 1 % apart; the margins then read the exact sampled loop's
+    (python-control's ZOH discretisation)."""
+    from groundtruth import resonant_margins
+
+    plant = {"gain": 0.07, "lag": 0.016, "dead_time": 0.002, "wp": 450.0, "zp": 0.03,
+             "wz": 300.0, "zz": 0.03}
+    c = Controller.pi(Kp, 0.15)
+    runner, setup = open_plant(PlantSpec(fmu=str(resonant_servo), **WIRING, params=plant))
+    with runner.plant:
+        s = Session(runner, setup)
+        r = loop_robustness(s, TuningSettings(), rb.MODES["full"], "PI", c)
+    exact = resonant_margins(c, plant)
+    v = r.margins.values
+    assert r.margins.refined and r.margins.refined[0][0] < 450 < r.margins.refined[0][1]
+    assert any(run.experiment.step == "robustness (refine)" for run in s.runs)
+    assert abs(v.gm_db - exact["gm_db"]) < 0.1  # the bound is 1 dB
+    assert within(v.ms, exact["ms"], 0.005)  # the bound is 3 %
+    assert abs(v.pm_deg - exact["pm_deg"]) < 0.1

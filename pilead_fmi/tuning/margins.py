@@ -159,6 +159,11 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
             budgeted.why if budgeted is not None else f"halved from {amp.why}")
     m = rb.estimate(run.trace.u, excitation, discard, dt, settings, amplitude_why=why_amp,
                     run_index=run.index)
+    bands = rb.sharp_peaks(m.response, settings)
+    if bands:
+        m, spent = _refine(session, settings, name, controller, x_ref, m, bands, start, settle,
+                           u0, u_range, sigma_u, source)
+        duration += spent
     v, sd = m.values, m.sd
     left = int(len(m.response.omega) - m.response.used.sum())
     session.note(f"robustness of {name}: " + ", ".join(filter(None, [
@@ -173,6 +178,42 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
                      "this excitation, and they change with its amplitude; the uncertainties "
                      "include the distortion", WARNING)
     return Robustness(m, op, run, duration)
+
+
+def _refine(session: Session, settings: rb.RobustnessSettings, name: str,
+            controller: Controller, x_ref: float, m: rb.Margins,
+            bands: list[tuple[float, float]], start: int, settle: float, u0: float,
+            u_range: tuple[float, float], sigma_u: float, source: str
+            ) -> tuple[rb.Margins, float]:
+    """The margins with the bands around sharp peaks of |L| measured again, denser, in a
+    second run (the coarse ones where that run cannot be read); and its plant time."""
+    setup = session.setup
+    dt = session.runs[-1].trace.dt
+    fine = rb.refined_design(bands, dt, start, settings)
+    P = settings.refine_periods
+    amp = rb.amplitude(fine, u0, u_range, sigma_u, settings, source, periods=P)
+    # No louder than the coarse run's tones: its amplitude held the travel.
+    exc = fine.scaled(min(amp.value, m.excitation.amplitude * math.sqrt(
+        len(m.excitation.harmonics) / len(fine.harmonics))))
+    discard = rb.discarded_periods(fine.period, settle / dt, settings)
+    ticks = start + (discard + P) * fine.period
+    w = fine.omegas(dt)
+    where = ", ".join(f"{lo:.4g}-{hi:.4g}" for lo, hi in bands)
+    session.note(f"robustness of {name}: |L| peaks sharply in {where} rad/s, where the grid "
+                 f"may step over it: {len(w)} tones {w[1] - w[0]:.3g} rad/s apart there, "
+                 f"{P} periods of {fine.period * dt:.3g} s")
+    run = session.run(Experiment(controller, x_ref, ticks * dt, x0=setup.x0, u_ff=setup.u_ff,
+                                 step="robustness (refine)", excitation=exc))
+    spent = run.trace.n * dt
+    why = _unusable(run, exc, setup.u_range)
+    if why is not None:
+        session.note(f"robustness of {name}: the refining run {run.index} {why}: the coarse "
+                     "grid's margins stand", WARNING)
+        return m, spent
+    fr = rb.frequency_response(run.trace.u, exc, discard, P, dt, settings)
+    merged = rb.merge(m.response, fr, bands)
+    return rb.from_response(merged, m.excitation, m.discard, m.periods, settings,
+                            m.amplitude_why, m.run_index, tuple(bands)), spent
 
 
 def _left_travel(run: Run) -> bool:
