@@ -68,7 +68,7 @@ class RobustnessSettings:
         the operating point to the nearer end of the travel (a linear loop's swing scales
         with the amplitude; half leaves room for the periods' crest factors and the step's
         own overshoot).
-    refine_ratio, refine_spacing, refine_periods : a used point whose |L| (or |S|) exceeds
+    refine_ratio, refine_spacing, refine_periods : a used point whose |L| exceeds
         both neighbours' and their mean by more than ``refine_ratio`` is a sharp peak (a
         resonance of damping 0.03 is 6 % wide, half the grid's 12 % spacing, and the grid
         steps over it: a gain margin 3.7 dB off); the band between its neighbours is measured

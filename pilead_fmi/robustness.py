@@ -445,10 +445,10 @@ def estimate(u: np.ndarray, excitation: Multisine, discard: int, dt: float,
 
 def sharp_peaks(response: FrequencyResponse, settings: RobustnessSettings
                 ) -> list[tuple[float, float]]:
-    """Bands around the sharp peaks of |L| and of |S| that the grid may step over: a used
-    point whose magnitude exceeds both its used neighbours', and their mean by more than
-    ``refine_ratio`` (a lightly damped resonance; a loop's own broad peak of |S| does not),
-    spans from the neighbour below to the neighbour above.
+    """Bands around the sharp peaks of |L| that the grid may step over: a used point whose
+    |L| exceeds both its used neighbours', and their mean by more than ``refine_ratio`` (a
+    lightly damped resonance: a loop without one has |L| falling all the way up), spans
+    from the neighbour below to the neighbour above.
 
     Parameters
     ----------
@@ -462,11 +462,11 @@ def sharp_peaks(response: FrequencyResponse, settings: RobustnessSettings
     u = np.flatnonzero(response.used)
     w = response.omega[u]
     bands: list[tuple[float, float]] = []
-    for mag in (np.abs(response.L[u]), np.abs(response.S[u])):
-        for k in range(1, len(u) - 1):
-            if mag[k] > mag[k - 1] and mag[k] > mag[k + 1] and \
-                    mag[k] > settings.refine_ratio * 0.5 * (mag[k - 1] + mag[k + 1]):
-                bands.append((float(w[k - 1]), float(w[k + 1])))
+    mag = np.abs(response.L[u])
+    for k in range(1, len(u) - 1):
+        if mag[k] > mag[k - 1] and mag[k] > mag[k + 1] and \
+                mag[k] > settings.refine_ratio * 0.5 * (mag[k - 1] + mag[k + 1]):
+            bands.append((float(w[k - 1]), float(w[k + 1])))
     merged: list[tuple[float, float]] = []
     for lo, hi in sorted(bands):
         if merged and lo <= merged[-1][1]:
