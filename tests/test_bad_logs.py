@@ -128,6 +128,7 @@ def test_tampered_metadata_is_refused_naming_the_field(real_log, tmp_path, path,
     assert needle in str(exc.value)
 
 
+@pytest.mark.slow
 def test_a_tampered_log_is_one_line_and_exit_2(real_log, tmp_path):
     for i, edit in enumerate([dict(metadata=put("settings.ti0", "0.1")),
                               dict(message=put("seed", "x")),

@@ -16,6 +16,7 @@ from pilead_fmi.loop import ABORT_REASONS, Envelope, Experiment, simulate
 from pilead_fmi.runners import open_plant
 
 
+@pytest.mark.slow
 def test_bench_smoke(actuator, tmp_path, capsys):
     del actuator  # built into the session's cache, where the bench finds it
     out = tmp_path / "bench.json"

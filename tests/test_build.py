@@ -57,6 +57,7 @@ def test_fmu_steps_through_fmpy(fmus, model, version):
     assert np.all(np.isfinite(res[res.dtype.names[1]]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model,version", [(m, v) for m, v in ALL if m != "faulty"])
 def test_model_exchange_through_fmpy_agrees_with_co_simulation(fmus, model, version):
     """Another importer (fmpy's own, with CVode and its event handling) runs our Model

@@ -36,6 +36,7 @@ def test_unknown_option_is_one_line_exit_2():
         "pilead-fmi: error: unrecognized arguments: --kp00 3 (see --help)"]
 
 
+@pytest.mark.slow
 def test_the_quick_exit_still_cleans_up_and_flushes(tmp_path, actuator):
     """The console script ends with os._exit after its exit handlers: the plant's process
     started ahead and never taken (a wrong setting stops tune before it opens the plant) is
@@ -93,6 +94,7 @@ def test_the_command_line_gives_blas_one_thread_unless_the_user_chose(actuator):
         assert done.stdout.split() == [want, "True"]
 
 
+@pytest.mark.slow
 def test_zn_alone_with_json_on_stdout(tmp_path, capsys):
     assert main(["zn", "--log", "off", "--no-plots", "--json", "-", "--log-dir",
                  str(tmp_path)]) == 0
@@ -118,6 +120,7 @@ def test_an_output_folder_that_is_a_file_is_refused_before_anything_runs(tmp_pat
     assert taken.read_text() == "{}" and not list(tmp_path.glob("*/"))
 
 
+@pytest.mark.slow
 def test_a_result_json_that_cannot_be_written_keeps_the_session(tmp_path, capsys):
     """The --json file passed the check before the session, and the disk is full when it is
     written: one line saying where the result is; the session's result and plots are kept."""

@@ -29,6 +29,7 @@ def command_lines(markdown: str) -> list[list[str]]:
             if "pilead-fmi " in ln and "[" not in ln and "<" not in ln]
 
 
+@pytest.mark.slow
 def test_readme_python_blocks_run(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)  # the session folders land here
     blocks = python_blocks((ROOT / "README.md").read_text())
@@ -41,7 +42,8 @@ def test_readme_python_blocks_run(tmp_path, monkeypatch, capsys):
 
 
 @pytest.mark.parametrize("module", ["errors", "checks", "wiring", "tuning", "control", "analysis",
-                                    "session", "runners", "api"])
+                                    "session", "runners",
+                                    pytest.param("api", marks=pytest.mark.slow)])  # sessions
 def test_docstring_examples_run(module, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     found = doctest.testmod(importlib.import_module(f"pilead_fmi.{module}"),

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from pilead_fmi.record import read_session
 
@@ -17,6 +18,7 @@ def pilead(*args: str) -> subprocess.CompletedProcess:
                           text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_an_fmu_that_needs_1_ms_runs_at_dt_1_ms(faulty, tmp_path):
     wiring = ["--fmu", str(faulty), "--input", "u", "--output", "y", "--kp0", "30",
               "--travel=-1,1", "--param", "min_step=0.001", "--robustness", "off",
@@ -42,6 +44,7 @@ def test_an_fmu_that_needs_1_ms_runs_at_dt_1_ms(faulty, tmp_path):
         assert replayed.get(k) == live.get(k)
 
 
+@pytest.mark.slow
 def test_dt_is_checked_where_it_enters(tmp_path):
     for bad in ("0", "-1e-4", "0.5", "1.5e-7", "nan"):
         done = pilead("zn", "--model", "linear_servo", "--kp0", "300", f"--dt={bad}",

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from pilead_fmi.analysis import lowpass
 
@@ -24,6 +25,7 @@ print(json.dumps({"hidden": hidden, "y": y, "after": "scipy.linalg" in sys.modul
 """
 
 
+@pytest.mark.slow
 def test_numba_loads_without_scipy_linalg_and_the_kernels_read_the_same():
     done = subprocess.run([sys.executable, "-c", FRESH], capture_output=True, text=True,
                           check=True)

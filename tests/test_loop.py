@@ -56,6 +56,7 @@ def test_fast_and_reference_paths_agree(fmus, version):
                            equal_nan=True), name
 
 
+@pytest.mark.slow
 def test_compiled_kernel_cached_across_processes(actuator):
     """A new process loads the compiled kernel from numba's cache (the FMU's functions are
     arguments, not baked-in addresses) and computes the same trace."""

@@ -106,6 +106,7 @@ def test_rk4_error_falls_as_h4(fmus):
     assert all(14 < r < 19 for r in ratios), (err, ratios)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_fast_and_reference_me_paths_agree_bit_for_bit(fmus, version):
     """The reference path runs the integrator's source through fmpy's FMU2Model/FMU3Model
@@ -225,6 +226,7 @@ def test_zero_inductance_needs_co_simulation(fmus):
         assert actuator_step(p, 0.1).aborted is None
 
 
+@pytest.mark.slow
 def test_the_tuner_cannot_tell_me_from_cs(fmus, tmp_path):
     """The whole procedure on the linear servo, once through each interface: the same
     experiments, verdicts and results (ME's traces differ from the exact ones by 1e-13 m)."""

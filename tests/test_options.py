@@ -47,6 +47,7 @@ def positionals(tmp_path_factory, actuator) -> dict[str, list[str]]:
     return {"replay": [str(log)], "inspect": [str(actuator)], "batch": [str(matrix)]}
 
 
+@pytest.mark.slow
 def test_every_option_refuses_bad_values_without_a_traceback(positionals, tmp_path, capsys,
                                                              monkeypatch):
     monkeypatch.chdir(tmp_path)

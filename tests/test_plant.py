@@ -79,6 +79,7 @@ def test_zip_entry_outside_its_folder(faulty, tmp_path, capsys):
     assert not (tmp_path / "evil.sh").exists()
 
 
+@pytest.mark.slow
 def test_no_binary_for_this_platform_names_the_file_and_the_ones_it_has(faulty, tmp_path,
                                                                        capsys):
     bad = repack(faulty, tmp_path / "x.fmu", drop=lambda n: n.startswith("binaries/"),
@@ -101,6 +102,7 @@ def me_only(xml: str) -> str:
     return re.sub(r"<CoSimulation[^>]*(/>|>.*?</CoSimulation>)", "", xml, flags=re.S)
 
 
+@pytest.mark.slow
 def test_an_interface_the_fmu_lacks_is_one_line(faulty, fmus, tmp_path, capsys):
     code, err = run_cli([*TUNE, "--fmu", str(faulty), "--interface", "me"], capsys, tmp_path)
     line = one_line(err)
@@ -116,6 +118,7 @@ def test_an_interface_the_fmu_lacks_is_one_line(faulty, fmus, tmp_path, capsys):
     assert "use --interface me or auto" in line
 
 
+@pytest.mark.slow
 def test_missing_fmi_function(faulty, tmp_path, capsys):
     stub = tmp_path / "stub.c"
     stub.write_text('const char* fmi2GetVersion(void) { return "2.0"; }\n'
@@ -135,12 +138,14 @@ def test_unknown_variable_lists_close_matches(faulty, tmp_path, capsys):
     assert code == 2 and "no output 'yy'" in line and "did you mean y" in line
 
 
+@pytest.mark.slow
 def test_wrong_causality(faulty, tmp_path, capsys):
     args = ["tune", "--input", "y", "--output", "u", "--kp0", "100", "--log", "off"]
     code, err = run_cli([*args, "--fmu", str(faulty)], capsys, tmp_path)
     assert code == 2 and "causality" in one_line(err)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version,old,new", [(2, '<Real unit="m" />', "<Integer />"),
                                              (3, '<Float64 name="y"', '<Float32 name="y"')])
 def test_wrong_output_type(fmus, tmp_path, capsys, version, old, new):
@@ -170,6 +175,7 @@ def test_fmu_that_cannot_take_the_loop_step(faulty, tmp_path, capsys):
     assert "minimum of 0.001 s" in line and "it takes one of 0.001 s" in line
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("extra,where", [([], "at an end of"), (["--u-ff", "20"], "outside")])
 def test_a_rest_input_the_drive_cannot_hold_is_refused(faulty, tmp_path, capsys, extra, where):
     """A 0..10 V drive resting at u = 0 pushes one way only: every P run left the travel
@@ -181,6 +187,7 @@ def test_a_rest_input_the_drive_cannot_hold_is_refused(faulty, tmp_path, capsys,
         f"{where} the drive's range [0, 10] V")
 
 
+@pytest.mark.slow
 def test_fmu_that_fails_its_first_step_at_any_tick_is_not_told_to_change_it(faulty, tmp_path,
                                                                            capsys):
     """An FMU whose parameters make every step fail: the tick is not the fault (it was a
@@ -199,6 +206,7 @@ def test_unknown_parameter(faulty, tmp_path, capsys):
     assert code == 2 and "no parameter 'gainn'" in one_line(err)
 
 
+@pytest.mark.slow
 def test_fmu_error_during_a_step_names_time_and_status(faulty, tmp_path, capsys):
     code, err = run_cli([*TUNE, "--fmu", str(faulty), "--param", "fail_time=0.25"], capsys,
                         tmp_path)
@@ -244,6 +252,7 @@ def array_u(xml: str) -> str:
                   count=1)
 
 
+@pytest.mark.slow
 def test_array_port_is_one_line(fmus, tmp_path, capsys):
     bad = edited(fmus, tmp_path, 3, array_u)
     code, err = run_cli([*TUNE, "--fmu", str(bad)], capsys, tmp_path)
@@ -253,6 +262,7 @@ def test_array_port_is_one_line(fmus, tmp_path, capsys):
         Plant(bad, "d", "y", start_values={"u": 1.0})
 
 
+@pytest.mark.slow
 def test_clocks_are_one_line(fmus, tmp_path, capsys):
     clock = ('<Clock name="tick" valueReference="99" causality="input" variability="discrete" '
              'intervalVariability="constant" intervalDecimal="0.001"/>')
@@ -278,6 +288,7 @@ def fixed_step(step: float, variable: bool = False):
     return edit
 
 
+@pytest.mark.slow
 def test_declared_step_the_loop_cannot_take_is_refused_before_anything_runs(fmus, tmp_path,
                                                                             capsys):
     bad = edited(fmus, tmp_path, 2, fixed_step(0.001))
@@ -358,6 +369,7 @@ def test_whole_numbers_for_integer_parameters(fmus, tmp_path):
         Plant(bad, "u", "y", start_values={"fail_status": 2.5})
 
 
+@pytest.mark.slow
 def test_settable_before_initialisation_as_fmpy_judges(fmus, tmp_path, capsys):
     """What FMI lets be set before initialisation (an input, or a non-constant with an exact
     or approximate start) is what pilead-fmi lets through, on every variable of our FMUs and
@@ -383,6 +395,7 @@ def test_settable_before_initialisation_as_fmpy_judges(fmus, tmp_path, capsys):
     assert p.u_ff_variable == "u_ff"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model,param,value,range_", [
     ("vcm_actuator", "sample_period", "0", "[1e-06, 1] s"),
     ("vcm_actuator", "substep", "1e-12", "[1e-07, 0.001] s"),
@@ -428,6 +441,7 @@ def test_inspect_shows_structural_parameters_and_dimensions_as_valid_json(fmus, 
 # -- nothing runs or is written outside what the user named --------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("identifier", ["../../../tmp/evil", "/tmp/evil", "a b", ""])
 def test_a_model_identifier_must_be_a_plain_file_name(faulty, tmp_path, capsys, identifier):
     bad = repack(faulty, tmp_path / "x.fmu",
@@ -468,6 +482,7 @@ def test_a_link_in_the_archive_is_refused(faulty, tmp_path, capsys):
     assert code == 2 and "'resources/passwd' is a symbolic link" in one_line(err)
 
 
+@pytest.mark.slow
 def test_a_zip_bomb_is_refused_before_extraction(faulty, tmp_path, capsys, monkeypatch):
     bomb = repack(faulty, tmp_path / "bomb.fmu")
     with zipfile.ZipFile(bomb, "a", zipfile.ZIP_DEFLATED) as z:
@@ -512,6 +527,7 @@ def test_an_interrupted_extraction_leaves_nothing_and_a_killed_one_is_swept(faul
     assert not list(root.glob(".extract-*"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["fifo", "directory", "device"])
 def test_a_fifo_device_or_directory_is_refused_without_blocking(tmp_path, kind):
     path = {"directory": tmp_path, "device": Path("/dev/null"),

@@ -220,6 +220,7 @@ def test_odd_output_names_get_fields_and_keep_their_names(tmp_path, small):
         parse_ros1_schema("uint32 experiment\nstring name\n")
 
 
+@pytest.mark.slow
 def test_summary_log_has_experiments_and_no_ticks(tmp_path, small, capsys):
     path = tmp_path / "summary.mcap"
     with SessionRecorder(path, "summary", {"command": "tune"}) as rec:
@@ -271,6 +272,7 @@ def library_commits(path: Path) -> list[int]:
     return seen
 
 
+@pytest.mark.slow
 def test_truncated_file_keeps_every_committed_experiment(small, tmp_path):
     full = read_session(small.path)
     data = small.path.read_bytes()
@@ -298,6 +300,7 @@ def test_truncated_file_keeps_every_committed_experiment(small, tmp_path):
             same_trace(full.experiments[rec.index].trace, rec.trace)
 
 
+@pytest.mark.slow
 def test_killed_session_replays_against_with_a_warning(small, tmp_path, capsys, actuator):
     ends = commit_ends(small.path)
     part = tmp_path / "killed.mcap"
@@ -320,6 +323,7 @@ class Interrupting:
         return self.inner.run(experiment, index, seed)
 
 
+@pytest.mark.slow
 def test_ctrl_c_finishes_the_file(tmp_path, actuator):
     runner, setup = open_plant()
     try:
@@ -341,6 +345,7 @@ def test_ctrl_c_finishes_the_file(tmp_path, actuator):
 # -- replay --------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_replay_reproduces_the_live_result(live, tmp_path, capsys):
     code, out, err = run_cli(capsys, "replay", live.path, "--json", tmp_path / "replay.json",
                              "--log-dir", tmp_path, "--no-plots")
@@ -360,6 +365,7 @@ def test_replay_reproduces_the_live_result(live, tmp_path, capsys):
     assert len(own.experiments) == want["experiments"]
 
 
+@pytest.mark.slow
 def test_replay_with_another_band(live, tmp_path, capsys):
     """Another permanent band reads the same experiments differently; where it would need an
     experiment that never ran, replay says which and stops (exit 3)."""
@@ -378,6 +384,7 @@ def test_replay_with_another_band(live, tmp_path, capsys):
     assert "cannot answer experiment" in line and "needs a live run" in line
 
 
+@pytest.mark.slow
 def test_replay_into_a_file_as_its_folder_is_refused_before_it_runs(live, tmp_path, capsys):
     taken = tmp_path / "taken"
     taken.write_text("")
@@ -386,6 +393,7 @@ def test_replay_into_a_file_as_its_folder_is_refused_before_it_runs(live, tmp_pa
     assert out == "" and taken.read_text() == ""
 
 
+@pytest.mark.slow
 def test_replay_of_a_truncated_live_log_stops_where_the_log_ends(live, tmp_path, capsys):
     ends = commit_ends(live.path)
     part = tmp_path / "half.mcap"
@@ -420,6 +428,7 @@ def test_log_runner_answers_by_specification(small):
 # -- a model against the log ------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_against_the_builtin_fmu_reproduces_its_log(small, fmus, tmp_path, capsys, version):
     out_json = tmp_path / "against.json"
@@ -436,6 +445,7 @@ def test_against_the_builtin_fmu_reproduces_its_log(small, fmus, tmp_path, capsy
     assert "rms_error" in out and "peak_error" in out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("how,interface", [({"dt": 1e-3}, "CoSimulation"),
                                            ({"interface": "me"}, "ModelExchange")])
 def test_against_runs_the_model_as_the_log_ran_it(tmp_path, capsys, actuator, how, interface):
@@ -459,6 +469,7 @@ def test_against_runs_the_model_as_the_log_ran_it(tmp_path, capsys, actuator, ho
     assert data["peak_error"] <= 1e-12
 
 
+@pytest.mark.slow
 def test_against_a_log_written_by_another_program(small, tmp_path, capsys, actuator):
     """A bench program's log in our documented schema: its own field order, only some fields,
     the mcap library's own writer, no metadata; experiment messages with just their index."""
@@ -504,6 +515,7 @@ def test_against_a_log_written_by_another_program(small, tmp_path, capsys, actua
 # -- bad input ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_bad_inputs_give_one_line_and_exit_2(tmp_path, capsys, small, actuator):
     text = tmp_path / "notes.mcap"
     text.write_text("not an mcap file\n")

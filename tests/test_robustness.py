@@ -379,6 +379,7 @@ TOLERANCE = {"pm_deg": 2.0, "gm_db": 0.5}  # absolute, deg and dB
 RELATIVE = {"ms": 0.03, "delay_margin": 0.05}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise", [0.0, 1e-5], ids=["noise-free", "noisy"])
 @pytest.mark.parametrize("servo", list(SERVOS))
 def test_margins_on_the_linear_servo(servo, noise, servo_controllers):
@@ -400,6 +401,7 @@ def test_margins_on_the_linear_servo(servo, noise, servo_controllers):
     assert [run.experiment.step for run in s.runs] == ["robustness (step)", "robustness"] * 3
 
 
+@pytest.mark.slow
 def test_uncertainty_covers_the_error_at_ten_times_the_noise(servo_controllers):
     K, T, tau, _ = SERVOS["core"]
     controllers = servo_controllers["core"]
@@ -416,6 +418,7 @@ def test_uncertainty_covers_the_error_at_ten_times_the_noise(servo_controllers):
         assert abs(m.values.pm_deg - exact["pm_deg"]) <= TOLERANCE["pm_deg"]
 
 
+@pytest.mark.slow
 def test_quick_margins_on_the_linear_servo(servo_controllers):
     K, T, tau, _ = SERVOS["core"]
     controllers = servo_controllers["core"]
@@ -432,6 +435,7 @@ def test_quick_margins_on_the_linear_servo(servo_controllers):
 # -- the robustness part of the procedure -----------------------------------------------------
 
 
+@pytest.mark.slow
 def test_tune_measures_every_loop_on_the_linear_servo(tmp_path, capsys):
     K, T, tau, _ = SERVOS["core"]
     code = main(["tune", "--model", "linear_servo", "--kp0", "300", "--robustness", "quick",
@@ -459,6 +463,7 @@ def test_tune_measures_every_loop_on_the_linear_servo(tmp_path, capsys):
     assert steps.index("robustness (step)") < steps.index("comparison")
 
 
+@pytest.mark.slow
 def test_robustness_off_and_bad_values(tmp_path, capsys):
     code = main(["zn", "--model", "linear_servo", "--kp0", "300", "--robustness", "off",
                  "--log", "off", "--no-plots", "--log-dir", str(tmp_path), "--json",

@@ -33,6 +33,7 @@ def within(value, target, tol):
     return abs(value / target - 1) <= tol
 
 
+@pytest.mark.slow
 def test_lands_where_the_paper_landed(paper_session):
     r = paper_session.result
     assert within(r["omega_pi_bar"], 32.26, 0.10)
@@ -48,6 +49,7 @@ def test_lands_where_the_paper_landed(paper_session):
         assert ev[("PI-Lead", x, False)]["overshoot"] < ev[("PI", x, False)]["overshoot"]
 
 
+@pytest.mark.slow
 def test_result_json_has_the_documented_fields(paper_session):
     r = paper_session.result
     for key in ("schema_version", "tool_version", "ti_search", "omega_pi_bar", "omega_gc_bar",
@@ -82,6 +84,7 @@ def test_result_json_has_the_documented_fields(paper_session):
             "result.json"} <= names
 
 
+@pytest.mark.slow
 def test_robustness_of_the_tuned_loops(paper_session):
     r = paper_session.result
     assert list(r["robustness"]) == ["PI", "PI-Lead", "PID"]
@@ -103,6 +106,7 @@ def test_robustness_of_the_tuned_loops(paper_session):
     assert "Robustness, measured" in paper_session.text
 
 
+@pytest.mark.slow
 def test_plots_leave_the_users_matplotlib_alone(paper_session, tmp_path):
     """From a notebook: the figures are Figures of their own, drawn by Agg, never pyplot's,
     so the user's backend stays and their figures stay open."""
@@ -124,6 +128,7 @@ def test_plots_leave_the_users_matplotlib_alone(paper_session, tmp_path):
     assert all(f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in files)
 
 
+@pytest.mark.slow
 def test_the_figure_process_draws_from_thinned_traces(paper_session):
     """The session's PNGs come from a process of their own, sent the result with its traces
     thinned: every drawn channel's extremes, the first and last tick kept, a tenth of the
@@ -160,6 +165,7 @@ def test_the_figure_process_draws_from_thinned_traces(paper_session):
 LINEAR = [(0.07, 0.016, 0.012, 300.0), (0.04, 0.01, 0.02, 400.0)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("K,T,tau,kp0", LINEAR)
 def test_ground_truth_on_the_linear_servo(K, T, tau, kp0):
     runner, setup = open_plant(PlantSpec(model="linear_servo",
@@ -181,6 +187,7 @@ def test_ground_truth_on_the_linear_servo(K, T, tau, kp0):
     assert pm_lead > pm_pi
 
 
+@pytest.mark.slow
 def test_robust_to_sensor_noise_over_seeds():
     values = {"omega_pi_bar": [], "Kp": []}
     for seed in range(5):
@@ -218,11 +225,13 @@ def run(args, tmp_path, capsys):
     (["--ti-factor", "0.9"], "--ti-factor: must be greater than 1"),
     (["--permanent-band", "1.1,1.2"], "--permanent-band: must satisfy 0 < LO <= 1 <= HI"),
 ])
+@pytest.mark.slow
 def test_bad_settings_are_usage_errors(args, needle, tmp_path, capsys):
     code, err = run(["tune", *args], tmp_path, capsys)
     assert code == 2 and len(err) == 1 and needle in err[0]
 
 
+@pytest.mark.slow
 def test_a_built_in_plant_without_a_stroke_takes_any_reference(tmp_path, capsys):
     """The envelope of a built-in plant without end stops comes from the session's reference
     positions, as another FMU's does (it was x0 +- 3 x 0.015 m whatever they were)."""
@@ -235,6 +244,7 @@ def test_a_built_in_plant_without_a_stroke_takes_any_reference(tmp_path, capsys)
     assert kept["plant"]["envelope"]["y_max"] > 0.06
 
 
+@pytest.mark.slow
 def test_plant_that_never_stops_decaying(tmp_path, capsys):
     code, err = run(["tune", "--model", "linear_servo", "--param", "dead_time=0",
                      "--param", "lag=0.001", "--kp0", "100", "--ti-factor", "1.05"],
@@ -244,6 +254,7 @@ def test_plant_that_never_stops_decaying(tmp_path, capsys):
     assert kept["completed"] is False and len(kept["ti_search"]) == 40
 
 
+@pytest.mark.slow
 def test_plant_that_diverges_even_after_backing_off(tmp_path, capsys):
     code, err = run(["tune", "--model", "linear_servo", "--kp0", "5000"], tmp_path, capsys)
     assert code == 3 and "does not decay even at" in err[-1] and "backing off 3" in err[-1]
@@ -252,6 +263,7 @@ def test_plant_that_diverges_even_after_backing_off(tmp_path, capsys):
     assert all(math.isclose(r["omega_pi"], 10 / 2**i) for i, r in enumerate(kept["ti_search"]))
 
 
+@pytest.mark.slow
 def test_band_unreachable_lowers_k_and_redoes_steps_1_and_2(tmp_path, capsys):
     # Lag-dominated (T / tau = 30), from a quarter of the ultimate P gain: at that k no Kp
     # reaches the band at the Ti of eq. (3.2); from half of it one does.
@@ -273,6 +285,7 @@ def test_band_unreachable_lowers_k_and_redoes_steps_1_and_2(tmp_path, capsys):
     assert kept["ti_search"][0]["index"] > step1[0]["index"]
 
 
+@pytest.mark.slow
 def test_parts_are_independent(tmp_path):
     # No gain in the band (a scan of +-1 %) and no second try: the PI-Lead steps fail,
     # the ZN baseline and its step response still run, and what finished is kept.
@@ -290,6 +303,7 @@ def test_parts_are_independent(tmp_path):
     assert "Kp" not in kept
 
 
+@pytest.mark.slow
 def test_loop_gain_found_on_the_actuator(tmp_path):
     out = api.tune(settings=TuningSettings(kp0="auto"), log="off", log_dir=tmp_path,
                    plots=False, progress=False)

@@ -117,6 +117,7 @@ def step(runner: ChildRunner, kp: float, duration: float, seed: int = 1):
     return runner.run(exp, 0, seed)
 
 
+@pytest.mark.slow
 def test_dotted_names_wire_the_loop_and_the_seed_reaches_the_fmu(servo):
     setup = servo.setup
     assert setup.u_range == (-24.0, 24.0) and setup.units == UNITS and setup.notes == ()
@@ -135,6 +136,7 @@ def test_dotted_names_wire_the_loop_and_the_seed_reaches_the_fmu(servo):
     assert any(m.endswith("seed 2") for m in printed)  # sensor.seed as the run was given
 
 
+@pytest.mark.slow
 def test_a_dotted_parameter_changes_the_plant(dc_servo, servo):
     heavy = ChildRunner(PlantSpec(fmu=str(dc_servo), **PORTS, params={"motor.J": 2 * MOTOR["J"]}),
                         references=(X_REF,))
@@ -151,6 +153,7 @@ def test_a_dotted_parameter_changes_the_plant(dc_servo, servo):
     assert any("J = 7.6e-05 kg.m2" in m for m in printed)  # what the FMU itself says it got
 
 
+@pytest.mark.slow
 def test_a_value_outside_the_declared_range_is_refused(dc_servo, tmp_path, capsys):
     """Refused before anything runs, naming the range (else the FMU refuses it itself at
     initialisation, exit 3, or, with a vendor's looser check, runs as a nonsense plant)."""
@@ -160,6 +163,7 @@ def test_a_value_outside_the_declared_range_is_refused(dc_servo, tmp_path, capsy
     assert code == 2 and "motor.J" in line and "1e-07, 0.01" in line, line
 
 
+@pytest.mark.slow
 def test_the_fmus_own_refusal_reaches_the_user_in_one_line(dc_servo, tmp_path, capsys):
     """A value inside every declared range that the FMU refuses at initialisation: its own
     words (through its FMI logger, which must be on) are the explanation, on one line."""
@@ -185,6 +189,7 @@ def limit_cycle(servo):
     return 2 * math.pi / np.mean(np.diff(times)), run
 
 
+@pytest.mark.slow
 def test_the_servo_has_the_fast_saturated_limit_cycle(limit_cycle):
     omega, run = limit_cycle
     assert np.mean(np.abs(run.u) > 24) > 0.2  # the command leaves the drive's range ...
@@ -206,6 +211,7 @@ def zn_cli(dc_servo, tmp_path_factory):
     return done, next(logs.glob("*/session.mcap"))
 
 
+@pytest.mark.slow
 def test_zn_sees_the_limit_cycle_and_reads_tu_from_it(zn_cli, limit_cycle):
     done, _ = zn_cli
     assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
@@ -224,6 +230,7 @@ def test_zn_sees_the_limit_cycle_and_reads_tu_from_it(zn_cli, limit_cycle):
     assert abs(Tu * w180 / (2 * math.pi) - 1) < 0.01 and abs(data["zn"]["Ku"] / ku - 1) < 0.02
 
 
+@pytest.mark.slow
 def test_the_fmus_prints_go_to_the_session_log_not_stdout(zn_cli):
     done, log_path = zn_cli
     data = json.loads(done.stdout)  # valid JSON: the banner is not in it
@@ -239,6 +246,7 @@ def test_the_fmus_prints_go_to_the_session_log_not_stdout(zn_cli):
 # -- the procedure in the plant's units and range ----------------------------------------
 
 
+@pytest.mark.slow
 def test_tune_finds_the_loop_gain_from_the_declared_range_in_declared_units(dc_servo,
                                                                            tmp_path):
     out = api.tune(PlantSpec(fmu=str(dc_servo), **PORTS), SHORT, log="full", log_dir=tmp_path,
@@ -279,6 +287,7 @@ def test_tune_finds_the_loop_gain_from_the_declared_range_in_declared_units(dc_s
     assert pid["metrics"]["u_peak"] > 24 and "saturated" in text
 
 
+@pytest.mark.slow
 def test_a_matrix_over_a_dotted_parameter(dc_servo, tmp_path, capsys):
     """CI over the vendor's inertia: ``params."motor.J"`` reaches the FMU in every scenario,
     as the Tu of each (the sampled loop's exact 2 pi / omega_180, within 2.5 %) shows."""
@@ -326,6 +335,7 @@ criteria = ["zn.Tu in [{0.975 * tu[6e-5]:.6g}, {1.025 * tu[6e-5]:.6g}]"]
 # -- a fast, lightly damped P loop whose short ringing a slow-axis low-pass would hide ------
 
 
+@pytest.mark.slow
 def test_a_short_fast_ringing_reads_the_same_with_sensor_noise(ringing_axis):
     """The bare axis of tests/vendor/ringing_axis.py at Kp = 111: its P step rings near
     111 Hz with about 90 % overshoot and is gone within 0.2 s of the 2 s run. The spectrum of

@@ -115,6 +115,7 @@ def test_settings_name_their_field_without_command_line_spelling():
     assert str(err.value).startswith("kp_range: 2 to 1 is empty or does not contain 1")
 
 
+@pytest.mark.slow
 def test_the_command_line_spells_the_field_as_its_option(actuator, tmp_path, capsys):
     args = ["tune", "--fmu", str(actuator), "--input", "u", "--output", "x_meas",
             "--param", "mass=1", "--log", "off", "--no-plots", "--log-dir", str(tmp_path)]
@@ -152,6 +153,7 @@ AXIS = ["--input", "command", "--output", "position", "--disturbance", "load",
         "--true-output", "position_true", "--seed-param", "seed"]
 
 
+@pytest.mark.slow
 def test_a_vendor_fmu_tunes_in_its_own_units_range_and_press(vendor, tmp_path, capsys):
     code = main(["tune", "--fmu", str(vendor), *AXIS, "--disturbance-force", "0.5",
                  "--param", "noise_amplitude=2e-5", "--log", "off", "--no-plots",
@@ -192,6 +194,7 @@ def test_the_true_output_and_the_seed_reach_the_fmu(vendor):
     assert note.startswith("the seed (--seed) has no effect on axis.fmu")
 
 
+@pytest.mark.slow
 def test_the_press_needs_a_force_where_the_weight_is_unknown(tmp_path):
     short = TuningSettings(kp0=300.0, periods=6, min_duration=0.4, max_duration=3.0,
                            step_duration=0.6, compare_steps=(0.01,), refine=0.05,
@@ -208,6 +211,7 @@ def test_the_press_needs_a_force_where_the_weight_is_unknown(tmp_path):
         "PI", "PI-Lead"]
 
 
+@pytest.mark.slow
 def test_figures_are_labelled_in_the_plants_units(vendor, tmp_path):
     short = TuningSettings(periods=6, min_duration=0.4, max_duration=3.0, step_duration=0.6,
                            compare_steps=(0.01,), refine=0.05, disturbance_start=0.3,
@@ -235,6 +239,7 @@ def test_figures_are_labelled_in_the_plants_units(vendor, tmp_path):
     (["--x-ref", "0.06", "--travel=0,0.05"], "--x-ref: the reference position 0.06 rad lies "
                                              "outside the travel"),
 ])
+@pytest.mark.slow
 def test_bad_wiring_options_are_one_line_exit_2(vendor, tmp_path, capsys, args, line):
     wiring = ["--input", "command", "--output", "position"]
     code = main(["tune", "--fmu", str(vendor), *wiring, *args, "--log", "off", "--no-plots",
@@ -243,6 +248,7 @@ def test_bad_wiring_options_are_one_line_exit_2(vendor, tmp_path, capsys, args, 
     assert code == 2 and err.startswith(f"pilead-fmi tune: error: {line}"), err
 
 
+@pytest.mark.slow
 def test_the_press_on_a_plant_without_a_disturbance_input_is_refused(vendor, tmp_path, capsys):
     code = main(["tune", "--fmu", str(vendor), "--input", "command", "--output", "position",
                  "--disturbance-force", "0.5", "--log", "off", "--quiet", "--log-dir",
@@ -253,6 +259,7 @@ def test_the_press_on_a_plant_without_a_disturbance_input_is_refused(vendor, tmp
                                  "(disturbance), or leave the force out")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("quiet", [["--quiet"], []], ids=["quiet", "progress"])
 def test_no_range_and_no_gain_says_which_to_give(faulty, tmp_path, capsys, quiet):
     """One line, progress or not: the setting is checked before the session's notes (the
@@ -264,6 +271,7 @@ def test_no_range_and_no_gain_says_which_to_give(faulty, tmp_path, capsys, quiet
                                         "declares no range for its input")
 
 
+@pytest.mark.slow
 def test_progress_off_a_terminal_is_a_line_per_experiment(tmp_path, capsys):
     """As in CI: stderr is a pipe. A line per experiment as it ends, each decision once."""
     args = ["zn", "--model", "linear_servo", "--kp0", "300", "--log", "off", "--no-plots",
