@@ -1,10 +1,11 @@
 """What the package is made of: every module it imports is a declared dependency (and only
-the tests' are test dependencies), modules use each other's public names only, and the
-built-in plants are one list."""
+the tests' are test dependencies), modules use each other's public names only and import
+each other in no cycle, and the built-in plants are one list."""
 
 from __future__ import annotations
 
 import ast
+import importlib
 import importlib.metadata
 import sys
 import tomllib
@@ -58,6 +59,75 @@ def test_modules_use_each_others_public_names_only():
                for alias in node.names
                if alias.name.startswith("_") and not alias.name.startswith("__")]
     assert private == []
+
+
+def _module(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module(p): p for p in PACKAGE.rglob("*.py")}
+
+
+def _run_time_imports(name: str) -> set[str]:
+    """The package's modules that ``name`` imports when it runs: at its top and inside its
+    functions (where a deferred import still closes a cycle once called), not under
+    ``if TYPE_CHECKING:``. A name taken from a package with lazy exports (``from pilead_fmi
+    import tune``) imports the module that holds it."""
+    path = MODULES[name]
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and getattr(child.test, "id", getattr(
+                    child.test, "attr", None)) == "TYPE_CHECKING":
+                child = ast.Module(body=child.orelse, type_ignores=[])
+            elif isinstance(child, ast.Import):
+                found.update(a.name for a in child.names)
+            elif isinstance(child, ast.ImportFrom):
+                base = child.module or ""
+                if child.level:
+                    up = package.split(".")[:len(package.split(".")) - child.level + 1]
+                    base = ".".join(up + ([child.module] if child.module else []))
+                lazy = getattr(importlib.import_module(base), "_EXPORTS", {}) \
+                    if base in MODULES and MODULES[base].name == "__init__.py" else {}
+                for a in child.names:
+                    sub = f"{base}.{a.name}"
+                    found.add(sub if sub in MODULES else
+                              f"{base}.{lazy[a.name]}" if a.name in lazy else base)
+            visit(child)
+
+    visit(ast.parse(path.read_text()))
+    return {m for m in found if m in MODULES and m != name}
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Depth first: a module met again on the current path closes a cycle."""
+    cycles: list[list[str]] = []
+    done: set[str] = set()
+
+    def walk(m: str, path: list[str]) -> None:
+        if m in path:
+            cycles.append(path[path.index(m):] + [m])
+        elif m not in done:
+            for n in sorted(graph[m]):
+                walk(n, [*path, m])
+            done.add(m)
+
+    for start in sorted(graph):
+        walk(start, [])
+    return cycles
+
+
+def test_no_module_imports_another_in_a_cycle():
+    """api -> runners -> replay -> api was one (runners imported replay in a function): each
+    module can be read, and loaded, after the ones it uses."""
+    graph = {m: _run_time_imports(m) for m in MODULES}
+    assert "pilead_fmi.session" in graph["pilead_fmi.runners"]  # the walk sees imports
+    assert "pilead_fmi.api" in graph["pilead_fmi.batch.scenario"]  # and lazy exports
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
+    assert _cycles(graph) == []
 
 
 def test_the_built_in_plants_are_one_list():

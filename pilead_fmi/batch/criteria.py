@@ -144,40 +144,57 @@ def check_criterion(c: Criterion, procedure: str) -> None:
         if node == ANY:
             break
         if kind == "key":
-            if isinstance(node, list):
-                raise CriterionError(f"{seen} is a list: select an element with [INDEX] or "
-                                     f"[KEY=VALUE] before .{arg}")
-            if not isinstance(node, dict) or arg not in node:
-                keys = sorted(node) if isinstance(node, dict) else []
-                hint = did_you_mean(arg, keys)
-                where = f"{seen} has" if seen else "the result has"
-                what = f"a {procedure} scenario's result has" if not seen else where
-                raise CriterionError(
-                    f"{what} no {arg!r}: {hint}" + (f"known are {', '.join(keys)}" if keys
-                                                     else f"{seen} is a {node}"))
-            node = node[arg]
+            node = _key_node(node, arg, seen, procedure)
             seen = f"{seen}.{arg}" if seen else arg
         else:
             if not isinstance(node, list):
                 raise CriterionError(f"{seen} is not a list: it cannot take [...]")
             node = node[0]
             if kind == "select":
-                for key, value in arg:
-                    if key not in node or isinstance(node[key], dict | list):
-                        keys = [k for k, v in node.items() if isinstance(v, str)]
-                        raise CriterionError(f"the elements of {seen} cannot be selected by "
-                                             f"{key!r}: use {', '.join(keys)}")
-                    want = node[key]
-                    got = N if is_number(value) else B if isinstance(value, bool) else S
-                    if want != got:
-                        raise CriterionError(f"{seen}[{key}=...] takes a {want}, got "
-                                             f"{value!r}")
-                    if seen == "evaluation" and key == "controller":
-                        names = PROCEDURE_CONTROLLERS[procedure]
-                        if value not in names:
-                            raise CriterionError(f"a {procedure} scenario evaluates "
-                                                 f"{', '.join(names)}, not {value!r}")
+                _check_selection(node, arg, seen, procedure)
             seen += "[...]"
+    _check_comparison(c, node, seen)
+
+
+def _key_node(node: Any, key: str, seen: str, procedure: str) -> Any:
+    """The schema under ``.key`` of the schema ``node`` (at the path ``seen``)."""
+    if isinstance(node, list):
+        raise CriterionError(f"{seen} is a list: select an element with [INDEX] or "
+                             f"[KEY=VALUE] before .{key}")
+    if not isinstance(node, dict) or key not in node:
+        keys = sorted(node) if isinstance(node, dict) else []
+        hint = did_you_mean(key, keys)
+        where = f"{seen} has" if seen else "the result has"
+        what = f"a {procedure} scenario's result has" if not seen else where
+        raise CriterionError(
+            f"{what} no {key!r}: {hint}" + (f"known are {', '.join(keys)}" if keys
+                                            else f"{seen} is a {node}"))
+    return node[key]
+
+
+def _check_selection(element: dict[str, Any], pairs: Sequence[tuple[str, Any]], seen: str,
+                     procedure: str) -> None:
+    """``[KEY=VALUE,...]`` on the list at ``seen``, whose elements have the schema
+    ``element``: each key a plain field of the element, each value of its type."""
+    for key, value in pairs:
+        if key not in element or isinstance(element[key], dict | list):
+            keys = [k for k, v in element.items() if isinstance(v, str)]
+            raise CriterionError(f"the elements of {seen} cannot be selected by "
+                                 f"{key!r}: use {', '.join(keys)}")
+        want = element[key]
+        got = N if is_number(value) else B if isinstance(value, bool) else S
+        if want != got:
+            raise CriterionError(f"{seen}[{key}=...] takes a {want}, got "
+                                 f"{value!r}")
+        if seen == "evaluation" and key == "controller":
+            names = PROCEDURE_CONTROLLERS[procedure]
+            if value not in names:
+                raise CriterionError(f"a {procedure} scenario evaluates "
+                                     f"{', '.join(names)}, not {value!r}")
+
+
+def _check_comparison(c: Criterion, node: Any, seen: str) -> None:
+    """The value at the path (of the schema ``node``) can be compared by ``c.op``."""
     if isinstance(node, dict | list):
         raise CriterionError(f"{seen} is a {'table' if isinstance(node, dict) else 'list'}, not "
                              "a value: name a key inside it")

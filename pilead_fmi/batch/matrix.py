@@ -413,7 +413,23 @@ def _expand(base: Draft, axes: list[Axis], data: Mapping[str, Any],
         for a, k in zip(axes, choice, strict=True):
             _apply(d, a, k)
         combos.append((choice, d))
+    combos = _exclude(combos, data, axes, names, errors)
 
+    drafts = [d for _, d in combos]
+    for d in drafts:
+        d.id = _axes_id(d.axes) or "scenario"
+    for n, table in enumerate(data.get("include", [])):
+        d = _include(n, table, base, combos, drafts, axes, names, errors)
+        if d is not None:
+            drafts.append(d)
+    _distinct_ids(drafts, errors)
+    return drafts
+
+
+def _exclude(combos: list[tuple[tuple[int, ...], Draft]], data: Mapping[str, Any],
+             axes: list[Axis], names: Mapping[str, Axis],
+             errors: MatrixErrors) -> list[tuple[tuple[int, ...], Draft]]:
+    """The combinations that no ``[[exclude]]`` matches (one that matches none is an error)."""
     for n, table in enumerate(data.get("exclude", [])):
         where: TomlPath = ("exclude", n)
         want = _axis_keys(list(_leaves(table, where)), where, names, errors, "exclude")
@@ -424,43 +440,44 @@ def _expand(base: Draft, axes: list[Axis], data: Mapping[str, Any],
         if len(combos) == before:
             errors.add(where, "this exclude matches no scenario: check its values against "
                        "the [matrix] axes")
+    return combos
 
-    drafts = [d for _, d in combos]
-    for d in drafts:
-        d.id = _axes_id(d.axes) or "scenario"
-    for n, table in enumerate(data.get("include", [])):
-        where = ("include", n)
-        leaves = list(_leaves(table, where))
-        want = _axis_keys([x for x in leaves if x[0] in names], where, names, errors,
-                          "include")
-        extra, ident = _from_leaves([x for x in leaves if x[0] not in names], where, errors,
-                                    allow=("id",))
-        if want is None:
-            continue
-        idv = ident.get("id")
-        if idv and (check_string(idv[0]) or not _ID.fullmatch(idv[0])):
-            errors.add(idv[1], check_string(idv[0]) or f"the id {idv[0]!r} names a folder: use "
-                       "letters, digits and . _ + = , - (not starting with .)")
-            continue
-        hits = [d for c, d in combos if want and _matches(c, want, axes)]
-        if hits and idv is None:  # extend the scenarios it matches
-            for d in hits:
-                d.merge(extra)
-            continue
-        d = base.copy()  # a scenario of its own
-        d.where = where
-        for name, (k, value, at) in want.items():
-            _apply(d, names[name], k, value, origin=at)
-        d.merge(extra)
-        d.id = idv[0] if idv else _axes_id(d.axes) or f"include-{n + 1}"
-        d.named = bool(idv)
-        if idv and any(o.id == d.id for o in drafts):
-            errors.add(idv[1], f"a scenario {d.id!r} already exists: give this include "
-                       "another id = \"...\"")
-            continue
-        drafts.append(d)
-    _distinct_ids(drafts, errors)
-    return drafts
+
+def _include(n: int, table: Any, base: Draft, combos: list[tuple[tuple[int, ...], Draft]],
+             drafts: list[Draft], axes: list[Axis], names: Mapping[str, Axis],
+             errors: MatrixErrors) -> Draft | None:
+    """The ``n``-th ``[[include]]``: it extends the scenarios whose axis values it matches
+    (None), or is a scenario of its own (returned)."""
+    where: TomlPath = ("include", n)
+    leaves = list(_leaves(table, where))
+    want = _axis_keys([x for x in leaves if x[0] in names], where, names, errors,
+                      "include")
+    extra, ident = _from_leaves([x for x in leaves if x[0] not in names], where, errors,
+                                allow=("id",))
+    if want is None:
+        return None
+    idv = ident.get("id")
+    if idv and (check_string(idv[0]) or not _ID.fullmatch(idv[0])):
+        errors.add(idv[1], check_string(idv[0]) or f"the id {idv[0]!r} names a folder: use "
+                   "letters, digits and . _ + = , - (not starting with .)")
+        return None
+    hits = [d for c, d in combos if want and _matches(c, want, axes)]
+    if hits and idv is None:  # extend the scenarios it matches
+        for d in hits:
+            d.merge(extra)
+        return None
+    d = base.copy()  # a scenario of its own
+    d.where = where
+    for name, (k, value, at) in want.items():
+        _apply(d, names[name], k, value, origin=at)
+    d.merge(extra)
+    d.id = idv[0] if idv else _axes_id(d.axes) or f"include-{n + 1}"
+    d.named = bool(idv)
+    if idv and any(o.id == d.id for o in drafts):
+        errors.add(idv[1], f"a scenario {d.id!r} already exists: give this include "
+                   "another id = \"...\"")
+        return None
+    return d
 
 
 _ID = re.compile(r"[A-Za-z0-9_+=,-][A-Za-z0-9._+=,-]*")
