@@ -85,8 +85,14 @@ def session_log(tmp_path_factory) -> Path:
     return path
 
 
-@pytest.mark.parametrize("page", [p for p in PAGES if python_blocks(p.read_text())],
-                         ids=lambda p: p.name)
+def _page(path: Path):
+    """A page with Python blocks, marked slow where they run a whole session."""
+    runs_a_session = re.search(r"\b(tune|zn|run_session)\(", path.read_text())
+    return pytest.param(path, id=path.name,
+                        marks=[pytest.mark.slow] if runs_a_session else [])
+
+
+@pytest.mark.parametrize("page", [_page(p) for p in PAGES if python_blocks(p.read_text())])
 def test_docs_python_blocks_run(page, session_log, tmp_path, monkeypatch, capsys):
     """A page's Python blocks run in order in one namespace, in a folder holding a session
     log as `session.mcap`, and print what they show."""

@@ -26,6 +26,7 @@ def within(value, target, tol):
     return abs(value / target - 1) <= tol
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("clip,declared", [(1.0, None), (0.3, (-0.3, 0.3))])
 def test_the_loop_gain_and_step_1_hold_on_a_drive_that_clips(clipping_drive, clip, declared):
     """A drive that clips inside its declared +-10 V (at 1 V), or at a declared +-0.3 V: the
@@ -51,6 +52,7 @@ def test_the_loop_gain_and_step_1_hold_on_a_drive_that_clips(clipping_drive, cli
     assert within(ult.value, w_pi, 0.03) and within(ult.omega, w_gc, 0.05)
 
 
+@pytest.mark.slow
 def test_a_sustained_oscillation_ends_the_loop_gain_search(clipping_drive):
     """A drive that clips at 0.2 V while it declares +-100 V, on the user's step (no
     halving): the clipped P step never overshoots 10 %, and the search raised k to the
@@ -120,6 +122,7 @@ def test_a_loop_the_travel_cannot_hold_is_not_measured(monkeypatch):
     assert "PI-Lead" not in result.robustness
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("Kp", [800.0, 1000.0])
 def test_a_sharp_resonance_is_measured_on_a_denser_grid(resonant_servo, Kp):
     """A stiff servo with a motor-side antiresonance / resonance at 300 / 450 rad/s (zeta

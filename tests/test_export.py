@@ -51,6 +51,7 @@ def recorded_design(session, name, **kwargs):
 # -- the difference equation ----------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_the_exported_controller_is_the_loops_difference_equation(session, name):
     """step(e) on the recorded error gives the recorded u bit for bit: the loop the tool ran
@@ -61,6 +62,7 @@ def test_the_exported_controller_is_the_loops_difference_equation(session, name)
     assert np.array_equal(u, trace.u), float(np.max(np.abs(u - trace.u)))
 
 
+@pytest.mark.slow
 def test_the_drives_limits_change_u_only_where_it_left_the_range(session):
     """With the drive's range [0, 10] V as limits (the default): the PI, whose run stayed
     inside, is unchanged; the PI-Lead, whose run went beyond, is limited and differs."""
@@ -108,6 +110,7 @@ def test_clamping_holds_the_states_while_the_error_pushes_beyond():
     assert free.x != [0.0]
 
 
+@pytest.mark.slow
 def test_another_rate_and_prewarping(session):
     """At 8 kHz the coefficients are Tustin's at 1/8000 s; prewarped at 50 Hz, C(z) equals
     C(s) there to rounding, where plain Tustin is off by its warping."""
@@ -201,6 +204,7 @@ def compile_harness(folder: Path, prefix: str) -> Path:
     return exe
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_the_c_code_reproduces_the_recorded_u(session, name, tmp_path):
     """The exported C, compiled with -Wall -Wextra -Werror -pedantic and run over the
@@ -277,6 +281,7 @@ def step_fmu(path: Path, r, y, start: dict | None = None) -> np.ndarray:
     return u
 
 
+@pytest.mark.slow
 def test_the_fmus_pass_fmpys_validation(exported):
     from fmpy.validation import validate_fmu
 
@@ -295,6 +300,7 @@ def test_the_fmus_pass_fmpys_validation(exported):
         assert float(md.defaultExperiment.stepSize) == exported.done.design.dt
 
 
+@pytest.mark.slow
 def test_the_fmus_step_the_recorded_run(session, exported):
     """FMI 2 and 3 alike, the FMU stepped on the recorded r and y gives the recorded u."""
     trace = session.runs["PI-Lead"].trace
@@ -304,6 +310,7 @@ def test_the_fmus_step_the_recorded_run(session, exported):
         assert np.max(np.abs(u - trace.u[:n])) <= 1e-12, path.name
 
 
+@pytest.mark.slow
 def test_a_gain_retuned_in_the_fmu_is_designed_anew(session, exported):
     """Kp and tau set as parameters: the FMU designs C(z) again (its own Tustin in C) and
     agrees with the Python design of the retuned controller to rounding."""
@@ -319,6 +326,7 @@ def test_a_gain_retuned_in_the_fmu_is_designed_anew(session, exported):
         assert np.max(np.abs(u - trace.u[:2000])) > 1e-3  # the retune took
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller, anti_windup", [
     (Controller.p(300.0), "none"), (Controller.pi(450, 0.31), "back-calculation"),
     (Controller.pid(774, 0.049, 0.012), "clamping")])
@@ -345,6 +353,7 @@ def test_every_kind_builds_an_fmu_that_steps_and_retunes(controller, anti_windup
         assert np.max(np.abs(u - want_retuned)) <= 1e-9 * np.max(np.abs(want_retuned))
 
 
+@pytest.mark.slow
 def test_a_pid_with_limits_takes_clamping_by_default(session, tmp_path):
     """The ZN PID's Butterworth filter puts two zeros on the unit circle: back-calculation
     cannot run on them, so the default anti-windup is clamping, and the export says so."""
@@ -359,6 +368,7 @@ def test_a_pid_with_limits_takes_clamping_by_default(session, tmp_path):
 # -- SSP and an engine we did not write -------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_ssp_wires_the_sessions_plant_and_the_controller(session, exported):
     ssp = exported.done.files["ssp"][0]
     index = session.src.comparison_index("PI-Lead")
@@ -381,6 +391,7 @@ def test_the_ssp_wires_the_sessions_plant_and_the_controller(session, exported):
     assert saved["controller"]["state_space"]["D"] == exported.done.design.D
 
 
+@pytest.mark.slow
 def test_an_ssp_alone_leaves_no_fmu_beside_it(session, tmp_path):
     done = pilead_fmi.export(session.folder, "PI", formats="ssp", out=tmp_path, fmi_versions=(2,))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pilead_pi.ssp"]
@@ -388,6 +399,7 @@ def test_an_ssp_alone_leaves_no_fmu_beside_it(session, tmp_path):
         assert "resources/pilead_pi-fmi2.fmu" in z.namelist()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_libcosim_runs_the_loop_as_the_session_ran_it(session, name, tmp_path):
     """libcosim (libcosimpy) loads the SSP and runs plant and controller FMU closed loop;
@@ -478,6 +490,7 @@ def run_cli(capsys, *argv):
     return code, out, err
 
 
+@pytest.mark.slow
 def test_the_command_writes_each_format(session, tmp_path, capsys):
     code, out, err = run_cli(capsys, "export", session.folder / "session.mcap", "PI",
                              "--formats", "json,c", "--out", tmp_path, "--rate", "8000")
@@ -499,6 +512,7 @@ def test_the_command_writes_each_format(session, tmp_path, capsys):
     (["PI", "--formats", "json,pdf"], "unknown format 'pdf'"),
     (["PI", "--limits", "3,1"], "--limits"),
 ])
+@pytest.mark.slow
 def test_bad_input_is_one_line_and_exit_2(session, tmp_path, capsys, argv, says):
     extra = [] if "--formats" in argv else ["--formats", "json"]
     code, out, err = run_cli(capsys, "export", session.folder, *argv, *extra, "--out", tmp_path)
@@ -507,6 +521,7 @@ def test_bad_input_is_one_line_and_exit_2(session, tmp_path, capsys, argv, says)
     assert len(lines) == 1 and says in lines[0], err
 
 
+@pytest.mark.slow
 def test_a_session_without_the_controller_is_refused(session, tmp_path, capsys):
     result = json.loads((session.folder / "result.json").read_text())
     del result["controllers"]["PI-Lead"]
@@ -517,6 +532,7 @@ def test_a_session_without_the_controller_is_refused(session, tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_the_api_takes_the_tunes_own_output_and_the_recommendation(session, tmp_path):
     done = pilead_fmi.export(session.out, formats=["json"], out=tmp_path)
     assert done.design.name == "PI-Lead"  # no recommendation in this result: the PI-Lead

@@ -56,6 +56,7 @@ def check_against_exact(r, plant: SampledPlant):
 DEAD_TIME = [({"lag": 0.005, "dead_time": 0.015}), ({"lag": 0.004, "dead_time": 0.02})]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("params", DEAD_TIME, ids=["T5ms-tau15ms", "T4ms-tau20ms"])
 def test_dead_time_over_lag_adapts_the_lead_and_speaks_mm(dead_time_lag, params, tmp_path,
                                                           capsys):
@@ -98,6 +99,7 @@ def two_mass_plant(params):
                                      p["w_res"], p["zeta_res"]), p["dead_time"])
 
 
+@pytest.mark.slow
 def test_a_lead_that_destabilises_a_resonance_is_not_run(two_mass, tmp_path, capsys):
     code, r, out, err = tune(two_mass, ABOVE, [], tmp_path, capsys)
     plant = two_mass_plant(ABOVE)
@@ -111,6 +113,7 @@ def test_a_lead_that_destabilises_a_resonance_is_not_run(two_mass, tmp_path, cap
     assert "not run on the axis" in out
 
 
+@pytest.mark.slow
 def test_without_robustness_the_unstable_lead_is_named_and_its_runs_show_no_metric(
         two_mass, tmp_path, capsys):
     """--robustness off: the Lead is not guarded, runs, and every run of it shows the
@@ -131,6 +134,7 @@ def test_without_robustness_the_unstable_lead_is_named_and_its_runs_show_no_metr
         assert f"{e['metrics']['overshoot']:.4g}" not in row
 
 
+@pytest.mark.slow
 def test_a_pi_without_room_gets_a_lower_gain(two_mass, tmp_path, capsys):
     code, r, out, err = tune(two_mass, NEAR, [], tmp_path, capsys)
     plant = two_mass_plant(NEAR)
