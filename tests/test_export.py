@@ -535,11 +535,14 @@ def test_a_session_without_the_controller_is_refused(session, tmp_path, capsys):
 @pytest.mark.slow
 def test_the_api_takes_the_tunes_own_output_and_the_recommendation(session, tmp_path):
     done = pilead_fmi.export(session.out, formats=["json"], out=tmp_path)
-    assert done.design.name == "PI-Lead"  # no recommendation in this result: the PI-Lead
-    result = dict(session.out.result, recommended="PI")
+    assert done.design.name == session.out.result["recommended"]["controller"]
+    result = dict(session.out.result, recommended={"controller": "PI", "why": "chosen"})
     assert pilead_fmi.export(result, formats="json", out=tmp_path).design.name == "PI"
+    older = {k: v for k, v in result.items() if k != "recommended"}
+    assert pilead_fmi.export(older, formats="json", out=tmp_path).design.name == "PI-Lead"
     with pytest.raises(InputError, match="recommends no controller"):
-        pilead_fmi.export(dict(result, recommended=None), formats="json", out=tmp_path)
+        pilead_fmi.export(dict(result, recommended={"controller": None, "why": "none ok"}),
+                          formats="json", out=tmp_path)
     ctl = done.controller()
     trace = session.runs["PI-Lead"].trace
     assert ctl.step(trace.e[0]) != 0.0

@@ -59,6 +59,8 @@ class SessionSource:
         results), the PI-Lead where the session tuned it, else the PI, else the PID."""
         if "recommended" in self.result:
             rec = self.result["recommended"]
+            if isinstance(rec, dict):  # {"controller": name or None, "why": ...}
+                rec = rec.get("controller")
             if not rec:
                 raise InputError(f"{self.label} recommends no controller (see its verdicts): "
                                  f"name the one to export ({', '.join(self.names())})",
