@@ -40,7 +40,11 @@ __all__ = ["KINDS", "Controller", "Discrete"]
 
 @dataclasses.dataclass(frozen=True)
 class Discrete:
-    """x[k+1] = A x[k] + B e[k] + Kaw (u_sat - u),  u[k] = C x[k] + D e[k]."""
+    """x[k+1] = A x[k] + B e[k] + Kaw (u_sat - u),  u[k] = C x[k] + D e[k] (+ d s[k]).
+
+    ``relay`` is empty for a linear controller, else [d, h, s0]: a relay of amplitude d and
+    hysteresis h beside the state space, its state s starting at s0 (see
+    :func:`pilead_fmi.kernel.control_step`)."""
 
     A: np.ndarray
     B: np.ndarray
@@ -49,6 +53,7 @@ class Discrete:
     Kaw: np.ndarray
     u_min: float
     u_max: float
+    relay: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,10 +62,11 @@ class Controller:
 
     Parameters
     ----------
-    kind : {"P", "PI", "PI-Lead", "PID"}
-        P, PI (eq. 3.1), PI-Lead (eqs. 3.1 and 3.6) or the ZN-PID (eq. 4.3).
+    kind : {"P", "PI", "PI-Lead", "PID", "relay"}
+        P, PI (eq. 3.1), PI-Lead (eqs. 3.1 and 3.6), the ZN-PID (eq. 4.3), or the relay of
+        the relay experiment (:mod:`pilead_fmi.relay`).
     Kp : float
-        Proportional gain, in the input's unit per output unit (V/m).
+        Proportional gain, in the input's unit per output unit (V/m); 0 for a relay.
     Ti : float, optional
         Integrator time, s.
     Td : float, optional
@@ -72,6 +78,9 @@ class Controller:
     u_min, u_max : float, optional
         Controller output limits with anti-windup (off by default, as in the paper's
         assumption iv).
+    d, h : float, optional
+        The relay's amplitude (input unit) around the rest input, and its hysteresis (output
+        unit): u = u_ff + d where e > h, u_ff - d where e < -h, unchanged between.
 
     Examples
     --------
@@ -93,10 +102,15 @@ class Controller:
     filter_hz: float | None = None
     u_min: float | None = None
     u_max: float | None = None
+    d: float | None = None
+    h: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise InputError(f"unknown controller {self.kind!r}: use one of {', '.join(KINDS)}")
+        if self.kind == "relay":
+            self._check_relay()
+            return
         need = {"P": (), "PI": ("Ti",), "PI-Lead": ("Ti", "tau", "alpha", "K_L"),
                 "PID": ("Ti", "Td", "filter_order", "filter_hz")}[self.kind]
         for name in ("Kp", *need):
@@ -105,6 +119,15 @@ class Controller:
                 raise InputError(f"{self.kind} controller needs {name} > 0 (got {value})")
         if self.kind == "PI-Lead" and not 0 < self.alpha < 1:
             raise InputError(f"Lead alpha must lie in (0, 1) (got {self.alpha})")
+
+    def _check_relay(self) -> None:
+        for name, ok in (("d", lambda v: v > 0), ("h", lambda v: v >= 0)):
+            value = getattr(self, name)
+            if value is None or not math.isfinite(value) or not ok(value):
+                raise InputError(f"relay needs {name} {'>' if name == 'd' else '>='} 0 "
+                                 f"(got {value})")
+        if self.Kp != 0 or self.u_min is not None or self.u_max is not None:
+            raise InputError("a relay has no Kp and no output limits: give d and h only")
 
     # -- constructors in the paper's terms ---------------------------------------------------
 
@@ -130,6 +153,14 @@ class Controller:
         """Kp (1 + 1/(Ti s) + Td s) F(s) with a Butterworth F(s), eq. (4.3)."""
         return cls("PID", Kp, Ti, Td, filter_order=filter_order, filter_hz=filter_hz)
 
+    @classmethod
+    def relay(cls, d: float, h: float) -> Controller:
+        """The relay of the relay experiment (Astrom and Hagglund 1984): u = u_ff + d where
+        e > h, u_ff - d where e < -h, its last value between; u_ff until e first leaves the
+        band. Nonlinear: it has no transfer function, and the loop runs it beside the state
+        space (:func:`pilead_fmi.kernel.control_step`)."""
+        return cls("relay", 0.0, d=d, h=h)
+
     # -- transfer functions ------------------------------------------------------------------
 
     def pi_part(self) -> ct.TransferFunction:
@@ -150,6 +181,8 @@ class Controller:
 
     def transfer_function(self, filter_cutoff: float | None = None) -> ct.TransferFunction:
         """The continuous C(s) of this controller."""
+        if self.kind == "relay":
+            raise InputError("a relay has no transfer function: it is nonlinear")
         if self.kind in ("P", "PI"):
             return self.pi_part()
         if self.kind == "PI-Lead":
@@ -165,9 +198,11 @@ class Controller:
     def _discretize(self, dt: float) -> Discrete:
         limits = (-math.inf if self.u_min is None else float(self.u_min),
                   math.inf if self.u_max is None else float(self.u_max))
-        if self.kind == "P":
+        if self.kind in ("P", "relay"):
             empty = np.zeros(0)
-            return Discrete(np.zeros((0, 0)), empty, empty, float(self.Kp), empty, *limits)
+            relay = np.array([self.d, self.h, 0.0]) if self.kind == "relay" else empty
+            return Discrete(np.zeros((0, 0)), empty, empty, float(self.Kp), empty, *limits,
+                            relay=relay)
         prewarped = None
         if self.kind == "PID":
             wc = 2 * math.pi * self.filter_hz
@@ -214,6 +249,8 @@ class Controller:
     def equation(self) -> str:
         """The controller in the paper's notation (eqs. 3.1, 3.6, 4.1-4.3)."""
         g = _g
+        if self.kind == "relay":
+            return f"relay: u = u_ff +- {g(self.d)}, hysteresis {g(self.h)}"
         if self.kind == "P":
             return f"C(s) = {g(self.Kp)}"
         c = f"C(s) = ({g(self.Kp * self.Ti)} s + {g(self.Kp)}) / ({g(self.Ti)} s)"
@@ -226,7 +263,7 @@ class Controller:
                 f"F: Butterworth order {self.filter_order}, {g(self.filter_hz)} Hz")
 
 
-DISCRETE_CACHE_VERSION = 1
+DISCRETE_CACHE_VERSION = 2
 """Raised when the discretisation changes: the cached controllers are then made anew."""
 
 
@@ -235,7 +272,7 @@ def _discretize(controller: Controller, dt: float) -> Discrete:
     """Computed once per controller and sample time: replays and repeated runs reuse it, in
     this process and, through a file cache keyed by the controller and dt, in the next one
     (the same procedure on the same plant designs the same controllers)."""
-    if controller.kind == "P":
+    if controller.kind in ("P", "relay"):
         return controller._discretize(dt)
     import json
 

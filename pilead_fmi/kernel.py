@@ -37,12 +37,22 @@ jit.ready()  # before the first of these kernels is loaded from numba's cache
 
 
 @njit(nogil=True, cache=True)
-def control_step(A, B, C, D, Kaw, u_min, u_max, u_ff, x, xn, e):
-    """u = C x + D e + u_ff, limited to [u_min, u_max]; x <- A x + B e + Kaw (u_sat - u)."""
+def control_step(A, B, C, D, Kaw, u_min, u_max, relay, u_ff, x, xn, e):
+    """u = C x + D e + u_ff, limited to [u_min, u_max]; x <- A x + B e + Kaw (u_sat - u).
+
+    A relay (``relay`` = [d, h, s], empty for a linear controller) adds d s to u, its state
+    s switching to +1 where e > h and to -1 where e < -h (hysteresis h); s = 0 (u = u_ff)
+    until e first leaves the band. The state is the run's own copy (see the kernels)."""
     n = x.shape[0]
     u = D * e
     for i in range(n):
         u += C[i] * x[i]
+    if relay.shape[0]:
+        if e > relay[1]:
+            relay[2] = 1.0
+        elif e < -relay[1]:
+            relay[2] = -1.0
+        u += relay[0] * relay[2]
     u += u_ff
     u_sat = min(max(u, u_min), u_max)
     for i in range(n):
@@ -69,13 +79,14 @@ def envelope_check(y, y_min, y_max, contact):
 
 @njit(nogil=True, cache=True)
 def run_fmi2(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag,
-             A, B, C, D, Kaw, u_min, u_max, ff, r, d, dt, y_min, y_max, u_abs_max,
+             A, B, C, D, Kaw, u_min, u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max,
              contact_col, y, fl, u):
     """Run len(r) ticks through an FMI 2.0 binary; returns (ticks, reason, fmi status).
     ``ff`` is the feed-forward added to u at each tick."""
     n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
     x = np.zeros(A.shape[0])
     xn = np.zeros(A.shape[0])
+    rl = relay.copy()  # the relay's state is this run's own
     inp = np.zeros(n_in)
     bools = np.zeros(max(n_flag, 1), dtype=np.int32)  # fmi2Boolean is an int
     buf = np.zeros(n_out)
@@ -91,7 +102,7 @@ def run_fmi2(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag
         code = envelope_check(buf[0], y_min, y_max, contact)
         if code != OK:
             return k + 1, code, 0
-        uk = control_step(A, B, C, D, Kaw, u_min, u_max, ff[k], x, xn, r[k] - buf[0])
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, rl, ff[k], x, xn, r[k] - buf[0])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
             return k + 1, U_LIMIT, 0
@@ -107,12 +118,13 @@ def run_fmi2(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag
 
 @njit(nogil=True, cache=True)
 def run_fmi3(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag,
-             A, B, C, D, Kaw, u_min, u_max, ff, r, d, dt, y_min, y_max, u_abs_max,
+             A, B, C, D, Kaw, u_min, u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max,
              contact_col, y, fl, u):
     """Run len(r) ticks through an FMI 3.0 binary; returns (ticks, reason, fmi status)."""
     n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
     x = np.zeros(A.shape[0])
     xn = np.zeros(A.shape[0])
+    rl = relay.copy()  # the relay's state is this run's own
     inp = np.zeros(n_in)
     bools = np.zeros(max(n_flag, 1), dtype=np.uint8)  # fmi3Boolean is one byte
     events = np.zeros(3, dtype=np.uint8)  # eventHandlingNeeded, terminate, earlyReturn
@@ -130,7 +142,7 @@ def run_fmi3(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag
         code = envelope_check(buf[0], y_min, y_max, contact)
         if code != OK:
             return k + 1, code, 0
-        uk = control_step(A, B, C, D, Kaw, u_min, u_max, ff[k], x, xn, r[k] - buf[0])
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, rl, ff[k], x, xn, r[k] - buf[0])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
             return k + 1, U_LIMIT, 0
@@ -149,13 +161,14 @@ def run_fmi3(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag
 def run_fmi2_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, get_z, completed,
                 enter_event, new_discrete_states, enter_ct, comp, nx, nz, n_sub,
                 needs_completed, t_event, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min,
-                u_max, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
+                u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
     """Run len(r) ticks through an FMI 2.0 Model Exchange binary, each tick ``n_sub`` RK4
     sub-steps with its events; returns (ticks, reason, fmi status). The FMU stands in
     continuous-time mode at t = 0, its next time event at ``t_event`` (inf: none)."""
     n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
     xc = np.zeros(A.shape[0])
     xn = np.zeros(A.shape[0])
+    rl = relay.copy()  # the relay's state is this run's own
     inp = np.zeros(n_in)
     bools = np.zeros(max(n_flag, 1), dtype=np.int32)  # fmi2Boolean is an int
     buf = np.zeros(n_out)
@@ -184,7 +197,7 @@ def run_fmi2_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, ge
         code = envelope_check(buf[0], y_min, y_max, contact)
         if code != OK:
             return k + 1, code, 0
-        uk = control_step(A, B, C, D, Kaw, u_min, u_max, ff[k], xc, xn, r[k] - buf[0])
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, rl, ff[k], xc, xn, r[k] - buf[0])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
             return k + 1, U_LIMIT, 0
@@ -227,11 +240,12 @@ def run_fmi2_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, ge
 def run_fmi3_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, get_z, completed,
                 enter_event, update_discrete_states, enter_ct, comp, nx, nz, n_sub,
                 needs_completed, t_event, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min,
-                u_max, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
+                u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
     """Run len(r) ticks through an FMI 3.0 Model Exchange binary, as :func:`run_fmi2_me`."""
     n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
     xc = np.zeros(A.shape[0])
     xn = np.zeros(A.shape[0])
+    rl = relay.copy()  # the relay's state is this run's own
     inp = np.zeros(n_in)
     bools = np.zeros(max(n_flag, 1), dtype=np.uint8)  # fmi3Boolean is one byte
     buf = np.zeros(n_out)
@@ -262,7 +276,7 @@ def run_fmi3_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, ge
         code = envelope_check(buf[0], y_min, y_max, contact)
         if code != OK:
             return k + 1, code, 0
-        uk = control_step(A, B, C, D, Kaw, u_min, u_max, ff[k], xc, xn, r[k] - buf[0])
+        uk = control_step(A, B, C, D, Kaw, u_min, u_max, rl, ff[k], xc, xn, r[k] - buf[0])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
             return k + 1, U_LIMIT, 0

@@ -265,7 +265,7 @@ class LoopCall:
         """The kernel's arguments after the FMU's entry points."""
         c, env = self.controller, self.envelope
         return (self.vr_in, self.vr_out, self.vr_flag, c.A, c.B, c.C, c.D, c.Kaw, c.u_min,
-                c.u_max, self.ff, self.r, self.d, self.plant.dt, env.y_min, env.y_max,
+                c.u_max, c.relay, self.ff, self.r, self.d, self.plant.dt, env.y_min, env.y_max,
                 env.u_abs_max, self.contact_col, y, fl, u)
 
     def run(self, path: str = "fast") -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int,
@@ -321,7 +321,7 @@ def play(plant: Plant, u: np.ndarray, d: np.ndarray,
                      dtype=np.uint32)
     y, fl, applied = np.full((1, n), np.nan), np.zeros((0, n)), np.full(n, np.nan)
     args = (vr_in, np.array([plant.output.vr], dtype=np.uint32), np.zeros(0, np.uint32),
-            np.zeros((0, 0)), empty, empty, 0.0, empty, -math.inf, math.inf,
+            np.zeros((0, 0)), empty, empty, 0.0, empty, -math.inf, math.inf, empty,
             np.ascontiguousarray(u, dtype=np.float64), np.zeros(n),
             np.ascontiguousarray(d, dtype=np.float64), plant.dt, -math.inf, math.inf,
             math.inf, -1, y, fl, applied)
@@ -367,8 +367,8 @@ def simulate(plant: Plant, exp: Experiment, envelope: Envelope = Envelope(),
     return call.trace(y, fl, u, done, code, status, index, seed)
 
 
-def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_max, ff, r, d,
-               dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
+def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_max, relay, ff,
+               r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
     """The same tick as the kernel, through the plant's fmpy calls (about 20 us a tick)."""
     from . import kernel
 
@@ -377,13 +377,15 @@ def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_m
     flag_vrs = [int(v) for v in vr_flag]
     x = np.zeros(A.shape[0])
     xn = np.zeros(A.shape[0])
+    rl = relay.copy()  # the relay's state is this run's own
     for k in range(len(r)):
         y[:, k], fl[:, k] = plant.read(outs, flag_vrs)
         contact = fl[contact_col, k] if contact_col >= 0 else 0.0
         code = kernel.envelope_check(y[0, k], y_min, y_max, contact)
         if code:
             return k + 1, code, 0
-        uk = kernel.control_step(A, B, C, D, Kaw, u_min, u_max, ff[k], x, xn, r[k] - y[0, k])
+        uk = kernel.control_step(A, B, C, D, Kaw, u_min, u_max, rl, ff[k], x, xn,
+                                  r[k] - y[0, k])
         u[k] = uk
         if not abs(uk) <= u_abs_max:
             return k + 1, U_LIMIT, 0

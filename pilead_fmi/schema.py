@@ -181,7 +181,8 @@ def missing(value: Any, required: tuple[str, ...], path: str = "") -> list[str]:
 PULSE = {"start": N, "hold": N, "ramp": N, "amplitude": N}
 EXPERIMENT_SPEC = {
     "controller": {"kind": S, "Kp": N, "Ti": N, "Td": N, "tau": N, "alpha": N, "K_L": N,
-                   "filter_order": INT, "filter_hz": N, "u_min": N, "u_max": N},
+                   "filter_order": INT, "filter_hz": N, "u_min": N, "u_max": N,
+                   "d": N, "h": N},
     "x_ref": N, "x0": N, "duration": N, "step_time": N, "u_ff": N, "disturbance": PULSE,
     "step": S,
     "excitation": {"kind": S, "start": INT, "period": INT, "harmonics": [INT], "amplitude": N,

@@ -35,8 +35,9 @@ cycle inside the permanent band), one that grows, a friction limit cycle (huntin
 the safety envelope stopped (counts as diverging)."""
 VERDICTS: tuple[Verdict, ...] = get_args(Verdict)
 
-ControllerKind = Literal["P", "PI", "PI-Lead", "PID"]
-"""The paper's controllers: P, PI (eq. 3.1), PI-Lead (eqs. 3.1 and 3.6), ZN-PID (eq. 4.3)."""
+ControllerKind = Literal["P", "PI", "PI-Lead", "PID", "relay"]
+"""The paper's controllers: P, PI (eq. 3.1), PI-Lead (eqs. 3.1 and 3.6), ZN-PID (eq. 4.3);
+and the relay of the relay experiment (:mod:`pilead_fmi.relay`)."""
 KINDS: tuple[ControllerKind, ...] = get_args(ControllerKind)
 
 Procedure = Literal["pilead", "zn", "both"]

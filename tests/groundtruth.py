@@ -336,3 +336,56 @@ def resonant_margins(c: Controller, plant: dict) -> dict[str, float | None]:
     pm = [abs(math.remainder(180 + math.degrees(ph[i]), 360)) for i in xc]
     return {"gm_db": float(g.min()) if len(g) else None,
             "ms": float(np.max(np.abs(1 / (1 + L)))), "pm_deg": min(pm) if pm else None}
+
+
+def _plant_at(K: float, T: float, tau: float, w: float) -> complex:
+    """G(exp(j w dt)) of the sampled loop: the ZOH plant and its dead time, no controller."""
+    return complex(loop_response(Controller.p(1.0), K, T, tau, np.array([w]))[0])
+
+
+def relay_describing_function(K: float, T: float, tau: float, d: float,
+                              h: float) -> tuple[float, float]:
+    """The relay's (Ku, Tu) that the describing function predicts on the sampled loop:
+    G(exp(j w dt)) = -1 / N(a), N(a) = 4 d / (pi a) exp(-j arcsin(h / a)), solved for w and a
+    by fixed-point iteration on phi = arcsin(h / a); Ku = 4 d / (pi a)."""
+    D = int(round(tau / DT))
+
+    def phase(w: float) -> float:
+        # Unwrapped: the integrator's -90 deg and the dead time's phase taken out and added
+        # back exactly; what is left (the lag and the hold) lies in (-180, 0) deg.
+        rest = _plant_at(K, T, tau, w) * np.exp(1j * (w * D * DT + math.pi / 2))
+        return float(np.angle(rest) - math.pi / 2 - w * D * DT)
+
+    phi = 0.0
+    for _ in range(50):
+        w = brentq(lambda x, phi=phi: phase(x) + math.pi - phi, 1e-2, 0.99 * NYQUIST,
+                   xtol=1e-12)
+        a = 4 * d / math.pi * abs(_plant_at(K, T, tau, w))
+        phi = math.asin(min(h / a, 1.0))
+    return 4 * d / (math.pi * a), 2 * math.pi / w
+
+
+def relay_limit_cycle(K: float, T: float, tau: float, d: float, h: float,
+                      harmonics: int = 4001) -> tuple[float, float]:
+    """The relay's exact symmetric limit cycle on G(s) = K exp(-s tau') / (s (T s + 1)),
+    tau' = tau + dt / 2 (the sampled relay switches half a tick late on average), as
+    (4 d / (pi a), Tu) with a its exact peak amplitude: the Fourier series of the square
+    wave's response (every odd harmonic, Tsypkin's method), the period where it switches
+    at y = r - h. The describing function keeps the first harmonic only."""
+    n = np.arange(1, 2 * harmonics, 2, dtype=np.float64)
+    tau_e = tau + DT / 2
+
+    def series(w: float, t: np.ndarray) -> np.ndarray:
+        s = 1j * n * w
+        G = K * np.exp(-s * tau_e) / (s * (T * s + 1))
+        c = 4 * d / (n * math.pi) * G  # y - r = sum Im(c exp(j n w t)), u switching to +d at 0
+        return np.imag(np.exp(1j * np.outer(t, n * w)) @ c)
+
+    def at_switch(w: float) -> float:
+        return float(series(w, np.zeros(1))[0]) + h
+
+    w_df = 2 * math.pi / relay_describing_function(K, T, tau, d, h)[1]
+    w = brentq(at_switch, 0.7 * w_df, 1.3 * w_df, xtol=1e-12)
+    Tu = 2 * math.pi / w
+    a = float(np.max(np.abs(series(w, np.linspace(0.0, Tu, 4001)))))
+    return 4 * d / (math.pi * a), Tu

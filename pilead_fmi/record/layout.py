@@ -105,9 +105,9 @@ EXPERIMENT_JSON_SCHEMA: dict[str, Any] = {
         "step": {"type": "string", "description": "the procedure step it belongs to"},
         "experiment": {"type": "object", "description": (
             "the specification: controller {kind, Kp [V/m], Ti, Td, tau [s], alpha, K_L, "
-            "filter_order, filter_hz [Hz], u_min, u_max [V]}, x_ref, x0 [m], duration, "
-            "step_time [s], u_ff [V], disturbance {start, hold, ramp [s], amplitude [N]} or "
-            "null, step")},
+            "filter_order, filter_hz [Hz], u_min, u_max [V], relay d [V], h [m]}, x_ref, "
+            "x0 [m], duration, step_time [s], u_ff [V], disturbance {start, hold, ramp [s], "
+            "amplitude [N]} or null, step")},
         "seed": {"type": ["integer", "null"], "description": "noise seed of the run"},
         "dt": {"type": "number", "description": "tick, s"},
         "ticks": {"type": "integer", "description": "ticks the run recorded"},
