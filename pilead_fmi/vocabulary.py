@@ -12,6 +12,8 @@ from __future__ import annotations
 from typing import Literal, get_args
 
 __all__ = [
+    "BASELINES",
+    "BASELINE_METHODS",
     "COMMANDS",
     "COMMAND_OF",
     "KINDS",
@@ -20,6 +22,7 @@ __all__ = [
     "PROCEDURES",
     "ROBUSTNESS_MODES",
     "VERDICTS",
+    "Baseline",
     "Command",
     "ControllerKind",
     "KpScan",
@@ -65,3 +68,17 @@ RobustnessMode = Literal["full", "quick", "off"]
 """The robustness experiment on every final loop: the full grid, a quick one for batch, or
 none (:data:`pilead_fmi.robustness.MODES`)."""
 ROBUSTNESS_MODES: tuple[RobustnessMode, ...] = get_args(RobustnessMode)
+
+Baseline = Literal["zn", "relay", "simc", "amigo", "fr"]
+"""The tuning methods run beside the paper's (``--baselines``): Ziegler-Nichols' ultimate
+gain search, the relay autotuner, SIMC and AMIGO on an integrating-plus-delay model, the
+closed-loop frequency-response autotuner (:mod:`pilead_fmi.tuning.methods`)."""
+BASELINES: tuple[Baseline, ...] = get_args(Baseline)
+
+BASELINE_METHODS: dict[Baseline, tuple[str, ...]] = {
+    "zn": ("zn",), "relay": ("relay-zn", "relay-tl", "relay-pm"), "simc": ("simc", "simc-sp"),
+    "amigo": ("amigo",), "fr": ("fr-pi",)}
+"""The controllers each of :data:`BASELINES` gives, by their names in the result: zn the
+paper's ZN-PID; the relay's ZN-PID, Tyreus-Luyben PI and phase-margin PI; SIMC from the
+relay's model and from a closed-loop P step (set-point overshoot); AMIGO; the
+frequency-response PI."""

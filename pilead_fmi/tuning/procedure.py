@@ -16,6 +16,7 @@ from .baseline import compare, ziegler_nichols
 from .guards import guard_lead, pi_room
 from .loop_gain import check_range, loop_gain, tuning_settings
 from .margins import loop_robustness, robustness
+from .methods import bench
 from .results import PARTS, TuningResult
 from .runs import gain_unit, run_lengthened, run_once
 from .settings import WARNING, TuningSettings
@@ -167,7 +168,7 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
     # The tuning step the loop gain search sized (where the drive limited the user's).
     st = tuning_settings(st, result.loop_gain)
     _part(session, result, "pilead", lambda: pilead(session, st, result, kp0))
-    if zn:
+    if zn and "zn" in st.methods:
         omega = result.ti_search.omega if result.ti_search else None
         if omega is not None and not omega > 0:
             omega = None
@@ -182,6 +183,7 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
         result.parts["comparison"] = False
     _robustness_part(session, st, result)
     _judge(session, st, result, recommend_one=True)
+    _bench(session, st, result)
     # A loop whose margins could not be measured is judged 'not measured', and the exit
     # code follows the verdicts: that is no reason to say the work could not finish.
     _finish(result, but=("robustness",))
@@ -218,6 +220,14 @@ def _judge(session: Session, st: TuningSettings, result: TuningResult,
                      f"{result.recommended.why}")
 
 
+def _bench(session: Session, st: TuningSettings, result: TuningResult) -> None:
+    """The other methods of ``--baselines`` (:func:`~pilead_fmi.tuning.methods.bench`): each
+    that cannot run says why and the others go on; none decides the exit code."""
+    if any(m != "zn" for m in st.methods):
+        bench(session, st, result)
+        session.part_finished("baselines")
+
+
 def _compare_what_is_there(session: Session, st: TuningSettings, result: TuningResult) -> None:
     if result.pi is not None:
         result.evaluation = compare(session, st, result.pi, result.pi_lead, result.pid)
@@ -252,6 +262,7 @@ def zn_only(session: Session, st: TuningSettings,
         result.parts["comparison"] = False
     _robustness_part(session, st, result)
     _judge(session, st, result, recommend_one=False)
+    _bench(session, st, result)
     _finish(result)
     return result
 

@@ -69,6 +69,31 @@ class Robustness:
 
 
 @dataclasses.dataclass
+class Baseline:
+    """One method of the bench beside the paper's (:mod:`pilead_fmi.tuning.methods`): what
+    identified the plant for it, the controller its rule gave, and that controller's
+    evaluation (the comparison's steps and press, its measured margins); ``error`` says in
+    one line why it gave none where it could not run."""
+
+    method: str
+    source: str
+    """What its rule was fed: ``relay``, ``P step``, ``frequency response``."""
+    controller: Controller | None = None
+    runs: list[Run] = dataclasses.field(default_factory=list)
+    """The experiments that identified the plant for it (shared between methods)."""
+    model: dict[str, float] = dataclasses.field(default_factory=dict)
+    """What the rule read: Ku, Tu; or the IPD model's kv and theta; or omega_c."""
+    evaluation: list[tuple[str, Run]] = dataclasses.field(default_factory=list)
+    robustness: Robustness | None = None
+    error: str | None = None
+
+    @property
+    def plant_seconds(self) -> float:
+        """Plant time of the identification (the tuning itself), s."""
+        return float(sum(r.trace.n * r.trace.dt for r in self.runs))
+
+
+@dataclasses.dataclass
 class TuningResult:
     """Everything the procedure found; :mod:`pilead_fmi.report` turns it into JSON."""
 
@@ -107,3 +132,7 @@ class TuningResult:
     """The :class:`~pilead_fmi.tuning.verdicts.Verdict` of each controller."""
     recommended: Any = None
     """The :class:`~pilead_fmi.tuning.verdicts.Recommendation` (``tune`` only)."""
+    relay: Any = None
+    """The relay experiment's :class:`~pilead_fmi.relay.RelayResult`, where it ran."""
+    baselines: dict[str, Baseline] = dataclasses.field(default_factory=dict)
+    """The bench's methods beside ZN (``--baselines``), by name."""

@@ -10,7 +10,7 @@ from typing import Any
 from ..analysis import AnalysisSettings
 from ..checks import Check, check_all, number
 from ..loop import MAX_EXPERIMENT_SECONDS
-from ..vocabulary import KP_SCANS, ROBUSTNESS_MODES, KpScan, RobustnessMode
+from ..vocabulary import BASELINE_METHODS, KP_SCANS, ROBUSTNESS_MODES, KpScan, RobustnessMode
 
 WARNING = logging.WARNING
 
@@ -121,6 +121,14 @@ class TuningSettings:
     robustness : {"full", "quick", "off"}
         The robustness experiment on every final loop (:mod:`pilead_fmi.robustness`):
         ``full``, ``quick`` (a coarser grid and fewer periods, for batch) or ``off``.
+    baselines : tuple of str
+        The tuning methods run beside the paper's (:mod:`pilead_fmi.tuning.methods`): any of
+        ``zn``, ``relay``, ``simc``, ``amigo``, ``fr``, a method's own name (``relay-tl``),
+        or ``all``. Default ``zn``, the paper's baseline.
+    relay_pm_deg, fr_pm_deg : float
+        The phase margin the relay's PI and the frequency-response autotuner's PI are
+        designed for, deg (45: Astrom and Hagglund's usual specification; 60: MATLAB's
+        default).
     seed : int
         The session seed of the sensor noise.
     analysis : AnalysisSettings
@@ -183,12 +191,42 @@ class TuningSettings:
     pid_filter_order: int = 2
     pid_filter_hz: float = 1000.0
     robustness: RobustnessMode = "full"
+    baselines: tuple[str, ...] = ("zn",)
+    relay_pm_deg: float = 45.0
+    fr_pm_deg: float = 60.0
     seed: int = 0
     analysis: AnalysisSettings = AnalysisSettings()
 
     def __post_init__(self) -> None:
         # Each problem names its field; the command line and a matrix spell it their way.
         check_all(self, _CHECKS)
+
+        names = tuple(dict.fromkeys(("all", *BASELINE_METHODS,
+                                     *(m for ms in BASELINE_METHODS.values() for m in ms))))
+        if not (isinstance(self.baselines, tuple | list)
+                and all(isinstance(b, str) for b in self.baselines)):
+            raise InputError(f"must be a list of method names (got {self.baselines!r})",
+                             "baselines")
+        for b in self.baselines:
+            if b not in names:
+                raise InputError(f"unknown method {b!r}: use all or any of "
+                                 f"{', '.join(names[1:])}", "baselines")
+        for name in ("relay_pm_deg", "fr_pm_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0 < v < 76):
+                raise InputError(f"must lie in (0, 76) deg, what a PI can give an integrating "
+                                 f"plant (got {v!r})", name)
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The methods ``baselines`` names, in the bench's order, each once."""
+        chosen = set()
+        for b in self.baselines:
+            if b == "all":
+                chosen.update(m for ms in BASELINE_METHODS.values() for m in ms)
+            else:
+                chosen.update(BASELINE_METHODS.get(b, (b,)))  # type: ignore[call-overload]
+        return tuple(m for ms in BASELINE_METHODS.values() for m in ms if m in chosen)
 
     @property
     def zn_step(self) -> float:
