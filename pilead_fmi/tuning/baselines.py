@@ -154,10 +154,11 @@ def pi_at_phase_margin(omega: np.ndarray, G: np.ndarray, pm_deg: float,
 @functools.lru_cache(maxsize=1)
 def _p_step_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Overshoot D and peak time tp / theta of the unit P step on kv exp(-theta s) / s,
-    against the loop's normalised gain k = Kc kv theta: dy/ds = k (1 - y(s - 1)) in s =
-    t / theta, integrated on 1000 points per theta (Heun's method, the delayed term known
-    one delay ahead) over 20 theta. Below k = 1/e the loop's dominant pole is real and the
-    step does not overshoot; at k = pi/2 it oscillates permanently."""
+    against the loop's normalised gain k = Kc kv theta: the integrator's state z obeys
+    dz/ds = k (1 - z(s - 1)) in s = t / theta, integrated on 1000 points per theta (Heun's
+    method, the delayed term known one delay ahead) over 20 theta; the output is z one
+    theta later, so its peak comes one theta after z's. Below k = 1/e the loop's dominant
+    pole is real and the step does not overshoot; at k = pi/2 it oscillates permanently."""
     n, span = 1000, 20
     ks = np.linspace(0.38, 1.5, 225)
     y = np.zeros((n * span + 1, len(ks)))
@@ -167,7 +168,7 @@ def _p_step_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         yd1 = y[j + 1 - n] if j + 1 >= n else 0.0
         y[j + 1] = y[j] + 0.5 * h * ks * ((1 - yd0) + (1 - yd1))
     p = np.argmax(y, axis=0)
-    return ks, y[p, np.arange(len(ks))] - 1.0, p * h
+    return ks, y[p, np.arange(len(ks))] - 1.0, p * h + 1.0
 
 
 def p_step_overshoot(k: float) -> tuple[float, float]:

@@ -67,6 +67,10 @@ def bench(session: Session, st: TuningSettings, result: TuningResult) -> None:
     if not methods:
         return
     out = result.baselines
+    if "zn" in st.methods and result.pid is not None:
+        # The procedure's ZN-PID, with the runs of the bench's evaluation it lacks (the
+        # paper's comparison gives it one step and no press).
+        out["zn"] = paper_entries(result)["zn"]
     relay: RelayResult | None = None
     relay_error: str | None = None
     if any(m in RELAY_METHODS for m in methods):
@@ -238,7 +242,9 @@ def evaluate(session: Session, st: TuningSettings, b: Baseline) -> None:
     c = b.controller
     assert c is not None
     label = f"{b.method} (evaluation)"
-    steps = [run_once(session, c, x, st.step_duration, label)
+    have = {r.experiment.x_ref: r for _, r in b.evaluation if r.experiment.disturbance is None
+            and r.experiment.excitation is None}
+    steps = [have.get(x) or run_once(session, c, x, st.step_duration, label)
              for x in dict.fromkeys((*st.compare_steps, st.compare_x_ref))]
     b.evaluation = [(b.method, r) for r in steps]
     setup = session.setup
@@ -254,7 +260,7 @@ def evaluate(session: Session, st: TuningSettings, b: Baseline) -> None:
                                                 round(press.end + recovery, 4),
                                                 f"{b.method} (disturbance)", press)))
     settings = rb.MODES[st.robustness]
-    if settings is None:
+    if settings is None or b.robustness is not None:
         return
     try:
         b.robustness = loop_robustness(session, st, settings, b.method, c, steps)
