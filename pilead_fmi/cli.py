@@ -65,6 +65,13 @@ def _positions(text: str) -> tuple[float, ...]:
     return _numbers(text, "numbers X1,X2,...")
 
 
+def _words(text: str) -> tuple[str, ...]:
+    words = tuple(w.strip() for w in text.split(",") if w.strip())
+    if not words:
+        raise argparse.ArgumentTypeError("expected names M1,M2,...")
+    return words
+
+
 def _gain(text: str) -> float | str:
     if text == "auto":
         return text
@@ -201,6 +208,12 @@ def _tuning_options(p: argparse.ArgumentParser, steps: bool = True) -> None:
                         "down; default half the weight on the built-in actuator, else none)")
     g.add_argument("--permanent-band", type=_pair, metavar="LO,HI",
                    help="growth per cycle read as a permanent oscillation (default 0.95,1.05)")
+    g.add_argument("--baselines", type=_words, metavar="M1,M2,...",
+                   help="the tuning methods run beside the paper's, each evaluated as its "
+                        "controllers: zn (default), relay (ZN-PID, Tyreus-Luyben PI, a PI for "
+                        "45 deg from the relay's point), simc, amigo, fr (a closed-loop "
+                        "frequency-response PI for 60 deg), a method's own name (relay-tl), "
+                        "or all; see docs/methods.md")
     g.add_argument("--robustness", choices=("full", "quick", "off"),
                    help="measure pm, gm, Ms and the delay margin of every final loop with a "
                         "multisine at the plant input: full (default, about 30 s of plant "
@@ -400,7 +413,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 TUNING_OPTIONS = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref",
                   "zn_x_ref", "compare_steps", "compare_x_ref", "seed", "disturbance_force",
-                  "robustness")
+                  "robustness", "baselines")
 """The TuningSettings fields that are options of tune and zn (dest = field)."""
 
 

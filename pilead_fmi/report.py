@@ -98,9 +98,10 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
         # Per loop: measured, not measured (no excitation the travel holds), or failed.
         out["robustness_status"] = dict(result.robustness_status)
     if result.baselines or result.relay is not None:
-        from .tuning.methods import bench_json
+        from .tuning.methods import bench_json, bench_rows
 
         out["baselines"] = bench_json(result)
+        out["bench"] = bench_rows(result)
     out["runs"] = [
         {"index": r.index, "step": r.experiment.step,
          "controller": r.experiment.controller.params(), "x_ref": r.experiment.x_ref,

@@ -9,7 +9,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["plus_minus", "robustness_text", "table", "text_report", "units_of"]
+__all__ = ["bench_text", "plus_minus", "robustness_text", "table", "text_report", "units_of"]
 
 
 def units_of(plant: dict[str, Any] | None) -> tuple[str, str]:
@@ -112,6 +112,8 @@ def text_report(data: dict[str, Any]) -> str:
                      f"{n['u_noise_PI_Lead']:.3g} {U} (PI-Lead), x{n['ratio']:.3g}")
     if data.get("verdicts"):
         parts.append(verdicts_text(data))
+    if data.get("bench"):
+        parts.append(bench_text(data))
     if data.get("plant_time"):
         rows = [(step, data["experiments_by_step"][step], sec)
                 for step, sec in data["plant_time"].items()]
@@ -179,4 +181,27 @@ def robustness_text(data: dict[str, Any]) -> str:
         out.append(f"the paper (Section 3.2): M = {pi['M']:.3g} % in [30, 40] % stands for a "
                    f"phase margin of {pi['phi_m_from_M_deg']:.3g} deg; measured on the PI loop: "
                    f"{plus_minus(pi['pm_deg'], pi['pm_deg_sd'])} deg")
+    return "\n".join(out)
+
+
+def bench_text(data: dict[str, Any]) -> str:
+    """The bench (``--baselines``): every method's plant time to tune, measured margins, step
+    overshoot, and the press's IAE and the u noise against the paper's PI's; then why a
+    method gave no controller."""
+    U, Y = units_of(data.get("plant"))
+    rows = [(name, b["plant_seconds"], b["pm_deg"], b["gm_db"], b["ms"], b["overshoot"],
+             b["load_iae_ratio"], b["u_noise_ratio"]) for name, b in data["bench"].items()]
+    out = [table(("method", "plant s to tune", "pm [deg]", "gm [dB]", "Ms", "overshoot [%]",
+                  "load IAE / PI", "u noise / PI"), rows,
+                 "The bench: each method tuned on this plant, evaluated as the paper's "
+                 "controllers\n(margins measured; overshoot the median of the comparison's "
+                 "steps; '-': not measured)")]
+    relay = (data.get("baselines") or {}).get("relay")
+    if relay:
+        out.append(f"relay: d = {relay['d']:.3g} {U}, h = {relay['h']:.3g} {Y}, a = "
+                   f"{relay['a']:.3g} {Y}: Ku = {relay['Ku']:.4g} {U}/{Y}, Tu = "
+                   f"{relay['Tu']:.4g} s ({relay['plant_seconds']:.3g} s)")
+    for name, b in (data.get("baselines") or {}).items():
+        if name != "relay" and b.get("error"):
+            out.append(f"{name}: {b['error']}")
     return "\n".join(out)

@@ -142,6 +142,11 @@ WORD_SETTINGS = ("kp_scan", "robustness")
 checked with the settings (:func:`_settings_problems`)."""
 
 
+LIST_SETTINGS = ("baselines",)
+"""Settings whose value is an array of words (``baselines = ["relay", "fr"]``), checked as
+words with the settings."""
+
+
 def field_check(field: str) -> Check | None:
     """The check of a field path (``seed``, ``params.m``, ``settings.x_ref``), else None."""
     parts = field.split(".")
@@ -151,6 +156,8 @@ def field_check(field: str) -> Check | None:
         return _param
     if parts[0] == "settings" and len(parts) == 2 and parts[1] in WORD_SETTINGS:
         return check_string
+    if parts[0] == "settings" and len(parts) == 2 and parts[1] in LIST_SETTINGS:
+        return check_strings
     if parts[0] == "settings" and (len(parts) == 2 and parts[1] != "analysis"
                                    or len(parts) == 3 and parts[1] == "analysis"):
         return _setting

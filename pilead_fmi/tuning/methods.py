@@ -356,3 +356,13 @@ def bench_json(result: TuningResult) -> dict[str, object]:
                         "summary": summary(b, ref)},
             "robustness": rob, "verdict": None, "error": b.error}
     return out
+
+
+def bench_rows(result: TuningResult) -> dict[str, dict[str, float | None]]:
+    """The result JSON's ``bench``: the bench table's numbers (:func:`summary`) of the
+    paper's PI and PI-Lead and of every method that gave a controller, by name."""
+    paper = paper_entries(result)
+    ref = summary(paper["PI"]) if "PI" in paper else None
+    rows = {n: paper[n] for n in ("PI", "PI-Lead") if n in paper}
+    rows.update((n, b) for n, b in result.baselines.items() if b.controller is not None)
+    return {n: summary(b, ref) for n, b in rows.items()}
