@@ -24,7 +24,8 @@ from .text import plus_minus, units_of
 from .tuning import TuningResult
 from .tuning.verdicts import UNSTABLE_RUNS
 
-__all__ = ["FIGURES", "Renderer", "figure", "figures", "margins_figure", "plots"]
+__all__ = ["FIGURES", "Renderer", "figure", "figures", "margins_figure", "methods_figure",
+           "plots"]
 
 log = logging.getLogger(__name__)
 
@@ -282,6 +283,49 @@ def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None)
     return fig
 
 
+def methods_figure(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
+    """Fig. 12: the bench (``--baselines``): every method's step to ``compare_x_ref`` and its
+    response to the press beside the paper's PI and PI-Lead, and the measured phase margin
+    and Ms of each. None where no method of the bench gave a controller."""
+    from .tuning.methods import paper_entries
+
+    bench = {n: b for n, b in result.baselines.items() if b.controller is not None}
+    if not bench:
+        return None
+    entries = {**{n: b for n, b in paper_entries(result).items() if n != "zn"}, **bench}
+    U, Y = units_of({"units": units})
+    x_ref = result.settings.compare_x_ref
+    fig = figure(figsize=(12, 7))
+    (ax_s, ax_d), (ax_pm, ax_ms) = fig.subplots(2, 2)
+    for i, (name, b) in enumerate(entries.items()):
+        colour = f"C{i % 10}"
+        step = next((r for _, r in b.evaluation if r.experiment.disturbance is None
+                     and r.experiment.x_ref == x_ref), None)
+        press = next((r for _, r in b.evaluation if r.experiment.disturbance is not None), None)
+        if step is not None:
+            ax_s.plot(step.trace.t, step.trace.y_measured, lw=0.8, color=colour, label=name)
+        if press is not None:  # from just before the press, in the time since it began
+            p = press.experiment.disturbance
+            assert p is not None
+            after = press.trace.t >= p.start - 0.1
+            ax_d.plot(press.trace.t[after] - p.start,
+                      press.trace.y_measured[after] - press.experiment.x_ref, lw=0.8,
+                      color=colour, label=name)
+        m = b.robustness.margins.values if b.robustness else None
+        if m is not None:
+            ax_pm.bar(i, m.pm_deg or 0.0, color=colour)
+            ax_ms.bar(i, m.ms, color=colour)
+    ax_s.set(xlabel="t [s]", ylabel=f"x [{Y}]", title=f"step to {x_ref:g} {Y}")
+    ax_d.set(xlabel="t - t_press [s]", ylabel=f"x - x_ref [{Y}]", title="the press")
+    for ax, what in ((ax_pm, "measured pm [deg]"), (ax_ms, "measured Ms")):
+        ax.set_xticks(range(len(entries)), list(entries), rotation=30, fontsize=7)
+        ax.set(ylabel=what)
+    ax_ms.axhline(2.0, color="k", lw=0.6, ls="--")
+    fig.suptitle("Fig. 12: the tuning methods on this plant, evaluated alike")
+    out = _finished(fig, fontsize=7, ncol=2)
+    return out
+
+
 FIGURES: tuple[tuple[str, str, Any], ...] = (
     ("fig6_ti_search.png", "pilead", fig6),
     ("fig7_overshoot.png", "pilead", fig7),
@@ -289,6 +333,7 @@ FIGURES: tuple[tuple[str, str, Any], ...] = (
     ("fig9_disturbance.png", "comparison", fig9),
     ("fig10_pid.png", "comparison", fig10),
     ("fig11_margins.png", "robustness", margins_figure),
+    ("fig12_methods.png", "baselines", methods_figure),
 )
 """Each figure's file, the part of the procedure that gives its data, and its builder."""
 

@@ -179,7 +179,8 @@ class RelayResult:
     def to_json(self) -> dict[str, Any]:
         return {"Ku": self.Ku, "Tu": self.Tu, "omega": self.omega, "a": self.a, "d": self.d,
                 "h": self.h, "sigma": self.sigma, "phi_deg": math.degrees(self.phi),
-                "plant_seconds": self.plant_seconds, "runs": [r.index for r in self.runs]}
+                "plant_seconds": self.plant_seconds,
+                "experiments": [r.index for r in self.runs]}
 
 
 def relay_amplitude(u_ff: float, u_range: tuple[float, float] | None,

@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from .vocabulary import BASELINE_METHODS
+
 __all__ = ["SCHEMA_VERSION", "clean", "result_schema"]
 
 SCHEMA_VERSION = 1
@@ -31,7 +33,10 @@ def clean(x: Any) -> Any:
 
 N, S, B, ANY = "number", "string", "boolean", "any"
 INT = "integer"
-STEPS = ("loop_gain", "step_1", "step_2", "zn", "comparison", "disturbance", "robustness")
+METHODS = tuple(dict.fromkeys(m for ms in BASELINE_METHODS.values() for m in ms))
+"""The bench's methods (``--baselines``) by their names in the result JSON."""
+STEPS = ("loop_gain", "step_1", "step_2", "zn", "comparison", "disturbance", "robustness",
+         "relay", *(m for m in METHODS if m != "zn"))
 """The steps of the procedure as the result JSON's keys (see :func:`step_key`)."""
 
 
@@ -108,6 +113,21 @@ MARGINS: dict[str, Any] = {
 """One loop's measured robustness (``robustness.<loop>``, docs/result-json.md)."""
 EVALUATION_KEYS = {"controller": S, "x_ref": N, "disturbance": B, "index": N, "verdict": S,
                    "metrics": _METRICS}
+BENCH_ROW = {k: N for k in ("plant_seconds", "pm_deg", "gm_db", "ms", "overshoot", "load_iae",
+                            "u_noise", "load_iae_ratio", "u_noise_ratio")}
+"""One row of the bench table (``bench.<method>``)."""
+BASELINE = {"controller": ANY, "source": S, "model": ANY, "plant_seconds": N,
+            "experiments": [N], "verdict": S, "error": S,
+            "metrics": {"runs": [{k: v for k, v in EVALUATION_KEYS.items()
+                                  if k != "controller"}], "summary": BENCH_ROW},
+            "robustness": MARGINS}
+"""One method of the bench (``baselines.<method>``)."""
+RELAY = {k: N for k in ("Ku", "Tu", "omega", "a", "d", "h", "sigma", "phi_deg",
+                        "plant_seconds")} | {"experiments": [N]}
+BENCH_SCHEMA: dict[str, Any] = {
+    "baselines": {"relay": RELAY, **{m: BASELINE for m in METHODS}},
+    "bench": {m: BENCH_ROW for m in ("PI", "PI-Lead", *METHODS)},
+}
 PROCEDURE_CONTROLLERS = {"pilead": ("PI", "PI-Lead"), "zn": ("PID",),
                          "both": ("PI", "PI-Lead", "PID")}
 
@@ -124,6 +144,7 @@ def result_schema(procedure: str) -> dict[str, Any]:
     schema["controllers"] = {n: CONTROLLERS[n] for n in names}
     schema["evaluation"] = [EVALUATION_KEYS]
     schema["robustness"] = {n: MARGINS for n in names}
+    schema.update(BENCH_SCHEMA)
     return schema
 
 

@@ -5,6 +5,7 @@ linear servos, and every baseline's measured margins against the exact sampled l
 from __future__ import annotations
 
 import cmath
+import json
 import math
 
 import groundtruth as gt
@@ -83,13 +84,27 @@ def test_pi_at_phase_margin_on_the_exact_response(K, T, tau, target):
     bandwidth where a PI can reach it, lower where it cannot."""
     w = target * np.array([0.1, 1 / 3, 1.0, 3.0, 10.0])
     G = gt.loop_response(Controller.p(1.0), K, T, tau, w)
-    Kp, Ti, wc = rules.pi_at_phase_margin(w, G, 60.0, target)
+    Kp, Ti, wc, pm_given = rules.pi_at_phase_margin(w, G, 60.0, target)
+    assert pm_given == pytest.approx(60.0)
     c = Controller.pi(Kp, Ti)
     wc_exact, pm = gt.gain_crossover(c, K, T, tau)
     assert pm == pytest.approx(60.0, abs=3.0)
     assert wc_exact == pytest.approx(wc, rel=0.1)
     assert wc <= target * (1 + 1e-9)
     assert Ti * wc <= 5.0 + 1e-9
+
+
+def test_pi_at_phase_margin_out_of_reach():
+    """A plant lagging 118 deg at the lowest sine (friction): no point gives 60 deg, and the
+    PI takes the most it can, at the point of the highest phase with its least lag."""
+    w = np.array([2.0, 6.5, 21.7, 69.0])
+    G = np.array([0.025, 0.009, 0.0027, 0.00065]) * np.exp(1j * np.radians(
+        [-117.8, -111.2, -125.8, -185.0]))
+    Kp, Ti, wc, pm = rules.pi_at_phase_margin(w, G, 60.0, 21.7)
+    assert wc == pytest.approx(6.5) and Ti * wc == pytest.approx(5.0)
+    assert pm == pytest.approx(180 - 111.2 - rules.PI_MIN_LAG_DEG)
+    L = Controller.pi(Kp, Ti).transfer_function()(1j * wc) * G[1]
+    assert abs(L) == pytest.approx(1.0)
 
 
 def test_the_p_step_reads_the_ipd_model(fmus):
@@ -196,3 +211,54 @@ def test_baselines_are_checked():
     assert err.value.field == "baselines"
     with pytest.raises(InputError, match="relay_pm_deg"):
         TuningSettings(relay_pm_deg=90.0)
+
+
+def test_the_result_schema_knows_the_bench(bench_all):
+    """Every leaf of the result's baselines and bench is a path a batch criterion may read."""
+    from pilead_fmi.batch import criteria
+
+    def leaves(node, path):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k in ("model", "controller"):
+                    continue
+                yield from leaves(v, f"{path}.{k}")
+        elif isinstance(node, list):
+            for i, v in enumerate(node):
+                yield from leaves(v, f"{path}[{i}]")
+        elif node is not None:
+            yield path, node
+
+    seen = 0
+    for key in ("baselines", "bench"):
+        for path, value in leaves(bench_all.result[key], key):
+            bound = json.dumps(value) if isinstance(value, str | bool) else "0"
+            op = "==" if isinstance(value, str | bool) else ">="
+            criteria.check_criterion(criteria.parse_criterion(f"{path} {op} {bound}"), "both")
+            seen += 1
+    assert seen > 100
+
+
+def test_a_matrix_takes_baselines(tmp_path):
+    from pilead_fmi.batch import matrix, validate
+
+    text = """
+[scenario]
+procedure = "both"
+fmu = "linear_servo"
+u_range = [-10.0, 10.0]
+[scenario.settings]
+kp0 = 300.0
+[matrix]
+"settings.baselines" = [["relay", "fr"], ["all"], ["nope"]]
+"""
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    m = matrix.load(path)
+    found = validate.check_specs(m.scenarios)
+    assert [(i, field) for i, field, _, _ in found] == [(2, "settings.baselines")]
+    assert "unknown method 'nope'" in found[0][2]
+    path.write_text(text.replace('"settings.baselines" = [["relay", "fr"], ["all"], ["nope"]]',
+                                 '"settings.baselines" = ["relay"]'))
+    with pytest.raises(InputError, match="expected an array of strings, got a string"):
+        matrix.load(path)

@@ -53,6 +53,9 @@ def batch_summary(matrix: Matrix, summaries: Sequence[dict[str, Any]], started: 
 
 VALUE_COLUMNS = ("Ti", "Kp", "M", "phi_m_deg", "tau", "Ku", "Tu", "experiments")
 
+BENCH_COLUMNS = ("plant_seconds", "pm_deg", "ms", "overshoot")
+"""The columns of each bench method (``--baselines``) in summary.csv and summary.md."""
+
 
 def _cell(v: Any) -> str:
     if v is None:
@@ -66,8 +69,11 @@ def write_csv(report: Mapping[str, Any], path: Path) -> None:
     """One row per scenario; axis columns are ``axis.NAME``."""
     scen = report["scenarios"]
     axes = list(dict.fromkeys(k for s in scen for k in s["axes"]))
+    methods = list(dict.fromkeys(m for s in scen for m in s.get("bench") or {}))
+    bench = [(m, k) for m in methods for k in BENCH_COLUMNS]
     head = ["id", "status", "error_kind", "procedure", "plant", "seed",
-            *(f"axis.{a}" for a in axes), *VALUE_COLUMNS, "criteria_passed",
+            *(f"axis.{a}" for a in axes), *VALUE_COLUMNS,
+            *(f"bench.{m}.{k}" for m, k in bench), "criteria_passed",
             "criteria_total", "reason", "wall_time", "folder"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -77,12 +83,27 @@ def write_csv(report: Mapping[str, Any], path: Path) -> None:
         w.writerow([s["id"], s["status"], s["error_kind"] or "", s["procedure"], s["plant"],
                     s["seed"], *(_cell(s["axes"].get(a)) for a in axes),
                     *(_cell(s["values"].get(k)) for k in VALUE_COLUMNS),
+                    *(_cell(((s.get("bench") or {}).get(m) or {}).get(k)) for m, k in bench),
                     sum(c["passed"] for c in crit), len(crit), s["reason"] or "",
                     f"{s['wall_time']:.3f}", s["folder"]])
     path.write_text(buf.getvalue())
 
 
 STATUS_MARK = {"pass": "✅ pass", "fail": "❌ fail", "error": "💥 error"}
+
+
+def _bench_markdown(scenarios: Sequence[Mapping[str, Any]], esc: Any) -> list[str]:
+    """The bench's table where scenarios ran methods beside the paper's: per scenario and
+    method, the plant seconds to tune, the measured pm and Ms, the median step overshoot."""
+    rows = [(s["id"], m, b) for s in scenarios for m, b in (s.get("bench") or {}).items()]
+    if not rows:
+        return []
+    out = ["", "| scenario | method | plant s | pm [deg] | Ms | overshoot [%] |",
+           "|---|---|---:|---:|---:|---:|"]
+    out += [f"| {esc(i)} | {esc(m)} | {esc(_fmt(b.get('plant_seconds')))} | "
+            f"{esc(_fmt(b.get('pm_deg')))} | {esc(_fmt(b.get('ms')))} | "
+            f"{esc(_fmt(b.get('overshoot')))} |" for i, m, b in rows]
+    return out
 
 
 def markdown(report: Mapping[str, Any]) -> str:
@@ -110,6 +131,7 @@ def markdown(report: Mapping[str, Any]) -> str:
         lines.append(f"| {esc(s['id'])} | {status} | {esc(_fmt(v.get('Ti')))} | "
                      f"{esc(_fmt(v.get('Kp'), unit))} | {esc(_fmt(v.get('M')))} | "
                      f"{esc(_fmt(v.get('Ku'), unit))} | {ok} | {esc(s['reason'] or '')} |")
+    lines += _bench_markdown(report["scenarios"], esc)
     bad = [s for s in report["scenarios"] if s["status"] != "pass"]
     if bad:
         lines += ["", "<details><summary>failures and errors</summary>", ""]

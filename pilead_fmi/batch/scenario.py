@@ -44,6 +44,10 @@ HEADLINE = (("Ti", ("Ti",)), ("Kp", ("Kp",)), ("M", ("M",)), ("phi_m_deg", ("phi
             ("experiments", ("experiments",)), ("ticks", ("ticks",)))
 """The numbers of a result that every summary carries (name, path in the result JSON)."""
 
+BENCH_VALUES = ("plant_seconds", "pm_deg", "gm_db", "ms", "overshoot", "load_iae_ratio",
+                "u_noise_ratio")
+"""The numbers of each bench method (the result's ``bench``) a summary carries."""
+
 
 # -- the summary ------------------------------------------------------------------------------
 
@@ -105,6 +109,9 @@ def _add_result(summary: dict[str, Any], result: Mapping[str, Any]) -> None:
                          if _dig(result, path) is not None}
     summary["completed"] = bool(result.get("completed"))
     summary["gain_unit"] = "/".join(units_of(result.get("plant")))
+    if result.get("bench"):  # the methods of --baselines: their table's numbers
+        summary["bench"] = {name: {k: row.get(k) for k in BENCH_VALUES}
+                            for name, row in result["bench"].items()}
 
 
 def _files(folder: Path, out: Path) -> dict[str, Any]:

@@ -103,7 +103,7 @@ whose integral removes a load over minutes)."""
 
 
 def pi_at_phase_margin(omega: np.ndarray, G: np.ndarray, pm_deg: float,
-                       omega_target: float) -> tuple[float, float, float]:
+                       omega_target: float) -> tuple[float, float, float, float]:
     """A PI for the phase margin ``pm_deg`` at the highest crossover up to ``omega_target``
     that a PI can give it, from the plant's measured frequency response G at ``omega``
     (interpolated log-linearly in magnitude and linearly in phase between the points).
@@ -111,11 +111,14 @@ def pi_at_phase_margin(omega: np.ndarray, G: np.ndarray, pm_deg: float,
     At omega_c the PI's own phase must be theta = -pi + pm - arg G(j omega_c), a lag between
     :data:`PI_MIN_LAG_DEG` and 90 deg: Ti = 1 / (omega_c tan(-theta)), Kp = 1 / (|G| |1 + 1 /
     (j omega_c Ti)|). Where the plant's phase at the target leaves the PI too little lag
-    to spend, the crossover moves down to where it does not. The design of MATLAB's
-    closed-loop PID autotuner (Control System Toolbox, "PID Autotuning", pidtune's phase
-    margin target, default 60 deg), on measured points rather than a model.
+    to spend, the crossover moves down to where it does not; where it does nowhere in the
+    measured band up to the target (a plant whose friction lags it at low frequencies), the
+    crossover goes where the plant's phase is highest and the PI spends its least lag there:
+    the most phase margin a PI gets, below the target. The design of MATLAB's closed-loop
+    PID autotuner (Control System Toolbox, "PID Autotuning", pidtune's phase margin target,
+    default 60 deg), on measured points rather than a model.
 
-    Returns (Kp, Ti, omega_c).
+    Returns (Kp, Ti, omega_c, the phase margin it gives on the points, deg).
     """
     order = np.argsort(omega)
     w = np.asarray(omega, dtype=np.float64)[order]
@@ -133,20 +136,24 @@ def pi_at_phase_margin(omega: np.ndarray, G: np.ndarray, pm_deg: float,
 
     x = math.log(min(max(omega_target, w[0]), w[-1]))
     if lag_left(x) < 0:
-        if lag_left(lw[0]) < 0:
-            raise ValueError(f"a PI cannot give {pm_deg:g} deg of phase margin anywhere in the "
-                             f"measured band {w[0]:.3g} to {w[-1]:.3g} rad/s")
-        lo, hi = lw[0], x
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if lag_left(mid) >= 0 else (lo, mid)
-        x = lo
+        ok = [v for v in lw if v < x and lag_left(v) >= 0]
+        if not ok:  # out of reach at every point up to the target: the highest phase
+            below = lw[lw <= x]
+            x = float(below[int(np.argmax(np.interp(below, lw, ph)))])
+            pm = math.pi + float(np.interp(x, lw, ph)) - lag_min
+        else:  # the edge between the highest point in reach and the next one up
+            lo = ok[-1]
+            hi = min(next(v for v in (*lw, x) if v > lo), x)
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if lag_left(mid) >= 0 else (lo, mid)
+            x = lo
     wc = math.exp(x)
     theta = -math.pi + pm - float(np.interp(x, lw, ph))
     theta = max(theta, -math.radians(89.0))
     Ti = 1.0 / (wc * math.tan(-theta))
     Kp = 1.0 / (math.exp(float(np.interp(x, lw, mag))) * math.hypot(1.0, 1.0 / (wc * Ti)))
-    return Kp, Ti, wc
+    return Kp, Ti, wc, math.degrees(pm)
 
 
 # -- the closed-loop P step of an IPD plant (the set-point overshoot method) ----------------

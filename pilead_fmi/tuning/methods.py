@@ -226,10 +226,14 @@ def _frequency_response(session: Session, st: TuningSettings, result: TuningResu
     if used.sum() < 2:
         raise CannotFinish("fewer than two sines stood above the noise")
     G = fr.L[used] / k
-    Kp, Ti, wc = rules.pi_at_phase_margin(fr.omega[used], G, st.fr_pm_deg, target)
-    b.model = {"k": k, "omega_target": target, "omega_c": wc,
+    Kp, Ti, wc, pm = rules.pi_at_phase_margin(fr.omega[used], G, st.fr_pm_deg, target)
+    b.model = {"k": k, "omega_target": target, "omega_c": wc, "pm_deg": pm,
                "omega": [float(w) for w in fr.omega[used]]}
-    if wc < 0.999 * target:
+    if pm < st.fr_pm_deg - 1e-6:
+        session.note(f"fr-pi: {st.fr_pm_deg:g} deg of phase margin is out of a PI's reach on "
+                     f"the measured points up to {target:.3g} rad/s: {pm:.3g} deg, the most it "
+                     f"gets, at {wc:.3g} rad/s", WARNING)
+    elif wc < 0.999 * target:
         session.note(f"fr-pi: {st.fr_pm_deg:g} deg of phase margin is out of a PI's reach at "
                      f"the target {target:.3g} rad/s: crossover at {wc:.3g} rad/s")
     b.controller = Controller.pi(Kp, Ti)
@@ -340,8 +344,7 @@ def bench_json(result: TuningResult) -> dict[str, object]:
         entries = {"zn": paper["zn"], **entries}
     out: dict[str, object] = {}
     if result.relay is not None:
-        r = result.relay
-        out["relay"] = {**r.to_json(), "experiments": [x.index for x in r.runs]}
+        out["relay"] = result.relay.to_json()
     for name, b in entries.items():
         c = b.controller
         rob = None
