@@ -262,3 +262,66 @@ kp0 = 300.0
                                  '"settings.baselines" = ["relay"]'))
     with pytest.raises(InputError, match="expected an array of strings, got a string"):
         matrix.load(path)
+
+
+def test_the_bench_replays_from_its_log(fmus, tmp_path):
+    """Recorded with every tick, a session with the bench replays to the same baselines:
+    the relay, the P step and the frequency response are experiments like any other."""
+    from pilead_fmi.cli import main
+
+    live, again = tmp_path / "live.json", tmp_path / "replay.json"
+    assert main(["tune", "--model", "linear_servo", "--u-range=-10,10", "--kp0", "300",
+                 "--baselines", "relay-tl,simc-sp,fr", "--robustness", "off", "--no-plots",
+                 "--log-dir", str(tmp_path / "logs"), "--json", str(live)]) == 0
+    log = next((tmp_path / "logs").glob("*/session.mcap"))
+    assert main(["replay", str(log), "--no-plots", "--log-dir", str(tmp_path / "replays"),
+                 "--json", str(again)]) == 0
+    a, b = json.loads(live.read_text()), json.loads(again.read_text())
+    assert set(a["baselines"]) == {"relay", "relay-tl", "simc-sp", "fr-pi"}
+    assert a["baselines"] == b["baselines"] and a["bench"] == b["bench"]
+
+
+def test_fig12_draws_every_method(bench_all, tmp_path):
+    from pilead_fmi import figures
+
+    fig = figures.methods_figure(bench_all.tuning)
+    assert fig is not None
+    ax_pm = fig.axes[2]
+    assert [t.get_text() for t in ax_pm.get_xticklabels()] == \
+        ["PI", "PI-Lead", "zn", "relay-zn", "relay-tl", "relay-pm", "simc", "simc-sp", "amigo",
+         "fr-pi"]
+    fig.savefig(tmp_path / "fig12.png")
+    assert (tmp_path / "fig12.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_batch_reports_the_bench(fmus, tmp_path):
+    """A scenario with settings.baselines: its summary carries the bench, summary.csv has a
+    column of each method's numbers, summary.md a table of them."""
+    import csv
+
+    from pilead_fmi.cli import main
+
+    m = tmp_path / "m.toml"
+    m.write_text("""
+[scenario]
+procedure = "pilead"
+fmu = "linear_servo"
+u_range = [-10.0, 10.0]
+log = "off"
+plots = false
+criteria = ["bench.amigo.overshoot < 40", "baselines.relay.Ku > 0"]
+[scenario.settings]
+kp0 = 300.0
+robustness = "off"
+step_duration = 1.0
+baselines = ["relay-tl", "amigo"]
+""")
+    out = tmp_path / "out"
+    assert main(["batch", str(m), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())["scenarios"][0]
+    assert set(s["bench"]) == {"PI", "PI-Lead", "relay-tl", "amigo"}
+    assert s["bench"]["amigo"]["plant_seconds"] < 1
+    row = next(csv.DictReader((out / "summary.csv").open()))
+    assert float(row["bench.relay-tl.overshoot"]) == pytest.approx(
+        s["bench"]["relay-tl"]["overshoot"], rel=1e-5)
+    assert "| method | plant s |" in (out / "summary.md").read_text()

@@ -137,7 +137,7 @@ def test_the_figure_process_draws_from_thinned_traces(paper_session):
     import pickle
 
     names = {f.name for f in paper_session.files if f.suffix == ".png"}
-    assert names == {name for name, _, _ in figures.FIGURES}
+    assert names == {name for name, part, _ in figures.FIGURES if part != "baselines"}
     traces = [r.trace for _, r in paper_session.tuning.evaluation]
     for tr in traces:
         th = figures.thin(tr)
