@@ -285,7 +285,9 @@ def tune(plant: PlantSpec = PlantSpec(), settings: TuningSettings = TuningSettin
     plant : PlantSpec
         The plant, e.g. ``PlantSpec(fmu="drive.fmu", input="u", output="x")``.
     settings : TuningSettings
-        ``kp0``, ``ti0``, ``x_ref`` and the rest, in the paper's symbols.
+        ``kp0``, ``ti0``, ``x_ref`` and the rest, in the paper's symbols;
+        ``baselines=("relay", "simc", "amigo", "fr")`` (or ``("all",)``) runs the bench of
+        other tuning methods beside the paper's (docs/methods.md).
     **kwargs
         As :func:`run_session` takes them: ``log``, ``log_dir``, ``plots``, ``progress``,
         ``json_path``, ``session_id``.
@@ -294,7 +296,8 @@ def tune(plant: PlantSpec = PlantSpec(), settings: TuningSettings = TuningSettin
     -------
     SessionOutput
         ``result["Ti"]``, ``result["Kp"]``, ``result["lead"]["tau"]``, ``result["zn"]``:
-        the tuned controllers; ``result["evaluation"]``: the metrics of Section 4.
+        the tuned controllers; ``result["evaluation"]``: the metrics of Section 4;
+        ``result["baselines"]`` and ``result["bench"]``: the other methods, where chosen.
 
     Examples
     --------

@@ -56,7 +56,8 @@ class TerminalProgress:
 
     def started(self, index: int, experiment: Experiment) -> None:
         c = experiment.controller
-        what = f"{c.kind} Kp {c.Kp:.4g}" + (f" Ti {c.Ti:.4g} s" if c.Ti else "")
+        what = f"{c.kind} Kp {c.Kp:.4g}" + (f" Ti {c.Ti:.4g} s" if c.Ti else "") \
+            if c.kind != "relay" else f"relay d {c.d:.3g} h {c.h:.3g}"
         self._status(f"[{time.monotonic() - self.start:5.1f} s] #{index} "
                      f"{experiment.step or 'run'}: {what}, x_ref {experiment.x_ref:g} "
                      f"{self.unit}, {experiment.duration:.3g} s ...")

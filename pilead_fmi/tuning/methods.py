@@ -80,7 +80,7 @@ def bench(session: Session, st: TuningSettings, result: TuningResult) -> None:
         except PlantFailed:
             raise
         except CannotFinish as exc:
-            relay_error = f"relay: {exc}" if not str(exc).startswith("relay") else str(exc)
+            relay_error = str(exc)
     for m in methods:
         if m in RELAY_METHODS:
             b = Baseline(m, "relay", runs=list(relay.runs) if relay else [])
@@ -340,8 +340,6 @@ def bench_json(result: TuningResult) -> dict[str, object]:
     paper = paper_entries(result)
     ref = summary(paper["PI"]) if "PI" in paper else None
     entries = dict(result.baselines)
-    if "zn" in paper and "zn" in result.settings.methods:
-        entries = {"zn": paper["zn"], **entries}
     out: dict[str, object] = {}
     if result.relay is not None:
         out["relay"] = result.relay.to_json()
