@@ -201,22 +201,6 @@ class TuningSettings:
         # Each problem names its field; the command line and a matrix spell it their way.
         check_all(self, _CHECKS)
 
-        names = tuple(dict.fromkeys(("all", *BASELINE_METHODS,
-                                     *(m for ms in BASELINE_METHODS.values() for m in ms))))
-        if not (isinstance(self.baselines, tuple | list)
-                and all(isinstance(b, str) for b in self.baselines)):
-            raise InputError(f"must be a list of method names (got {self.baselines!r})",
-                             "baselines")
-        for b in self.baselines:
-            if b not in names:
-                raise InputError(f"unknown method {b!r}: use all or any of "
-                                 f"{', '.join(names[1:])}", "baselines")
-        for name in ("relay_pm_deg", "fr_pm_deg"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and 0 < v < 76):
-                raise InputError(f"must lie in (0, 76) deg, what a PI can give an integrating "
-                                 f"plant (got {v!r})", name)
-
     @property
     def methods(self) -> tuple[str, ...]:
         """The methods ``baselines`` names, in the bench's order, each once."""
@@ -287,6 +271,10 @@ def _press_fits(v: float, s: TuningSettings) -> bool:
     return s.disturbance_start + 2 * s.disturbance_ramp + s.disturbance_hold < v
 
 
+_BASELINE_NAMES = tuple(dict.fromkeys(("all", *BASELINE_METHODS,
+                                       *(m for ms in BASELINE_METHODS.values() for m in ms))))
+"""What ``baselines`` may name: all, a family of methods, or one method."""
+
 _POSITIVE = "must be a positive number (got {v!r})"
 _WHOLE = "must be a whole number of at least {low} (got {{v!r}})"
 _AT_MOST = "must be at most {top:g}{unit} (got {{v:g}})"
@@ -344,6 +332,13 @@ _CHECKS: tuple[Check, ...] = (
     Check("disturbance_duration", _press_fits,
           "must leave room for the press: disturbance_start + 2 disturbance_ramp + "
           "disturbance_hold is not less"),
+    Check("baselines", lambda v, _: isinstance(v, tuple | list)
+          and all(isinstance(b, str) for b in v), "must be a list of method names (got {v!r})"),
+    Check("baselines", lambda v, _: v in _BASELINE_NAMES,
+          "unknown method {v!r}: use all or any of " + ", ".join(_BASELINE_NAMES[1:]),
+          each=True),
+    *(Check(name, _inside(0, 76), "must lie in (0, 76) deg, what a PI can give an "
+            "integrating plant (got {v!r})") for name in ("relay_pm_deg", "fr_pm_deg")),
 )
 """Every check of :class:`TuningSettings`, in the order they are made: the first that fails
 names its field. Error messages are part of the interface (the command line prints them)."""
