@@ -113,11 +113,12 @@ MARGINS: dict[str, Any] = {
 """One loop's measured robustness (``robustness.<loop>``, docs/result-json.md)."""
 EVALUATION_KEYS = {"controller": S, "x_ref": N, "disturbance": B, "index": N, "verdict": S,
                    "metrics": _METRICS}
-BENCH_ROW = {k: N for k in ("plant_seconds", "pm_deg", "gm_db", "ms", "overshoot", "load_iae",
-                            "u_noise", "load_iae_ratio", "u_noise_ratio")}
+BENCH_ROW = {**{k: N for k in ("plant_seconds", "pm_deg", "gm_db", "ms", "overshoot",
+                               "load_iae", "u_noise", "load_iae_ratio", "u_noise_ratio")},
+             "verdict": S}
 """One row of the bench table (``bench.<method>``)."""
 BASELINE = {"controller": ANY, "source": S, "model": ANY, "plant_seconds": N,
-            "experiments": [N], "verdict": S, "error": S,
+            "experiments": [N], "verdict": {"verdict": S, "why": S}, "error": S,
             "metrics": {"runs": [{k: v for k, v in EVALUATION_KEYS.items()
                                   if k != "controller"}], "summary": BENCH_ROW},
             "robustness": MARGINS}

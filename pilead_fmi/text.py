@@ -190,9 +190,10 @@ def bench_text(data: dict[str, Any]) -> str:
     method gave no controller."""
     U, Y = units_of(data.get("plant"))
     rows = [(name, b["plant_seconds"], b["pm_deg"], b["gm_db"], b["ms"], b["overshoot"],
-             b["load_iae_ratio"], b["u_noise_ratio"]) for name, b in data["bench"].items()]
+             b["load_iae_ratio"], b["u_noise_ratio"], b.get("verdict"))
+            for name, b in data["bench"].items()]
     out = [table(("method", "plant s to tune", "pm [deg]", "gm [dB]", "Ms", "overshoot [%]",
-                  "load IAE / PI", "u noise / PI"), rows,
+                  "load IAE / PI", "u noise / PI", "verdict"), rows,
                  "The bench: each method tuned on this plant, evaluated as the paper's "
                  "controllers\n(margins measured; overshoot the median of the comparison's "
                  "steps; '-': not measured)")]

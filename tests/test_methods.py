@@ -168,6 +168,11 @@ def test_every_baseline_is_evaluated_and_measured(bench_all):
         s = e["metrics"]["summary"]
         assert s["pm_deg"] == m["pm_deg"] and s["load_iae"] > 0 and s["load_iae_ratio"] > 0
         assert e["plant_seconds"] > 0 and e["experiments"]
+        # judged as the paper's controllers are: all stable here; fr-pi's crossover of 9
+        # rad/s leaves its steps unsettled in the test's 1 s
+        want = ("unsettled",) if name == "fr-pi" else ("ok", "fragile")
+        assert e["verdict"]["verdict"] in want and e["verdict"]["why"], name
+        assert s["verdict"] == e["verdict"]["verdict"]
     relay_runs = b["relay"]["experiments"]
     for name in ("relay-zn", "relay-tl", "relay-pm", "simc", "amigo"):
         assert b[name]["experiments"] == relay_runs and b[name]["model"]["Ku"] == b["relay"]["Ku"]

@@ -53,7 +53,7 @@ def batch_summary(matrix: Matrix, summaries: Sequence[dict[str, Any]], started: 
 
 VALUE_COLUMNS = ("Ti", "Kp", "M", "phi_m_deg", "tau", "Ku", "Tu", "experiments")
 
-BENCH_COLUMNS = ("plant_seconds", "pm_deg", "ms", "overshoot")
+BENCH_COLUMNS = ("plant_seconds", "pm_deg", "ms", "overshoot", "verdict")
 """The columns of each bench method (``--baselines``) in summary.csv and summary.md."""
 
 
@@ -94,15 +94,17 @@ STATUS_MARK = {"pass": "✅ pass", "fail": "❌ fail", "error": "💥 error"}
 
 def _bench_markdown(scenarios: Sequence[Mapping[str, Any]], esc: Any) -> list[str]:
     """The bench's table where scenarios ran methods beside the paper's: per scenario and
-    method, the plant seconds to tune, the measured pm and Ms, the median step overshoot."""
+    method, the plant seconds to tune, the measured pm and Ms, the median step overshoot,
+    the verdict."""
     rows = [(s["id"], m, b) for s in scenarios for m, b in (s.get("bench") or {}).items()]
     if not rows:
         return []
-    out = ["", "| scenario | method | plant s | pm [deg] | Ms | overshoot [%] |",
-           "|---|---|---:|---:|---:|---:|"]
+    out = ["", "| scenario | method | plant s | pm [deg] | Ms | overshoot [%] | verdict |",
+           "|---|---|---:|---:|---:|---:|---|"]
     out += [f"| {esc(i)} | {esc(m)} | {esc(_fmt(b.get('plant_seconds')))} | "
             f"{esc(_fmt(b.get('pm_deg')))} | {esc(_fmt(b.get('ms')))} | "
-            f"{esc(_fmt(b.get('overshoot')))} |" for i, m, b in rows]
+            f"{esc(_fmt(b.get('overshoot')))} | {esc(b.get('verdict') or '')} |"
+            for i, m, b in rows]
     return out
 
 

@@ -45,7 +45,7 @@ HEADLINE = (("Ti", ("Ti",)), ("Kp", ("Kp",)), ("M", ("M",)), ("phi_m_deg", ("phi
 """The numbers of a result that every summary carries (name, path in the result JSON)."""
 
 BENCH_VALUES = ("plant_seconds", "pm_deg", "gm_db", "ms", "overshoot", "load_iae_ratio",
-                "u_noise_ratio")
+                "u_noise_ratio", "verdict")
 """The numbers of each bench method (the result's ``bench``) a summary carries."""
 
 

@@ -38,6 +38,7 @@ from .margins import loop_robustness
 from .results import Baseline, TuningResult
 from .runs import gain_unit, run_once
 from .settings import WARNING, TuningSettings
+from .verdicts import judge
 
 __all__ = ["RELAY_METHODS", "bench", "evaluate", "relay_x_ref"]
 
@@ -100,13 +101,21 @@ def bench(session: Session, st: TuningSettings, result: TuningResult) -> None:
     for m, b in out.items():
         if b.controller is None:
             continue
+        unmeasured = None
         try:
             evaluate(session, st, b)
         except PlantFailed:
             raise
         except CannotFinish as exc:
-            b.error = f"evaluation: {exc}"
+            b.error = unmeasured = f"evaluation: {exc}"
             session.note(f"{m}: {b.error}", WARNING)
+        if b.evaluation:
+            b.verdict = judge([r for _, r in b.evaluation],
+                              b.robustness.margins.values if b.robustness else None,
+                              b.evaluation[0][1].trace.dt,
+                              asked=rb.MODES[st.robustness] is not None, unmeasured=unmeasured,
+                              units=session.setup.units)
+            session.note(f"verdict on {m}: {b.verdict.verdict}: {b.verdict.why}")
 
 
 def _designed(session: Session, b: Baseline, design: Callable[[], None]) -> None:
@@ -275,14 +284,15 @@ def evaluate(session: Session, st: TuningSettings, b: Baseline) -> None:
         raise CannotFinish(f"robustness: {exc}") from None
 
 
-def summary(b: Baseline, reference: dict[str, float] | None = None) -> dict[str, float | None]:
+def summary(b: Baseline, reference: dict[str, float | str | None] | None = None
+            ) -> dict[str, float | str | None]:
     """The bench table's numbers for one method: plant seconds, margins, the median step
     overshoot, the press's IAE and the median u noise at rest (each also against the
-    paper's PI's, ``reference``, where given)."""
+    paper's PI's, ``reference``, where given), and its verdict."""
     steps = [r for _, r in b.evaluation if r.experiment.disturbance is None]
     press = [r for _, r in b.evaluation if r.experiment.disturbance is not None]
     m = b.robustness.margins.values if b.robustness else None
-    out: dict[str, float | None] = {
+    out: dict[str, float | str | None] = {
         "plant_seconds": b.plant_seconds,
         "pm_deg": m.pm_deg if m else None, "gm_db": m.gm_db if m else None,
         "ms": m.ms if m else None,
@@ -293,7 +303,9 @@ def summary(b: Baseline, reference: dict[str, float] | None = None) -> dict[str,
     }
     for key in ("load_iae", "u_noise"):
         ref = (reference or {}).get(key)
+        assert not isinstance(ref, str)
         out[f"{key}_ratio"] = out[key] / ref if out[key] is not None and ref else None
+    out["verdict"] = b.verdict.verdict if b.verdict is not None else None
     return out
 
 
@@ -317,7 +329,7 @@ def paper_entries(result: TuningResult) -> dict[str, Baseline]:
         b = Baseline(name, "procedure", c, [r for r in runs
                                             if not (r.index in seen or seen.add(r.index))],
                      evaluation=[(n, r) for n, r in result.evaluation if n == key],
-                     robustness=result.robustness.get(key))
+                     robustness=result.robustness.get(key), verdict=result.verdicts.get(key))
         if name == "zn" and result.zn:
             b.model = {"Ku": result.zn.value, "Tu": 2 * math.pi / result.zn.omega}
         out[name] = b
@@ -335,8 +347,8 @@ def bench_json(result: TuningResult) -> dict[str, object]:
     plant_seconds, experiments, metrics, robustness, verdict, error}}``, the ZN-PID of the
     procedure as ``zn`` where it ran, and the relay experiment as ``relay`` (Ku, Tu, a, d,
     h). ``metrics`` holds each evaluation run and the bench's ``summary`` (load IAE and u
-    noise also against the paper's PI's); ``verdict`` is null until the verdicts judge the
-    baselines."""
+    noise also against the paper's PI's); ``verdict`` is :func:`~.verdicts.judge`'s on the
+    same measurements as the paper's controllers (null where it gave no controller)."""
     paper = paper_entries(result)
     ref = summary(paper["PI"]) if "PI" in paper else None
     entries = dict(result.baselines)
@@ -355,11 +367,13 @@ def bench_json(result: TuningResult) -> dict[str, object]:
             "experiments": [r.index for r in b.runs],
             "metrics": {"runs": [_run_entry(r) for _, r in b.evaluation],
                         "summary": summary(b, ref)},
-            "robustness": rob, "verdict": None, "error": b.error}
+            "robustness": rob,
+            "verdict": b.verdict.to_json() if b.verdict is not None else None,
+            "error": b.error}
     return out
 
 
-def bench_rows(result: TuningResult) -> dict[str, dict[str, float | None]]:
+def bench_rows(result: TuningResult) -> dict[str, dict[str, float | str | None]]:
     """The result JSON's ``bench``: the bench table's numbers (:func:`summary`) of the
     paper's PI and PI-Lead and of every method that gave a controller, by name."""
     paper = paper_entries(result)

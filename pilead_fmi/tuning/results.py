@@ -86,6 +86,8 @@ class Baseline:
     evaluation: list[tuple[str, Run]] = dataclasses.field(default_factory=list)
     robustness: Robustness | None = None
     error: str | None = None
+    verdict: Any = None
+    """The :class:`~pilead_fmi.tuning.verdicts.Verdict` on its controller, as on the paper's."""
 
     @property
     def plant_seconds(self) -> float:
