@@ -10,6 +10,7 @@ import sys
 import pytest
 
 from pilead_fmi import cli
+from pilead_fmi.errors import NOT_OK
 
 BAD = ("abc", "nan", "inf", "-inf", "1e999", "-1e308", "")
 """Values no numeric option takes (a name option takes "abc" as an unknown name)."""
@@ -65,7 +66,7 @@ def test_every_option_refuses_bad_values_without_a_traceback(positionals, tmp_pa
                     code = exc.code
                 err = capsys.readouterr().err
                 assert "Traceback" not in err, (argv, err)
-                assert code in (0, 1, 2, 3), (argv, code, err)
+                assert code in (0, 1, 2, 3, NOT_OK), (argv, code, err)
                 lines = [ln for ln in err.splitlines()
                          if ln.startswith(("pilead-fmi", "usage:"))]
                 if code == 2 and lines:
