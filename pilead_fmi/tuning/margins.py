@@ -160,10 +160,11 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
     m = rb.estimate(run.trace.u, excitation, discard, dt, settings, amplitude_why=why_amp,
                     run_index=run.index)
     bands = rb.sharp_peaks(m.response, settings)
+    refine = None
     if bands:
-        m, spent = _refine(session, settings, name, controller, x_ref, m, bands, start, settle,
+        m, refine = _refine(session, settings, name, controller, x_ref, m, bands, start, settle,
                            u0, u_range, sigma_u, source)
-        duration += spent
+        duration += refine.trace.n * dt
     v, sd = m.values, m.sd
     left = int(len(m.response.omega) - m.response.used.sum())
     session.note(f"robustness of {name}: " + ", ".join(filter(None, [
@@ -177,16 +178,16 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
                      "friction makes): these are the margins of its best linear approximation at "
                      "this excitation, and they change with its amplitude; the uncertainties "
                      "include the distortion", WARNING)
-    return Robustness(m, op, run, duration)
+    return Robustness(m, op, run, duration, refine)
 
 
 def _refine(session: Session, settings: rb.RobustnessSettings, name: str,
             controller: Controller, x_ref: float, m: rb.Margins,
             bands: list[tuple[float, float]], start: int, settle: float, u0: float,
             u_range: tuple[float, float], sigma_u: float, source: str
-            ) -> tuple[rb.Margins, float]:
+            ) -> tuple[rb.Margins, Run]:
     """The margins with the bands around sharp peaks of |L| measured again, denser, in a
-    second run (the coarse ones where that run cannot be read); and its plant time."""
+    second run (the coarse ones where that run cannot be read); and that run."""
     setup = session.setup
     dt = session.runs[-1].trace.dt
     fine = rb.refined_design(bands, dt, start, settings)
@@ -204,16 +205,15 @@ def _refine(session: Session, settings: rb.RobustnessSettings, name: str,
                  f"{P} periods of {fine.period * dt:.3g} s")
     run = session.run(Experiment(controller, x_ref, ticks * dt, x0=setup.x0, u_ff=setup.u_ff,
                                  step="robustness (refine)", excitation=exc))
-    spent = run.trace.n * dt
     why = _unusable(run, exc, setup.u_range)
     if why is not None:
         session.note(f"robustness of {name}: the refining run {run.index} {why}: the coarse "
                      "grid's margins stand", WARNING)
-        return m, spent
+        return m, run
     fr = rb.frequency_response(run.trace.u, exc, discard, P, dt, settings)
     merged = rb.merge(m.response, fr, bands)
     return rb.from_response(merged, m.excitation, m.discard, m.periods, settings,
-                            m.amplitude_why, m.run_index, tuple(bands)), spent
+                            m.amplitude_why, m.run_index, tuple(bands)), run
 
 
 def _left_travel(run: Run) -> bool:

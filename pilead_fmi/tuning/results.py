@@ -66,6 +66,8 @@ class Robustness:
     run: Run
     duration: float
     """Plant time of the robustness runs of this loop (repeats included), s."""
+    refine: Run | None = None
+    """The denser second run around sharp peaks of |L|, where one was needed."""
 
 
 @dataclasses.dataclass
