@@ -80,17 +80,20 @@ def envelope_check(y, y_min, y_max, contact):
 @njit(nogil=True, cache=True)
 def run_fmi2(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag,
              A, B, C, D, Kaw, u_min, u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max,
-             contact_col, y, fl, u):
-    """Run len(r) ticks through an FMI 2.0 binary; returns (ticks, reason, fmi status).
-    ``ff`` is the feed-forward added to u at each tick."""
+             contact_col, y, fl, u, k0, k1, xc, tev):
+    """Run ticks k0 to k1 through an FMI 2.0 binary; returns (ticks, reason, fmi status).
+    ``ff`` is the feed-forward added to u at each tick. ``xc`` (the controller's state),
+    ``relay`` (the relay's: the run's own copy, :meth:`~pilead_fmi.loop.LoopCall.carry`) and
+    ``tev`` (Model Exchange: the next time event) are what a call leaves for the next: a
+    run may go in chunks, its reading looked at between them (:mod:`pilead_fmi.decided`)."""
     n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
-    x = np.zeros(A.shape[0])
+    x = xc
     xn = np.zeros(A.shape[0])
-    rl = relay.copy()  # the relay's state is this run's own
+    rl = relay  # the relay's state: the run's own copy, carried from chunk to chunk
     inp = np.zeros(n_in)
     bools = np.zeros(max(n_flag, 1), dtype=np.int32)  # fmi2Boolean is an int
     buf = np.zeros(n_out)
-    for k in range(r.shape[0]):
+    for k in range(k0, k1):
         get_real(comp, vr_out.ctypes.data, n_out, buf.ctypes.data)
         if n_flag:
             get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data)
@@ -113,24 +116,24 @@ def run_fmi2(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag
         status = do_step(comp, k * dt, dt, 1)
         if status > 1:
             return k + 1, FMU_STATUS, status
-    return r.shape[0], OK, 0
+    return k1, OK, 0
 
 
 @njit(nogil=True, cache=True)
 def run_fmi3(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag,
              A, B, C, D, Kaw, u_min, u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max,
-             contact_col, y, fl, u):
-    """Run len(r) ticks through an FMI 3.0 binary; returns (ticks, reason, fmi status)."""
+             contact_col, y, fl, u, k0, k1, xc, tev):
+    """Run ticks k0 to k1 through an FMI 3.0 binary, as :func:`run_fmi2`."""
     n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
-    x = np.zeros(A.shape[0])
+    x = xc
     xn = np.zeros(A.shape[0])
-    rl = relay.copy()  # the relay's state is this run's own
+    rl = relay  # the relay's state: the run's own copy, carried from chunk to chunk
     inp = np.zeros(n_in)
     bools = np.zeros(max(n_flag, 1), dtype=np.uint8)  # fmi3Boolean is one byte
     events = np.zeros(3, dtype=np.uint8)  # eventHandlingNeeded, terminate, earlyReturn
     last = np.zeros(1)
     buf = np.zeros(n_out)
-    for k in range(r.shape[0]):
+    for k in range(k0, k1):
         get_real(comp, vr_out.ctypes.data, n_out, buf.ctypes.data, n_out)
         if n_flag:
             get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data, n_flag)
@@ -154,21 +157,22 @@ def run_fmi3(do_step, set_real, get_real, get_bool, comp, vr_in, vr_out, vr_flag
                          events.ctypes.data + 2, last.ctypes.data)
         if status > 1 or events[1] != 0:
             return k + 1, FMU_STATUS, max(status, 3)
-    return r.shape[0], OK, 0
+    return k1, OK, 0
 
 
 @njit(nogil=True, cache=True)
 def run_fmi2_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, get_z, completed,
                 enter_event, new_discrete_states, enter_ct, comp, nx, nz, n_sub,
                 needs_completed, t_event, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min,
-                u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
-    """Run len(r) ticks through an FMI 2.0 Model Exchange binary, each tick ``n_sub`` RK4
+                u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u,
+                k0, k1, xc, tev):
+    """Run ticks k0 to k1 through an FMI 2.0 Model Exchange binary, each tick ``n_sub`` RK4
     sub-steps with its events; returns (ticks, reason, fmi status). The FMU stands in
-    continuous-time mode at t = 0, its next time event at ``t_event`` (inf: none)."""
+    continuous-time mode at t = k0 dt, its next time event at ``t_event`` (inf: none) on
+    the first call, at ``tev[0]`` on the calls that go on from one before."""
     n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
-    xc = np.zeros(A.shape[0])
     xn = np.zeros(A.shape[0])
-    rl = relay.copy()  # the relay's state is this run's own
+    rl = relay  # the relay's state: the run's own copy, carried from chunk to chunk
     inp = np.zeros(n_in)
     bools = np.zeros(max(n_flag, 1), dtype=np.int32)  # fmi2Boolean is an int
     buf = np.zeros(n_out)
@@ -184,8 +188,10 @@ def run_fmi2_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, ge
         status = max(status, get_z(comp, z.ctypes.data, nz))
     if status > 1:
         return 0, FMU_STATUS, status
-    t = 0.0
-    for k in range(r.shape[0]):
+    t = k0 * dt
+    if k0 > 0:
+        t_event = tev[0]
+    for k in range(k0, k1):
         get_real(comp, vr_out.ctypes.data, n_out, buf.ctypes.data)
         if n_flag:
             get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data)
@@ -233,19 +239,20 @@ def run_fmi2_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, ge
                 return k + 1, FMU_STATUS, status
         else:
             return k + 1, EVENTS, 0
-    return r.shape[0], OK, 0
+    tev[0] = t_event
+    return k1, OK, 0
 
 
 @njit(nogil=True, cache=True)
 def run_fmi3_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, get_z, completed,
                 enter_event, update_discrete_states, enter_ct, comp, nx, nz, n_sub,
                 needs_completed, t_event, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min,
-                u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
-    """Run len(r) ticks through an FMI 3.0 Model Exchange binary, as :func:`run_fmi2_me`."""
+                u_max, relay, ff, r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u,
+                k0, k1, xc, tev):
+    """Run ticks k0 to k1 through an FMI 3.0 Model Exchange binary, as :func:`run_fmi2_me`."""
     n_out, n_flag, n_in = vr_out.shape[0], vr_flag.shape[0], vr_in.shape[0]
-    xc = np.zeros(A.shape[0])
     xn = np.zeros(A.shape[0])
-    rl = relay.copy()  # the relay's state is this run's own
+    rl = relay  # the relay's state: the run's own copy, carried from chunk to chunk
     inp = np.zeros(n_in)
     bools = np.zeros(max(n_flag, 1), dtype=np.uint8)  # fmi3Boolean is one byte
     buf = np.zeros(n_out)
@@ -263,8 +270,10 @@ def run_fmi3_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, ge
         status = max(status, get_z(comp, z.ctypes.data, nz))
     if status > 1:
         return 0, FMU_STATUS, status
-    t = 0.0
-    for k in range(r.shape[0]):
+    t = k0 * dt
+    if k0 > 0:
+        t_event = tev[0]
+    for k in range(k0, k1):
         get_real(comp, vr_out.ctypes.data, n_out, buf.ctypes.data, n_out)
         if n_flag:
             get_bool(comp, vr_flag.ctypes.data, n_flag, bools.ctypes.data, n_flag)
@@ -314,4 +323,5 @@ def run_fmi3_me(set_real, get_real, get_bool, set_time, set_x, get_x, get_dx, ge
                 return k + 1, FMU_STATUS, status
         else:
             return k + 1, EVENTS, 0
-    return r.shape[0], OK, 0
+    tev[0] = t_event
+    return k1, OK, 0

@@ -24,6 +24,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .control import Controller
+from .decided import Stop
 from .errors import InputError
 from .plant import DT, Plant, StepFailed
 from .robustness import Multisine
@@ -79,6 +80,9 @@ class Experiment:
     disturbance: Pulse | None = None
     step: str = ""
     excitation: Multisine | None = None
+    stop: Stop | None = None
+    """When the run may end before ``duration``: once its reading is decided
+    (:mod:`pilead_fmi.decided`); None runs it to the end."""
 
     def __post_init__(self) -> None:
         for name in ("x_ref", "duration", "x0", "step_time", "u_ff"):
@@ -107,6 +111,8 @@ class Experiment:
              "step": self.step}
         if self.excitation is not None:
             d["excitation"] = self.excitation.to_json()
+        if self.stop is not None:
+            d["stop"] = self.stop.to_json()
         return d
 
     @classmethod
@@ -117,13 +123,15 @@ class Experiment:
                    step_time=d.get("step_time", 0.05), u_ff=d.get("u_ff", 0.0),
                    disturbance=Pulse(**dist) if dist else None, step=d.get("step", ""),
                    excitation=Multisine.from_json(d["excitation"]) if d.get("excitation")
-                   else None)
+                   else None, stop=Stop.from_json(d["stop"]) if d.get("stop") else None)
 
     def key(self) -> str:
-        """What identifies the experiment physically (all but its duration and step label):
-        a recorded run of the same key and at least this duration answers it in replay."""
+        """What identifies the experiment physically (all but its duration, its step label
+        and when it may stop): a recorded run of the same key and at least this duration, or
+        decided as early, answers it in replay."""
         d = self.to_json()
         del d["duration"], d["step"]
+        d.pop("stop", None)
         return json.dumps(d, sort_keys=True)
 
 
@@ -156,6 +164,8 @@ class Trace:
     extras: tuple[str, ...] = ()
     fmu_failed: bool = False
     """The FMU itself returned error or fatal (as opposed to the envelope stopping the run)."""
+    decided: bool = False
+    """The run ended before its planned length, its reading decided (:mod:`pilead_fmi.decided`)."""
 
     def __getattr__(self, name: str) -> np.ndarray:
         channels = self.__dict__.get("channels", {})
@@ -173,7 +183,7 @@ class Trace:
         if n >= self.n:
             return self
         return dataclasses.replace(self, channels={k: v[:n] for k, v in self.channels.items()},
-                                   aborted=None, fmu_failed=False)
+                                   aborted=None, fmu_failed=False, decided=False)
 
 
 class Runner(Protocol):
@@ -261,12 +271,23 @@ class LoopCall:
         return (np.full((len(self.vr_out), n), np.nan), np.zeros((len(self.vr_flag), n)),
                 np.full(n, np.nan))
 
-    def args(self, y: np.ndarray, fl: np.ndarray, u: np.ndarray) -> tuple:
-        """The kernel's arguments after the FMU's entry points."""
+    def args(self, y: np.ndarray, fl: np.ndarray, u: np.ndarray, k0: int = 0,
+             k1: int | None = None,
+             carry: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> tuple:
+        """The kernel's arguments after the FMU's entry points: ticks ``k0`` to ``k1`` (all
+        by default), going on from the state ``carry`` (:meth:`carry`) of a call before."""
         c, env = self.controller, self.envelope
+        xc, tev, rl = carry if carry is not None else self.carry()
         return (self.vr_in, self.vr_out, self.vr_flag, c.A, c.B, c.C, c.D, c.Kaw, c.u_min,
-                c.u_max, c.relay, self.ff, self.r, self.d, self.plant.dt, env.y_min, env.y_max,
-                env.u_abs_max, self.contact_col, y, fl, u)
+                c.u_max, rl, self.ff, self.r, self.d, self.plant.dt, env.y_min, env.y_max,
+                env.u_abs_max, self.contact_col, y, fl, u, k0,
+                len(self.t) if k1 is None else k1, xc, tev)
+
+    def carry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What one kernel call leaves for the next, at the start: the controller's state,
+        the Model Exchange kernels' next time event and the relay's state (the run's own
+        copy of the controller's)."""
+        return np.zeros(self.controller.A.shape[0]), np.zeros(1), self.controller.relay.copy()
 
     def run(self, path: str = "fast") -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int,
                                                int]:
@@ -324,7 +345,7 @@ def play(plant: Plant, u: np.ndarray, d: np.ndarray,
             np.zeros((0, 0)), empty, empty, 0.0, empty, -math.inf, math.inf, empty,
             np.ascontiguousarray(u, dtype=np.float64), np.zeros(n),
             np.ascontiguousarray(d, dtype=np.float64), plant.dt, -math.inf, math.inf,
-            math.inf, -1, y, fl, applied)
+            math.inf, -1, y, fl, applied, 0, n, np.zeros(0), np.zeros(1))
     with (watch or _unwatched)(f"{plant.fmi.step_call}, open loop", lambda: ticks_done(applied)):
         done, code, status = run_kernel(plant, args)
     return y[0], done, status if code == FMU_STATUS else 0
@@ -352,33 +373,58 @@ def ticks_done(u: np.ndarray) -> int:
     return lo
 
 
+class Until(Protocol):
+    """When a run may end early (:class:`pilead_fmi.decided.Decider`): the ticks at which
+    to look, and whether the run so far (a Trace) is decided."""
+
+    def checks(self, n: int, dt: float) -> list[int]: ...
+    def __call__(self, trace: Trace) -> bool: ...
+
+
 def simulate(plant: Plant, exp: Experiment, envelope: Envelope = Envelope(),
              wiring: Wiring = Wiring(), seed: int | None = None, index: int = 0,
-             path: str = "fast", watch: Watch = _unwatched) -> Trace:
-    """Run one experiment on a plant from its rest state, on the fast or reference path."""
+             path: str = "fast", watch: Watch = _unwatched, until: Until | None = None
+             ) -> Trace:
+    """Run one experiment on a plant from its rest state, on the fast or reference path.
+
+    With ``until``, the loop runs in chunks between the ticks ``until.checks`` gives and
+    asks ``until`` between them whether the run so far is decided; it ends there if so (the
+    trace's ``decided``). The compiled loop runs each chunk: no Python per tick."""
     call = LoopCall(plant, exp, envelope, wiring)
     with watch(f"the reset and initialisation before experiment {index}", None):
         plant.reset({wiring.seed_parameter: seed} if wiring.seed_parameter and seed is not None
                     else {})
     y, fl, u = call.allocate()
+    n = len(call.t)
+    bounds = [*until.checks(n, plant.dt), n] if until is not None else [n]
+    carry, k0, decided = call.carry(), 0, False
     with watch(f"{plant.fmi.step_call} in experiment {index}", lambda: ticks_done(u)):
-        done, code, status = run_kernel(plant, call.args(y, fl, u), path)
+        for k1 in bounds:
+            done, code, status = run_kernel(plant, call.args(y, fl, u, k0, k1, carry), path)
+            if code or k1 >= n:
+                break
+            if until is not None and until(call.trace(y, fl, u, k1, 0, 0, index, seed)):
+                decided = True
+                break
+            k0 = k1
     plant.flush_log()
-    return call.trace(y, fl, u, done, code, status, index, seed)
+    trace = call.trace(y, fl, u, done, code, status, index, seed)
+    trace.decided = decided
+    return trace
 
 
 def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_max, relay, ff,
-               r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u):
+               r, d, dt, y_min, y_max, u_abs_max, contact_col, y, fl, u, k0, k1, xc, tev):
     """The same tick as the kernel, through the plant's fmpy calls (about 20 us a tick)."""
     from . import kernel
 
-    del vr_in  # plant.set_inputs knows its inputs
+    del vr_in, tev  # plant.set_inputs knows its inputs; plant.do_step its events
     outs = [int(v) for v in vr_out]
     flag_vrs = [int(v) for v in vr_flag]
-    x = np.zeros(A.shape[0])
+    x = xc
     xn = np.zeros(A.shape[0])
-    rl = relay.copy()  # the relay's state is this run's own
-    for k in range(len(r)):
+    rl = relay  # the relay's state: the run's own copy, carried from chunk to chunk
+    for k in range(k0, k1):
         y[:, k], fl[:, k] = plant.read(outs, flag_vrs)
         contact = fl[contact_col, k] if contact_col >= 0 else 0.0
         code = kernel.envelope_check(y[0, k], y_min, y_max, contact)
@@ -394,4 +440,4 @@ def _reference(plant: Plant, vr_in, vr_out, vr_flag, A, B, C, D, Kaw, u_min, u_m
             plant.do_step(k * dt)
         except StepFailed as exc:
             return k + 1, EVENTS if exc.unsettled else FMU_STATUS, exc.status
-    return len(r), 0, 0
+    return k1, 0, 0

@@ -105,8 +105,9 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     out["runs"] = [
         {"index": r.index, "step": r.experiment.step,
          "controller": r.experiment.controller.params(), "x_ref": r.experiment.x_ref,
-         "duration": r.experiment.duration,
-         "disturbance": r.experiment.disturbance is not None, "verdict": r.response.verdict,
+         "duration": r.experiment.duration, "ran": r.trace.n * r.trace.dt,
+         "decided": r.trace.decided, "disturbance": r.experiment.disturbance is not None,
+         "verdict": r.response.verdict,
          "reason": r.response.reason, "omega_osc": r.response.omega_osc,
          "growth": r.response.growth, "overshoot": r.response.overshoot}
         for r in session.runs]

@@ -19,8 +19,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import decided
 from .analysis import AnalysisSettings, Response, analyze
 from .build import build_fmu
+from .decided import decider
 from .errors import CannotFinish, InputError
 from .loop import DERIVED, Envelope, Experiment, Trace, Wiring, derived, simulate
 from .plant import DT, Plant, inspect_fmu
@@ -48,6 +50,15 @@ class FmuRunner:
     def run(self, experiment: Experiment, index: int, seed: int | None) -> Trace:
         return simulate(self.plant, experiment, self.envelope, self.wiring, seed, index,
                         self.path)
+
+    def run_and_read(self, experiment: Experiment, index: int, seed: int | None,
+                     settings: AnalysisSettings, u_range: tuple[float, float] | None
+                     ) -> tuple[Trace, Response]:
+        """The experiment, ended once its reading is decided where it has a ``stop``
+        (:mod:`pilead_fmi.decided`), and its reading."""
+        trace = simulate(self.plant, experiment, self.envelope, self.wiring, seed, index,
+                         self.path, until=decider(experiment, settings, u_range))
+        return trace, analyze(trace, settings, u_range)
 
     def close(self) -> None:
         self.plant.close()
@@ -196,12 +207,35 @@ class LogRunner:
                 self._by_key.setdefault(rec.experiment.key(), []).append(rec)
 
     def run(self, experiment: Experiment, index: int, seed: int | None) -> Trace:
+        return self._answer(experiment, index, seed, None)
+
+    def run_and_read(self, experiment: Experiment, index: int, seed: int | None,
+                     settings: AnalysisSettings, u_range: tuple[float, float] | None
+                     ) -> tuple[Trace, Response]:
+        """The recorded run, cut where the live run's reading was decided (the same looks
+        of the same Decider: :func:`pilead_fmi.decided.cut`), and its reading."""
+        trace = self._answer(experiment, index, seed, (settings, u_range))
+        return trace, analyze(trace, settings, u_range)
+
+    def _answer(self, experiment: Experiment, index: int, seed: int | None,
+                reading: tuple[AnalysisSettings, tuple[float, float] | None] | None) -> Trace:
         same = self._by_key.get(experiment.key(), [])
         dt = same[0].trace.dt if same and same[0].trace is not None else DT  # the log's tick
         need = experiment.ticks(dt)
-        fits = [r for r in same if r.experiment is not None and r.trace is not None
-                and r.experiment.ticks(r.trace.dt) >= need
-                and (r.trace.n >= need or r.trace.aborted)]
+        answers = {}
+        for r in same:
+            if r.experiment is None or r.trace is None:
+                continue
+            if reading is not None and experiment.stop is not None:
+                got = decided.cut(r.trace, experiment, *reading, need)
+            elif r.experiment.ticks(r.trace.dt) >= need and (r.trace.n >= need or
+                                                            r.trace.aborted):
+                got = r.trace.truncated(need)  # a longer recording: its first part
+            else:
+                got = None
+            if got is not None:
+                answers[id(r)] = got
+        fits = [r for r in same if id(r) in answers]
         if not fits:
             c = experiment.controller
             what = ", ".join(f"{k} = {v:.6g}" for k, v in c.params().items()
@@ -221,9 +255,7 @@ class LogRunner:
                 f"{why}{cut}; the procedure with these settings needs a live run")
         best = min(fits, key=lambda r: (r.seed != seed, r.index != index,
                                         r.experiment.ticks(dt) if r.experiment else 0))
-        assert best.trace is not None
-        trace = best.trace.truncated(need)  # a longer recording: its first part
-        return dataclasses.replace(trace, experiment=experiment, index=index)
+        return dataclasses.replace(answers[id(best)], experiment=experiment, index=index)
 
     def close(self) -> None:
         """Nothing to free: the log is in memory."""
@@ -287,7 +319,7 @@ def _ship(trace: Trace, folder: str) -> dict[str, Any]:
         path = ""
     return {"path": path, "names": names, "sent": sent, "n": n, "dt": trace.dt,
             "aborted": trace.aborted, "index": trace.index, "seed": trace.seed,
-            "extras": trace.extras, "fmu_failed": trace.fmu_failed}
+            "extras": trace.extras, "fmu_failed": trace.fmu_failed, "decided": trace.decided}
 
 
 def _unship(meta: Mapping[str, Any], experiment: Experiment) -> Trace:
@@ -304,7 +336,8 @@ def _unship(meta: Mapping[str, Any], experiment: Experiment) -> Trace:
     got.update((name, v) for name, v in again.items() if name not in got)
     channels = {name: got[name] for name in meta["names"]}
     return Trace(experiment, meta["dt"], channels, meta["aborted"], meta["index"],
-                 meta["seed"], tuple(meta["extras"]), fmu_failed=meta["fmu_failed"])
+                 meta["seed"], tuple(meta["extras"]), fmu_failed=meta["fmu_failed"],
+                 decided=meta.get("decided", False))
 
 
 # -- the child's side ------------------------------------------------------------------------
@@ -323,8 +356,9 @@ def _open(payload: tuple[PlantSpec, dict[str, Any], str], beat: Any) -> tuple[Pl
 def _run(payload: tuple[Experiment, int, int | None, Any], beat: Any) -> dict[str, Any]:
     experiment, index, seed, reading = payload
     runner: FmuRunner = _STATE["runner"]
+    until = decider(experiment, *reading) if reading is not None else None
     trace = simulate(runner.plant, experiment, runner.envelope, runner.wiring, seed, index,
-                     runner.path, watch=beat.doing)
+                     runner.path, watch=beat.doing, until=until)
     shipped = _ship(trace, _STATE["folder"])
     if reading is not None:
         with beat.doing(f"reading experiment {index}"):

@@ -74,8 +74,9 @@ COMMON_SCHEMA: dict[str, Any] = {
     "completed_parts": {"pilead": B, "zn": B, "comparison": B, "robustness": B},
     "plant_time": {k: N for k in STEPS}, "experiments_by_step": {k: N for k in STEPS},
     "runs": [{"index": N, "step": S, "controller": ANY, "x_ref": N, "duration": N,
-              "disturbance": B, "verdict": S, "reason": S, "omega_osc": N, "growth": N,
-              "overshoot": N}], "ticks": N, "decisions": [S], "completed": B,
+              "ran": N, "decided": B, "disturbance": B, "verdict": S, "reason": S,
+              "omega_osc": N, "growth": N, "overshoot": N}], "ticks": N, "decisions": [S],
+    "completed": B,
     "error": S,
     "verdicts": {n: {"verdict": S, "why": S} for n in ("PI", "PI-Lead", "PID")},
     "recommended": {"controller": S, "why": S},
@@ -209,10 +210,12 @@ EXPERIMENT_SPEC = {
     "step": S,
     "excitation": {"kind": S, "start": INT, "period": INT, "harmonics": [INT], "amplitude": N,
                    "phases": [N]},
+    "stop": {"kind": S, "min_time": N, "confirm": N, "growth_tolerance": N, "growth_floor": N,
+             "band": N, "hold": N, "hold_ratio": N, "quiet": N},
 }
 EXPERIMENT_MESSAGE = {
     "index": INT, "step": S, "experiment": EXPERIMENT_SPEC, "seed": INT, "dt": N, "ticks": INT,
-    "start_ns": INT, "aborted": S, "verdict": S, "metrics": ANY, "response": ANY,
+    "start_ns": INT, "aborted": S, "decided": B, "verdict": S, "metrics": ANY, "response": ANY,
     "extras": [S],
 }
 EXPERIMENT_REQUIRED = ("index",)

@@ -107,12 +107,16 @@ EXPERIMENT_JSON_SCHEMA: dict[str, Any] = {
             "the specification: controller {kind, Kp [V/m], Ti, Td, tau [s], alpha, K_L, "
             "filter_order, filter_hz [Hz], u_min, u_max [V], relay d [V], h [m]}, x_ref, "
             "x0 [m], duration, step_time [s], u_ff [V], disturbance {start, hold, ramp [s], "
-            "amplitude [N]} or null, step")},
+            "amplitude [N]} or null, step; stop {kind, min_time, confirm, ...}: when it may "
+            "end before its planned duration (absent: it runs to the end)")},
         "seed": {"type": ["integer", "null"], "description": "noise seed of the run"},
         "dt": {"type": "number", "description": "tick, s"},
         "ticks": {"type": "integer", "description": "ticks the run recorded"},
         "start_ns": {"type": "integer", "description": "log_time of its tick 0, ns"},
         "aborted": {"type": ["string", "null"], "description": "why the envelope stopped it"},
+        "decided": {"type": "boolean", "description": (
+            "it ended before its planned duration, its reading decided (its experiment's "
+            "stop); ticks x dt is how long it ran")},
         "verdict": {"type": "string", "description": "what the analysis read"},
         "metrics": {"type": "object", "description": "overshoot [%], times [s], errors [m], u"},
         "response": {"type": "object", "description": "the full reading (non-finite: null)"},

@@ -436,7 +436,8 @@ def _session_log(scan: _Scan, truncated: bool) -> SessionLog:
             ch = _complete_channels(ch, cols["tick"], dt)
             trace = Trace(experiment=exp if exp is not None else _placeholder(ch), dt=dt,
                           channels=ch, aborted=msg.get("aborted"), index=index,
-                          seed=msg.get("seed"), extras=tuple(msg.get("extras") or ()))
+                          seed=msg.get("seed"), extras=tuple(msg.get("extras") or ()),
+                          decided=bool(msg.get("decided")))
         ticks = msg.get("ticks")
         experiments.append(RecordedExperiment(
             index=index, experiment=exp, seed=msg.get("seed"), response=msg.get("response"),

@@ -299,6 +299,7 @@ def experiment_message(run: Run, start_ns: int) -> dict[str, Any]:
         "index": trace.index, "step": run.experiment.step,
         "experiment": run.experiment.to_json(), "seed": trace.seed, "dt": trace.dt,
         "ticks": trace.n, "start_ns": start_ns, "aborted": trace.aborted,
+        "decided": trace.decided,
         "verdict": response.verdict, "metrics": response.metrics(),
         "response": response.to_json(), "extras": list(trace.extras),
     })

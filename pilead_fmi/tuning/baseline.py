@@ -9,7 +9,7 @@ from ..control import Controller
 from ..loop import Pulse
 from ..session import Run, Session
 from .results import Ultimate
-from .runs import gain_unit, run_once
+from .runs import PRESS, SETTLE_2, gain_unit, run_once
 from .settings import WARNING, TuningSettings
 from .ultimate import ultimate_search
 
@@ -53,7 +53,8 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
                  "comparison: the PI (no PI-Lead to run), then ZN-PID")
     for x in st.compare_steps:
         for name, c in pair:
-            out.append((name, run_once(session, c, x, st.step_duration, "comparison")))
+            out.append((name, run_once(session, c, x, st.step_duration, "comparison",
+                                       stop=SETTLE_2)))
     setup = session.setup
     force = st.disturbance_force
     if force is None and setup.weight is not None:
@@ -66,7 +67,7 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
         duration = round(press.end + recovery, 4)
         for name, c in pair:
             out.append((name, run_once(session, c, st.compare_x_ref, duration,
-                                          "disturbance", press)))
+                                          "disturbance", press, stop=PRESS)))
     elif setup.disturbance is None:
         session.note(f"comparison: no disturbance run: {setup.name} has no disturbance input "
                      "(name it with --disturbance NAME; disturbance in a matrix)", WARNING)
@@ -78,9 +79,9 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
     if pid is not None:
         if pi_lead is not None and st.compare_x_ref not in st.compare_steps:
             out.append(("PI-Lead", run_once(session, pi_lead, st.compare_x_ref,
-                                            st.step_duration, "comparison")))
+                                            st.step_duration, "comparison", stop=SETTLE_2)))
         out.append(("PID", run_once(session, pid, st.compare_x_ref, st.step_duration,
-                                    "comparison")))
+                                    "comparison", stop=SETTLE_2)))
     return out
 
 

@@ -9,7 +9,7 @@ from ..control import Controller
 from ..errors import CannotFinish, InputError
 from ..session import PlantSetup, Run, Session
 from .results import LoopGain
-from .runs import gain_unit, run_lengthened
+from .runs import SETTLE, gain_unit, run_lengthened
 from .settings import WARNING, TuningSettings
 
 
@@ -104,7 +104,7 @@ def _search(session: Session, st: TuningSettings, k: float, x_ref: float,
                                    f"in {len(runs)} runs (last k = {k:.4g} {unit}); give "
                                    "--kp0 K")
             run = run_lengthened(session, st, Controller.p(k), x_ref, st.step_duration,
-                                 "loop gain", settle=True)
+                                 "loop gain", settle=True, stop=SETTLE)
             runs.append(run)
             if not _saturated(run, st) or halvings >= st.k_step_halvings:
                 points.append((k, run))
@@ -181,10 +181,11 @@ def _nonlinear(session: Session, st: TuningSettings, found: LoopGain,
                  and r.experiment.controller.Kp == found.value), None)
     if full is None:
         full = run_lengthened(session, st, Controller.p(found.value), found.x_ref,
-                              st.step_duration, "loop gain (linearity)", settle=True)
+                              st.step_duration, "loop gain (linearity)", settle=True,
+                              stop=SETTLE)
         runs.append(full)
     half = run_lengthened(session, st, Controller.p(found.value), _halved(setup.x0, found.x_ref),
-                          st.step_duration, "loop gain (linearity)", settle=True)
+                          st.step_duration, "loop gain (linearity)", settle=True, stop=SETTLE)
     runs.append(half)
     t_full, t_half = full.response.rise_time, half.response.rise_time
     if not (t_full and t_half) or not half.response.decays:

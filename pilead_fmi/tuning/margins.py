@@ -16,7 +16,7 @@ from ..loop import Experiment
 from ..session import Run, Session
 from ..stops import ABORT_REASONS, TRAVEL
 from .results import Robustness, TuningResult
-from .runs import run_once
+from .runs import SETTLE_2, run_once
 from .settings import WARNING, TuningSettings
 
 
@@ -97,7 +97,8 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
              and r.experiment.excitation is None]
     op = next((r for r in plain if r.experiment.x_ref == x_ref), None)
     if op is None:
-        op = run_once(session, controller, x_ref, st.step_duration, "robustness (step)")
+        op = run_once(session, controller, x_ref, st.step_duration, "robustness (step)",
+                      stop=SETTLE_2)
         plain.append(op)
     r = op.response
     settle = r.settling_time_2 if r.settling_time_2 is not None else r.settling_time_5

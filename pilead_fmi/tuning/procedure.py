@@ -18,7 +18,7 @@ from .loop_gain import check_range, loop_gain, tuning_settings
 from .margins import loop_robustness, robustness
 from .methods import bench
 from .results import PARTS, TuningResult
-from .runs import gain_unit, run_lengthened, run_once
+from .runs import SETTLE, SETTLE_2, gain_unit, run_lengthened, run_once
 from .settings import WARNING, TuningSettings
 from .steps import BandUnreachable, gain, integrator_time, lead
 from .verdicts import judge, recommend
@@ -120,7 +120,7 @@ def _room(session: Session, st: TuningSettings, result: TuningResult) -> None:
     result.pi = Controller.pi(room.Kp, result.Ti)
     del result.robustness["PI"]
     run_lengthened(session, st, result.pi, st.x_ref, st.step_duration, "step 2 (room)",
-                   settle=True)
+                   settle=True, stop=SETTLE)
     _measure(session, st, result, "PI")
 
 
@@ -235,7 +235,7 @@ def _compare_what_is_there(session: Session, st: TuningSettings, result: TuningR
     if "pilead" in result.parts:  # it ran (tune) and did not finish
         session.note("comparison: the ZN-PID alone (the PI-Lead steps did not finish)", WARNING)
     result.evaluation = [("PID", run_once(session, result.pid, st.compare_x_ref,
-                                          st.step_duration, "comparison"))]
+                                          st.step_duration, "comparison", stop=SETTLE_2))]
 
 
 def _finish(result: TuningResult, but: tuple[str, ...] = ()) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from ..control import Controller
+from ..decided import Stop
 from ..loop import Experiment, Pulse
 from ..session import Run, Session
 from .settings import TuningSettings
@@ -20,17 +21,51 @@ def duration_for(st: TuningSettings, omega: float | None, step_time: float = 0.0
     return float(min(max(d, st.min_duration), st.max_duration))
 
 
+QUIET_PERIODS = 2.0
+"""An oscillation of too few cycles for a growth fit has died out when no turning point
+came for this many periods of the expected oscillation (:class:`~pilead_fmi.decided.Stop`)."""
+
+QUIET_DEFAULT = 0.5
+"""The same, s, where no oscillation is expected yet (the first run of ``zn`` alone)."""
+
+LOOKS_PER_PERIOD = 4.0
+"""A run of the searches is looked at this many times a period of the expected oscillation
+(every 50 ms at most): a run ends at most a quarter period after its reading is decided."""
+
+
+def oscillation_stop(omega: float | None) -> Stop:
+    """When a run of the searches for an ultimate point is decided (:mod:`pilead_fmi.decided`):
+    its growth per cycle known to the precision the search needs, or its oscillation died
+    out, looked at ``LOOKS_PER_PERIOD`` times a period of the expected ``omega``."""
+    period = 2 * math.pi / omega if omega and omega > 0 else None
+    quiet = QUIET_PERIODS * period if period else QUIET_DEFAULT
+    confirm = min(0.05, period / LOOKS_PER_PERIOD) if period else 0.05
+    return Stop("oscillation", min_time=quiet, confirm=round(confirm, 4), quiet=round(quiet, 4))
+
+
+SETTLE = Stop("settle", band=0.05)
+"""A step run of the searches (the loop gain k, step 2): settled in the 5 % band, held."""
+
+SETTLE_2 = Stop("settle", band=0.02)
+"""A step run of the comparison: settled in the 2 % band (its settling time is reported)."""
+
+PRESS = Stop("press")
+"""A run of the press of Fig. 9: recovered in the 2 % band after the release, held."""
+
+
 def run_lengthened(session: Session, st: TuningSettings, controller: Controller, x_ref: float,
                    duration: float, step: str, disturbance: Pulse | None = None,
-                   settle: bool = False) -> Run:
-    """One experiment; a run that ends while still oscillating, whose turning points and
-    spectrum disagree on the frequency (once), or (with ``settle``) that ends before its
-    step response settles, is repeated twice as long, up to ``max_duration``."""
+                   settle: bool = False, stop: Stop | None = None) -> Run:
+    """One experiment, ended once its reading is decided where ``stop`` is given; a run that
+    ends while still oscillating, whose turning points and spectrum disagree on the
+    frequency (once), or (with ``settle``) that ends before its step response settles, is
+    repeated twice as long, up to ``max_duration`` (a run whose reading was decided but for
+    its two frequencies is repeated to its end)."""
     setup = session.setup
     lengthened_for_frequency = False
     while True:
         exp = Experiment(controller, x_ref, round(duration, 4), x0=setup.x0, u_ff=setup.u_ff,
-                         disturbance=disturbance, step=step)
+                         disturbance=disturbance, step=step, stop=stop)
         run = session.run(exp)
         r = run.response
         why = None
@@ -38,6 +73,8 @@ def run_lengthened(session: Session, st: TuningSettings, controller: Controller,
             why = "ended while still oscillating"
         elif r.note and not lengthened_for_frequency and r.verdict != "aborted":
             why, lengthened_for_frequency = "read two frequencies", True
+            if run.trace.decided:
+                stop = None
         elif settle and r.decays and r.settling_time_5 is None and r.verdict != "hunting":
             why = "ended before its step response settled"
         if why is None or duration >= st.max_duration:
@@ -53,7 +90,7 @@ def gain_unit(session: Session) -> str:
 
 
 def run_once(session: Session, c: Controller, x_ref: float, duration: float, step: str,
-             disturbance: Pulse | None = None) -> Run:
+             disturbance: Pulse | None = None, stop: Stop | None = None) -> Run:
     setup = session.setup
     return session.run(Experiment(c, x_ref, duration, x0=setup.x0, u_ff=setup.u_ff,
-                                  disturbance=disturbance, step=step))
+                                  disturbance=disturbance, step=step, stop=stop))

@@ -9,7 +9,7 @@ from ..control import Controller
 from ..errors import CannotFinish
 from ..session import Run, Session
 from .results import GainScan, Ultimate
-from .runs import run_lengthened
+from .runs import SETTLE, run_lengthened
 from .settings import WARNING, TuningSettings
 from .ultimate import ultimate_search
 
@@ -49,7 +49,7 @@ def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
         previous = None
         while lo_lim * (1 - 1e-9) <= kp <= hi_lim * (1 + 1e-9):
             run = run_lengthened(session, st, Controller.pi(kp, Ti), st.x_ref, duration,
-                                 "step 2", settle=True)
+                                 "step 2", settle=True, stop=SETTLE)
             points.append((kp, run))
             r = run.response
             if not r.decays:
@@ -76,7 +76,7 @@ def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
         session.note(f"step 2: {note}", WARNING)
     Kp = chosen
     confirm = run_lengthened(session, st, Controller.pi(Kp, Ti), st.x_ref, duration,
-                             "step 2 (chosen)", settle=True)
+                             "step 2 (chosen)", settle=True, stop=SETTLE)
     M = confirm.response.overshoot
     if not band_lo <= M <= band_hi:
         session.note(f"step 2: at the interpolated Kp = {Kp:.4g} the measured M is {M:.1f} %, "

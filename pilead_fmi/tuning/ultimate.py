@@ -11,7 +11,7 @@ from ..control import Controller
 from ..errors import CannotFinish
 from ..session import Run, Session
 from .results import Ultimate
-from .runs import duration_for, run_lengthened
+from .runs import duration_for, oscillation_stop, run_lengthened
 from .settings import WARNING, TuningSettings
 
 
@@ -95,7 +95,8 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     def trial(value: float, tag: str, periods: float | None = None) -> Run:
         nonlocal omega
         run = run_lengthened(session, st, make(value), x_ref,
-                             duration_for(st, omega, periods=periods), tag)
+                             duration_for(st, omega, periods=periods), tag,
+                             stop=oscillation_stop(omega))
         runs.append((value, run))
         if run.response.omega_osc > 0 and run.response.verdict != "hunting":
             omega = max(run.response.omega_osc, omega or 0.0)

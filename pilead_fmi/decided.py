@@ -1,0 +1,188 @@
+"""When an experiment's reading is decided: the run may end there, before its planned length.
+
+Plant time is what a slow vendor FMU and an engineer at a real axis pay for, and most runs
+of the procedure say what they have to say long before their planned end: a step has
+settled in its band, an oscillation has died out, the growth per cycle is known to the
+precision the search needs, a divergence is clear. An experiment carries a :class:`Stop`
+(data, recorded with it); the loop runs it in chunks (:func:`pilead_fmi.loop.simulate`) and
+between them asks a :class:`Decider` whether the reading of the trace so far is decided.
+
+The reading is the analysis itself (:func:`pilead_fmi.analysis.analyze`), so a run ends only
+when what the analysis reads has stopped changing: the same verdict at two looks a
+``confirm`` apart, after a ``min_time`` that keeps the reading honest, with
+
+- ``"oscillation"`` (the searches for an ultimate point): the growth per cycle fitted on
+  enough cycles, and known to within ``growth_tolerance`` (relative in log growth, never
+  finer than ``growth_floor``: a run far from growth 1 need only say which side it lies on
+  and roughly how far, one near it is read finely); or the oscillation died out (no new
+  turning point in between);
+- ``"settle"`` (step responses): the step settled in the ``band`` (the analysis's 2 % or
+  5 % band) and stayed there ``hold`` s, at least ``hold_ratio`` of the settling time;
+- ``"press"`` (the disturbance runs): recovered in the 2 % band after the release, held so.
+
+A run whose reading is never decided runs to its planned length, as before. Everything
+here is a pure function of the trace and settings: a replayed log is cut at the very same
+tick (:class:`pilead_fmi.runners.LogRunner` asks the same Decider at the same looks).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from .analysis import AnalysisSettings, Response, analyze
+from .errors import InputError
+
+__all__ = ["KINDS", "Decider", "Stop", "cut", "decider"]
+
+KINDS = ("oscillation", "settle", "press")
+"""What a run is for, and so what decides its reading (see the module's text)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Stop:
+    """When a run may end before its planned length (see :mod:`pilead_fmi.decided`).
+
+    kind : one of :data:`KINDS`.
+    min_time : s after the step before the first look: the shortest honest reading.
+    confirm : s between two looks; a reading is decided when two looks agree.
+    growth_tolerance, growth_floor : ``"oscillation"``: two looks agree on the growth per
+        cycle g when their ln g differ by at most ``growth_tolerance`` x |ln g|, and at most
+        ``growth_floor`` (in ln g) near g = 1.
+    band : ``"settle"``: the settling band that must be reached, 0.02 or 0.05 (the
+        analysis's ``settle_bands``).
+    hold, hold_ratio : ``"settle"`` and ``"press"``: the output stays in the band at least
+        max(``hold``, ``hold_ratio`` x the settling or recovery time) s before the run ends.
+    quiet : ``"oscillation"``: an oscillation of too few cycles for a fit has died out when
+        no new turning point came for this long, s (a few of its expected periods).
+    """
+
+    kind: str
+    min_time: float = 0.2
+    confirm: float = 0.05
+    growth_tolerance: float = 0.05
+    growth_floor: float = 0.001
+    band: float = 0.02
+    hold: float = 0.2
+    hold_ratio: float = 0.5
+    quiet: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise InputError(f"must be one of {', '.join(KINDS)} (got {self.kind!r})", "stop")
+        for name in ("min_time", "confirm", "growth_tolerance", "growth_floor", "hold",
+                     "hold_ratio", "band", "quiet"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise InputError(f"must be a number of at least 0 (got {v!r})", name)
+        if self.confirm <= 0:
+            raise InputError(f"must be positive (got {self.confirm!r})", "confirm")
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> Stop:
+        return cls(**{f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d})
+
+
+class Decider:
+    """Asks whether a run's reading is decided, look after look (``until`` of
+    :func:`pilead_fmi.loop.simulate`). It keeps the previous look's reading: one Decider
+    per run, asked at the ticks of :meth:`checks` in order."""
+
+    def __init__(self, stop: Stop, step_time: float, analysis: AnalysisSettings,
+                 u_range: tuple[float, float] | None):
+        self.stop = stop
+        self.step_time = step_time
+        self.analysis = analysis
+        self.u_range = u_range
+        self.previous: Response | None = None
+        self.by_cycles: dict[float, Response] = {}  # the first reading at each cycle count
+        self.changed = 0.0  # when the last new turning point was seen, s after the step
+
+    def checks(self, n: int, dt: float) -> list[int]:
+        """The ticks (before the run's last, ``n``) at which the reading is looked at."""
+        first = int(round((self.step_time + self.stop.min_time) / dt))
+        every = max(int(round(self.stop.confirm / dt)), 1)
+        return list(range(max(first, 1), n, every))
+
+    def __call__(self, trace: Any) -> bool:
+        """Whether the reading of ``trace`` (the run so far) is decided."""
+        r = analyze(trace, self.analysis, self.u_range)
+        t_end = trace.n * trace.dt - self.step_time
+        before, self.previous = self.previous, r
+        if before is None or r.cycles != before.cycles:
+            self.changed = t_end
+            self.by_cycles[r.cycles] = r
+        if r.verdict == "aborted":
+            return True
+        if before is None or r.needs_longer or before.verdict != r.verdict:
+            return False
+        if self.stop.kind == "oscillation" or not r.decays:
+            return self._oscillation(r, t_end)
+        if self.stop.kind == "settle":
+            settled = r.settling_time_2 if self.stop.band <= self.analysis.settle_bands[0] \
+                else r.settling_time_5
+            return _held(settled, t_end, self.stop) and r.cycles == before.cycles and \
+                r.overshoot == before.overshoot
+        # press: recovered after the release, and held there
+        d = r.disturbance or {}
+        p = trace.experiment.disturbance
+        rec = d.get("recovery_time")
+        return rec is not None and p is not None and \
+            _held(rec, t_end + self.step_time - p.end, self.stop)
+
+    def _oscillation(self, r: Response, t_end: float) -> bool:
+        """The growth per cycle, fitted on enough cycles, agrees with its fit a cycle before
+        to the precision the search needs; or, fitted on too few, the oscillation has died
+        out (no new turning point for ``quiet`` s)."""
+        s = self.analysis
+        if r.cycles >= s.skip_cycles + s.min_fit_cycles and r.growth is not None:
+            a = self.by_cycles.get(r.cycles - 1)
+            return a is not None and a.verdict == r.verdict and \
+                a.cycles >= s.skip_cycles + s.min_fit_cycles and \
+                _same_growth(r.growth, a.growth, self.stop)
+        return r.verdict in ("none", "decaying") and t_end - self.changed >= self.stop.quiet
+
+def _same_growth(g: float | None, g0: float | None, stop: Stop) -> bool:
+    if g is None or g0 is None:
+        return g is None and g0 is None
+    if g <= 0 or g0 <= 0:
+        return g == g0
+    lg, lg0 = math.log(g), math.log(g0)
+    return abs(lg - lg0) <= max(stop.growth_floor, stop.growth_tolerance * abs(lg))
+
+
+def _held(settled: float | None, t_end: float, stop: Stop) -> bool:
+    """Settled at ``settled`` s (after the step or the release), and so since at least
+    max(hold, hold_ratio x settled) s by ``t_end``."""
+    return settled is not None and t_end - settled >= max(stop.hold, stop.hold_ratio * settled)
+
+
+def decider(experiment: Any, analysis: AnalysisSettings,
+            u_range: tuple[float, float] | None) -> Decider | None:
+    """The Decider of an experiment's :class:`Stop` (None where it has none: it runs to its
+    end)."""
+    if experiment.stop is None:
+        return None
+    return Decider(experiment.stop, experiment.step_time, analysis, u_range)
+
+
+def cut(trace: Any, experiment: Any, analysis: AnalysisSettings,
+        u_range: tuple[float, float] | None, need: int) -> Any | None:
+    """A recorded ``trace`` as a live run of ``experiment`` (``need`` ticks planned) would
+    have ended: at the first look the Decider calls decided, else its first ``need`` ticks.
+    None where the recording ends before either (it ran shorter, and was not stopped)."""
+    d = decider(experiment, analysis, u_range)
+    if d is not None:
+        for k in d.checks(need, trace.dt):
+            if k >= trace.n:
+                break
+            if d(trace.truncated(k)):
+                return dataclasses.replace(trace.truncated(k), decided=True)
+    if trace.n >= need:
+        return trace.truncated(need)
+    return trace if trace.aborted else None
