@@ -21,7 +21,7 @@ def duration_for(st: TuningSettings, omega: float | None, step_time: float = 0.0
     return float(min(max(d, st.min_duration), st.max_duration))
 
 
-QUIET_PERIODS = 2.0
+QUIET_PERIODS = 1.0
 """An oscillation of too few cycles for a growth fit has died out when no turning point
 came for this many periods of the expected oscillation (:class:`~pilead_fmi.decided.Stop`)."""
 

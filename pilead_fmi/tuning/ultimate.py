@@ -78,6 +78,79 @@ def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
     return value, omega
 
 
+SECANT_MARGIN = 0.5
+"""Before growth 1 is bracketed, the next run aims this fraction of ``refine`` past the
+crossing the secant predicts, so that a good prediction brackets it at once."""
+
+SECANT_REACH = 3
+"""The secant's step from the highest decaying run, before a bracket: at most this many
+``factor`` steps at once (a curved log growth overshoots from far), and at most twice the
+spacing of the two runs it comes from (at least one ``factor`` step)."""
+
+SAFEGUARD = 0.1
+"""Inside a bracket the secant's value keeps this fraction of its width (in log value) from
+either end; beyond, the bracket is bisected."""
+
+
+def _usable(run: Run) -> bool:
+    """A run whose growth per cycle and frequency the secant may use."""
+    r = run.response
+    return r.growth is not None and r.growth > 0 and r.omega_osc > 0 and \
+        r.verdict != "hunting" and not r.limit_cycle
+
+
+def _secant(a: tuple[float, Run], b: tuple[float, Run]) -> float | None:
+    """Where log growth, linear in log value through the runs a and b, crosses 0."""
+    (va, ra), (vb, rb) = a, b
+    ga, gb = math.log(ra.response.growth), math.log(rb.response.growth)
+    if va == vb or (gb - ga) / (math.log(vb) - math.log(va)) <= 0:
+        return None
+    f = -ga / (gb - ga)
+    return math.exp(math.log(va) + f * (math.log(vb) - math.log(va)))
+
+
+def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
+                hi: tuple[float, Run] | None, st: TuningSettings, factor: float,
+                analysis: AnalysisSettings) -> tuple[float, bool]:
+    """The next value to run, and whether the crossing of growth 1 is known to the search's
+    precision already (``refine``: the bracket that narrow, or a run within a quarter of it
+    of the crossing its neighbours' secant predicts).
+
+    Growth per cycle is a smooth function of the parameter: its log is interpolated
+    (regula falsi between the bracket's ends where both read a growth, else the secant of
+    the two highest decaying runs), safeguarded by the bracket; bisection where the secant
+    says nothing; ``factor`` steps while fewer than two runs read a growth.
+    """
+    below = sorted(((v, r) for v, r in runs if v <= lo[0] and _usable(r)
+                    and not unstable(r, analysis, runs, v)), key=lambda p: p[0])
+    near = st.refine / 4
+    if hi is None:
+        guess = _secant(below[-2], below[-1]) if len(below) >= 2 else None
+        if guess is None:
+            return lo[0] * factor, False
+        if below[-1][0] == lo[0] and abs(math.log(guess / lo[0])) <= near:
+            return lo[0], True
+        aim = guess * (1 + SECANT_MARGIN * st.refine)
+        # Noisy growths of two close runs extrapolate far: at most twice their own spacing.
+        reach = min(factor ** SECANT_REACH, (below[-1][0] / below[-2][0]) ** 2)
+        return min(max(aim, lo[0] * (1 + st.refine)), lo[0] * max(reach, factor)), False
+    if hi[0] / lo[0] - 1 <= st.refine:
+        return hi[0], True
+    guess = None
+    if _usable(lo[1]) and _usable(hi[1]) and lo[1].response.growth < 1 < hi[1].response.growth:
+        guess = _secant(lo, hi)
+    elif len(below) >= 2:
+        guess = _secant(below[-2], below[-1])
+    ends = [p for p in (lo, hi) if _usable(p[1])]
+    if guess is not None and any(abs(math.log(guess / v)) <= near for v, _ in ends):
+        return guess, True
+    width = math.log(hi[0] / lo[0])
+    if guess is None or not SAFEGUARD * width <= math.log(guess / lo[0]) <= \
+            (1 - SAFEGUARD) * width:
+        return math.sqrt(lo[0] * hi[0]), False
+    return guess, False
+
+
 def ultimate_search(session: Session, st: TuningSettings, start: float, factor: float,
                     make: Callable[[float], Controller], x_ref: float, label: str,
                     name: str, unit: str, first_omega: float | None,
@@ -116,49 +189,56 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
         session.note(f"{label}: the first run at {name} = {2 * value:.4g} {unit} does not decay "
                      f"({run.response.verdict}); backing off to {value:.4g} {unit}", WARNING)
         run = trial(value, f"{label}", st.coarse_periods)
-    lo = (value, run)
-    hi = None
-    while hi is None:
+    lo: tuple[float, Run] = (value, run)
+    hi: tuple[float, Run] | None = None
+    analysis = session.analysis
+    while True:
+        aim, done = _next_value(runs, lo, hi, st, factor, analysis)
+        if done:
+            break
         if len(runs) >= st.max_runs:
-            raise CannotFinish(f"{label}: still decaying at {name} = {value:.4g} {unit} after "
-                               f"{len(runs)} runs: this loop shows no ultimate point (a plant "
-                               "without dead time or lag to speak of); the method needs one")
-        value *= factor
-        run = trial(value, label, st.coarse_periods)
-        if unstable(run, session.analysis):
-            hi = (value, run)
-            r = run.response
-            tol = session.analysis.limit_cycle_tolerance
-            if r.limit_cycle and r.growth is not None and r.growth <= 1.0 + tol:
-                # Held at growth 1 by the input's range, or a linear loop near its ultimate
-                # point whose u passes a range the plant does not enforce? One step further
-                # tells: a limit cycle stays at 1, a linear loop grows clearly; and the
-                # refinement then reads every run between by the same light.
-                further = trial(value * factor, label, st.coarse_periods)
-                if not unstable(run, session.analysis, runs, value):
-                    lo, hi = (value, run), (value * factor, further)
-        else:
-            if run.response.verdict == "permanent":
-                session.note(f"{label}: {name} = {value:.4g} {unit} oscillates permanently but "
+            if hi is None:
+                raise CannotFinish(f"{label}: still decaying at {name} = {lo[0]:.4g} {unit} "
+                                   f"after {len(runs)} runs: this loop shows no ultimate point "
+                                   "(a plant without dead time or lag to speak of); the method "
+                                   "needs one")
+            raise CannotFinish(f"{label}: refinement took more than {st.max_runs} runs")
+        run = trial(aim, label if hi is None else f"{label} (refine)",
+                    st.coarse_periods if hi is None else None)
+        if not unstable(run, analysis, runs, aim):
+            if run.response.verdict == "permanent" and hi is None:
+                session.note(f"{label}: {name} = {aim:.4g} {unit} oscillates permanently but "
                              f"still decays slowly (growth {run.response.growth:.3f}); one step "
                              "more brackets growth 1")
-            lo = (value, run)
-    session.note(f"{label}: first non-decaying run at {name} = {hi[0]:.4g} {unit} "
-                 f"({hi[1].response.verdict}); refining between {lo[0]:.4g} and {hi[0]:.4g}")
-    while hi[0] / lo[0] - 1 > st.refine:
-        if len(runs) >= st.max_runs:
-            raise CannotFinish(f"{label}: refinement took more than {st.max_runs} runs")
-        mid = math.sqrt(lo[0] * hi[0])
-        run = trial(mid, f"{label} (refine)")
-        if unstable(run, session.analysis, runs, mid):
-            hi = (mid, run)
-        else:
-            lo = (mid, run)
-    value, omega_bar = _crossing(runs, lo[0], hi[0], session.analysis)
+            if aim > lo[0]:
+                lo = (aim, run)
+            continue
+        first = hi is None
+        if hi is None or aim < hi[0]:
+            hi = (aim, run)
+        r = run.response
+        tol = analysis.limit_cycle_tolerance
+        if first and r.limit_cycle and r.growth is not None and r.growth <= 1.0 + tol:
+            # Held at growth 1 by the input's range, or a linear loop near its ultimate
+            # point whose u passes a range the plant does not enforce? One step further
+            # tells: a limit cycle stays at 1, a linear loop grows clearly; and the
+            # refinement then reads every run between by the same light.
+            further = trial(aim * factor, label, st.coarse_periods)
+            if not unstable(run, analysis, runs, aim):
+                lo, hi = (aim, run), (aim * factor, further)
+        if first:
+            session.note(f"{label}: first non-decaying run at {name} = {hi[0]:.4g} {unit} "
+                         f"({hi[1].response.verdict}); refining between {lo[0]:.4g} and "
+                         f"{hi[0]:.4g}")
+    if hi is None:
+        session.note(f"{label}: growth 1 lies within {100 * st.refine / 4:.2g} % of the run at "
+                     f"{name} = {lo[0]:.4g} {unit}, by the growth of the runs below it")
+    top = hi[0] if hi is not None else lo[0] * (1 + st.refine)
+    value, omega_bar = _crossing(runs, lo[0], top, analysis)
     if not omega_bar > 0:
         raise CannotFinish(f"{label}: the runs at the ultimate {name} = {value:.4g} {unit} show "
                            "no oscillation frequency; the output may be too coarse or noisy "
                            "to read: see the runs in the log")
     session.note(f"{label}: ultimate {name} = {value:.4g} {unit}, oscillating at "
                  f"{omega_bar:.4g} rad/s")
-    return Ultimate(value, omega_bar, (lo[0], hi[0]), [r for _, r in runs], backed_off)
+    return Ultimate(value, omega_bar, (lo[0], top), [r for _, r in runs], backed_off)
