@@ -18,7 +18,10 @@ when what the analysis reads has stopped changing: the same verdict at two looks
   turning point in between);
 - ``"settle"`` (step responses): the step settled in the ``band`` (the analysis's 2 % or
   5 % band) and stayed there ``hold`` s, at least ``hold_ratio`` of the settling time;
-- ``"press"`` (the disturbance runs): recovered in the 2 % band after the release, held so.
+- ``"press"`` (the disturbance runs): recovered in the 2 % band after the release, held so;
+- ``"multisine"`` (the robustness runs): looked at after whole periods of the excitation,
+  from ``min_periods`` averaged on; decided when the margins from one period fewer agree
+  with them within their standard deviation (pm, gm, Ms, delay margin, omega_c).
 
 A run whose reading is never decided runs to its planned length, as before. Everything
 here is a pure function of the trace and settings: a replayed log is cut at the very same
@@ -37,7 +40,7 @@ from .errors import InputError
 
 __all__ = ["KINDS", "Decider", "Stop", "cut", "decider"]
 
-KINDS = ("oscillation", "settle", "press")
+KINDS = ("oscillation", "settle", "press", "multisine")
 """What a run is for, and so what decides its reading (see the module's text)."""
 
 
@@ -57,6 +60,9 @@ class Stop:
         max(``hold``, ``hold_ratio`` x the settling or recovery time) s before the run ends.
     quiet : ``"oscillation"``: an oscillation of too few cycles for a fit has died out when
         no new turning point came for this long, s (a few of its expected periods).
+    discard, min_periods, mode : ``"multisine"``: the periods left out as the transient,
+        the fewest averaged before the first look, and the robustness design's name
+        (:data:`pilead_fmi.robustness.MODES`).
     """
 
     kind: str
@@ -68,12 +74,15 @@ class Stop:
     hold: float = 0.2
     hold_ratio: float = 0.5
     quiet: float = 0.5
+    discard: int = 0
+    min_periods: int = 3
+    mode: str = "full"
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise InputError(f"must be one of {', '.join(KINDS)} (got {self.kind!r})", "stop")
         for name in ("min_time", "confirm", "growth_tolerance", "growth_floor", "hold",
-                     "hold_ratio", "band", "quiet"):
+                     "hold_ratio", "band", "quiet", "discard", "min_periods"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InputError(f"must be a number of at least 0 (got {v!r})", name)
@@ -100,17 +109,22 @@ class Decider:
         self.analysis = analysis
         self.u_range = u_range
         self.previous: Response | None = None
+        self.excitation = None
         self.by_cycles: dict[float, Response] = {}  # the first reading at each cycle count
         self.changed = 0.0  # when the last new turning point was seen, s after the step
 
     def checks(self, n: int, dt: float) -> list[int]:
         """The ticks (before the run's last, ``n``) at which the reading is looked at."""
+        if self.stop.kind == "multisine":
+            return self._period_ends(n)
         first = int(round((self.step_time + self.stop.min_time) / dt))
         every = max(int(round(self.stop.confirm / dt)), 1)
         return list(range(max(first, 1), n, every))
 
     def __call__(self, trace: Any) -> bool:
         """Whether the reading of ``trace`` (the run so far) is decided."""
+        if self.stop.kind == "multisine":
+            return self._margins_agree(trace)
         r = analyze(trace, self.analysis, self.u_range)
         t_end = trace.n * trace.dt - self.step_time
         before, self.previous = self.previous, r
@@ -147,6 +161,35 @@ class Decider:
                 _same_growth(r.growth, a.growth, self.stop)
         return r.verdict in ("none", "decaying") and t_end - self.changed >= self.stop.quiet
 
+    def _period_ends(self, n: int) -> list[int]:
+        ex = self.excitation
+        if ex is None:
+            return []
+        first = ex.start + (self.stop.discard + self.stop.min_periods) * ex.period
+        return list(range(first, n, ex.period))
+
+    def _margins_agree(self, trace: Any) -> bool:
+        from . import robustness as rb
+        from .errors import CannotFinish
+
+        ex, settings = trace.experiment.excitation, rb.MODES.get(self.stop.mode)
+        if ex is None or settings is None:
+            return False
+        periods = (trace.n - ex.start) // ex.period - self.stop.discard
+        try:
+            now, fewer = (rb.estimate(trace.u, ex, self.stop.discard, trace.dt, settings, p)
+                          for p in (periods, periods - 1))
+        except CannotFinish:
+            return False
+        for key in ("pm_deg", "gm_db", "ms", "delay_margin", "omega_c"):
+            a, b, sd = getattr(now.values, key), getattr(fewer.values, key), now.sd.get(key)
+            if (a is None) != (b is None):
+                return False
+            if a is not None and (sd is None or abs(a - b) > sd):
+                return False
+        return True
+
+
 def _same_growth(g: float | None, g0: float | None, stop: Stop) -> bool:
     if g is None or g0 is None:
         return g is None and g0 is None
@@ -168,7 +211,9 @@ def decider(experiment: Any, analysis: AnalysisSettings,
     end)."""
     if experiment.stop is None:
         return None
-    return Decider(experiment.stop, experiment.step_time, analysis, u_range)
+    d = Decider(experiment.stop, experiment.step_time, analysis, u_range)
+    d.excitation = experiment.excitation
+    return d
 
 
 def cut(trace: Any, experiment: Any, analysis: AnalysisSettings,

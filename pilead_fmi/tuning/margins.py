@@ -11,6 +11,7 @@ import numpy as np
 
 from .. import robustness as rb
 from ..control import Controller
+from ..decided import Stop
 from ..errors import CannotFinish, PlantFailed
 from ..loop import Experiment
 from ..session import Run, Session
@@ -18,6 +19,10 @@ from ..stops import ABORT_REASONS, TRAVEL
 from .results import Robustness, TuningResult
 from .runs import SETTLE_2, run_once
 from .settings import WARNING, TuningSettings
+
+MIN_PERIODS = 3
+"""A robustness run is looked at from this many periods averaged on (at most the design's):
+it ends once the margins from one period fewer agree within their standard deviation."""
 
 
 def robustness(session: Session, st: TuningSettings, result: TuningResult) -> None:
@@ -125,8 +130,10 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
     budgeted = None
     U = setup.units.get("input", "V")
     for attempt in range(settings.max_halvings + 1):
+        stop = Stop("multisine", discard=discard, mode=st.robustness,
+                    min_periods=min(MIN_PERIODS, settings.periods))
         run = session.run(Experiment(controller, x_ref, ticks * dt, x0=setup.x0, u_ff=setup.u_ff,
-                                     step="robustness", excitation=excitation))
+                                     step="robustness", excitation=excitation, stop=stop))
         duration += run.trace.n * dt
         why = _unusable(run, excitation, setup.u_range)
         if why is None:
@@ -158,8 +165,10 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
     why_amp = amp.why if excitation.amplitude == amp.value else \
         f"{excitation.amplitude:.3g} {U} a tone, " + (
             budgeted.why if budgeted is not None else f"halved from {amp.why}")
-    m = rb.estimate(run.trace.u, excitation, discard, dt, settings, amplitude_why=why_amp,
-                    run_index=run.index)
+    periods = min((run.trace.n - excitation.start) // excitation.period - discard,
+                  settings.periods)
+    m = rb.estimate(run.trace.u, excitation, discard, dt, settings, periods,
+                    amplitude_why=why_amp, run_index=run.index)
     bands = rb.sharp_peaks(m.response, settings)
     refine = None
     if bands:

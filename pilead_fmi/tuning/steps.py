@@ -57,12 +57,18 @@ def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
                 return
             if r.overshoot > band_hi and previous is not None and r.overshoot > previous:
                 return
+            if direction > 0 and st.kp_scan == "auto" and previous is not None and \
+                    previous < st.overshoot_target <= r.overshoot:
+                return  # the target is bracketed on a rising M(Kp): interpolated below
             if direction < 0 and st.kp_scan == "auto" and _u_established(points, st):
                 session.note(f"step 2: M(Kp) is known enough at Kp = {kp:.4g}; the scan stops "
                              "(--kp-scan full scans all of Fig. 7)")
                 return
+            step = kp * st.kp_factor if direction > 0 else kp / st.kp_factor
+            if direction > 0 and st.kp_scan == "auto" and previous is not None:
+                step = _toward_target(points[-2], points[-1], st) or step
             previous = r.overshoot
-            kp = kp * st.kp_factor if direction > 0 else kp / st.kp_factor
+            kp = step
 
     scan(+1)
     scan(-1)
@@ -77,6 +83,17 @@ def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
     Kp = chosen
     confirm = run_lengthened(session, st, Controller.pi(Kp, Ti), st.x_ref, duration,
                              "step 2 (chosen)", settle=True, stop=SETTLE)
+    for _ in range(CONFIRM_RETRIES):
+        # The confirmation reads M(Kp) where the interpolation put the target; where it is
+        # off, it is one more point of the branch, and the interpolation is done again.
+        again, _ = _choose_gain(points + [(Kp, confirm)], st)
+        if again is None or abs(confirm.response.overshoot - st.overshoot_target) <= \
+                CONFIRM_TOLERANCE or not _candidate(confirm):
+            break
+        points.append((Kp, confirm))
+        Kp = again
+        confirm = run_lengthened(session, st, Controller.pi(Kp, Ti), st.x_ref, duration,
+                                 "step 2 (chosen)", settle=True, stop=SETTLE)
     M = confirm.response.overshoot
     if not band_lo <= M <= band_hi:
         session.note(f"step 2: at the interpolated Kp = {Kp:.4g} the measured M is {M:.1f} %, "
@@ -88,6 +105,32 @@ def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
     session.note(f"step 2: Kp = {Kp:.4g} with M = {M:.1f} %: zeta = {zeta:.3f}, phi_m = "
                  f"{phi:.1f} deg (the paper's estimate, eqs. 3.4-3.5)")
     return GainScan(Kp, M, zeta, phi, points, confirm, note)
+
+
+CONFIRM_TOLERANCE = 0.5
+"""The measured M at the chosen Kp counts as the target within this many percentage points;
+beyond, the chosen run joins the scan and the gain is interpolated again."""
+
+CONFIRM_RETRIES = 2
+"""How many times the chosen gain is interpolated again from its own confirmation."""
+
+TARGET_REACH = 3
+"""The scan up steps at most this many ``kp_factor`` steps at once towards the target."""
+
+
+def _toward_target(a: tuple[float, Run], b: tuple[float, Run],
+                   st: TuningSettings) -> float | None:
+    """The next gain of the scan up: where M, linear in log Kp through the last two runs,
+    reaches a little past the target (so that one run brackets it), at least one and at
+    most ``TARGET_REACH`` ``kp_factor`` steps on; None where M does not rise there."""
+    (k1, r1), (k2, r2) = a, b
+    m1, m2 = r1.response.overshoot, r2.response.overshoot
+    if not (_candidate(r1) and _candidate(r2)) or m2 <= m1 or m2 >= st.overshoot_target:
+        return None
+    aim = st.overshoot_target + 0.25 * (st.overshoot_band[1] - st.overshoot_target)
+    f = (aim - m1) / (m2 - m1)
+    kp = math.exp(math.log(k1) + f * (math.log(k2) - math.log(k1)))
+    return min(max(kp, k2 * st.kp_factor), k2 * st.kp_factor ** TARGET_REACH)
 
 
 def _candidate(run: Run) -> bool:
