@@ -53,7 +53,8 @@ class Stop:
     confirm : s between two looks; a reading is decided when two looks agree.
     growth_tolerance, growth_floor : ``"oscillation"``: two looks agree on the growth per
         cycle g when their ln g differ by at most ``growth_tolerance`` x |ln g|, and at most
-        ``growth_floor`` (in ln g) near g = 1.
+        ``growth_floor`` (in ln g) near g = 1; and on the frequency within
+        ``omega_tolerance`` (relative: omega_gc_bar and Tu are read there).
     band : ``"settle"``: the settling band that must be reached, 0.02 or 0.05 (the
         analysis's ``settle_bands``).
     hold, hold_ratio : ``"settle"`` and ``"press"``: the output stays in the band at least
@@ -70,6 +71,7 @@ class Stop:
     confirm: float = 0.05
     growth_tolerance: float = 0.05
     growth_floor: float = 0.001
+    omega_tolerance: float = 0.0005
     band: float = 0.02
     hold: float = 0.2
     hold_ratio: float = 0.5
@@ -82,7 +84,7 @@ class Stop:
         if self.kind not in KINDS:
             raise InputError(f"must be one of {', '.join(KINDS)} (got {self.kind!r})", "stop")
         for name in ("min_time", "confirm", "growth_tolerance", "growth_floor", "hold",
-                     "hold_ratio", "band", "quiet", "discard", "min_periods"):
+                     "hold_ratio", "band", "quiet", "discard", "min_periods", "omega_tolerance"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InputError(f"must be a number of at least 0 (got {v!r})", name)
@@ -158,7 +160,8 @@ class Decider:
             a = self.by_cycles.get(r.cycles - 1)
             return a is not None and a.verdict == r.verdict and \
                 a.cycles >= s.skip_cycles + s.min_fit_cycles and \
-                _same_growth(r.growth, a.growth, self.stop)
+                _same_growth(r.growth, a.growth, self.stop) and \
+                abs(r.omega_osc - a.omega_osc) <= self.stop.omega_tolerance * r.omega_osc
         return r.verdict in ("none", "decaying") and t_end - self.changed >= self.stop.quiet
 
     def _period_ends(self, n: int) -> list[int]:
