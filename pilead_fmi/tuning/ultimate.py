@@ -87,6 +87,10 @@ SECANT_REACH = 3
 ``factor`` steps at once (a curved log growth overshoots from far), and at most twice the
 spacing of the two runs it comes from (at least one ``factor`` step)."""
 
+NEAR_FRACTION = 4.0
+"""A search ends where a run lies within ``refine`` / this of the crossing its neighbours'
+secant predicts (the crossing is then interpolated from there)."""
+
 SAFEGUARD = 0.1
 """Inside a bracket the secant's value keeps this fraction of its width (in log value) from
 either end; beyond, the bracket is bisected."""
@@ -114,7 +118,7 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
                 analysis: AnalysisSettings) -> tuple[float, bool]:
     """The next value to run, and whether the crossing of growth 1 is known to the search's
     precision already (``refine``: the bracket that narrow, or a run within a quarter of it
-    of the crossing its neighbours' secant predicts).
+    of the crossing its neighbours' secant predicts, ``NEAR_FRACTION``).
 
     Growth per cycle is a smooth function of the parameter: its log is interpolated
     (regula falsi between the bracket's ends where both read a growth, else the secant of
@@ -123,7 +127,7 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
     """
     below = sorted(((v, r) for v, r in runs if v <= lo[0] and _usable(r)
                     and not unstable(r, analysis, runs, v)), key=lambda p: p[0])
-    near = st.refine / 4
+    near = st.refine / NEAR_FRACTION
     if hi is None:
         guess = _secant(below[-2], below[-1]) if len(below) >= 2 else None
         if guess is None:
@@ -231,7 +235,8 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
                          f"({hi[1].response.verdict}); refining between {lo[0]:.4g} and "
                          f"{hi[0]:.4g}")
     if hi is None:
-        session.note(f"{label}: growth 1 lies within {100 * st.refine / 4:.2g} % of the run at "
+        session.note(f"{label}: growth 1 lies within {100 * st.refine / NEAR_FRACTION:.2g} % of "
+                     f"the run at "
                      f"{name} = {lo[0]:.4g} {unit}, by the growth of the runs below it")
     top = hi[0] if hi is not None else lo[0] * (1 + st.refine)
     value, omega_bar = _crossing(runs, lo[0], top, analysis)
