@@ -44,6 +44,10 @@ KINDS = ("oscillation", "settle", "press", "multisine")
 """What a run is for, and so what decides its reading (see the module's text)."""
 
 
+OVERSHOOT_AGREES = 0.01
+"""Two looks at a settled step agree on its overshoot within this many percentage points."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Stop:
     """When a run may end before its planned length (see :mod:`pilead_fmi.decided`).
@@ -54,7 +58,12 @@ class Stop:
     growth_tolerance, growth_floor : ``"oscillation"``: two looks agree on the growth per
         cycle g when their ln g differ by at most ``growth_tolerance`` x |ln g|, and at most
         ``growth_floor`` (in ln g) near g = 1; and on the frequency within
-        ``omega_tolerance`` (relative: omega_gc_bar and Tu are read there).
+        ``growth_tolerance`` x |ln g| of it, at most ``omega_tolerance`` (relative) near
+        g = 1, where omega_gc_bar and Tu are read.
+    near, near_cycles : ``"oscillation"``: a run whose |ln g| is at most ``near`` (growth
+        within 3 % of 1: the runs the ultimate point is read from) is decided after
+        ``near_cycles`` cycles at the earliest: the step's transient biases the frequency of
+        fewer (by 0.1 % at six to ten on a linear plant with dead time).
     band : ``"settle"``: the settling band that must be reached, 0.02 or 0.05 (the
         analysis's ``settle_bands``).
     hold, hold_ratio : ``"settle"`` and ``"press"``: the output stays in the band at least
@@ -71,7 +80,9 @@ class Stop:
     confirm: float = 0.05
     growth_tolerance: float = 0.05
     growth_floor: float = 0.001
-    omega_tolerance: float = 0.0005
+    omega_tolerance: float = 0.0001
+    near: float = 0.03
+    near_cycles: float = 12.0
     band: float = 0.02
     hold: float = 0.2
     hold_ratio: float = 0.5
@@ -84,7 +95,8 @@ class Stop:
         if self.kind not in KINDS:
             raise InputError(f"must be one of {', '.join(KINDS)} (got {self.kind!r})", "stop")
         for name in ("min_time", "confirm", "growth_tolerance", "growth_floor", "hold",
-                     "hold_ratio", "band", "quiet", "discard", "min_periods", "omega_tolerance"):
+                     "hold_ratio", "band", "quiet", "discard", "min_periods", "omega_tolerance",
+                     "near", "near_cycles"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InputError(f"must be a number of at least 0 (got {v!r})", name)
@@ -131,7 +143,8 @@ class Decider:
         t_end = trace.n * trace.dt - self.step_time
         before, self.previous = self.previous, r
         if before is None or r.cycles != before.cycles:
-            self.changed = t_end
+            # no turning point at all by the first look: quiet since the step
+            self.changed = 0.0 if before is None and r.cycles == 0 else t_end
             self.by_cycles[r.cycles] = r
         if r.verdict == "aborted":
             return True
@@ -142,8 +155,10 @@ class Decider:
         if self.stop.kind == "settle":
             settled = r.settling_time_2 if self.stop.band <= self.analysis.settle_bands[0] \
                 else r.settling_time_5
+            # the overshoot as before (to a hundredth of a point: the low-pass of a longer
+            # run moves it by 1e-11, which must not decide)
             return _held(settled, t_end, self.stop) and r.cycles == before.cycles and \
-                r.overshoot == before.overshoot
+                abs(r.overshoot - before.overshoot) <= OVERSHOOT_AGREES
         # press: recovered after the release, and held there
         d = r.disturbance or {}
         p = trace.experiment.disturbance
@@ -157,11 +172,14 @@ class Decider:
         out (no new turning point for ``quiet`` s)."""
         s = self.analysis
         if r.cycles >= s.skip_cycles + s.min_fit_cycles and r.growth is not None:
+            if _distance(r.growth) <= self.stop.near and r.cycles < self.stop.near_cycles:
+                return False  # near growth 1 the frequency is read: more cycles than a fit's
             a = self.by_cycles.get(r.cycles - 1)
             return a is not None and a.verdict == r.verdict and \
                 a.cycles >= s.skip_cycles + s.min_fit_cycles and \
                 _same_growth(r.growth, a.growth, self.stop) and \
-                abs(r.omega_osc - a.omega_osc) <= self.stop.omega_tolerance * r.omega_osc
+                abs(r.omega_osc - a.omega_osc) <= r.omega_osc * max(
+                    self.stop.omega_tolerance, self.stop.growth_tolerance * _distance(r.growth))
         return r.verdict in ("none", "decaying") and t_end - self.changed >= self.stop.quiet
 
     def _period_ends(self, n: int) -> list[int]:
@@ -191,6 +209,12 @@ class Decider:
             if a is not None and (sd is None or abs(a - b) > sd):
                 return False
         return True
+
+
+def _distance(g: float) -> float:
+    """How far a growth per cycle lies from 1, |ln g| (the frequency of a run far from the
+    ultimate point is not read there)."""
+    return abs(math.log(g)) if g > 0 else math.inf
 
 
 def _same_growth(g: float | None, g0: float | None, stop: Stop) -> bool:
@@ -227,7 +251,8 @@ def cut(trace: Any, experiment: Any, analysis: AnalysisSettings,
     d = decider(experiment, analysis, u_range)
     if d is not None:
         for k in d.checks(need, trace.dt):
-            if k >= trace.n:
+            # the live run looked at tick k only if it ran past k - 1 without an abort
+            if k > trace.n or (k == trace.n and trace.aborted):
                 break
             if d(trace.truncated(k)):
                 return dataclasses.replace(trace.truncated(k), decided=True)

@@ -212,8 +212,9 @@ class LogRunner:
     def run_and_read(self, experiment: Experiment, index: int, seed: int | None,
                      settings: AnalysisSettings, u_range: tuple[float, float] | None
                      ) -> tuple[Trace, Response]:
-        """The recorded run, cut where the live run's reading was decided (the same looks
-        of the same Decider: :func:`pilead_fmi.decided.cut`), and its reading."""
+        """The recorded run as it ended (where the live run's reading was decided), and its
+        reading; a full-length run of an older log is cut where its reading is decided (the
+        same looks of the same Decider: :func:`pilead_fmi.decided.cut`)."""
         trace = self._answer(experiment, index, seed, (settings, u_range))
         return trace, analyze(trace, settings, u_range)
 
@@ -226,7 +227,12 @@ class LogRunner:
         for r in same:
             if r.experiment is None or r.trace is None:
                 continue
-            if reading is not None and experiment.stop is not None:
+            if r.trace.decided and experiment.stop is not None:
+                # Ended where its reading was decided: as it ran (with other analysis
+                # settings too, which read the recorded runs, not longer ones).
+                got = r.trace if r.trace.n <= need else None
+            elif reading is not None and experiment.stop is not None and \
+                    r.experiment.stop is None:  # a log of full-length runs: cut as live
                 got = decided.cut(r.trace, experiment, *reading, need)
             elif r.experiment.ticks(r.trace.dt) >= need and (r.trace.n >= need or
                                                             r.trace.aborted):

@@ -245,13 +245,18 @@ def test_a_built_in_plant_without_a_stroke_takes_any_reference(tmp_path, capsys)
 
 
 @pytest.mark.slow
-def test_plant_that_never_stops_decaying(tmp_path, capsys):
-    code, err = run(["tune", "--model", "linear_servo", "--param", "dead_time=0",
-                     "--param", "lag=0.001", "--kp0", "100", "--ti-factor", "1.05"],
-                    tmp_path, capsys)
-    assert code == 3 and "still decaying" in err[-1]
+def test_plant_that_never_stops_decaying(tmp_path):
+    # Without dead time and with 1 ms of lag, the PI loop at Kp_bar = 100 decays up to
+    # 1/Ti = 950 rad/s: step 1's 1.05 steps (the secant steps at most twice as far as the
+    # runs it comes from) do not reach it in 12 runs.
+    st = TuningSettings(kp0=100, ti_factor=1.05, max_runs=12, robustness="off")
+    spec = PlantSpec(model="linear_servo", params={"dead_time": 0, "lag": 0.001})
+    with pytest.raises(CannotFinish) as exc:
+        api.tune(spec, st, log="off", log_dir=tmp_path, plots=False, progress=False)
+    assert "still decaying" in str(exc.value) and "after 12 runs" in str(exc.value)
     kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
-    assert kept["completed"] is False and len(kept["ti_search"]) == 40
+    assert kept["completed"] is False and len(kept["ti_search"]) == 12
+    assert all(r["verdict"] in ("none", "decaying") for r in kept["ti_search"])
 
 
 @pytest.mark.slow

@@ -97,10 +97,12 @@ either end; beyond, the bracket is bisected."""
 
 
 def _usable(run: Run) -> bool:
-    """A run whose growth per cycle and frequency the secant may use."""
+    """A run whose growth per cycle and frequency the secant may use (a limit cycle past
+    the point, held at growth 1 by the input's range, is no use: the bracket's regula falsi
+    asks growth past 1 of its upper end)."""
     r = run.response
     return r.growth is not None and r.growth > 0 and r.omega_osc > 0 and \
-        r.verdict != "hunting" and not r.limit_cycle
+        r.verdict != "hunting"
 
 
 def _secant(a: tuple[float, Run], b: tuple[float, Run]) -> float | None:
