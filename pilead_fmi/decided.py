@@ -143,8 +143,7 @@ class Decider:
         t_end = trace.n * trace.dt - self.step_time
         before, self.previous = self.previous, r
         if before is None or r.cycles != before.cycles:
-            # no turning point at all by the first look: quiet since the step
-            self.changed = 0.0 if before is None and r.cycles == 0 else t_end
+            self.changed = t_end
             self.by_cycles[r.cycles] = r
         if r.verdict == "aborted":
             return True
@@ -169,7 +168,8 @@ class Decider:
     def _oscillation(self, r: Response, t_end: float) -> bool:
         """The growth per cycle, fitted on enough cycles, agrees with its fit a cycle before
         to the precision the search needs; or, fitted on too few, the oscillation has died
-        out (no new turning point for ``quiet`` s)."""
+        out (no new turning point for ``quiet`` s, or none at all and the step settled in the
+        5 % band, held as a step is)."""
         s = self.analysis
         if r.cycles >= s.skip_cycles + s.min_fit_cycles and r.growth is not None:
             if _distance(r.growth) <= self.stop.near and r.cycles < self.stop.near_cycles:
@@ -180,7 +180,11 @@ class Decider:
                 _same_growth(r.growth, a.growth, self.stop) and \
                 abs(r.omega_osc - a.omega_osc) <= r.omega_osc * max(
                     self.stop.omega_tolerance, self.stop.growth_tolerance * _distance(r.growth))
-        return r.verdict in ("none", "decaying") and t_end - self.changed >= self.stop.quiet
+        if r.verdict not in ("none", "decaying"):
+            return False
+        if r.cycles == 0 and _held(r.settling_time_5, t_end, self.stop):
+            return True  # no turning point at all, and settled: nothing is to come
+        return t_end - self.changed >= self.stop.quiet
 
     def _period_ends(self, n: int) -> list[int]:
         ex = self.excitation
