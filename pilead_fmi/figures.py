@@ -365,7 +365,7 @@ def thin(trace: Trace, buckets: int = BUCKETS) -> Trace:
         ticks = np.unique(np.concatenate(keep).astype(np.int64))
         channels = {k: v[ticks] for k, v in channels.items()}
     return Trace(trace.experiment, trace.dt, channels, trace.aborted, trace.index,
-                 trace.seed, trace.extras, trace.fmu_failed)
+                 trace.seed, trace.extras, trace.fmu_failed, trace.decided)
 
 
 class _ThinPickler(pickle.Pickler):

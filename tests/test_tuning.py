@@ -141,7 +141,8 @@ def test_the_figure_process_draws_from_thinned_traces(paper_session):
     traces = [r.trace for _, r in paper_session.tuning.evaluation]
     for tr in traces:
         th = figures.thin(tr)
-        assert th.n < tr.n / 3 and th.t[0] == tr.t[0] and th.t[-1] == tr.t[-1]
+        # (the comparison's runs end once settled, 0.6-1.1 s: a third of the ticks or more)
+        assert th.n < tr.n / 2 and th.t[0] == tr.t[0] and th.t[-1] == tr.t[-1]
         assert np.all(np.diff(th.t) > 0) and set(th.channels) == set(figures.DRAWN)
         for name in figures.DRAWN:
             v = tr.channels[name]
