@@ -78,7 +78,7 @@ class Stop:
     kind: str
     min_time: float = 0.2
     confirm: float = 0.05
-    growth_tolerance: float = 0.05
+    growth_tolerance: float = 0.1
     growth_floor: float = 0.001
     omega_tolerance: float = 0.0001
     near: float = 0.03

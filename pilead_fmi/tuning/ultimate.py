@@ -125,7 +125,8 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
     Growth per cycle is a smooth function of the parameter: its log is interpolated
     (regula falsi between the bracket's ends where both read a growth, else the secant of
     the two highest decaying runs), safeguarded by the bracket; bisection where the secant
-    says nothing; ``factor`` steps while fewer than two runs read a growth.
+    says nothing; ``factor`` steps while fewer than two runs read a growth (two at once
+    after a run with no turning point at all).
     """
     below = sorted(((v, r) for v, r in runs if v <= lo[0] and _usable(r)
                     and not unstable(r, analysis, runs, v)), key=lambda p: p[0])
@@ -133,7 +134,9 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
     if hi is None:
         guess = _secant(below[-2], below[-1]) if len(below) >= 2 else None
         if guess is None:
-            return lo[0] * factor, False
+            # A run with no turning point at all says the point lies far: two steps at once.
+            quiet = lo[1].response.cycles == 0 and lo[1].response.verdict == "none"
+            return lo[0] * factor ** (2 if quiet else 1), False
         if below[-1][0] == lo[0] and abs(math.log(guess / lo[0])) <= near:
             return lo[0], True
         aim = guess * (1 + SECANT_MARGIN * st.refine)
