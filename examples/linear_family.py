@@ -46,6 +46,7 @@ def groundtruth() -> Any:
     """tests/groundtruth.py, imported by its path (the tests are no package)."""
     spec = importlib.util.spec_from_file_location("groundtruth", ROOT / "tests" / "groundtruth.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
 

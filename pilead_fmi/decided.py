@@ -168,8 +168,9 @@ class Decider:
     def _oscillation(self, r: Response, t_end: float) -> bool:
         """The growth per cycle, fitted on enough cycles, agrees with its fit a cycle before
         to the precision the search needs; or, fitted on too few, the oscillation has died
-        out (no new turning point for ``quiet`` s, or none at all and the step settled in the
-        5 % band, held as a step is)."""
+        out (no new turning point for ``quiet`` s; with none at all, the step settled in the
+        5 % band and held as a step is: the quiet of an oscillation expected at a resonance
+        is no time for the step itself)."""
         s = self.analysis
         if r.cycles >= s.skip_cycles + s.min_fit_cycles and r.growth is not None:
             if _distance(r.growth) <= self.stop.near and r.cycles < self.stop.near_cycles:
@@ -182,8 +183,8 @@ class Decider:
                     self.stop.omega_tolerance, self.stop.growth_tolerance * _distance(r.growth))
         if r.verdict not in ("none", "decaying"):
             return False
-        if r.cycles == 0 and _held(r.settling_time_5, t_end, self.stop):
-            return True  # no turning point at all, and settled: nothing is to come
+        if r.cycles == 0:  # no turning point yet: decided only once the step settled
+            return _held(r.settling_time_5, t_end, self.stop)
         return t_end - self.changed >= self.stop.quiet
 
     def _period_ends(self, n: int) -> list[int]:

@@ -91,6 +91,9 @@ NEAR_FRACTION = 4.0
 """A search ends where a run lies within ``refine`` / this of the crossing its neighbours'
 secant predicts (the crossing is then interpolated from there)."""
 
+SECANT_SPAN = 50.0
+"""The secant is used at most this many times the spacing of its two runs away from them."""
+
 SAFEGUARD = 0.1
 """Inside a bracket the secant's value keeps this fraction of its width (in log value) from
 either end; beyond, the bracket is bisected."""
@@ -112,6 +115,8 @@ def _secant(a: tuple[float, Run], b: tuple[float, Run]) -> float | None:
     if va == vb or (gb - ga) / (math.log(vb) - math.log(va)) <= 0:
         return None
     f = -ga / (gb - ga)
+    if not -SECANT_SPAN <= f <= SECANT_SPAN:  # two runs of nearly one growth say nothing
+        return None
     return math.exp(math.log(va) + f * (math.log(vb) - math.log(va)))
 
 
