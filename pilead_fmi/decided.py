@@ -44,6 +44,11 @@ KINDS = ("oscillation", "settle", "press", "multisine")
 """What a run is for, and so what decides its reading (see the module's text)."""
 
 
+RISE_WAIT = 5.0
+"""A run with no turning point is decided no sooner than this many of its rise times after
+its step (a first peak comes within a few), where it does not settle in its band (friction
+stops a P loop short of it)."""
+
 OVERSHOOT_AGREES = 0.01
 """Two looks at a settled step agree on its overshoot within this many percentage points."""
 
@@ -169,8 +174,8 @@ class Decider:
         """The growth per cycle, fitted on enough cycles, agrees with its fit a cycle before
         to the precision the search needs; or, fitted on too few, the oscillation has died
         out (no new turning point for ``quiet`` s; with none at all, the step settled in the
-        5 % band and held as a step is: the quiet of an oscillation expected at a resonance
-        is no time for the step itself)."""
+        5 % band and held as a step is, or rose ``RISE_WAIT`` rise times ago: the quiet of an
+        oscillation expected at a resonance is no time for the step itself)."""
         s = self.analysis
         if r.cycles >= s.skip_cycles + s.min_fit_cycles and r.growth is not None:
             if _distance(r.growth) <= self.stop.near and r.cycles < self.stop.near_cycles:
@@ -183,9 +188,11 @@ class Decider:
                     self.stop.omega_tolerance, self.stop.growth_tolerance * _distance(r.growth))
         if r.verdict not in ("none", "decaying"):
             return False
-        if r.cycles == 0:  # no turning point yet: decided only once the step settled
-            return _held(r.settling_time_5, t_end, self.stop)
-        return t_end - self.changed >= self.stop.quiet
+        quiet = t_end - self.changed >= self.stop.quiet
+        if r.cycles == 0:  # no turning point yet: the step settled, or rose long enough ago
+            return _held(r.settling_time_5, t_end, self.stop) or quiet and \
+                r.rise_time is not None and t_end >= RISE_WAIT * r.rise_time
+        return quiet
 
     def _period_ends(self, n: int) -> list[int]:
         ex = self.excitation
