@@ -12,6 +12,8 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from .text import printable  # re-exported: the one escape of what an FMU says
+
 __all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "INTERRUPTED", "NOT_OK", "OUTPUT_CLOSED",
            "TERMINATED", "USAGE", "CannotFinish", "InputError", "PileadError", "PlantFailed",
            "Terminated", "printable", "terminate_raises", "uninterrupted"]
@@ -33,12 +35,6 @@ TERMINATED = 143
 OUTPUT_CLOSED = 141
 """Exit code when the reader of stdout left before the output ended (128 + SIGPIPE, what a
 shell tool gives under ``| head``), what finished kept."""
-
-
-def printable(text: str) -> str:
-    """``text`` with control characters escaped (tabs and newlines stay): an FMU's colour
-    codes must not reach a terminal raw, nor make a JUnit report invalid XML."""
-    return "".join(c if c.isprintable() or c in "\t\n" else repr(c)[1:-1] for c in text)
 
 
 class Terminated(BaseException):

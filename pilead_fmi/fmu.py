@@ -29,6 +29,7 @@ from fmpy.model_description import read_model_description
 
 from .cache import cache_root, locked, sha256_file
 from .errors import InputError
+from .text import printable
 
 log = logging.getLogger(__name__)
 
@@ -186,6 +187,13 @@ class FmuInfo:
         })
 
 
+def _text(value: Any) -> str | None:
+    """A string of the model description as we keep it: escaped (:func:`printable`), so
+    that no name, unit or description of an FMU reaches a terminal, a report or a log raw,
+    wherever it is shown; a name is then matched in the form the user is shown."""
+    return None if value is None else printable(str(value))
+
+
 def _variables(md: Any) -> tuple[Variable, ...]:
     by_vr = {mv.valueReference: mv for mv in md.modelVariables}
     out = []
@@ -195,13 +203,14 @@ def _variables(md: Any) -> tuple[Variable, ...]:
         if vtype == "Boolean" and isinstance(start, str):
             start = {"true": 1.0, "false": 0.0}.get(start.lower(), _number(start))
         dims = tuple(d.start if d.start is not None else
-                     getattr(by_vr.get(d.valueReference), "name", str(d.valueReference))
+                     _text(getattr(by_vr.get(d.valueReference), "name", d.valueReference))
                      for d in mv.dimensions)
         out.append(Variable(
-            name=mv.name, vr=int(mv.valueReference), type=vtype, causality=mv.causality,
-            variability=mv.variability, unit=getattr(mv, "unit", None) or None,
+            name=_text(mv.name), vr=int(mv.valueReference), type=vtype,
+            causality=mv.causality, variability=mv.variability,
+            unit=_text(getattr(mv, "unit", None) or None),
             start=None if dims else _number(start), min=_number(getattr(mv, "min", None)),
-            max=_number(getattr(mv, "max", None)), description=mv.description,
+            max=_number(getattr(mv, "max", None)), description=_text(mv.description),
             initial=mv.initial, dimensions=dims,
         ))
     return tuple(out)
@@ -301,8 +310,8 @@ def inspect_fmu(path: str | os.PathLike, max_bytes: int | None = None) -> FmuInf
                for k in ("startTime", "stopTime", "tolerance", "stepSize")}
     return FmuInfo(
         path=path, sha256=sha256_file(path), fmi_version=md.fmiVersion,
-        token=md.guid if md.fmiVersion.startswith("2") else md.instantiationToken,
-        model_name=md.modelName,
+        token=_text(md.guid if md.fmiVersion.startswith("2") else md.instantiationToken),
+        model_name=_text(md.modelName),
         model_identifier=identifiers.get("CoSimulation", identifiers.get("ModelExchange")),
         interfaces=tuple(identifiers), platforms=platforms, variables=_variables(md),
         default_experiment=default, description=md, identifiers=identifiers,

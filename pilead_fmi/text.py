@@ -1,7 +1,9 @@
 """The terminal's tables: Table 1, M(Kp), the controllers in the paper's notation, the
 metrics of Section 4, the measured margins and the plant time, all read from the result
 JSON alone (so that replay, batch and a user's own code print the same), in the plant's
-units. Light: it imports neither numpy nor matplotlib, so that ``inspect`` starts at once."""
+units. Light: it imports neither numpy nor matplotlib, so that ``inspect`` starts at once.
+
+Also the one escape of every string an FMU hands us (:func:`printable`)."""
 
 from __future__ import annotations
 
@@ -9,7 +11,33 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["bench_text", "plus_minus", "robustness_text", "table", "text_report", "units_of"]
+__all__ = ["bench_text", "plus_minus", "printable", "robustness_text", "table", "text_report",
+           "units_of"]
+
+
+def printable(text: str, keep: str = "") -> str:
+    r"""``text`` with every character a terminal would not show as itself written as its
+    escape: control characters (``\n``, ``\x1b``), bidi overrides and isolates (U+202A-U+202E,
+    U+2066-U+2069), zero-width and other format characters (U+200B-U+200D, U+2060, U+FEFF),
+    line separators. The one function every string from an FMU (its variable names,
+    descriptions, units, messages, prints) goes through before a terminal, a report, JUnit or
+    a log line: a name holding a newline would print a forged line of its own, one holding
+    U+202E shows ``y\u202egnp.exe`` as ``yexe.png``, a colour code makes JUnit invalid XML.
+
+    ``keep`` holds characters left as they are (``"\n\t"`` in a report's multi-line body).
+
+    Examples
+    --------
+    >>> printable("y\u202egnp.exe")
+    'y\\u202egnp.exe'
+    >>> printable("ok\nFAKE: error")
+    'ok\\nFAKE: error'
+    >>> printable("a\nb", keep="\n")
+    'a\nb'
+    """
+    if text.isprintable():  # the common case, at C speed
+        return text
+    return "".join(c if c.isprintable() or c in keep else repr(c)[1:-1] for c in text)
 
 
 def units_of(plant: dict[str, Any] | None) -> tuple[str, str]:

@@ -84,7 +84,7 @@ def write_csv(report: Mapping[str, Any], path: Path) -> None:
                     s["seed"], *(_cell(s["axes"].get(a)) for a in axes),
                     *(_cell(s["values"].get(k)) for k in VALUE_COLUMNS),
                     *(_cell(((s.get("bench") or {}).get(m) or {}).get(k)) for m, k in bench),
-                    sum(c["passed"] for c in crit), len(crit), s["reason"] or "",
+                    sum(c["passed"] for c in crit), len(crit), printable(s["reason"] or ""),
                     f"{s['wall_time']:.3f}", s["folder"]])
     path.write_text(buf.getvalue())
 
@@ -117,7 +117,7 @@ def markdown(report: Mapping[str, Any]) -> str:
     head = f" [{units.pop()}]" if len(units) == 1 else ""
 
     def esc(text: Any) -> str:
-        return _cell(text).replace("|", "\\|").replace("\n", " ")
+        return printable(_cell(text).replace("|", "\\|").replace("\n", " "))
 
     lines = [f"### pilead-fmi batch: {name}", "",
              f"**{c['scenarios']} scenarios: {c['passed']} passed, {c['failed']} failed, "
@@ -138,8 +138,8 @@ def markdown(report: Mapping[str, Any]) -> str:
     if bad:
         lines += ["", "<details><summary>failures and errors</summary>", ""]
         for s in bad:
-            lines.append(f"- **{s['id']}**: {s['reason']}")
-            lines += [f"  - ❌ {x['message']}" for x in s["criteria"] if not x["passed"]]
+            lines.append(f"- **{esc(s['id'])}**: {esc(s['reason'])}")
+            lines += [f"  - ❌ {esc(x['message'])}" for x in s["criteria"] if not x["passed"]]
         lines += ["", "</details>"]
     return "\n".join(lines) + "\n"
 
@@ -195,7 +195,7 @@ def junit(report: Mapping[str, Any]) -> ET.ElementTree:
             text.append(f"[[ATTACHMENT|{_attachment(out, log)}]]")
         ET.SubElement(case, "system-out").text = "\n".join(text)
     for el in root.iter():  # what an FMU wrote may hold characters XML cannot carry
-        el.text = printable(el.text) if el.text else el.text
+        el.text = printable(el.text, keep="\n\t") if el.text else el.text
         for k, v in el.attrib.items():
             el.set(k, printable(v))
     tree = ET.ElementTree(root)
