@@ -66,6 +66,18 @@ def control_step(A, B, C, D, Kaw, u_min, u_max, relay, u_ff, x, xn, e):
 
 
 @njit(nogil=True, cache=True)
+def control_output(A, B, C, D, Kaw, u_min, u_max, relay, ff, e, u):
+    """u[k] of the controller fed e[k], tick by tick as the loop computes it (a relay's
+    state included): how replay checks that a log's u follows from its e through the
+    recorded controller."""
+    x = np.zeros(A.shape[0])
+    xn = np.zeros(A.shape[0])
+    rl = relay.copy()  # the relay's state is this run's own
+    for k in range(e.shape[0]):
+        u[k] = control_step(A, B, C, D, Kaw, u_min, u_max, rl, ff[k], x, xn, e[k])
+
+
+@njit(nogil=True, cache=True)
 def envelope_check(y, y_min, y_max, contact):
     """The reason to abort on this tick's measurement, or OK."""
     if not np.isfinite(y):

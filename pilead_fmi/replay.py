@@ -57,6 +57,9 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
         print(f"pilead-fmi replay: warning: {session_log.warning}", file=sys.stderr)
     if against:
         from .model_check import model_fit_contained, model_fit_text
+        from .record.coherence import check_coherent
+
+        check_coherent(session_log)
 
         if permanent_band:
             raise InputError("re-analyses the procedure: leave out the FMU to check against",

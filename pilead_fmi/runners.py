@@ -201,6 +201,9 @@ class LogRunner:
         if not session_log.has_ticks:
             raise InputError(f"{session_log.path.name} holds no ticks (recorded with --log "
                              "summary): replay needs a log recorded with --log full")
+        from .record.coherence import check_coherent
+
+        check_coherent(session_log)  # before anything is concluded from it
         self._by_key: dict[str, list[RecordedExperiment]] = {}
         for rec in session_log.experiments:
             if rec.experiment is not None and rec.trace is not None:

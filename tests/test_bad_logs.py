@@ -13,12 +13,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from pilead_fmi.errors import InputError
-from pilead_fmi.record import read_session
+from pilead_fmi.record import parse_ros1_schema, read_session
 
 
 @pytest.fixture(scope="module")
@@ -47,9 +48,11 @@ def real_log(tmp_path_factory) -> Path:
 
 
 def rewrite(src: Path, dst: Path, *, metadata: Callable[[dict], dict] | None = None,
-            message: Callable[[dict], dict] | None = None) -> Path:
-    """``src`` written again with its pilead-fmi metadata (decoded JSON values) and its
-    /experiments messages passed through the given edits."""
+            message: Callable[[dict], dict] | None = None,
+            tick: Callable[[Any], None] | None = None) -> Path:
+    """``src`` written again with its pilead-fmi metadata (decoded JSON values), its
+    /experiments messages and its /ticks (a numpy record, edited in place) passed through
+    the given edits; every chunk gets its valid CRC."""
     with open(src, "rb") as f, open(dst, "wb") as g:
         r = make_reader(f)
         summary = r.get_summary()
@@ -59,10 +62,14 @@ def rewrite(src: Path, dst: Path, *, metadata: Callable[[dict], dict] | None = N
                 for i, s in summary.schemas.items()}
         cids = {i: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id],
                                       c.metadata) for i, c in summary.channels.items()}
-        for _, channel, msg in r.iter_messages(log_time_order=False):
+        for schema, channel, msg in r.iter_messages(log_time_order=False):
             data = msg.data
             if channel.topic == "/experiments" and message:
                 data = json.dumps(message(json.loads(data))).encode()
+            if channel.topic == "/ticks" and tick:
+                row = np.frombuffer(data, parse_ros1_schema(schema.data.decode())).copy()
+                tick(row[0])
+                data = row.tobytes()
             w.add_message(cids[channel.id], msg.log_time, data, msg.publish_time)
         for md in r.iter_metadata():
             values = dict(md.metadata)
@@ -232,3 +239,51 @@ def test_a_fifo_is_no_log(tmp_path):
     os.mkfifo(fifo)
     code, err = replay(fifo)
     assert code == 2 and "not a regular file" in err
+
+
+def _in(experiment: int, edit: Callable[[Any], None]) -> Callable[[Any], None]:
+    def on_tick(row: Any) -> None:
+        if row["experiment"] == experiment:
+            edit(row)
+    return on_tick
+
+
+def _set(**fields: Callable[[Any], float]) -> Callable[[Any], None]:
+    def edit(row: Any) -> None:
+        for name, value in fields.items():
+            row[name] = value(row)
+    return edit
+
+
+INCOHERENT = [  # (which experiment, the edit, the channel named)
+    (0, _set(u=lambda r: r["u"] / 2), "'s u at tick"),
+    (1, _set(y_measured=lambda r: r["y_measured"] * 1.05), "'s e at tick"),
+    (2, _set(e=lambda r: r["e"] + 1e-6), "'s e at tick"),
+    (0, _set(t=lambda r: r["t"] * 1.01), "'s t at tick"),
+    (1, _set(y_measured=lambda r: r["y_measured"] * 1.05, e=lambda r: r["r"] - r["y_measured"]),
+     "'s u at tick"),
+    (2, _set(r=lambda r: r["r"] * 2, e=lambda r: r["r"] - r["y_measured"]), "'s r at tick"),
+]
+
+
+@pytest.mark.parametrize("experiment,edit,needle", INCOHERENT,
+                         ids=["u-halved", "y-scaled", "e-not-r-y", "t-stretched",
+                              "y-and-e-scaled", "r-doubled"])
+def test_a_log_that_does_not_hold_together_is_refused(real_log, tmp_path, experiment, edit,
+                                                      needle):
+    """Rewritten with valid CRCs, so that only the channels' relations can tell."""
+    bad = rewrite(real_log, tmp_path / "bad.mcap", tick=_in(experiment, edit))
+    read_session(bad)  # the bytes are sound: it reads
+    code, err = replay(bad)
+    assert code == 2 and "Traceback" not in err, err
+    line = err.strip().splitlines()[-1]
+    assert len(err.strip().splitlines()) == 1, err
+    assert f"experiment {experiment}{needle}" in line and "does not hold together" in line
+
+
+def test_a_log_rewritten_unchanged_holds_together(real_log, tmp_path):
+    from pilead_fmi.record.coherence import check_coherent, incoherence
+
+    same = read_session(rewrite(real_log, tmp_path / "same.mcap", tick=lambda row: None))
+    check_coherent(same)
+    assert len(same.experiments) == 3 and not any(map(incoherence, same.experiments))
