@@ -24,7 +24,7 @@ from typing import Any
 
 from . import __version__, outputs, report
 from .analysis import AnalysisSettings
-from .errors import CannotFinish, InputError, uninterrupted
+from .errors import CannotFinish, InputError, InterruptShield, Terminated
 from .plant_process import FMU_TIMEOUT
 from .progress import TerminalProgress
 from .runners import ChildRunner, open_plant
@@ -196,34 +196,44 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         session.part_listeners.append(renderer.part_finished)
     error: BaseException | None = None
     unwritten: CannotFinish | None = None
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        meta = log_metadata or metadata(plant, setup, settings, command, log, started)
-        if log != "off":
-            from .record import SessionRecorder
+    spare: Path | None = None
+    with InterruptShield() as shield:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            # Room for result.json, held before the log can fill the disk.
+            spare = outputs.reserve(folder / "result.json")
+            meta = log_metadata or metadata(plant, setup, settings, command, log, started)
+            if log != "off":
+                from .record import SessionRecorder
 
-            recorder = SessionRecorder(folder / "session.mcap", level=log, metadata=meta)
-            # The session keeps its own copy of the list it was given: add to that one.
-            session.recorders.append(recorder)
-            files.append(folder / "session.mcap")
-        # A setting this plant cannot run is the session's one line, before its notes.
-        check(session, settings, press=command != "zn")
-        for message in setup.notes:  # what opening the plant found
-            session.note(message)
-        procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
-                      "zn": zn_only}
-        procedures[command](session, settings, result=result)
-    except BaseException as exc:  # keep what ran, then let the error go on
-        error = exc
-    finally:
-        prog.close()
-        data = _result(result, session, setup, plant, sid, started, t0, error)
-        # A second Ctrl-C (or a SIGTERM) must not cut the result or the log's footer.
-        with uninterrupted():
+                recorder = SessionRecorder(folder / "session.mcap", level=log, metadata=meta)
+                # The session keeps its own copy of the list it was given: add to that one.
+                session.recorders.append(recorder)
+                files.append(folder / "session.mcap")
+            # A setting this plant cannot run is the session's one line, before its notes.
+            check(session, settings, press=command != "zn")
+            for message in setup.notes:  # what opening the plant found
+                session.note(message)
+            procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
+                          "zn": zn_only}
+            procedures[command](session, settings, result=result)
+        except BaseException as exc:  # keep what ran, then let the error go on
+            error = exc
+        finally:
+            for _ in range(2):  # a first signal in the instant before: the second pass holds
+                try:
+                    shield.closing()  # any Ctrl-C or SIGTERM from here on waits for the files
+                    break
+                except BaseException as exc:
+                    error = error or exc
+            prog.close()
+            data = _result(result, session, setup, plant, sid, started, t0, error)
+            write_target = folder / "result.json"
+            kept = None
             try:
-                write_target = folder / "result.json"
-                outputs.write_json(data, write_target)
+                outputs.write_json(data, write_target, reserved=spare)
                 files.append(write_target)
+                kept = write_target
                 if json_path is not None:
                     try:
                         outputs.write_json(data, json_path)
@@ -231,21 +241,39 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                         unwritten = CannotFinish(
                             f"the result JSON could not be written to {json_path} "
                             f"({exc.strerror or exc}): it is in {write_target}")
+            except OSError as exc:
+                unwritten = CannotFinish(f"{write_target} could not be written "
+                                         f"({exc.strerror or exc})")
             finally:
+                if spare is not None:
+                    spare.unlink(missing_ok=True)
                 if recorder is not None:
-                    recorder.close(data)
+                    try:
+                        recorder.close(data)
+                    except CannotFinish as exc:  # the disk filled: say where, and what is kept
+                        if not isinstance(error, KeyboardInterrupt | Terminated):
+                            error = CannotFinish(_log_lost(exc, recorder, kept))
                 if own_runner:
                     runner.close()
-        if renderer is not None:
-            if error is None:
-                files += renderer.finish()
-            else:
-                renderer.cancel()
+            if renderer is not None:
+                if error is None:
+                    files += renderer.finish()
+                else:
+                    renderer.cancel()
     if error is not None:
         raise error
     if unwritten is not None:
         raise unwritten
     return SessionOutput(data, result, session, folder, files, text_report(data))
+
+
+def _log_lost(exc: CannotFinish, recorder: Any, kept: Path | None) -> str:
+    """The one line of a session whose log could not be written (a full disk): the path,
+    and what is kept."""
+    n = recorder.stats["experiments"]
+    where = (f"{kept} holds the result so far (completed: false)" if kept is not None else
+             "result.json could not be written either")
+    return f"{exc}: the log keeps its first {n} experiment(s); {where}"
 
 
 def _result(result: TuningResult, session: Session, setup: PlantSetup, plant: PlantSpec,

@@ -15,8 +15,9 @@ from typing import Any
 from .text import printable  # re-exported: the one escape of what an FMU says
 
 __all__ = ["CANNOT_FINISH", "CRITERIA_FAILED", "INTERRUPTED", "NOT_OK", "OUTPUT_CLOSED",
-           "TERMINATED", "USAGE", "CannotFinish", "InputError", "PileadError", "PlantFailed",
-           "Terminated", "printable", "terminate_raises", "uninterrupted"]
+           "TERMINATED", "USAGE", "CannotFinish", "InputError", "InterruptShield",
+           "PileadError", "PlantFailed", "Terminated", "printable", "terminate_raises",
+           "uninterrupted"]
 
 USAGE = 2
 """Exit code of a usage or input error: missing or broken file, unknown variable, bad setting."""
@@ -69,6 +70,51 @@ def uninterrupted() -> Iterator[None]:
     finally:
         signal.signal(signal.SIGINT, old[0])
         signal.signal(signal.SIGTERM, old[1])
+
+
+class InterruptShield:
+    """Ctrl-C and SIGTERM around work whose files must be finished (a session, a batch):
+    the first one unwinds it (KeyboardInterrupt, or Terminated where :func:`terminate_raises`
+    is in force); every later one, however soon (a double Ctrl-C 1 ms apart), and any that
+    arrives once :meth:`closing` is called, is held instead, so that nothing can cut the
+    result while it is written. A signal held while the work finished normally is raised
+    when the block ends, after the files. Off the main thread, or where another handler is
+    installed, it leaves the signals alone.
+    """
+
+    def __init__(self) -> None:
+        self.held: type[BaseException] | None = None
+        self._raised = False
+        self._closing = False
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> InterruptShield:
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        ours = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: _raise_terminated}
+        for signum, expected in ours.items():
+            if signal.getsignal(signum) is expected:
+                self._old[signum] = signal.signal(signum, self._handler)
+        return self
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        exc = KeyboardInterrupt if signum == signal.SIGINT else Terminated
+        if self._raised or self._closing:
+            self.held = self.held or exc
+            return
+        self._raised = True
+        raise exc()
+
+    def closing(self) -> None:
+        """From here on every signal is held: the files are being finished."""
+        self._closing = True
+
+    def __exit__(self, exc_type: Any, *rest: Any) -> None:
+        for signum, old in self._old.items():
+            signal.signal(signum, old)
+        self._old = {}
+        if exc_type is None and self.held is not None and not self._raised:
+            raise self.held()
 
 
 class PileadError(Exception):

@@ -8,6 +8,7 @@ import atexit
 import io
 import logging
 import math
+import os
 import pickle
 import queue
 import subprocess
@@ -49,12 +50,23 @@ def _label(run: Run) -> str:
     return f"{c.kind}, Kp = {c.Kp:.4g}, Ti = {c.Ti:.4g} s"
 
 
+def save_png(fig: Any, path: Path) -> None:
+    """``fig`` as the PNG ``path``, written whole or not at all: a disk that fills mid-way
+    leaves no 0-byte or half PNG."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        fig.savefig(tmp, dpi=110, format="png")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def plots(result: TuningResult, folder: Path,
           units: Mapping[str, str] | None = None) -> list[Path]:
     """The PNGs of :func:`figures` in ``folder``; their paths."""
     out = []
     for name, fig in figures(result, units).items():
-        fig.savefig(folder / name, dpi=110)
+        save_png(fig, folder / name)
         out.append(folder / name)
     return out
 
@@ -402,7 +414,7 @@ def _draw_in_child(payload: tuple[bytes, Any, str, list[str]], beat: Any) -> lis
             with beat.doing(f"drawing {name}"):
                 fig = build(result, units)
                 if fig is not None:
-                    fig.savefig(Path(folder) / name, dpi=110)
+                    save_png(fig, Path(folder) / name)
                     drawn.append(name)
     return drawn
 

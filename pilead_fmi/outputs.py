@@ -12,7 +12,11 @@ from typing import Any
 
 from .errors import InputError
 
-__all__ = ["check_folder", "check_writable", "write_json"]
+__all__ = ["RESULT_RESERVE", "check_folder", "check_writable", "reserve", "write_json"]
+
+RESULT_RESERVE = 1 << 20
+"""Bytes held on the disk for a session's result.json while its log grows (1 MiB: a full
+default tune's result is 0.1 MB): the log filling the disk must not cost the result."""
 
 
 def check_writable(path: str | os.PathLike, field: str = "json") -> None:
@@ -49,10 +53,52 @@ def _creatable(p: Path, field: str) -> None:
                          "write to", field)
 
 
-def write_json(data: dict[str, Any], path: str | os.PathLike) -> None:
+def reserve(path: Path, nbytes: int = RESULT_RESERVE) -> Path | None:
+    """Room for ``path`` held on its disk: a hidden file of ``nbytes`` allocated beside it
+    now, for :func:`write_json` to write the file into later (None where the disk has no
+    room even now)."""
+    spare = path.with_name(f".{path.name}.reserved")
+    try:
+        fd = os.open(spare, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            os.posix_fallocate(fd, 0, nbytes)
+        finally:
+            os.close(fd)
+    except OSError:
+        spare.unlink(missing_ok=True)
+        return None
+    return spare
+
+
+def _into_reserved(text: str, spare: Path, p: Path) -> bool:
+    """``text`` written over the room held in ``spare``, which then becomes ``p``; False
+    where it does not fit (nothing changed at ``p``)."""
+    data = text.encode()
+    try:
+        fd = os.open(spare, os.O_WRONLY)
+    except OSError:
+        return False
+    try:
+        if len(data) > os.fstat(fd).st_size:
+            return False
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.ftruncate(fd, len(data))
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+    os.replace(spare, p)
+    return True
+
+
+def write_json(data: dict[str, Any], path: str | os.PathLike,
+               reserved: Path | None = None) -> None:
     """The result JSON at ``path`` (``-``: stdout). A regular file (or a new one) is replaced
     at once, never left half-written; anything else at ``path`` (a symlink, a FIFO) is
-    written through, as the user who named it expects."""
+    written through, as the user who named it expects. ``reserved``: room held for it by
+    :func:`reserve`, written into first (so that a disk the log filled still takes it)."""
     text = json.dumps(data, indent=2, allow_nan=False) + "\n"
     if str(path) == "-":
         sys.stdout.write(text)
@@ -61,6 +107,8 @@ def write_json(data: dict[str, Any], path: str | os.PathLike) -> None:
     if p.is_symlink() or (p.exists() and not p.is_file()):
         with open(p, "w") as f:
             f.write(text)
+        return
+    if reserved is not None and _into_reserved(text, reserved, p):
         return
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")

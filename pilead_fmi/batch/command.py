@@ -19,7 +19,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..errors import INTERRUPTED, TERMINATED, InputError, Terminated, uninterrupted
+from ..errors import (
+    INTERRUPTED,
+    TERMINATED,
+    InputError,
+    InterruptShield,
+    Terminated,
+    uninterrupted,
+)
 from ..outputs import check_folder
 from ..vocabulary import LogLevel
 from .executors import (
@@ -31,7 +38,7 @@ from .executors import (
     interrupted_summary,
 )
 from .matrix import MAX_SCENARIOS, Matrix, load
-from .reports import batch_summary, write_reports
+from .reports import batch_summary, reserve_reports, write_reports
 
 MAX_JOBS = 256
 """The most local slots: each is a process with its own FMU and numba runtime (~150 MB);
@@ -109,20 +116,28 @@ def main(matrix: str | Path, *, jobs: int = 1, scheduler: str | None = None,
     out = Path(out)
     check_folder(out, "out")
     loaded = load(matrix, out=out, timeout=timeout, log=log, max_scenarios=max_scenarios)
+    spare = reserve_reports(out, len(loaded.scenarios))  # before the logs can fill the disk
     executor: Executor
-    if scheduler:
-        executor = DaskExecutor(scheduler, loaded.fmus, connect_timeout)
-        where = f"Dask {scheduler}"
-    else:
-        executor = LocalExecutor(min(jobs, len(loaded.scenarios)))
-        where = "this machine"
-    try:
-        report = run_matrix(loaded, executor, where)
-    finally:
-        with uninterrupted():
-            executor.close()
-    with uninterrupted():  # a second Ctrl-C must not cost the reports of the first
-        files = write_reports(report, out)
+    # A second Ctrl-C, however soon after the first, must not cost the reports.
+    with InterruptShield() as shield:
+        try:
+            if scheduler:
+                executor = DaskExecutor(scheduler, loaded.fmus, connect_timeout)
+                where = f"Dask {scheduler}"
+            else:
+                executor = LocalExecutor(min(jobs, len(loaded.scenarios)))
+                where = "this machine"
+            try:
+                report = run_matrix(loaded, executor, where)
+            finally:
+                shield.closing()
+                with uninterrupted():
+                    executor.close()
+            with uninterrupted():
+                files = write_reports(report, out, reserved=spare)
+        finally:
+            if spare is not None:
+                spare.unlink(missing_ok=True)
     c = report["counts"]
     print(f"pilead-fmi batch: {c['scenarios']} scenarios, {c['passed']} passed, {c['failed']} "
           f"failed, {c['errors']} errors in {report['wall_time']:.1f} s; reports in "

@@ -18,7 +18,7 @@ from typing import Any
 from xml.etree import ElementTree as ET
 
 from .. import __version__
-from ..errors import CANNOT_FINISH, CRITERIA_FAILED, printable
+from ..errors import CANNOT_FINISH, CRITERIA_FAILED, CannotFinish, printable
 from .matrix import Matrix
 
 SUMMARY_SCHEMA = 1
@@ -65,7 +65,7 @@ def _cell(v: Any) -> str:
     return str(v)
 
 
-def write_csv(report: Mapping[str, Any], path: Path) -> None:
+def csv_text(report: Mapping[str, Any]) -> str:
     """One row per scenario; axis columns are ``axis.NAME``."""
     scen = report["scenarios"]
     axes = list(dict.fromkeys(k for s in scen for k in s["axes"]))
@@ -86,7 +86,7 @@ def write_csv(report: Mapping[str, Any], path: Path) -> None:
                     *(_cell(((s.get("bench") or {}).get(m) or {}).get(k)) for m, k in bench),
                     sum(c["passed"] for c in crit), len(crit), printable(s["reason"] or ""),
                     f"{s['wall_time']:.3f}", s["folder"]])
-    path.write_text(buf.getvalue())
+    return buf.getvalue()
 
 
 STATUS_MARK = {"pass": "✅ pass", "fail": "❌ fail", "error": "💥 error"}
@@ -203,20 +203,64 @@ def junit(report: Mapping[str, Any]) -> ET.ElementTree:
     return tree
 
 
-def write_reports(report: Mapping[str, Any], out: Path) -> list[Path]:
+REPORT_RESERVE = (64 << 10, 16 << 10)
+"""Bytes held on --out's disk for the four reports while the scenarios' logs grow: a base
+and a part per scenario (a scenario takes 2-4 kB across them)."""
+
+
+def reserve_reports(out: Path, scenarios: int) -> Path | None:
+    """Room for the reports held in ``out`` now (:func:`pilead_fmi.outputs.reserve`), given
+    back to them by :func:`write_reports`."""
+    from ..outputs import reserve
+
+    out.mkdir(parents=True, exist_ok=True)
+    base, each = REPORT_RESERVE
+    return reserve(out / "reports", base + each * scenarios)
+
+
+def _write_whole(path: Path, data: bytes) -> None:
+    """``path`` written whole or not at all: no 0-byte or half report, no temporary left."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_reports(report: Mapping[str, Any], out: Path,
+                  reserved: Path | None = None) -> list[Path]:
     """summary.json, summary.csv, summary.md (also appended to $GITHUB_STEP_SUMMARY) and
-    junit.xml in ``out``."""
+    junit.xml in ``out``, each whole or not at all; ``reserved``, the room held for them,
+    is given back first. A report that cannot be written is named, with those that were,
+    in one CannotFinish."""
+    if reserved is not None:
+        reserved.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / n for n in ("summary.json", "summary.csv", "summary.md", "junit.xml")]
-    tmp = files[0].with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, files[0])
-    write_csv(report, files[1])
     md = markdown(report)
-    files[2].write_text(md)
-    junit(report).write(files[3], encoding="UTF-8", xml_declaration=True)
+    xml = io.BytesIO()
+    junit(report).write(xml, encoding="UTF-8", xml_declaration=True)
+    texts = [(json.dumps(report, indent=2, allow_nan=False) + "\n").encode(),
+             csv_text(report).encode(), md.encode(), xml.getvalue()]
+    lost: list[tuple[Path, OSError]] = []
+    for path, data in zip(files, texts, strict=True):
+        try:
+            _write_whole(path, data)
+        except OSError as exc:
+            lost.append((path, exc))
     step = os.environ.get("GITHUB_STEP_SUMMARY")
     if step:
-        with open(step, "a", encoding="utf-8") as f:
-            f.write(md + "\n")
+        try:
+            with open(step, "a", encoding="utf-8") as f:
+                f.write(md + "\n")
+        except OSError as exc:
+            lost.append((Path(step), exc))
+    if lost:
+        written = [p.name for p in files if p not in {q for q, _ in lost}]
+        why = lost[0][1].strerror or str(lost[0][1])
+        raise CannotFinish(f"the batch reports could not all be written to {out} ({why}): "
+                           f"lost {', '.join(str(p.name) for p, _ in lost)}; written "
+                           f"{', '.join(written) or 'none'}; each scenario's result.json is "
+                           "in its folder")
     return files
