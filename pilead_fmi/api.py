@@ -151,6 +151,25 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     CannotFinish
         The procedure could not conclude or the plant failed (exit 3).
     """
+    if runner is None and not isolate:  # the FMU in this process: its exit() is no success
+        from .exit_guard import guarding
+
+        with guarding(f"pilead-fmi {command}: error: the FMU ended the process (it called "
+                      "exit) while it ran in this process (--in-process): the session did not "
+                      "finish; its log keeps the experiments committed before; run it without "
+                      "--in-process, where its process is supervised"):
+            return _run_session(plant, settings, command, log, log_dir, session_id, plots,
+                                progress, json_path, runner, setup, log_metadata, isolate,
+                                fmu_timeout)
+    return _run_session(plant, settings, command, log, log_dir, session_id, plots, progress,
+                        json_path, runner, setup, log_metadata, isolate, fmu_timeout)
+
+
+def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, log: LogLevel,
+                 log_dir: str | os.PathLike, session_id: str | None, plots: bool,
+                 progress: bool | None, json_path: str | os.PathLike | None, runner: Any,
+                 setup: PlantSetup | None, log_metadata: dict[str, Any] | None, isolate: bool,
+                 fmu_timeout: float) -> SessionOutput:
     if log not in LOG_LEVELS:
         raise InputError(f"unknown log level {log!r}: use one of {', '.join(LOG_LEVELS)}",
                          "log")

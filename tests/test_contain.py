@@ -304,3 +304,14 @@ def test_a_finish_cut_short_by_ctrl_c_does_not_keep_its_figure_process(tmp_path)
             child.proc.send_signal(signal.SIGCONT)
             child.kill()
     assert child not in figures._SPARE and child.proc.poll() is not None
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_an_fmu_that_exits_the_process_is_no_success(faulty, tmp_path, isolate):
+    """exit(0) in doStep: in-process, the guard says so and exits 3; supervised, the
+    plant's process died (exit 3 too)."""
+    done = pilead("zn", *wiring(faulty, exit_time=0.2, exit_code=0), "--log-dir",
+                  str(tmp_path), "--no-plots", *([] if isolate else ["--in-process"]))
+    assert done.returncode == 3, done.stderr
+    line = one_line(done.stderr)
+    assert ("ended the process" in line) if not isolate else ("experiment 0" in line), line

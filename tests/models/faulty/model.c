@@ -24,9 +24,22 @@
     X(chatter, REAL, PARAMETER, FIXED, "1", 0.0, 0.0, 1.0,                                    \
       "Print a banner to stdout and stderr at every initialisation, as some exporters do")    \
     X(invert, BOOLEAN, PARAMETER, FIXED, "", 0.0, NAN, NAN,                                   \
-      "Integrate -K (u + d) instead (a Boolean parameter, for the tests)")
+      "Integrate -K (u + d) instead (a Boolean parameter, for the tests)")                    \
+    X(exit_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY,                         \
+      "End the whole process by exit(exit_code) from here, as a careless FMU does")           \
+    X(exit_code, REAL, PARAMETER, FIXED, "1", 0.0, 0.0, 255.0, "The code exit_time exits with") \
+    X(forks, REAL, PARAMETER, FIXED, "1", 0.0, 0.0, 64.0,                                     \
+      "Fork this many children at initialisation, which sleep until killed")                 \
+    X(step_print, REAL, PARAMETER, FIXED, "1", 0.0, 0.0, 1e7,                                 \
+      "Print this many bytes to stdout at every step (a chatty FMU)")                        \
+    X(step_log, REAL, PARAMETER, FIXED, "1", 0.0, 0.0, 1.0,                                   \
+      "Log the commanded u at every step in category logDebug (OK status: seen with "         \
+      "debug logging on), as a drive explains a refusal before it fails")
 
 #include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
 
 #include "pilead_model.h"
 
@@ -34,6 +47,11 @@ PILEAD_DEFINE_MODEL
 
 Status model_initialize(Instance *inst) {
     V(y) = 0.0;
+    for (int i = 0; i < (int)V(forks); i++) {
+        if (fork() == 0) {
+            for (;;) pause(); /* a helper process the FMU never ends */
+        }
+    }
     if (V(chatter) != 0.0) {
         /* An exporter's banner, with the colour codes some of them use. */
         printf("\033[1;32mfaulty solver\033[0m: initialised\n");
@@ -45,6 +63,20 @@ Status model_initialize(Instance *inst) {
 }
 
 Status model_do_step(Instance *inst, double t, double h) {
+    if (V(step_log) != 0.0)
+        log_message(inst, ST_OK, "logDebug", "commanded u = %.4g V at t = %.4g s", V(u), t);
+    if (V(step_print) > 0.0) {
+        static char line[4096];
+        size_t n = (size_t)V(step_print);
+        while (n > 0) {
+            size_t k = n < sizeof line ? n : sizeof line;
+            memset(line, 'x', k);
+            line[k - 1] = '\n';
+            fwrite(line, 1, k, stdout);
+            n -= k;
+        }
+    }
+    if (t >= V(exit_time)) exit((int)V(exit_code));
     if (h < V(min_step)) {
         log_message(inst, ST_ERROR, "logStatusError",
                     "communication step %g s is below this FMU's minimum of %g s", h, V(min_step));
