@@ -190,17 +190,33 @@ def _flush_c_stdio() -> None:
         ctypes.CDLL(None).fflush(None)
 
 
+PARENT_POLL = 0.1
+"""Seconds between a child's looks at whether its supervisor is gone (a getppid: free)."""
+
+
 def _watch_parent() -> None:
-    """End this child when its supervisor is gone, even while a C call hangs."""
+    """End this child, and whatever its FMU forked, when its supervisor is gone (killed),
+    even while a C call hangs: the child leads a process group of its own (see
+    :meth:`Child.start`), which goes whole."""
     parent = os.getppid()
 
     def watch() -> None:
         while True:
-            time.sleep(1.0)
+            time.sleep(PARENT_POLL)
             if os.getppid() != parent:
-                os._exit(1)
+                _leave(1)
 
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
+def _leave(code: int) -> None:
+    """End this child now, with whatever its FMU forked: the child leads a process group
+    of its own (:meth:`Child.start`), which goes whole (this process with it, by SIGKILL,
+    once its output is flushed)."""
+    if os.getpgrp() == os.getpid():
+        with contextlib.suppress(OSError):
+            os.killpg(os.getpid(), signal.SIGKILL)
+    os._exit(code)
 
 
 def _portable(exc: BaseException) -> BaseException | None:
@@ -249,7 +265,7 @@ def serve(handlers: Mapping[str, Callable[..., Any]], setup: Callable[[], Any] |
             sys.stdout.flush()
             sys.stderr.flush()
             _flush_c_stdio()
-            os._exit(0)
+            _leave(0)
         beat.busy = True
         try:
             answer: tuple = ("ok", handlers[kind](payload, beat))
@@ -388,11 +404,38 @@ class Child:
                 self.proc.send_signal(signal.SIGABRT)
             with contextlib.suppress(subprocess.TimeoutExpired):
                 self.proc.wait(timeout=2.0)
-        with contextlib.suppress(ProcessLookupError):
-            self.proc.kill()
+        self._kill_group()
         self.proc.wait()
         self._close_pipes()
         self.ready = False
+
+    def _kill_group(self) -> None:
+        """SIGKILL to the child's whole process group: it and whatever its FMU forked. The
+        group's id is the child's pid, kept from reuse while the group has a member (and a
+        pid is not reused within seconds: Linux allocates them in sequence)."""
+        assert self.proc is not None
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        if self.proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.kill()
+
+    def _exited(self, timeout: float) -> bool:
+        """Whether the child has ended within ``timeout`` s, left unreaped (a zombie keeps
+        its process group's id from reuse) so that its group can still be killed."""
+        assert self.proc is not None
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                info = os.waitid(os.P_PID, self.proc.pid,
+                                 os.WEXITED | os.WNOWAIT | os.WNOHANG)
+            except ChildProcessError:  # reaped already
+                return True
+            if info is not None:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
 
     @property
     def returncode(self) -> int | None:
@@ -416,10 +459,8 @@ class Child:
         if self.proc is None:
             return
         self.hang_up()
-        try:
-            self.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        self._exited(5.0)  # a hung one is killed: with its group either way
+        self._kill_group()
+        self.proc.wait()
         self._close_pipes()
         self.proc = None

@@ -315,3 +315,43 @@ def test_an_fmu_that_exits_the_process_is_no_success(faulty, tmp_path, isolate):
     assert done.returncode == 3, done.stderr
     line = one_line(done.stderr)
     assert ("ended the process" in line) if not isolate else ("experiment 0" in line), line
+
+
+def _marked(mark: str) -> list[int]:
+    """The processes whose environment holds ``mark``."""
+    found = []
+    for env in Path("/proc").glob("[0-9]*/environ"):
+        try:
+            if mark.encode() in env.read_bytes():
+                found.append(int(env.parent.name))
+        except OSError:
+            continue
+    return found
+
+
+@pytest.mark.parametrize("how", ["ends", "killed"])
+def test_an_fmu_that_forks_leaves_nothing_behind(faulty, tmp_path, how):
+    """Three children forked at initialisation (they sleep until killed) go with the plant's
+    process group: when the session ends, and when the tool itself is SIGKILLed."""
+    import uuid
+
+    mark = f"PILEAD_TEST_MARK={uuid.uuid4().hex}"
+    env = {**os.environ, mark.split("=")[0]: mark.split("=")[1]}
+    args = [sys.executable, "-m", "pilead_fmi.cli", "zn",
+            *wiring(faulty, forks=3, **({"hang_time": 0.2} if how == "killed" else {})),
+            "--robustness", "off", "--log-dir", str(tmp_path), "--no-plots"]
+    proc = subprocess.Popen(args, env=env, stderr=subprocess.PIPE, text=True)
+    if how == "killed":
+        deadline = time.monotonic() + 60
+        while len(_marked(mark)) < 5 and time.monotonic() < deadline:  # tool, plant, forks
+            time.sleep(0.1)
+        assert len(_marked(mark)) >= 5
+        proc.kill()
+    proc.communicate(timeout=120)
+    deadline = time.monotonic() + 5
+    while _marked(mark) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = _marked(mark)
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"{len(left)} processes left behind"
