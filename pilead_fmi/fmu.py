@@ -346,17 +346,34 @@ def _try_lock(path: Path) -> Iterator[bool]:
 
 def _sweep(root: Path, own: str) -> None:
     """Remove partial extractions left by killed processes: ours (we hold our lock), and
-    others' whose lock nobody holds."""
+    others' whose lock nobody holds (or that have none: an extraction holds its lock from
+    before its folder exists until it is renamed)."""
     for leftover in root.glob(_PARTIAL + "*"):
         key = leftover.name[len(_PARTIAL):].split("-", 1)[0]
         if key == own:
             shutil.rmtree(leftover, ignore_errors=True)
             continue
         lock = root / f".{key}.lock"
-        if lock.exists():
-            with _try_lock(lock) as free:
-                if free:
-                    shutil.rmtree(leftover, ignore_errors=True)
+        if not lock.exists():
+            shutil.rmtree(leftover, ignore_errors=True)
+            continue
+        with _try_lock(lock) as free:
+            if free:
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
+_SWEPT: set[Path] = set()
+"""The caches this process swept already (once each: a batch slot opens FMU after FMU)."""
+
+
+def _sweep_once(root: Path) -> None:
+    """Sweep a cache the first time this process uses it, also where every FMU it opens is
+    unpacked already: a partial extraction killed long ago must not stay for good."""
+    if root in _SWEPT or not root.is_dir():
+        return
+    _SWEPT.add(root)
+    with contextlib.suppress(OSError):
+        _sweep(root, "")
 
 
 def extract(info: FmuInfo) -> Path:
@@ -369,6 +386,7 @@ def extract(info: FmuInfo) -> Path:
     key = info.sha256[:24]
     root = cache_root() / "extracted"
     target = root / key
+    _sweep_once(root)
     if (target / "modelDescription.xml").is_file():
         return target
     with locked(root / f".{key}.lock"):

@@ -540,3 +540,23 @@ def test_a_fifo_device_or_directory_is_refused_without_blocking(tmp_path, kind):
         lines = done.stderr.strip().splitlines()
         assert done.returncode == 2 and len(lines) == 1 and "Traceback" not in done.stderr
         assert f"is a {'FIFO' if kind == 'fifo' else kind}, not an FMU file" in lines[0]
+
+
+def test_a_killed_extraction_is_swept_though_every_fmu_is_unpacked(faulty, tmp_path,
+                                                                      monkeypatch):
+    from pilead_fmi import fmu as fmu_module
+
+    monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(fmu_module, "_SWEPT", set())
+    info = inspect_fmu(faulty)
+    root = tmp_path / "cache" / "extracted"
+    fmu_module.extract(info)  # unpacked: from here on every open is a hit
+    stale = [root / ".extract-0123456789abcdef01234567-killed",  # its lock left, free
+             root / ".extract-fedcba9876543210fedcba98-nolock"]
+    for folder in stale:
+        (folder / "binaries").mkdir(parents=True)
+    (root / ".0123456789abcdef01234567.lock").touch()
+    monkeypatch.setattr(fmu_module, "_SWEPT", set())  # the next process
+    fmu_module.extract(info)
+    assert not any(folder.exists() for folder in stale)
+    assert (root / info.sha256[:24] / "modelDescription.xml").is_file()
