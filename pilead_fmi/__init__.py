@@ -48,6 +48,29 @@ __all__ = ["__version__", *_EXPORTS]
 __getattr__, __dir__ = exports(__name__, _EXPORTS, globals())
 
 
+def _terminated_while_starting(signum: int, frame: object) -> None:
+    import os
+
+    os.write(2, b"pilead-fmi: terminated while starting; nothing ran\n")
+    os._exit(143)
+
+
+def _early_sigterm() -> None:
+    """Run as the command (not imported by a program): a SIGTERM in its first instants,
+    while the command line's imports run, gets its line too; ``cli.run`` then installs the
+    handler that keeps what ran."""
+    import os
+    import signal
+    import sys
+
+    argv = getattr(sys, "argv", None) or [""]
+    if os.path.basename(argv[0]) == "pilead-fmi":
+        signal.signal(signal.SIGTERM, _terminated_while_starting)
+
+
+_early_sigterm()
+
+
 if TYPE_CHECKING:
     from .analysis import AnalysisSettings, Response, analyze
     from .api import SessionOutput, run_session, settings_from, tune, zn

@@ -11,6 +11,7 @@ import argparse
 import atexit
 import contextlib
 import dataclasses
+import errno
 import json
 import logging
 import math
@@ -635,8 +636,39 @@ def main(argv: Sequence[str] | None = None) -> int:
         return OUTPUT_CLOSED
     except OSError as exc:
         where = f": {exc.filename}" if exc.filename else ""
+        if not exc.filename and exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EIO,
+                                              errno.EFBIG) and not _stdout_writable():
+            where = ": stdout could not be written (the tables are lost; the files are kept)"
         print(f"pilead-fmi {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return CANNOT_FINISH
+
+
+def _stdout_writable() -> bool:
+    """Whether stdout takes a byte (not on a full disk, /dev/full): where a write that
+    names no file failed. A newline on a stdout that works costs nothing."""
+    try:
+        sys.stdout.flush()
+        os.write(1, b"\n")
+    except (OSError, ValueError):
+        _stdout_to_nowhere()
+        return False
+    return True
+
+
+def _standard_streams() -> None:
+    """Standard streams a caller closed (``zn >&-``) opened on the null device: Python's
+    sys.stdout would be None (an AttributeError at the first table), and the next file
+    opened would take descriptor 1 and receive the FMU's prints."""
+    for fd, name in ((0, "stdin"), (1, "stdout"), (2, "stderr")):
+        try:
+            os.fstat(fd)
+        except OSError:
+            opened = os.open(os.devnull, os.O_RDONLY if fd == 0 else os.O_WRONLY)
+            if opened != fd:
+                os.dup2(opened, fd)
+                os.close(opened)
+            if getattr(sys, name) is None:  # kept open for the process's life
+                setattr(sys, name, open(fd, "r" if fd == 0 else "w", closefd=False))  # noqa: SIM115
 
 
 def _stdout_to_nowhere() -> None:
@@ -655,13 +687,25 @@ def run() -> None:
     cleaned up by one), and the streams are flushed. Where a thread is still at work (a
     library's, in batch), the usual exit waits for it.
     """
-    code = main()
+    terminate_raises()  # from the first instant: a SIGTERM while importing gets its line
+    _standard_streams()
+    try:
+        code = main()
+    except (KeyboardInterrupt, Terminated) as exc:  # before the command began
+        word = "interrupted" if isinstance(exc, KeyboardInterrupt) else "terminated"
+        print(f"pilead-fmi: {word} while starting; nothing ran", file=sys.stderr)
+        code = INTERRUPTED if isinstance(exc, KeyboardInterrupt) else TERMINATED
     try:  # what is still buffered, while a reader who left can be told from other errors
         sys.stdout.flush()
     except BrokenPipeError:
         _stdout_to_nowhere()
         code = code or OUTPUT_CLOSED
-    except (OSError, ValueError):
+    except OSError as exc:  # a full disk under stdout (> /dev/full): not a success
+        _stdout_to_nowhere()
+        print(f"pilead-fmi: error: stdout could not be written ({exc.strerror or exc}): "
+              "the tables are lost; the files are written", file=sys.stderr)
+        code = code or CANNOT_FINISH
+    except ValueError:
         pass
     if any(t.is_alive() and not t.daemon for t in threading.enumerate()
            if t is not threading.main_thread()):

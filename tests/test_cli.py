@@ -143,3 +143,35 @@ def test_zn_refuses_the_options_only_tune_reads(capsys):
         err = capsys.readouterr().err.strip()
         assert done.value.code == 2
         assert err == f"pilead-fmi: error: unrecognized arguments: {option} (see --help)"
+
+
+def _python(code: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, **kwargs)
+
+
+def test_a_sigterm_while_starting_gets_its_line():
+    # As the command: from the package's import on, before the command line is parsed.
+    early = _python("import sys; sys.argv[0] = '/x/pilead-fmi'; import pilead_fmi, os, "
+                    "signal; os.kill(os.getpid(), signal.SIGTERM); import time; time.sleep(9)")
+    assert early.returncode == 143 and "terminated while starting" in early.stderr
+    later = _python("import os, signal, sys; sys.argv = ['pilead-fmi', 'zn']\n"
+                    "from pilead_fmi import cli\n"
+                    "cli.build_parser = lambda: os.kill(os.getpid(), signal.SIGTERM)\n"
+                    "cli.run()")
+    assert later.returncode == 143 and "Traceback" not in later.stderr, later.stderr
+    assert later.stderr.strip() == "pilead-fmi: terminated while starting; nothing ran"
+    imported = _python("import pilead_fmi, signal; "
+                       "assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL")
+    assert imported.returncode == 0, "a program that imports the package keeps its SIGTERM"
+
+
+def test_stdout_closed_or_full_is_one_line(faulty):
+    closed = subprocess.run(f"{sys.executable} -m pilead_fmi.cli inspect {faulty} >&-",
+                            shell=True, capture_output=True, text=True, timeout=120)
+    assert closed.returncode == 0 and "Traceback" not in closed.stderr, closed.stderr
+    full = subprocess.run(f"{sys.executable} -m pilead_fmi.cli inspect {faulty} > /dev/full",
+                          shell=True, capture_output=True, text=True, timeout=120)
+    assert full.returncode == 3 and "Traceback" not in full.stderr, full.stderr
+    line = full.stderr.strip().splitlines()[-1]
+    assert "No space left on device" in line and "stdout could not be written" in line
