@@ -216,6 +216,42 @@ def _variables(md: Any) -> tuple[Variable, ...]:
     return tuple(out)
 
 
+WRITTEN = ("input", "parameter", "structuralParameter")
+"""Causalities whose value the importer sets: one that shares its value reference with a
+variable of another role would be written through it (fmpy's validation refuses it too)."""
+
+
+def description_problem(name: str, variables: tuple[Variable, ...]) -> str | None:
+    """What makes a model description unusable, as fmpy's validation would judge it (None:
+    nothing): an empty or a duplicate variable name, or a value reference that an input
+    shares with any other variable, or a parameter with an output (writing one would
+    overwrite the other: inputs u and d on one reference end in 'no ultimate point')."""
+    seen: dict[str, Variable] = {}
+    for v in variables:
+        if not v.name or not v.name.strip():
+            return (f"{name} is not a valid FMU: a variable (value reference {v.vr}) has an "
+                    "empty name")
+        if v.name in seen:
+            return (f"{name} is not a valid FMU: two variables are named {v.name!r} (value "
+                    f"references {seen[v.name].vr} and {v.vr}); names must be unique")
+        seen[v.name] = v
+    shared: dict[tuple[str, int], list[Variable]] = {}
+    for v in variables:
+        shared.setdefault((v.type, v.vr), []).append(v)
+    for (vtype, vr), group in shared.items():
+        if len(group) < 2:
+            continue
+        roles = {v.causality for v in group}
+        inputs = [v for v in group if v.causality == "input"]
+        if inputs or (roles & set(WRITTEN) and "output" in roles):
+            a, b = sorted(group, key=lambda v: (v.causality != "input",
+                                                v.causality not in WRITTEN))[:2]
+            return (f"{name} is not a valid FMU: {a.causality} {a.name!r} and {b.causality} "
+                    f"{b.name!r} share the {vtype} value reference {vr}, so that setting "
+                    "one writes the other; the exporter must give each its own reference")
+    return None
+
+
 def max_fmu_bytes() -> int:
     """:data:`MAX_FMU_BYTES`, or ``$PILEAD_FMI_MAX_FMU_BYTES``."""
     text = os.environ.get("PILEAD_FMI_MAX_FMU_BYTES")
@@ -252,7 +288,9 @@ def _check_archive(path: Path, entries: list[zipfile.ZipInfo], limit: int) -> No
                          f"({MAX_FMU_ENTRIES} at most): refusing to extract it")
     for e in entries:
         target = os.path.normpath(e.filename)
-        if os.path.isabs(e.filename) or target.startswith(".."):
+        # "..hidden/file.txt" stays inside; only a ".." component climbs out.
+        if os.path.isabs(e.filename) or target == os.pardir or \
+                target.startswith(os.pardir + os.sep):
             raise InputError(f"{path.name} is unsafe: its zip entry {e.filename!r} points "
                              "outside its folder; refusing to extract it")
         if stat.S_ISLNK(e.external_attr >> 16):
@@ -263,6 +301,25 @@ def _check_archive(path: Path, entries: list[zipfile.ZipInfo], limit: int) -> No
         raise InputError(f"{path.name} unpacks to {total / 2**20:,.0f} MiB, more than the "
                          f"{limit / 2**20:,.0f} MiB an FMU may (a zip bomb?): refusing to "
                          "extract it; set PILEAD_FMI_MAX_FMU_BYTES if it is genuine")
+
+
+def _check_root(path: Path) -> None:
+    """The model description's root element and FMI version, read before fmpy's reader,
+    which fails on another root or an FMI 1.0 file with Python's own words ('NoneType')."""
+    from xml.etree import ElementTree as ET
+
+    try:
+        with zipfile.ZipFile(path) as z, z.open("modelDescription.xml") as f:
+            _, root = next(ET.iterparse(f, events=("start",)))
+    except (ET.ParseError, StopIteration, OSError, zipfile.BadZipFile, KeyError) as exc:
+        raise InputError(f"{path.name} has an unreadable modelDescription.xml: {exc}") from None
+    version = root.get("fmiVersion")
+    if root.tag != "fmiModelDescription" or not version:
+        raise InputError(f"{path.name}'s modelDescription.xml is no FMI model description "
+                         f"(its root element is {printable(root.tag)!r}"
+                         f"{'' if version else ', without fmiVersion'}): it is not an FMU")
+    if version.split(".")[0] not in ("2", "3"):
+        raise InputError(f"{path.name} is FMI {printable(version)}; use FMI 2.0 or 3.0")
 
 
 def inspect_fmu(path: str | os.PathLike, max_bytes: int | None = None) -> FmuInfo:
@@ -288,6 +345,7 @@ def inspect_fmu(path: str | os.PathLike, max_bytes: int | None = None) -> FmuInf
     names = [e.filename for e in entries]
     if "modelDescription.xml" not in names:
         raise InputError(f"{path.name} has no modelDescription.xml: it is not an FMU")
+    _check_root(path)
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises plain exceptions for malformed XML
@@ -305,6 +363,10 @@ def inspect_fmu(path: str | os.PathLike, max_bytes: int | None = None) -> FmuInf
     binaries = tuple(sorted(n for n in names if n.startswith("binaries/")
                             and not n.endswith("/") and n.count("/") >= 2))
     platforms = tuple(sorted({n.split("/")[1] for n in binaries}))
+    variables = _variables(md)
+    problem = description_problem(path.name, variables)
+    if problem:
+        raise InputError(problem)
     de = md.defaultExperiment
     default = {k: _number(getattr(de, k, None)) if de else None
                for k in ("startTime", "stopTime", "tolerance", "stepSize")}
@@ -313,7 +375,7 @@ def inspect_fmu(path: str | os.PathLike, max_bytes: int | None = None) -> FmuInf
         token=_text(md.guid if md.fmiVersion.startswith("2") else md.instantiationToken),
         model_name=_text(md.modelName),
         model_identifier=identifiers.get("CoSimulation", identifiers.get("ModelExchange")),
-        interfaces=tuple(identifiers), platforms=platforms, variables=_variables(md),
+        interfaces=tuple(identifiers), platforms=platforms, variables=variables,
         default_experiment=default, description=md, identifiers=identifiers,
         binaries=binaries,
     )
@@ -383,8 +445,18 @@ def extract(info: FmuInfo) -> Path:
     that other processes unpacking the same FMU wait for; an interrupted extraction removes
     its partial folder, and one that was killed leaves a folder the next one removes.
     """
-    key = info.sha256[:24]
     root = cache_root() / "extracted"
+    try:
+        return _extract(info, root)
+    except OSError as exc:  # a read-only or full cache, a file where its folder goes
+        where = exc.filename or root
+        raise InputError(f"the FMU cache cannot be written at {where} ({exc.strerror or exc}):"
+                         " free space there, or set PILEAD_FMI_CACHE to a writable folder") \
+            from None
+
+
+def _extract(info: FmuInfo, root: Path) -> Path:
+    key = info.sha256[:24]
     target = root / key
     _sweep_once(root)
     if (target / "modelDescription.xml").is_file():

@@ -183,6 +183,9 @@ class PlantSpec:
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
         if self.fmu is not None:
             put("fmu", os.fspath(self.fmu))
+            if not self.fmu.strip():
+                raise InputError("is empty: give the path of an FMU file, or leave it out for "
+                                 "the built-in plant", "fmu")
         put("record", tuple(self.record or ()))
         put("params", dict(self.params or {}))
         put("u_range", _pair(self.u_range, "u_range", "the drive's range"))

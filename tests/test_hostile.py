@@ -53,3 +53,91 @@ def test_the_raw_name_is_not_a_variable_the_shown_one_is(evil, tmp_path, capsys)
                         capsys, tmp_path)
     line = one_line(err)
     assert code == 2 and "\u202e" not in line and "y\\u202egnp.exe" in line
+
+
+INVALID = [  # (the edit of the model description, what the line says)
+    (('name="d" valueReference="2"', 'name="d" valueReference="1"'),
+     "input 'u' and input 'd' share the Float64 value reference 1"),
+    (('name="y" valueReference="3"', 'name="y" valueReference="4"'),
+     "parameter 'K' and output 'y' share the Float64 value reference 4"),
+    (('name="d"', 'name="u"'), "two variables are named 'u' (value references 1 and 2)"),
+    (('name="chatter"', 'name=""'), "a variable (value reference 10) has an empty name"),
+]
+
+
+@pytest.mark.parametrize("edit,needle", INVALID, ids=["inputs-aliased", "output-on-parameter",
+                                                       "duplicate-name", "empty-name"])
+def test_a_description_fmpy_would_refuse_is_one_line(faulty, tmp_path, capsys, edit, needle):
+    bad = repack(faulty, tmp_path / "bad.fmu", xml=lambda x: x.replace(*edit))
+    code, err = run_cli(["inspect", str(bad)], capsys)
+    line = one_line(err)
+    assert code == 2 and "bad.fmu is not a valid FMU" in line and needle in line, line
+    code, err = run_cli(["tune", "--fmu", str(bad), "--input", "u", "--output", "y",
+                         "--kp0", "300", "--log", "off", "--no-plots"], capsys, tmp_path)
+    assert code == 2 and needle in one_line(err)
+    assert not list(tmp_path.glob("logs/*/session.mcap")), "ran before refusing"
+
+
+def test_an_empty_fmu_path_is_refused(capsys, tmp_path):
+    code, err = run_cli(["tune", "--fmu", "", "--input", "u", "--output", "y", "--log", "off",
+                         "--no-plots"], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and line.startswith("pilead-fmi tune: error: --fmu: is empty"), line
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (('fmiVersion="2.0"', 'fmiVersion="1.0"'), "is FMI 1.0; use FMI 2.0 or 3.0"),
+    (('fmiVersion="2.0" ', ''), "(its root element is 'fmiModelDescription', without fmiVersion)"),
+    (('<fmiModelDescription', '<modelDescription'), "its root element is 'modelDescription'"),
+], ids=["fmi1", "no-version", "wrong-root"])
+def test_no_internals_in_the_line_of_an_odd_description(faulty, tmp_path, capsys, edit,
+                                                        needle):
+    bad = repack(faulty, tmp_path / "odd.fmu", xml=lambda x: x.replace(*edit, 1))
+    code, err = run_cli(["inspect", str(bad)], capsys)
+    line = one_line(err)
+    assert code == 2 and needle in line and "NoneType" not in line, line
+
+
+def test_a_dotdot_name_inside_the_fmu_is_no_escape(faulty, tmp_path, capsys):
+    ok = repack(faulty, tmp_path / "dotdot.fmu", extra={"resources/..hidden/file.txt": b"x",
+                                                        "..hidden/file.txt": b"x"})
+    assert main(["inspect", str(ok)]) == 0
+    capsys.readouterr()
+
+
+def test_a_nan_output_says_nan(faulty, tmp_path, capsys):
+    code, err = run_cli(["zn", "--fmu", str(faulty), "--input", "u", "--output", "y", "--kp0",
+                         "300", "--param", "nan_time=0.01", "--robustness", "off", "--log",
+                         "off", "--no-plots", "-q"], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 3 and "NaN or infinite in every run" in line and "too high" not in line
+
+
+def test_a_step_too_small_to_read_names_x_ref(capsys, tmp_path):
+    code, err = run_cli(["tune", "--x-ref", "1e-12", "--log", "off", "--no-plots"], capsys,
+                        tmp_path)
+    line = one_line(err)
+    assert code == 2 and line.startswith("pilead-fmi tune: error: --x-ref: the step"), line
+
+
+def test_file_system_faults_name_the_path_and_exit_2(faulty, tmp_path, capsys, monkeypatch):
+    long = tmp_path / ("a" * 300)
+    code, err = run_cli(["zn", "--model", "linear_servo", "--log-dir", str(long)], capsys)
+    assert code == 2 and "--log-dir" in one_line(err) and "File name too long" in one_line(err)
+    code, err = run_cli(["zn", "--model", "linear_servo", "--log-dir", "/proc/nosuch/logs"],
+                        capsys)
+    assert code == 2 and "/proc/nosuch/logs cannot be made" in one_line(err)
+    cache = tmp_path / "cache-file"
+    cache.write_text("a file where the cache's folder goes")
+    monkeypatch.setenv("PILEAD_FMI_CACHE", str(cache))
+    code, err = run_cli(["zn", "--fmu", str(faulty), "--input", "u", "--output", "y", "--kp0",
+                         "300", "--log", "off", "--no-plots", "--in-process"], capsys, tmp_path)
+    line = one_line(err)
+    assert code == 2 and f"the FMU cache cannot be written at {cache}" in line, line
+
+
+def test_a_compiler_that_says_nothing_gets_a_reason(capsys, monkeypatch, tmp_path):
+    monkeypatch.setenv("CC", "false")
+    monkeypatch.setenv("PILEAD_FMI_CACHE", str(tmp_path / "cache"))
+    code, err = run_cli(["build-fmu", "--model", "linear_servo", "--fmi", "2"], capsys)
+    assert code == 2 and "false exited with status 1 and said nothing" in one_line(err)
