@@ -128,7 +128,11 @@ def _run(cmd: list[str], what: str, cwd: Path, logfile: Path) -> str:
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd)
     if done.returncode != 0:
         logfile.write_text(" ".join(cmd) + "\n\n" + done.stdout + done.stderr)
-        first = next((ln for ln in done.stderr.splitlines() if "error" in ln), done.stderr.strip())
+        said = (done.stderr or done.stdout).strip()
+        first = next((ln for ln in said.splitlines() if "error" in ln), said)
+        if not first:  # CC=false: a compiler that fails without a word
+            first = (f"{cmd[0]} exited with status {done.returncode} and said nothing (is "
+                     f"$CC a C compiler? CC={os.environ.get('CC', '')!r})")
         raise InputError(f"{what} failed: {first[:300]} (full log: {logfile})")
     return done.stdout
 

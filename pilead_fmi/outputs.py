@@ -4,6 +4,7 @@ never left half-written. Light: the batch client checks its --out before numpy l
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -19,6 +20,20 @@ RESULT_RESERVE = 1 << 20
 default tune's result is 0.1 MB): the log filling the disk must not cost the result."""
 
 
+def _named(check: Any) -> Any:
+    """A check whose file-system error (a name too long, a loop of links) is the user's
+    path at fault: one InputError naming it (exit 2), not an OSError at the end."""
+    def checked(path: str | os.PathLike, field: str = "json") -> None:
+        try:
+            check(path, field)
+        except OSError as exc:
+            raise InputError(f"{path} cannot be used ({exc.strerror or exc}): give another "
+                             "path", field) from None
+    checked.__doc__, checked.__name__ = check.__doc__, check.__name__
+    return checked
+
+
+@_named
 def check_writable(path: str | os.PathLike, field: str = "json") -> None:
     """Refuse, before any work, a result path that cannot be written: a folder, a file in
     a folder this user cannot write. ``-`` is stdout."""
@@ -34,6 +49,7 @@ def check_writable(path: str | os.PathLike, field: str = "json") -> None:
     _creatable(p, field)
 
 
+@_named
 def check_folder(path: str | os.PathLike, field: str) -> None:
     """Refuse, before any work, an output folder that is a file or cannot be made."""
     p = Path(path)
@@ -44,6 +60,28 @@ def check_folder(path: str | os.PathLike, field: str) -> None:
             raise InputError(f"{p} cannot be written (permissions)", field)
         return
     _creatable(p, field)
+    _makeable(p, field)
+
+
+def _makeable(p: Path, field: str) -> None:
+    """Make the folder and take back what was made: what the system refuses (a name too
+    long, /proc, a read-only mount) is refused here, naming the path, not at the end."""
+    made = []
+    for a in [*reversed(p.absolute().parents), p.absolute()]:
+        if a.exists():
+            continue
+        try:
+            a.mkdir()
+        except OSError as exc:
+            for m in reversed(made):
+                with contextlib.suppress(OSError):
+                    m.rmdir()
+            raise InputError(f"{p} cannot be made ({exc.strerror or exc}): give a folder "
+                             "that can", field) from None
+        made.append(a)
+    for m in reversed(made):
+        with contextlib.suppress(OSError):
+            m.rmdir()
 
 
 def _creatable(p: Path, field: str) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -284,6 +285,12 @@ def _check_press(session: Session, st: TuningSettings) -> None:
                          "disturbance_force")
 
 
+MIN_STEP_FRACTION = 1e-4
+"""The smallest step from the rest position, as a fraction of the travel: below it a step
+drowns in a sensor's resolution and noise (an encoder counts 1e-5 to 1e-6 of its
+travel), and every experiment ends 'too coarse or noisy to read' without naming why."""
+
+
 def _check_steps(session: Session, st: TuningSettings) -> None:
     setup, x0 = session.setup, session.setup.x0
     lo, hi = setup.travel or (setup.envelope.y_min, setup.envelope.y_max)
@@ -296,6 +303,12 @@ def _check_steps(session: Session, st: TuningSettings) -> None:
                              f"[{lo:.4g}, {hi:.4g}] {unit} or at the rest position {x0:g} "
                              f"{unit}: choose a position inside it (--travel MIN,MAX sets it)",
                              name)
+        span = hi - lo
+        if math.isfinite(span) and abs(x - x0) < MIN_STEP_FRACTION * span:
+            raise InputError(f"the step from the rest position {x0:g} {unit} to {x:g} {unit} "
+                             f"is {abs(x - x0):.3g} {unit}, {abs(x - x0) / span:.2g} of the "
+                             f"travel: too small to read above a sensor's resolution; give a "
+                             f"step of at least {MIN_STEP_FRACTION * span:.3g} {unit}", name)
 
 
 def _robustness_part(session: Session, st: TuningSettings, result: TuningResult) -> None:

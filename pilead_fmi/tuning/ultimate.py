@@ -10,6 +10,7 @@ from ..analysis import AnalysisSettings
 from ..control import Controller
 from ..errors import CannotFinish
 from ..session import Run, Session
+from ..stops import ABORT_REASONS, NONFINITE
 from .results import Ultimate
 from .runs import duration_for, oscillation_stop, run_lengthened
 from .settings import WARNING, TuningSettings
@@ -36,6 +37,18 @@ def unstable(run: Run, analysis: AnalysisSettings,
         v > value and o.response.growth is not None and o.response.growth > 1.0 + tol
         and o.response.verdict in ("permanent", "diverging", "aborted") for v, o in runs))
     return r.growth >= (1.0 - tol if held else 1.0)
+
+
+def _not_a_number(label: str, name: str, value: float, unit: str, runs: list[Run]) -> None:
+    """A plant whose output is NaN or infinite in every run is no loop gain too high: say so
+    (the gain was halved run after run, and the output stayed not a number)."""
+    nonfinite = ABORT_REASONS[NONFINITE]
+    if runs and all((r.trace.aborted or "").startswith(nonfinite) for r in runs):
+        first = runs[0].trace
+        raise CannotFinish(f"{label}: {nonfinite} in every run, down to {name} = {value:.4g} "
+                           f"{unit} (from t = {(first.n - 1) * first.dt:.4g} s of the first): "
+                           "the plant's output is not a number, which no loop gain causes; "
+                           "check the FMU and its start values")
 
 
 def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
@@ -194,6 +207,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     run = trial(value, f"{label}", st.coarse_periods)
     while not run.response.decays:
         if backed_off >= st.backoffs:
+            _not_a_number(label, name, value, unit, [r for _, r in runs])
             hint = too_high or ("the loop gain is too high for this plant; give a lower "
                                 "--kp0 (or --kp0 auto)")
             raise CannotFinish(f"{label}: the loop does not decay even at {name} = {value:.4g} "

@@ -34,7 +34,9 @@
       "Print this many bytes to stdout at every step (a chatty FMU)")                        \
     X(step_log, REAL, PARAMETER, FIXED, "1", 0.0, 0.0, 1.0,                                   \
       "Log the commanded u at every step in category logDebug (OK status: seen with "         \
-      "debug logging on), as a drive explains a refusal before it fails")
+      "debug logging on), as a drive explains a refusal before it fails")                    \
+    X(nan_time, REAL, PARAMETER, FIXED, "s", INFINITY, 0.0, INFINITY,                          \
+      "The output is NaN from here (a model whose solver broke down)")
 
 #include <stdio.h>
 #include <stdlib.h>
@@ -95,6 +97,7 @@ Status model_do_step(Instance *inst, double t, double h) {
         }
     }
     V(y) += (V(invert) != 0.0 ? -h : h) * V(K) * (V(u) + V(d));
+    if (t >= V(nan_time)) V(y) = NAN;
     return ST_OK;
 }
 
