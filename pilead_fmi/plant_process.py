@@ -68,47 +68,86 @@ def _alive(pid: int) -> bool:
 
 class _Output:
     """Collects what the child process writes to its stdout and stderr (the FMU's own
-    prints, and faulthandler's report of a crash), line by line, in a thread."""
+    prints, and faulthandler's report of a crash), in a thread, in blocks: a chatty FMU
+    (100 bytes a step) writes a hundred thousand lines a second, which a line-by-line
+    Python pump could not follow (the pipe filled and the loop waited on it: zn took 8x
+    as long). A block is split at C speed; only the lines kept (the first and the last
+    :data:`OUTPUT_LINES` // 2) are decoded and escaped, and then only when they are read."""
+
+    BLOCK = 1 << 16
+    """Bytes read at once: a pipe's capacity."""
 
     def __init__(self) -> None:
         self.read_fd, self.write_fd = os.pipe()
-        self._head: list[str] = []
-        self._lines: collections.deque[str] = collections.deque(maxlen=OUTPUT_LINES // 2)
+        self._head: list[bytes] = []
+        self._lines: collections.deque[bytes] = collections.deque(maxlen=OUTPUT_LINES // 2)
         self.dropped = 0
-        self.tail: collections.deque[str] = collections.deque(maxlen=3)
-        """The FMU's own last lines (not the crash report), beside the error they explain."""
+        self._tail: collections.deque[bytes] = collections.deque(maxlen=3)
         self._crashed = False
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._pump, daemon=True, name="fmu-output")
         self._thread.start()
 
+    @property
+    def tail(self) -> list[str]:
+        """The FMU's own last lines (not the crash report), beside the error they explain."""
+        with self._lock:
+            return [_text(b) for b in self._tail]
+
     def _pump(self) -> None:
-        with open(self.read_fd, "rb", closefd=True) as f:
-            for raw in f:
-                line = printable(raw.decode(errors="replace").rstrip("\r\n"))
-                fmu_log.info("%s", line)
-                with self._lock:
-                    if len(self._head) < OUTPUT_LINES // 2:
-                        self._head.append(line)
-                    else:
-                        self.dropped += len(self._lines) == self._lines.maxlen
-                        self._lines.append(line)
-                    # faulthandler's report of a crash ends what the FMU itself printed
-                    self._crashed = self._crashed or line.startswith("Fatal Python error")
-                    if not self._crashed and line.strip():
-                        self.tail.append(line)
+        pending = b""
+        with open(self.read_fd, "rb", buffering=0, closefd=True) as f:
+            while block := f.read(self.BLOCK):
+                data = pending + block
+                cut = data.rfind(b"\n") + 1
+                pending = data[cut:]
+                if len(pending) > self.BLOCK:  # a line without end: taken as it stands
+                    data, cut, pending = data + b"\n", len(data) + 1, b""
+                if cut:
+                    self._take(data[:cut])
+        if pending:
+            self._take(pending + b"\n")
+
+    def _take(self, data: bytes) -> None:
+        """Whole lines (``data`` ends with a newline), at C speed but for those kept."""
+        lines = data.split(b"\n")[:-1]
+        if fmu_log.isEnabledFor(logging.INFO):  # -v: every line, as it comes
+            for raw in lines:
+                fmu_log.info("%s", _text(raw))
+        crash = data.find(b"Fatal Python error")
+        while crash > 0 and data[crash - 1:crash] != b"\n":  # only at a line's start
+            crash = data.find(b"Fatal Python error", crash + 1)
+        own = data if crash < 0 else data[:crash]
+        with self._lock:
+            room = OUTPUT_LINES // 2 - len(self._head)
+            if room > 0:
+                self._head.extend(lines[:room])
+                lines = lines[room:]
+            if lines:
+                self.dropped += max(0, len(self._lines) + len(lines) - self._lines.maxlen)
+                self._lines.extend(lines[-self._lines.maxlen:])
+            # faulthandler's report of a crash ends what the FMU itself printed
+            if not self._crashed:
+                last = [ln for ln in own.rsplit(b"\n", 8)[-8:] if ln.strip()]
+                self._tail.extend(last[-3:])
+            self._crashed = self._crashed or crash >= 0
 
     def drain(self) -> list[str]:
         with self._lock:
             gap = [f"({self.dropped} more lines of FMU output not kept)"] if self.dropped else []
-            lines = self._head + gap + list(self._lines)
+            head, rest = self._head, list(self._lines)
             self._head, self.dropped = [], 0
             self._lines = collections.deque(maxlen=OUTPUT_LINES // 2)
-        return lines
+        return [_text(b) for b in head] + gap + [_text(b) for b in rest]
 
     def settle(self) -> None:
         """Give the pump a moment to take in what a dying child wrote last."""
         time.sleep(0.05)
+
+
+def _text(raw: bytes) -> str:
+    """A line of the FMU's output as it is shown: decoded, escaped (:func:`printable`)."""
+    return printable(raw.decode(errors="replace").rstrip("\r\n"))
 
 
 _PRESTARTED: list[tuple[Child, _Output, Path]] = []

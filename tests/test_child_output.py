@@ -64,3 +64,20 @@ def test_a_chatty_fmus_first_and_last_lines_are_kept():
     assert lines[0] == "line 0" and lines[half - 1] == f"line {half - 1}"
     assert lines[half] == f"({n - OUTPUT_LINES} more lines of FMU output not kept)"
     assert lines[-1] == f"line {n - 1}" and len(lines) == OUTPUT_LINES + 1
+
+
+def test_the_last_words_stop_at_a_crash_report_and_come_escaped():
+    """The pump reads blocks: the FMU's last lines before faulthandler's report are its
+    tail, whatever block they came in, and they come escaped."""
+    from pilead_fmi.plant_process import _Output
+
+    out = _Output()
+    with os.fdopen(out.write_fd, "wb") as w:
+        w.write(b"".join(b"x" * 99 + b"\n" for _ in range(5000)))
+        w.write(b"\x1b[31msolver: singular matrix\x1b[0m\nlast \xe2\x80\xae word\n")
+        w.write(b"Fatal Python error: Segmentation fault\n\nCurrent thread:\n")
+    out._thread.join(timeout=10)
+    assert out.tail == ["x" * 99, "\\x1b[31msolver: singular matrix\\x1b[0m",
+                        "last \\u202e word"]
+    lines = out.drain()
+    assert lines[-1] == "Current thread:" and "\u202e" not in "".join(lines)
