@@ -331,3 +331,20 @@ def test_a_vendor_fmu_needs_its_drives_range_or_a_gain(tmp_path, faulty):
     assert "give u_range = [LO, HI] (the drive's limits) or settings.kp0" in found[2]
     path.write_text(path.read_text() + "u_range = [-10, 10]\n")
     assert validate.check_specs(matrix.load(path).scenarios) == []
+
+
+@pytest.mark.parametrize("text,needle", [
+    ('[scenario]\nprocedure = "zn"\n[matrix]\nseed = ' + "[" * 5000 + "1" + "]" * 5000 + "\n",
+     "nested too deep to read"),
+    ('[scenario]\nprocedure = "zn"\n[matrix]\n"params.' + "p" * 300 + '" = [1.0]\n',
+     "more than a folder name may be"),
+    ('[scenario]\nprocedure = "pilead"\n[matrix]\n"settings.compare_steps" = [['
+     + ", ".join(f"{0.001 + k * 1e-5:.5f}" for k in range(120)) + "]]\n",
+     "more than a folder name may be"),  # a value of 120 numbers in one id
+], ids=["nested-5000-deep", "id-300-bytes", "long-axis"])
+def test_deep_nesting_and_long_ids_are_refused_at_the_check(tmp_path, text, needle):
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    with pytest.raises(InputError) as exc:
+        matrix.load(path, out=tmp_path / "out")
+    assert needle in str(exc.value) and "m.toml" in str(exc.value)

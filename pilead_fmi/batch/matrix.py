@@ -312,6 +312,11 @@ ten thousand is days of plant time; a matrix past it is almost surely a mistake,
 expansion alone would fill the memory."""
 
 
+MAX_ID_BYTES = 200
+"""The longest scenario id, in bytes: it is its folder's name, which a file system takes up
+to 255 bytes (NAME_MAX), with room left for the temporaries written beside it."""
+
+
 def load(path: str | Path, out: str | Path = "batch-out", timeout: float = 600.0,
          log: str | None = None, max_scenarios: int = MAX_SCENARIOS) -> Matrix:
     """Read, expand and check a matrix file; InputError names the first problem and its line.
@@ -332,6 +337,9 @@ def load(path: str | Path, out: str | Path = "batch-out", timeout: float = 600.0
         raise InputError(f"{path.name} is not UTF-8 text: save the matrix as UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path.name}: not valid TOML: {exc}") from None
+    except RecursionError:  # arrays or tables nested thousands deep: no matrix is
+        raise InputError(f"{path.name}: its arrays or tables are nested too deep to read "
+                         "(a matrix needs two or three levels)") from None
     lines = TomlLines(text)
     errors = MatrixErrors(path, lines)
     for key, value in data.items():
@@ -368,6 +376,11 @@ def load(path: str | Path, out: str | Path = "batch-out", timeout: float = 600.0
     specs, origins, wheres, fmus = [], [], [], {}
     out_dir = str(Path(out).resolve())
     for i, d in enumerate(drafts):
+        if len(d.id.encode()) > MAX_ID_BYTES:
+            errors.add(d.where, f"the scenario id {d.id[:40]!r}... is {len(d.id.encode())} "
+                       f"bytes, more than a folder name may be ({MAX_ID_BYTES}): give it a "
+                       'shorter id in an [[include]] (id = "...") or fewer, shorter axis values')
+            continue
         if Path(out_dir, d.id).resolve().parent != Path(out_dir):
             errors.add(d.where, f"the scenario id {d.id!r} would put its folder outside "
                        f"{out}: give it an id of letters, digits and . _ + = , -")
