@@ -150,7 +150,7 @@ class Heartbeat:
                 progress = None
             with self._lock:
                 if self.busy:
-                    send(self._out, ("beat", self.what, progress))
+                    _send_or_leave(self._out, ("beat", self.what, progress))
 
     @contextlib.contextmanager
     def doing(self, what: str, progress: Callable[[], Any] | None = None):
@@ -158,7 +158,7 @@ class Heartbeat:
         before = self.what, self.progress
         self.what, self.progress = what, progress or (lambda: None)
         with self._lock:  # at once: a crash before the next beat still names the work
-            send(self._out, ("beat", what, None))
+            _send_or_leave(self._out, ("beat", what, None))
         try:
             yield
         finally:
@@ -209,6 +209,16 @@ def _watch_parent() -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
+def _send_or_leave(fd: int, message: Any) -> None:
+    """Send to the supervisor; where it is gone (killed: the pipe is broken), leave at once
+    and without a word, rather than print a BrokenPipeError's traceback to a terminal
+    that is no longer the batch's."""
+    try:
+        send(fd, message)
+    except OSError:
+        _leave(1)
+
+
 def _leave(code: int) -> None:
     """End this child now, with whatever its FMU forked: the child leads a process group
     of its own (:meth:`Child.start`), which goes whole (this process with it, by SIGKILL,
@@ -253,11 +263,11 @@ def serve(handlers: Mapping[str, Callable[..., Any]], setup: Callable[[], Any] |
     try:
         ready = setup() if setup else None
     except BaseException:
-        send(proto_out, ("failed", traceback.format_exc(limit=3)))
+        _send_or_leave(proto_out, ("failed", traceback.format_exc(limit=3)))
         return
     beat = Heartbeat(proto_out, lock)
     with lock:
-        send(proto_out, ("ready", os.getpid(), ready))
+        _send_or_leave(proto_out, ("ready", os.getpid(), ready))
     while True:
         try:
             kind, payload = recv(proto_in)
@@ -274,7 +284,7 @@ def serve(handlers: Mapping[str, Callable[..., Any]], setup: Callable[[], Any] |
                       getattr(exc, "exit_code", None), _portable(exc))
         with lock:
             beat.busy = False
-            send(proto_out, answer)
+            _send_or_leave(proto_out, answer)
 
 
 # -- the supervisor's side ------------------------------------------------------------------

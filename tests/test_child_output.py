@@ -81,3 +81,28 @@ def test_the_last_words_stop_at_a_crash_report_and_come_escaped():
                         "last \\u202e word"]
     lines = out.drain()
     assert lines[-1] == "Current thread:" and "\u202e" not in "".join(lines)
+
+
+def test_a_child_whose_supervisor_is_gone_leaves_without_a_traceback(tmp_path):
+    """Its answer meets a broken pipe (the supervisor was killed, or closed its end): the
+    child leaves at once, saying nothing on the terminal that is no longer the batch's."""
+    import subprocess
+
+    err = tmp_path / "stderr"
+    with open(err, "wb") as f:
+        child = Child("import time\nfrom pilead_fmi.supervise import serve\n"
+                      "serve({'nap': lambda p, beat: time.sleep(0.5) or 1})",
+                      stderr=f.fileno())
+        child.start()
+    child.wait_ready()
+    assert child.proc is not None and child.proc.stdin is not None
+    from pilead_fmi.supervise import send
+
+    send(child.proc.stdin.fileno(), ("nap", None))
+    child.proc.stdout.close()  # what a dead supervisor leaves: nobody reads the answer
+    try:
+        child.proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        child.kill()
+        raise
+    assert "Traceback" not in err.read_text() and "BrokenPipe" not in err.read_text()
