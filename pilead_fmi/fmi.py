@@ -11,6 +11,7 @@ an FMU speaks. The compiled parts are imported where they are used, so that read
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import math
 from collections.abc import Callable, Sequence
@@ -145,6 +146,17 @@ class Fmi:
     def reset(self) -> None:
         self.fmu.reset()
 
+    def debug_logging(self) -> None:
+        """Every log category the FMU declares switched on: a drive that refuses a command
+        says why in one of them (a warning), then fails with a generic error; the error's
+        line quotes those last words (:meth:`pilead_fmi.plant.Plant._last_message`). By no
+        category named (FMI: nCategories = 0 is all of them): pythonfmu's FMUs given their
+        own list of names log nothing at all. An FMU that declares none logs what it does
+        with logging on; one that refuses the call still runs."""
+        if getattr(self.info.description, "logCategories", None):
+            with contextlib.suppress(Exception):
+                self.fmu.setDebugLogging(True, [])
+
     def setup_experiment(self) -> None:
         """FMI 2's setupExperiment (start time 0); FMI 3 passes it on entering initialisation."""
 
@@ -224,6 +236,7 @@ class Fmi2(Fmi):
         # Logging on: with it off an FMU must not call the logger at all (FMI 2.0, 2.1.5),
         # and its own error text would never reach the user.
         self.fmu.instantiate(callbacks=cb, loggingOn=True)
+        self.debug_logging()
 
     def setup_experiment(self) -> None:
         self.fmu.setupExperiment(startTime=0.0)
@@ -288,6 +301,7 @@ class Fmi3(Fmi):
             self.logger(status, category, message)
 
         self.fmu.instantiate(loggingOn=True, logMessage=log_message)
+        self.debug_logging()
 
     def enter_initialization(self) -> None:
         self.fmu.enterInitializationMode(startTime=0.0)

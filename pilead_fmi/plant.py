@@ -35,6 +35,9 @@ from .wiring import DT
 
 log = logging.getLogger(__name__)
 
+CONTEXT_MESSAGES = 3
+"""How many of the FMU's log messages before its error the error's line quotes."""
+
 MAX_MESSAGES = 1000
 """The most FMU log messages kept between two flushes (one experiment); errors push out the
 oldest, anything else beyond is counted."""
@@ -221,10 +224,9 @@ class Plant:
 
     def _logger(self, status: int, category: bytes | None, message: bytes | None) -> None:
         # A chatty FMU (a message a step) must not fill the memory between two flushes.
+        # The oldest goes: the last words before an error are what explains it.
         if len(self._messages) >= MAX_MESSAGES:
             self._dropped += 1
-            if status < 3:
-                return
             self._messages.pop(0)
         self._messages.append((status, printable((category or b"").decode(errors="replace")),
                                printable((message or b"").decode(errors="replace"))))
@@ -238,8 +240,18 @@ class Plant:
         finally:
             self.flush_log()
 
-    def _last_message(self) -> str:
-        return next((m for s, _, m in reversed(self._messages) if s >= 3), "")
+    def _last_message(self, messages: list[tuple[int, str, str]] | None = None) -> str:
+        """The FMU's last error message, with the last words it logged before it (any
+        category, any status: a drive says why in a warning, then fails with a generic
+        error), escaped: what the one line of a failure quotes."""
+        messages = self._messages if messages is None else messages
+        at = next((i for i in range(len(messages) - 1, -1, -1) if messages[i][0] >= 3), None)
+        if at is None:
+            return ""
+        before = [f"[{c}] {m}" for s, c, m in messages[max(0, at - CONTEXT_MESSAGES):at]
+                  if s < 3 and m]
+        said = messages[at][2]
+        return f"{said} (its log before: {' | '.join(before)})" if before else said
 
     def reset(self, start_values: Mapping[str, float] | None = None) -> None:
         """Bring the FMU to its initial state, with the plant's and these start values applied."""
@@ -390,7 +402,6 @@ class Plant:
 
     def status_detail(self) -> str:
         """The FMU's last error message, for an error the compiled loop saw."""
-        detail = self._last_message() or next(
-            (m for s, _, m in reversed(self._keep) if s >= 3), "")
+        detail = self._last_message() or self._last_message(self._keep)
         self.flush_log()
         return detail

@@ -355,3 +355,15 @@ def test_an_fmu_that_forks_leaves_nothing_behind(faulty, tmp_path, how):
     for pid in left:
         os.kill(pid, signal.SIGKILL)
     assert not left, f"{len(left)} processes left behind"
+
+
+def test_the_fmus_last_log_words_stand_beside_its_error(faulty, tmp_path):
+    """A drive that says why in its log (here each step's command, category logDebug), then
+    fails with a bare error: the one line quotes both."""
+    done = pilead("zn", *wiring(faulty, step_log=1, fail_time=0.05), "--robustness", "off",
+                  "--log-dir", str(tmp_path), "--no-plots")
+    assert done.returncode == 3
+    line = one_line(done.stderr)
+    assert "simulated failure at t = 0.05 s (its log before: [logDebug] commanded u = " in line
+    kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
+    assert "[logDebug] commanded u = " in kept["error"]
