@@ -26,6 +26,7 @@ from test_matrix import BASE, bad
 from pilead_fmi import batch
 from pilead_fmi.batch import criteria, executors, matrix, reports, scenario, validate
 from pilead_fmi.errors import CannotFinish
+from pilead_fmi.record import read_session
 from pilead_fmi.wiring import PlantSpec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -578,3 +579,27 @@ def test_a_scheduler_address_is_checked_and_a_silent_one_times_out(tmp_path):
     server.close()
     assert done.returncode == 3 and "cannot reach the Dask scheduler" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_an_interrupted_batchs_running_scenario_keeps_its_result(tmp_path):
+    """The scenario running when the batch is stopped gets a result.json with completed:
+    false and a finished log, as an interrupted tune does."""
+    path = tmp_path / "m.toml"
+    path.write_text('[scenario]\nprocedure = "pilead"\nfmu = "linear_servo"\nlog = "full"\n'
+                    '[scenario.settings]\nkp0 = 300\n[matrix]\nseed = [1, 2]\n')
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "pilead_fmi.cli", "batch", str(path),
+                             "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(out.glob("*/session.mcap")) and time.monotonic() < deadline \
+            and proc.poll() is None:
+        time.sleep(0.1)
+    time.sleep(1.0)  # inside its first experiments
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    first = next(s for s in summary(out)["scenarios"] if s["index"] == 0)
+    assert first["error_kind"] == "interrupted" and first["result_json"], first
+    kept = json.loads((out / first["result_json"]).read_text())
+    assert kept["completed"] is False
+    read_session(next((out / first["id"]).glob("session.mcap")))  # its footer written

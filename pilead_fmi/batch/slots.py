@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import signal
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -27,10 +29,20 @@ __all__ = ["POOL", "STARTUP_TIMEOUT", "RemoteError", "Slot", "SlotDied", "SlotPo
 
 _CHILD = "from pilead_fmi.batch.slots import slot_main; slot_main()"
 
+STOP_GRACE = 10.0
+"""Seconds a busy slot child is given to finish its scenario's files once a batch is
+stopped (a session writes its result and the log's footer in well under a second)."""
+
 
 def _setup() -> None:
     # What every scenario needs, imported before the first one.
     from .. import api, kernel, session, tuning  # noqa: F401
+    from ..errors import terminate_raises
+
+    # A stopped batch sends SIGTERM to its busy children first (SlotPool.kill_all): the
+    # scenario's session then unwinds as a tune's does, its log finished and its
+    # result.json written with completed: false.
+    terminate_raises()
 
     with contextlib.suppress(Exception):  # the session log's writer; a scenario says if broken
         from .. import record  # noqa: F401
@@ -88,9 +100,22 @@ class SlotPool:
                 self._idle.append(s)
 
     def kill_all(self) -> None:
-        """Kill every child now, busy or not (an interrupted batch)."""
+        """End every child (an interrupted batch): a busy one is first asked to stop
+        (SIGTERM: its scenario keeps its log and a result.json with completed: false, as
+        an interrupted tune does) and given :data:`STOP_GRACE` s to answer; then all are
+        killed, busy or not (a hung FMU call never answers)."""
         with self._lock:
             slots = list(self._all)
+            busy = [s for s in slots if s not in self._idle and s.alive()]
+        for s in busy:
+            assert s.proc is not None
+            with contextlib.suppress(ProcessLookupError):
+                s.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE
+        while busy and time.monotonic() < deadline:
+            time.sleep(0.05)
+            with self._lock:
+                busy = [s for s in busy if s not in self._idle and s.alive()]
         for s in slots:
             s.kill()
 
