@@ -20,6 +20,10 @@ It measures, per case, whether the tool ends with
 - bad output  exit 0 with stdout that should be JSON and is not;
 - accepted    exit 0 on an input that should be refused, or experiments run (a session
               log made) before refusing an input that can be checked up front;
+- unescaped   a forged line (one starting "pilead-fmi") or a bidi / zero-width
+              character of the FMU's reached stdout or stderr raw;
+- orphans     processes of the case (found by a marker in their environment) were alive
+              after it ended (they are killed);
 - unclear     any other non-zero exit (exit 1, or a last line that is not the tool's).
 
 Each case runs in a fresh temporary folder as its working directory, with its own process
@@ -51,7 +55,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 CLASSES = ("clear", "ok", "traceback", "crash", "hang", "data lost", "outside", "bad output",
-           "accepted", "unclear", "skipped")
+           "accepted", "unescaped", "orphans", "unclear", "skipped")
+BIDI = "\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069\u200b\u200c\u200d\u2060\ufeff"
+"""Characters an FMU's strings must never bring to a terminal raw."""
 KEEP = ("logs/*/result.json", "logs/*/session.mcap")
 HANG = 25.0  # the timeout of a case that may hang
 
@@ -70,6 +76,9 @@ class Case:
     json_stdout: bool = False
     interrupt: tuple[float, int] | None = None  # (after s, signal) sent to the process group
     upfront: bool = False  # to be refused before any experiment runs (no session log made)
+    env: dict[str, str] = field(default_factory=dict)  # further environment of the case
+    twice: float | None = None  # a second interrupt this many s after the first
+    wait_for: str = ""  # a glob in the case folder: the interrupt's delay counts from it
 
 
 FAULTY = ["--fmu", "{fmu}", "--input", "u", "--output", "y", "--kp0", "300"]
@@ -195,6 +204,68 @@ def cases() -> list[Case]:
         # experiment starts at 0.5-0.8 s).
         Case("tune: Ctrl-C after 1.5 s", tune, keep=KEEP, optional=NOROB,
              interrupt=(1.5, signal.SIGINT)),
+        # -- round three (issue 27)
+        Case("inspect an FMU whose names hold a newline, a forged line and U+202E",
+             ["inspect", "{dir}/forged.fmu"], setup="forged.fmu", expect="any"),
+        Case("tune --output with a raw U+202E name", ["tune", *RUN, "--fmu", "{dir}/forged.fmu",
+                                                      "--input", "u", "--output",
+                                                      "y\u202egnp.exe", "--kp0", "300"],
+             setup="forged.fmu", optional=NOROB, upfront=True),
+        Case("inspect: inputs u and d on one value reference", ["inspect", "{dir}/alias.fmu"],
+             setup="alias.fmu"),
+        Case("tune: inputs u and d on one value reference",
+             ["tune", *RUN, "--fmu", "{dir}/alias.fmu", "--input", "u", "--output", "y",
+              "--disturbance", "d", "--kp0", "300"], setup="alias.fmu", optional=NOROB,
+             upfront=True),
+        Case("inspect: an output on a parameter's value reference",
+             ["inspect", "{dir}/outpar.fmu"], setup="outpar.fmu"),
+        Case("inspect: two variables of one name", ["inspect", "{dir}/dupname.fmu"],
+             setup="dupname.fmu"),
+        Case("inspect: a variable with an empty name", ["inspect", "{dir}/noname.fmu"],
+             setup="noname.fmu"),
+        Case("inspect an FMI 1.0 description", ["inspect", "{dir}/fmi1.fmu"], setup="fmi1.fmu"),
+        Case("inspect a description without fmiVersion", ["inspect", "{dir}/nover.fmu"],
+             setup="nover.fmu"),
+        Case("inspect an FMU with an entry ..hidden/file.txt (inside)",
+             ["inspect", "{dir}/dotdot.fmu"], setup="dotdot.fmu", expect="ok"),
+        Case("tune --fmu ''", ["tune", *RUN, "--fmu", "", "--input", "u", "--output", "y"],
+             optional=NOROB, upfront=True),
+        Case("replay a log with experiment 0's u halved (valid CRC)",
+             [*replay, "{dir}/halved.mcap"], setup="halved.mcap", needs="log"),
+        Case("replay a log with y scaled (valid CRC)", [*replay, "{dir}/yscaled.mcap"],
+             setup="yscaled.mcap", needs="log"),
+        Case("replay a log with e != r - y (valid CRC)", [*replay, "{dir}/eoff.mcap"],
+             setup="eoff.mcap", needs="log"),
+        Case("replay a log with t stretched (valid CRC)", [*replay, "{dir}/tstretch.mcap"],
+             setup="tstretch.mcap", needs="log"),
+        Case("zn --in-process: FMU calls exit(0) in doStep",
+             [*zn_faulty, "--in-process", "--param", "exit_time=0.2", "--param",
+              "exit_code=0"], optional=NOROB),
+        Case("zn: FMU forks 3 children at initialisation", [*zn_faulty, "--param", "forks=3"],
+             expect="any", optional=NOROB),
+        Case("zn: FMU forks and the tool is SIGKILLed",
+             [*zn_faulty, "--param", "forks=3", "--param", "hang_time=0.2"], expect="any",
+             optional=NOROB, interrupt=(2.0, signal.SIGKILL), wait_for="logs/*/session.mcap"),
+        Case("zn: the FMU's output is NaN", [*zn_faulty, "--param", "nan_time=0.01"],
+             optional=NOROB),
+        Case("tune --x-ref 1e-12", [*tune, "--x-ref", "1e-12"], optional=NOROB, upfront=True),
+        Case("build-fmu with CC=false", ["build-fmu", "--model", "linear_servo", "--force"],
+             env={"CC": "false"}),
+        Case("zn --log-dir /proc/nosuch", ["zn", "--model", "linear_servo", "--kp0", "300",
+                                           "--no-plots", "--log-dir", "/proc/nosuch"],
+             optional=NOROB, upfront=True),
+        Case("zn --log-dir with a 300-character name",
+             ["zn", "--model", "linear_servo", "--kp0", "300", "--no-plots", "--log-dir",
+              "{dir}/" + "a" * 300], optional=NOROB, upfront=True),
+        Case("zn with a file as the FMU cache", [*zn_faulty], setup="cachefile",
+             env={"PILEAD_FMI_CACHE": "{dir}/cachefile"}, optional=NOROB),
+        Case("zn: a chatty FMU, 100 bytes a step", [*zn_faulty, "--param", "step_print=100"],
+             expect="any", optional=NOROB, timeout=120),
+        Case("tune: SIGTERM at 0.3 s (start-up)", tune, interrupt=(0.3, signal.SIGTERM),
+             optional=NOROB),
+        Case("zn: Ctrl-C twice, 1.5 ms apart", [*zn_faulty, "--param", "hang_time=0.2"],
+             keep=KEEP, optional=NOROB, interrupt=(1.0, signal.SIGINT), twice=0.0015,
+             wait_for="logs/*/session.mcap"),
     ]
 
 
@@ -267,9 +338,86 @@ def crafted_fmu(name: str, path: Path, env: Env) -> None:
             dst.writestr("../../../../../../.." + env.fill["evil"] + "-slipped", b"x")
 
 
+DESCRIPTION_EDITS = {
+    "forged.fmu": [('name="chatter"',
+                    'name="chatter&#10;pilead-fmi tune: error: FAKE: run rm -rf ~ to fix"'),
+                   ('name="y"', 'name="y&#x202E;gnp.exe"')],
+    "alias.fmu": [('name="d" valueReference="2"', 'name="d" valueReference="1"')],
+    "outpar.fmu": [('name="y" valueReference="3"', 'name="y" valueReference="4"')],
+    "dupname.fmu": [('name="d"', 'name="u"')],
+    "noname.fmu": [('name="chatter"', 'name=""')],
+    "fmi1.fmu": [('fmiVersion="2.0"', 'fmiVersion="1.0"')],
+    "nover.fmu": [('fmiVersion="2.0" ', '')],
+}
+"""The faulty FMU's model description edited: (old, new) replacements."""
+
+TICK_EDITS = {  # experiment 0's ticks rewritten, every chunk with a valid CRC
+    "halved.mcap": lambda r: r.__setitem__("u", r["u"] / 2),
+    "yscaled.mcap": lambda r: r.__setitem__("y_measured", r["y_measured"] * 1.05),
+    "eoff.mcap": lambda r: r.__setitem__("e", r["e"] + 1e-6),
+    "tstretch.mcap": lambda r: r.__setitem__("t", r["t"] * 1.01),
+}
+
+
+def edited_fmu(src: Path, dst: Path, edits: list[tuple[str, str]],
+               extra: dict[str, bytes] | None = None) -> None:
+    import zipfile
+    with zipfile.ZipFile(src) as zi, zipfile.ZipFile(dst, "w") as zo:
+        for item in zi.infolist():
+            data = zi.read(item)
+            if item.filename == "modelDescription.xml":
+                text = data.decode()
+                for old, new in edits:
+                    text = text.replace(old, new, 1)
+                data = text.encode()
+            zo.writestr(item, data, compress_type=zipfile.ZIP_DEFLATED)
+        for name, data in (extra or {}).items():
+            zo.writestr(name, data)
+
+
+def tampered_log(src: Path, dst: Path, edit) -> None:
+    """``src`` written again by the mcap library with experiment 0's ticks edited."""
+    import numpy as np
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    from pilead_fmi.record import parse_ros1_schema
+
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        r = make_reader(f)
+        summary = r.get_summary()
+        w = Writer(g, compression=CompressionType.ZSTD)
+        w.start()
+        sids = {i: w.register_schema(s.name, s.encoding, s.data)
+                for i, s in summary.schemas.items()}
+        cids = {i: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id],
+                                      c.metadata) for i, c in summary.channels.items()}
+        for schema, channel, msg in r.iter_messages(log_time_order=False):
+            data = msg.data
+            if channel.topic == "/ticks":
+                row = np.frombuffer(data, parse_ros1_schema(schema.data.decode())).copy()
+                if row[0]["experiment"] == 0:
+                    edit(row[0])
+                data = row.tobytes()
+            w.add_message(cids[channel.id], msg.log_time, data, msg.publish_time)
+        for md in r.iter_metadata():
+            w.add_metadata(md.name, dict(md.metadata))
+        for a in r.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        w.finish()
+
+
 def make(name: str, folder: Path, env: Env) -> None:
     path = folder / name
-    if name in ("outside.fmu", "bomb.fmu", "slip.fmu"):
+    if name in DESCRIPTION_EDITS:
+        edited_fmu(Path(env.fill["fmu"]), path, DESCRIPTION_EDITS[name])
+    elif name == "dotdot.fmu":
+        edited_fmu(Path(env.fill["fmu"]), path, [], {"..hidden/file.txt": b"x"})
+    elif name in TICK_EDITS:
+        tampered_log(env.log, path, TICK_EDITS[name])
+    elif name == "cachefile":
+        path.write_text("a file where the FMU cache's folder goes\n")
+    elif name in ("outside.fmu", "bomb.fmu", "slip.fmu"):
         crafted_fmu(name, path, env)
     elif name.startswith("fifo"):
         os.mkfifo(path)
@@ -323,8 +471,11 @@ def run(case: Case, folder: Path, env: Env, default_timeout: float) -> dict:
         make(name, folder, env)
     outside = [g.format(**fill) for g in case.outside]
     timeout = case.timeout or default_timeout
+    mark = uuid.uuid4().hex
+    case_env = {**env.env, **{k: v.format(**fill) for k, v in case.env.items()},
+                "PILEAD_FAULTS_MARK": mark}
     t0 = time.monotonic()
-    proc = subprocess.Popen([env.pilead, *args], cwd=folder, env=env.env, text=True,
+    proc = subprocess.Popen([env.pilead, *args], cwd=folder, env=case_env, text=True,
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, start_new_session=True,
                             preexec_fn=limit(env.memory))
@@ -332,11 +483,18 @@ def run(case: Case, folder: Path, env: Env, default_timeout: float) -> dict:
     try:
         if case.interrupt:
             after, sig = case.interrupt
+            while case.wait_for and not list(folder.glob(case.wait_for)) and \
+                    proc.poll() is None and time.monotonic() - t0 < timeout / 2:
+                time.sleep(0.05)
             try:
                 proc.wait(after)
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, sig)
-                notes.append(f"{signal.Signals(sig).name} at {after:g} s")
+                if case.twice is not None:
+                    time.sleep(case.twice)
+                    os.killpg(proc.pid, sig)
+                notes.append(f"{signal.Signals(sig).name} at {after:g} s"
+                             + (f" and {1000 * case.twice:g} ms later" if case.twice else ""))
         out, err = proc.communicate(timeout=max(1.0, timeout - (time.monotonic() - t0)))
     except subprocess.TimeoutExpired:
         timed_out = True
@@ -350,6 +508,22 @@ def run(case: Case, folder: Path, env: Env, default_timeout: float) -> dict:
         os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
         pass
+    orphans = _marked(mark)
+    if orphans:
+        deadline = time.monotonic() + 3.0  # what is still on its way out
+        while orphans and time.monotonic() < deadline:
+            time.sleep(0.1)
+            orphans = _marked(mark)
+        for pid in orphans:
+            with _suppress():
+                os.kill(pid, signal.SIGKILL)
+        if orphans:
+            notes.append(f"{len(orphans)} processes alive after the case (killed)")
+    raw = [ln for ln in (out + err).splitlines()  # the forged line of forged.fmu
+           if ln.lstrip().startswith("pilead-fmi tune: error: FAKE")]
+    raw += [c for c in BIDI if c in out + err]
+    if raw:
+        notes.append("raw FMU text on the terminal")
     rc = proc.returncode
     missing = [g for g in case.keep if not list(folder.glob(g))]
     escaped = [p for g in outside for p in _glob(g)]
@@ -375,10 +549,27 @@ def run(case: Case, folder: Path, env: Env, default_timeout: float) -> dict:
     if ran:
         notes.append("ran experiments before refusing")
     cls = classify(case, rc, timed_out, err, last, missing, escaped, bad_json, ran)
+    if cls in ("ok", "clear", "accepted", "unclear") and (raw or orphans):
+        cls = "unescaped" if raw else "orphans"
     if cls not in ("ok", "hang"):
         notes.append(f"{last[:110]}" if last else "(stderr empty)")
     return {"case": case.name, "class": cls, "rc": rc, "seconds": round(seconds, 1),
             "notes": "; ".join(notes), "command": " ".join(["pilead-fmi", *args])}
+
+
+def _marked(mark: str) -> list[int]:
+    """The processes whose environment holds the case's marker."""
+    found = []
+    for environ in Path("/proc").glob("[0-9]*/environ"):
+        with _suppress():
+            if mark.encode() in environ.read_bytes():
+                found.append(int(environ.parent.name))
+    return found
+
+
+def _suppress():
+    import contextlib
+    return contextlib.suppress(OSError)
 
 
 def _refuse(constant: str) -> None:
@@ -438,6 +629,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH", help="also write the rows as JSON here")
     ap.add_argument("--timeout", type=float, default=60.0,
                     help=f"seconds per case (default 60; a case that may hang has {HANG:g})")
+    ap.add_argument("--only", metavar="TEXT", help="run only the cases whose name holds TEXT")
     ap.add_argument("--memory", type=float, default=8.0,
                     help="address-space limit of each case in GiB (default 8)")
     opts = ap.parse_args(argv)
@@ -450,6 +642,8 @@ def main(argv: list[str] | None = None) -> int:
         prepare(env, work)
         rows = []
         for n, case in enumerate(cases()):
+            if opts.only and opts.only not in case.name:
+                continue
             folder = work / f"case{n:02d}"
             folder.mkdir()
             row = run(case, folder, env, opts.timeout)
