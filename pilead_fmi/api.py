@@ -221,6 +221,9 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
             folder.mkdir(parents=True, exist_ok=True)
             # Room for result.json, held before the log can fill the disk.
             spare = outputs.reserve(folder / "result.json")
+            # A setting this plant cannot run is the session's one line, before its notes,
+            # and before its log is begun.
+            check(session, settings, press=command != "zn")
             meta = log_metadata or metadata(plant, setup, settings, command, log, started)
             if log != "off":
                 from .record import SessionRecorder
@@ -229,8 +232,6 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
                 # The session keeps its own copy of the list it was given: add to that one.
                 session.recorders.append(recorder)
                 files.append(folder / "session.mcap")
-            # A setting this plant cannot run is the session's one line, before its notes.
-            check(session, settings, press=command != "zn")
             for message in setup.notes:  # what opening the plant found
                 session.note(message)
             procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),

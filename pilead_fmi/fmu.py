@@ -159,6 +159,11 @@ class FmuInfo:
         for v in self.variables:
             if v.name == name:
                 return v
+        shown = printable(name)
+        if shown != name and any(v.name == shown for v in self.variables):
+            raise InputError(f"{self.path.name}'s names are kept with their control, bidi and "
+                             f"zero-width characters escaped: give the {role} as `pilead-fmi "
+                             f"inspect` shows it, {shown}")
         close = difflib.get_close_matches(
             name, [v.name for v in self.variables if fits is None or fits(v)], n=3)
         hint = f"did you mean {', '.join(close)}?" if close else "see `pilead-fmi inspect FMU`"

@@ -53,6 +53,7 @@ def test_the_raw_name_is_not_a_variable_the_shown_one_is(evil, tmp_path, capsys)
                         capsys, tmp_path)
     line = one_line(err)
     assert code == 2 and "\u202e" not in line and "y\\u202egnp.exe" in line
+    assert "give the output as `pilead-fmi inspect` shows it" in line
 
 
 INVALID = [  # (the edit of the model description, what the line says)
