@@ -549,7 +549,7 @@ def run(case: Case, folder: Path, env: Env, default_timeout: float) -> dict:
     if ran:
         notes.append("ran experiments before refusing")
     cls = classify(case, rc, timed_out, err, last, missing, escaped, bad_json, ran)
-    if cls in ("ok", "clear", "accepted", "unclear") and (raw or orphans):
+    if cls != "hang" and (raw or orphans):  # worse than any exit code: say it first
         cls = "unescaped" if raw else "orphans"
     if cls not in ("ok", "hang"):
         notes.append(f"{last[:110]}" if last else "(stderr empty)")
