@@ -59,14 +59,13 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
         from .model_check import model_fit_contained, model_fit_text
         from .record.coherence import check_coherent
 
-        check_coherent(session_log)
-
         if permanent_band:
             raise InputError("re-analyses the procedure: leave out the FMU to check against",
                              "permanent_band")
         data = model_fit_contained(session_log, against, input=input, output=output,
                                    disturbance=disturbance, params=dict(params or {}),
                                    fmu_timeout=fmu_timeout)
+        check_coherent(session_log)  # before the fit is told: the FMU's own faults first
         if json:
             from .outputs import write_json
 

@@ -196,14 +196,15 @@ class LogRunner:
     settings gets back exactly the traces the live procedure saw.
     """
 
-    def __init__(self, session_log: SessionLog):
+    def __init__(self, session_log: SessionLog, check: bool = True):
         self.log = session_log
         if not session_log.has_ticks:
             raise InputError(f"{session_log.path.name} holds no ticks (recorded with --log "
                              "summary): replay needs a log recorded with --log full")
         from .record.coherence import check_coherent
 
-        check_coherent(session_log)  # before anything is concluded from it
+        if check:  # before anything is concluded from it (False: a log made up on purpose)
+            check_coherent(session_log)
         self._by_key: dict[str, list[RecordedExperiment]] = {}
         for rec in session_log.experiments:
             if rec.experiment is not None and rec.trace is not None:

@@ -72,7 +72,10 @@ def small(tmp_path_factory, actuator):
                         "2026-01-01T00:00:00+00:00")
     meta.update({"numbers": [1, 2.5], "nested": {"a": None, "b": "text"}, "plain": "a string"})
     rec = SessionRecorder(path, "full", meta)
-    session = Session(runner, setup, recorders=[rec])
+    # The same session without the synthetic run, which no loop made: one that holds
+    # together, for replay --against (pilead_fmi.record.coherence).
+    coherent = SessionRecorder(folder / "coherent.mcap", "full", meta)
+    session = Session(runner, setup, recorders=[rec, coherent])
     session.note("before the first experiment")
     x0, ff = setup.x0, setup.u_ff
     session.run(Experiment(Controller.pi(300, 0.05), 0.009, 0.3, x0=x0, u_ff=ff, step="a"))
@@ -95,10 +98,11 @@ def small(tmp_path_factory, actuator):
     session.note("after the last experiment", logging.ERROR)
     result = {"completed": True, "value": 1.5}
     rec.close(result)
+    coherent.close(result)
     runs = session.runs + [synthetic]
     assert session.runs[1].trace.aborted  # the end stop stopped it
     return SimpleNamespace(path=path, runs=runs, notes=session.notes, meta=meta, setup=setup,
-                           result=result, folder=folder)
+                           result=result, folder=folder, coherent=folder / "coherent.mcap")
 
 
 @pytest.fixture(scope="module")
@@ -409,7 +413,7 @@ def test_replay_of_a_truncated_live_log_stops_where_the_log_ends(live, tmp_path,
 
 def test_log_runner_answers_by_specification(small):
     log = read_session(small.path)
-    lr = LogRunner(log)
+    lr = LogRunner(log, check=False)  # its synthetic run, made up, holds no loop together
     exp = small.runs[0].experiment
     seed = small.runs[0].trace.seed  # the synthetic run 3 has the same key, but no seed
     short = lr.run(dataclasses.replace(exp, duration=0.1, step="other"), 7, seed)
@@ -432,13 +436,13 @@ def test_log_runner_answers_by_specification(small):
 @pytest.mark.parametrize("version", [2, 3])
 def test_against_the_builtin_fmu_reproduces_its_log(small, fmus, tmp_path, capsys, version):
     out_json = tmp_path / "against.json"
-    code, out, err = run_cli(capsys, "replay", small.path, "--against",
+    code, out, err = run_cli(capsys, "replay", small.coherent, "--against",
                              fmus[("vcm_actuator", version)], "--json", out_json)
     assert code == 0, err
     data = json.loads(out_json.read_text())
     rows = data["experiments"]
-    assert [r["index"] for r in rows] == [0, 1, 2, 3]
-    for r in rows[:3]:  # the real runs, the aborted one included (the synthetic one is noise)
+    assert [r["index"] for r in rows] == [0, 1, 2]
+    for r in rows:  # the real runs, the aborted one included
         assert r["ticks"] == small.runs[r["index"]].trace.n == r["compared"]
         assert r["rms_error"] <= 1e-12 and r["peak_error"] <= 1e-12
     assert data["seed_parameter"] == "noise_seed" and data["disturbance"] == "F_d"
