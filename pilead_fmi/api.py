@@ -15,6 +15,7 @@ import contextlib
 import dataclasses
 import datetime as _dt
 import functools
+import logging
 import os
 import secrets
 import time
@@ -97,8 +98,9 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 *, command: Command = "tune", log: LogLevel = "full",
                 log_dir: str | os.PathLike = "logs",
                 session_id: str | None = None, plots: bool = True,
-                progress: bool | None = None, json_path: str | os.PathLike | None = None,
-                runner: Any = None, setup: PlantSetup | None = None,
+                progress: bool | str | None = None,
+                json_path: str | os.PathLike | None = None,
+                html: bool = True, runner: Any = None, setup: PlantSetup | None = None,
                 log_metadata: dict[str, Any] | None = None, isolate: bool = True,
                 fmu_timeout: float = FMU_TIMEOUT) -> SessionOutput:
     """Run a session: open the plant, run the procedure, record and report it.
@@ -128,6 +130,9 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         and a line per experiment elsewhere; False is silent.
     json_path : str or PathLike, optional
         Also write the result JSON here ("-": stdout).
+    html : bool
+        Write ``report.html`` in the session folder (:mod:`pilead_fmi.page`): the tables,
+        the figures, the decisions and the plant in one self-contained file.
     runner, setup : optional
         Run on this runner with this setup instead of opening ``plant`` (replay).
     log_metadata : dict, optional
@@ -196,6 +201,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         session.part_listeners.append(renderer.part_finished)
     error: BaseException | None = None
     unwritten: CannotFinish | None = None
+    meta: dict[str, Any] | None = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
         meta = log_metadata or metadata(plant, setup, settings, command, log, started)
@@ -241,11 +247,30 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 files += renderer.finish()
             else:
                 renderer.cancel()
+        if html:
+            with uninterrupted():
+                page = _page(folder, data, session, meta)
+            if page is not None:
+                files.append(page)
     if error is not None:
         raise error
     if unwritten is not None:
         raise unwritten
     return SessionOutput(data, result, session, folder, files, text_report(data))
+
+
+def _page(folder: Path, data: dict[str, Any], session: Session,
+          meta: dict[str, Any] | None) -> Path | None:
+    """report.html of the session; a failure to write it is a warning, never the
+    session's (its result and log are already written)."""
+    from .page import write_session_page
+
+    runs = {r.index: r.trace for r in session.runs}
+    try:
+        return write_session_page(folder, data, runs.get, meta)
+    except (OSError, ValueError) as exc:
+        logging.getLogger(__name__).warning("report.html was not written: %s", exc)
+        return None
 
 
 def _result(result: TuningResult, session: Session, setup: PlantSetup, plant: PlantSpec,

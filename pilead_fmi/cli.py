@@ -231,6 +231,8 @@ def _output_options(p: argparse.ArgumentParser, log: bool = True) -> None:
     g.add_argument("--json", metavar="PATH", help="also write the result JSON here ('-': stdout, "
                    "and no tables)")
     g.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    g.add_argument("--no-report", action="store_true",
+                   help="skip report.html (the session's page for a browser)")
     _quiet(g)
 
 
@@ -322,6 +324,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also time `batch --jobs 2` against `--jobs 1` on 4 default tunes")
 
     _export_parser(sub)
+
+    h = sub.add_parser("report", epilog=EPILOG, help="write a session's report.html",
+                       description="Write report.html for a session: its folder, its "
+                                   "result.json or its session.mcap (the interactive step "
+                                   "plots need a full log). One self-contained file: the "
+                                   "tables, the figures, the decisions, the plant.")
+    h.add_argument("session", metavar="SESSION")
+    h.add_argument("-o", "--out", metavar="PATH",
+                   help="where to write it (default: report.html in the session folder)")
 
     m = sub.add_parser("batch", epilog=EPILOG, help="run a TOML matrix of co-simulations",
                        description="Expand a scenario matrix and run every scenario in its own "
@@ -463,6 +474,7 @@ def cmd_session(args: argparse.Namespace) -> int:
         out = api.run_session(_plant_spec(args), _tuning_settings(args),
                               command=args.command, log=args.log, log_dir=args.log_dir,
                               plots=not args.no_plots, json_path=args.json,
+                              html=not args.no_report,
                               progress=False if args.quiet else None,
                               isolate=not args.in_process, fmu_timeout=args.fmu_timeout)
     if args.json != "-":
@@ -552,13 +564,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from .replay import main as replay_main
 
-    with _notes_shown_by_progress(not args.quiet and sys.stderr.isatty()):
+    with _notes_shown_by_progress(not args.quiet):
         return replay_main(args.log_file, against=args.fmu, input=args.input,
                            output=args.output, disturbance=args.disturbance,
                            params=dict(args.params or ()), permanent_band=args.permanent_band,
                            json=args.json, log=args.log, log_dir=args.log_dir,
                            plots=not args.no_plots, progress=False if args.quiet else None,
                            fmu_timeout=args.fmu_timeout)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .page import report_command
+
+    print(report_command(args.session, args.out))
+    return 0
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
@@ -585,7 +604,7 @@ def spelling(parser: argparse.ArgumentParser) -> Callable[[str], str]:
 
 COMMANDS = {"tune": cmd_session, "zn": cmd_session, "inspect": cmd_inspect,
             "build-fmu": cmd_build, "bench": cmd_bench, "replay": cmd_replay,
-            "batch": cmd_batch, "export": cmd_export}
+            "batch": cmd_batch, "export": cmd_export, "report": cmd_report}
 
 
 def _subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser:

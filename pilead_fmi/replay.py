@@ -38,15 +38,15 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
          disturbance: str | None = None, params: Mapping[str, float | bool] | None = None,
          permanent_band: tuple[float, float] | None = None, json: str | Path | None = None,
          log: LogLevel = "summary", log_dir: str | Path = "logs", plots: bool = True,
-         progress: bool | None = None, fmu_timeout: float | None = None) -> int:
+         progress: bool | str | None = None, fmu_timeout: float | None = None) -> int:
     """The ``replay`` command: print the report, write the files; returns the exit code
     (errors raise PileadError).
 
     ``against`` checks that FMU against the log (with its ``input``, ``output``,
     ``disturbance`` and ``params``); else the procedure runs again on the log, optionally
     with another ``permanent_band``. ``json`` also writes the result JSON there ("-":
-    stdout, and no tables). ``progress``: None shows a status line on a terminal only,
-    False nothing.
+    stdout, and no tables). ``progress``: None shows a status line on a terminal
+    (elsewhere the warnings only), False nothing.
     """
     if json is not None:
         from .outputs import check_writable
@@ -71,8 +71,8 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
         if json != "-":
             sys.stdout.write(model_fit_text(data))
         return 0
-    if progress is None:  # replay reads, it does not simulate: a status line on a terminal only
-        progress = sys.stderr.isatty()
+    if progress is None:  # replay reads, it does not simulate: a status line on a terminal,
+        progress = "warnings"  # elsewhere its warnings only, as tune writes them
     wired = next((n for n, v in (("input", input), ("output", output),
                                  ("disturbance", disturbance), ("params", params)) if v), None)
     if wired:
@@ -92,7 +92,7 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
 def replay(log: SessionLog, *, permanent_band: tuple[float, float] | None = None,
            analysis: dict[str, Any] | None = None, log_level: LogLevel = "summary",
            log_dir: str | Path = "logs", plots: bool = True,
-           json_path: str | Path | None = None, progress: bool | None = None
+           json_path: str | Path | None = None, progress: bool | str | None = None
            ) -> SessionOutput:
     """Run the log's procedure again on the log, no FMU: the log answers each experiment
     with the recorded trace of exactly that specification (:class:`~pilead_fmi.runners.

@@ -9,7 +9,16 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["bench_text", "plus_minus", "robustness_text", "table", "text_report", "units_of"]
+__all__ = ["bench_text", "one_line", "plus_minus", "robustness_text", "table", "text_report",
+           "units_of"]
+
+
+def one_line(text: str, width: int) -> str:
+    """``text`` on one line of at most ``width`` characters (cut with "..." where longer)."""
+    flat = " ".join(text.split())
+    if len(flat) <= width:
+        return flat
+    return flat[:max(width - 3, 0)].rstrip() + "..."
 
 
 def units_of(plant: dict[str, Any] | None) -> tuple[str, str]:
@@ -53,10 +62,11 @@ def text_report(data: dict[str, Any]) -> str:
         parts.append(f"loop gain k = Kp_bar = {data['Kp_bar']:.4g} {gain} "
                      f"({data['kp_bar_source']})")
     if "ti_search" in data:
-        rows = [(r["omega_pi"], r["omega_osc"], r["verdict"], r["growth"])
-                for r in data["ti_search"]]
+        rows = [(r["omega_pi"], r["omega_osc"] if r["verdict"] != "none" else None,
+                 r["verdict"], r["growth"]) for r in data["ti_search"]]
         parts.append(table(("omega_pi [rad/s]", "omega_osc [rad/s]", "verdict", "growth/cycle"),
-                           rows, "Table 1: step 1, integrator time (Kp = Kp_bar)"))
+                           rows, "Table 1: step 1, integrator time (Kp = Kp_bar; '-': no "
+                           "oscillation)"))
         parts.append(f"ultimate 1/Ti_bar = {data['omega_pi_bar']:.4g} rad/s, omega_gc_bar = "
                      f"{data['omega_gc_bar']:.4g} rad/s  ->  Ti = {data['Ti']:.4g} s (eq. 3.2)")
     if "kp_scan" in data:
@@ -73,8 +83,10 @@ def text_report(data: dict[str, Any]) -> str:
         z = data["zn"]
         parts.append(f"Ziegler-Nichols: Ku = {z['Ku']:.4g} {gain}, Tu = {z['Tu']:.4g} s")
     if data.get("controllers"):
-        parts.append("\n".join(["Controllers:"] + [f"  {v['equation']}"
-                                                   for v in data["controllers"].values()]))
+        named = data["controllers"]
+        pad = max(len(n) for n in named) + 1
+        parts.append("\n".join(["Controllers:"] + [f"  {n + ':':<{pad}} {v['equation']}"
+                                                   for n, v in named.items()]))
     if data.get("evaluation"):
         step_rows, u_rows = [], []
         for e in data["evaluation"]:
@@ -153,9 +165,15 @@ def verdicts_text(data: dict[str, Any]) -> str:
 
 
 def plus_minus(value: float | None, sd: float | None, digits: int = 3) -> str:
+    """``value +- sd`` to ``digits`` digits; the value alone where ``sd`` is below half
+    its last digit (a deviation the shown digits do not reach says nothing)."""
     if value is None:
         return "-"
-    return f"{value:.{digits}g}" + (f" +- {sd:.2g}" if sd is not None else "")
+    text = f"{value:.{digits}g}"
+    if sd is None or not math.isfinite(sd) or value == 0:
+        return text
+    last = 10 ** (math.floor(math.log10(abs(value))) - digits + 1)
+    return text if sd < 0.5 * last else f"{text} +- {sd:.2g}"
 
 
 def robustness_text(data: dict[str, Any]) -> str:
@@ -170,8 +188,10 @@ def robustness_text(data: dict[str, Any]) -> str:
     out = [table(("loop", "pm [deg]", "gm [dB]", "Ms", "delay margin [s]", "omega_c [rad/s]",
                   "phi_m(M) [deg]", "points", "distortion [%]"), rows,
                  "Robustness, measured: a multisine w added to u at the operating point, "
-                 "L = 1/S - 1 from S = U/W\n(+- one standard deviation from noise and "
-                 "distortion; phi_m(M): the paper's estimate from the overshoot, eqs. 3.4-3.5)")]
+                 "L = 1/S - 1 from S = U/W\n(+-: one standard deviation of the estimate "
+                 "from the sensor noise and the plant's distortion at this amplitude, shown "
+                 "where it reaches the digits;\nnot the spread over amplitudes or operating "
+                 "points; phi_m(M): the paper's estimate from the overshoot, eqs. 3.4-3.5)")]
     U, _ = units_of(data.get("plant"))
     out.append("excitation: " + ", ".join(f"{n} {m['amplitude']:.3g} {U} a tone" for n, m in
                                           rob.items())

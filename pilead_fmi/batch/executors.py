@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ..errors import CannotFinish, InputError
+from ..text import one_line
 from .matrix import ScenarioSpec
 from .scenario import error_summary, materialize, worker
 from .slots import POOL, RemoteError, SlotDied, SlotTimeout, close_slots
@@ -248,13 +249,17 @@ class DaskExecutor:
 
 
 class BatchProgress:
-    """One status line on a terminal: done, failed, running, and the time left. Silent
-    when the stream is not a terminal (CI logs get the final line only)."""
+    """One status line on a terminal: done, failed, running, and the time left. Off a
+    terminal (a CI log, a pipe) a line per scenario as it starts and as it ends, with its
+    status, verdicts and the reason it failed, so that a CI log never looks hung.
+    ``enabled=False`` is silent."""
 
     def __init__(self, total: int, slots: int, stream: Any = sys.stderr,
                  enabled: bool | None = None):
         self.total, self.slots, self.stream = total, slots, stream
-        self.enabled = stream.isatty() if enabled is None else enabled
+        tty = stream.isatty()
+        self.lines = enabled is not False and not tty
+        self.enabled = tty if enabled is None else (enabled and tty)
         self.start = time.monotonic()
         self.done = self.failed = self.errors = self._running = 0
         self._exact = False
@@ -268,6 +273,7 @@ class BatchProgress:
         with self._lock:
             self._exact = True
             self._running += 1
+        self._say(f"started {spec.id}")
         self._show()
 
     def finished(self, summary: Mapping[str, Any]) -> None:
@@ -276,7 +282,21 @@ class BatchProgress:
             self._running = max(0, self._running - 1)
             self.failed += summary["status"] == "fail"
             self.errors += summary["status"] == "error"
+        verdicts = ", ".join(f"{k} {v}" for k, v in (summary.get("verdicts") or {}).items())
+        why = summary.get("reason")
+        self._say(f"{summary['status']} {summary.get('id', '?')}"
+                  + (f" ({verdicts})" if verdicts else "")
+                  + (f": {one_line(str(why), 160)}" if why else "")
+                  + f" [{self.done}/{self.total} done]")
         self._show()
+
+    def _say(self, text: str) -> None:
+        """Off a terminal: one line, written at once."""
+        if not self.lines:
+            return
+        with self._lock:
+            self.stream.write(f"[{time.monotonic() - self.start:6.1f} s] batch: {text}\n")
+            self.stream.flush()
 
     def line(self) -> str:
         elapsed = time.monotonic() - self.start

@@ -1,5 +1,6 @@
 """The reports of a batch, for people and for CI: summary.json, summary.csv, summary.md
-(also appended to ``$GITHUB_STEP_SUMMARY``) and junit.xml (GitLab and GitHub test reports).
+(also appended to ``$GITHUB_STEP_SUMMARY``), junit.xml (GitLab and GitHub test reports)
+and report.html (a row per scenario, linked to its session's report.html).
 
 All of them are written from the batch summary alone (:func:`batch_summary`), which holds
 every scenario's summary in matrix order.
@@ -51,7 +52,10 @@ def batch_summary(matrix: Matrix, summaries: Sequence[dict[str, Any]], started: 
             "scenarios": ordered}
 
 
-VALUE_COLUMNS = ("Ti", "Kp", "M", "phi_m_deg", "tau", "Ku", "Tu", "experiments")
+VALUE_COLUMNS = ("Ti", "Kp", "M", "phi_m_deg", "tau", "Ku", "Tu", "experiments",
+                 "pi_pm_deg", "pi_gm_db", "pi_ms", "lead_pm_deg", "lead_gm_db", "lead_ms",
+                 "pid_pm_deg", "pid_gm_db", "pid_ms")
+"""The summary's values in summary.csv: the tuned numbers and the measured margins."""
 
 BENCH_COLUMNS = ("plant_seconds", "pm_deg", "ms", "overshoot", "verdict")
 """The columns of each bench method (``--baselines``) in summary.csv and summary.md."""
@@ -72,7 +76,7 @@ def write_csv(report: Mapping[str, Any], path: Path) -> None:
     methods = list(dict.fromkeys(m for s in scen for m in s.get("bench") or {}))
     bench = [(m, k) for m in methods for k in BENCH_COLUMNS]
     head = ["id", "status", "error_kind", "procedure", "plant", "seed",
-            *(f"axis.{a}" for a in axes), *VALUE_COLUMNS,
+            *(f"axis.{a}" for a in axes), *VALUE_COLUMNS, "verdicts", "recommended",
             *(f"bench.{m}.{k}" for m, k in bench), "criteria_passed",
             "criteria_total", "reason", "wall_time", "folder"]
     buf = io.StringIO()
@@ -83,10 +87,16 @@ def write_csv(report: Mapping[str, Any], path: Path) -> None:
         w.writerow([s["id"], s["status"], s["error_kind"] or "", s["procedure"], s["plant"],
                     s["seed"], *(_cell(s["axes"].get(a)) for a in axes),
                     *(_cell(s["values"].get(k)) for k in VALUE_COLUMNS),
+                    _verdicts(s), _cell(s.get("recommended")),
                     *(_cell(((s.get("bench") or {}).get(m) or {}).get(k)) for m, k in bench),
                     sum(c["passed"] for c in crit), len(crit), s["reason"] or "",
                     f"{s['wall_time']:.3f}", s["folder"]])
     path.write_text(buf.getvalue())
+
+
+def _verdicts(s: Mapping[str, Any]) -> str:
+    """A scenario's verdicts as ``PI ok; PI-Lead fragile`` (empty where none)."""
+    return "; ".join(f"{k} {v}" for k, v in (s.get("verdicts") or {}).items())
 
 
 STATUS_MARK = {"pass": "✅ pass", "fail": "❌ fail", "error": "💥 error"}
@@ -123,8 +133,9 @@ def markdown(report: Mapping[str, Any]) -> str:
              f"**{c['scenarios']} scenarios: {c['passed']} passed, {c['failed']} failed, "
              f"{c['errors']} errors** (exit {report['exit_code']}; {report['wall_time']:.1f} s "
              f"on {report['executor']}, {report['slots']} slots)", "",
-             f"| scenario | status | Ti [s] | Kp{head} | M [%] | Ku{head} | criteria | note |",
-             "|---|---|---:|---:|---:|---:|---|---|"]
+             f"| scenario | status | Ti [s] | Kp{head} | M [%] | Ku{head} | pm PI / PI-Lead "
+             "[deg] | Ms PI / PI-Lead | verdicts | criteria | note |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---|---|---|"]
     for s in report["scenarios"]:
         v, crit = s["values"], s["criteria"]
         status = STATUS_MARK[s["status"]] + (f" ({s['error_kind']})" if s["error_kind"] else "")
@@ -132,7 +143,10 @@ def markdown(report: Mapping[str, Any]) -> str:
         unit = None if head else s.get("gain_unit")
         lines.append(f"| {esc(s['id'])} | {status} | {esc(_fmt(v.get('Ti')))} | "
                      f"{esc(_fmt(v.get('Kp'), unit))} | {esc(_fmt(v.get('M')))} | "
-                     f"{esc(_fmt(v.get('Ku'), unit))} | {ok} | {esc(s['reason'] or '')} |")
+                     f"{esc(_fmt(v.get('Ku'), unit))} | "
+                     f"{esc(_pair(v.get('pi_pm_deg'), v.get('lead_pm_deg'), '.3g'))} | "
+                     f"{esc(_pair(v.get('pi_ms'), v.get('lead_ms'), '.3g'))} | "
+                     f"{esc(_verdicts(s))} | {ok} | {esc(s['reason'] or '')} |")
     lines += _bench_markdown(report["scenarios"], esc)
     bad = [s for s in report["scenarios"] if s["status"] != "pass"]
     if bad:
@@ -142,6 +156,12 @@ def markdown(report: Mapping[str, Any]) -> str:
             lines += [f"  - ❌ {x['message']}" for x in s["criteria"] if not x["passed"]]
         lines += ["", "</details>"]
     return "\n".join(lines) + "\n"
+
+
+def _pair(a: Any, b: Any, form: str) -> str:
+    if a is None and b is None:
+        return ""
+    return " / ".join("-" if v is None else format(v, form) for v in (a, b))
 
 
 def _fmt(v: Any, unit: str | None = None) -> str:
@@ -207,7 +227,8 @@ def write_reports(report: Mapping[str, Any], out: Path) -> list[Path]:
     """summary.json, summary.csv, summary.md (also appended to $GITHUB_STEP_SUMMARY) and
     junit.xml in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    files = [out / n for n in ("summary.json", "summary.csv", "summary.md", "junit.xml")]
+    files = [out / n for n in ("summary.json", "summary.csv", "summary.md", "junit.xml",
+                               "report.html")]
     tmp = files[0].with_suffix(".json.tmp")
     tmp.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
     os.replace(tmp, files[0])
@@ -215,6 +236,9 @@ def write_reports(report: Mapping[str, Any], out: Path) -> list[Path]:
     md = markdown(report)
     files[2].write_text(md)
     junit(report).write(files[3], encoding="UTF-8", xml_declaration=True)
+    from ..page import batch_page  # light: neither numpy nor matplotlib
+
+    files[4].write_text(batch_page(report, out), encoding="utf-8")
     step = os.environ.get("GITHUB_STEP_SUMMARY")
     if step:
         with open(step, "a", encoding="utf-8") as f:

@@ -41,8 +41,12 @@ crash the faulthandler's traceback), in the scenario's folder; removed when empt
 
 HEADLINE = (("Ti", ("Ti",)), ("Kp", ("Kp",)), ("M", ("M",)), ("phi_m_deg", ("phi_m_deg",)),
             ("tau", ("lead", "tau")), ("Ku", ("zn", "Ku")), ("Tu", ("zn", "Tu")),
-            ("experiments", ("experiments",)), ("ticks", ("ticks",)))
-"""The numbers of a result that every summary carries (name, path in the result JSON)."""
+            ("experiments", ("experiments",)), ("ticks", ("ticks",)),
+            *((f"{key}_{field}", ("robustness", loop, field))
+              for key, loop in (("pi", "PI"), ("lead", "PI-Lead"), ("pid", "PID"))
+              for field in ("pm_deg", "gm_db", "ms")))
+"""The numbers of a result that every summary carries (name, path in the result JSON):
+the tuned values, and the measured margins of each loop (``pi_pm_deg``, ``lead_ms``, ...)."""
 
 BENCH_VALUES = ("plant_seconds", "pm_deg", "gm_db", "ms", "overshoot", "load_iae_ratio",
                 "u_noise_ratio", "verdict")
@@ -62,7 +66,8 @@ def base_summary(spec: ScenarioSpec) -> dict[str, Any]:
     return {"id": spec.id, "index": spec.index, "status": "error", "error_kind": None,
             "reason": None, "procedure": spec.procedure, "plant": spec.plant_label,
             "seed": spec.seed, "log": spec.log, "axes": dict(spec.axes), "criteria": [],
-            "values": {}, "completed": False, "folder": spec.id, "result_json": None,
+            "values": {}, "verdicts": {}, "recommended": None, "completed": False,
+            "folder": spec.id, "result_json": None,
             "gain_unit": None, "log_file": None, "stderr_log": None, "stderr_tail": None,
             "wall_time": 0.0,
             "worker": worker(), "process": None}
@@ -108,6 +113,13 @@ def _add_result(summary: dict[str, Any], result: Mapping[str, Any]) -> None:
     summary["values"] = {name: _dig(result, path) for name, path in HEADLINE
                          if _dig(result, path) is not None}
     summary["completed"] = bool(result.get("completed"))
+    verdicts = result.get("verdicts")
+    if isinstance(verdicts, Mapping):  # the verdict on each controller, where judged
+        summary["verdicts"] = {k: v.get("verdict") if isinstance(v, Mapping) else v
+                               for k, v in verdicts.items()}
+    rec = result.get("recommended")
+    if rec is not None:
+        summary["recommended"] = rec.get("controller") if isinstance(rec, Mapping) else rec
     summary["gain_unit"] = "/".join(units_of(result.get("plant")))
     if result.get("bench"):  # the methods of --baselines: their table's numbers
         summary["bench"] = {name: {k: row.get(k) for k in BENCH_VALUES}
