@@ -66,6 +66,21 @@ class SessionOutput:
     files: list[Path]
     text: str
 
+    def __repr__(self) -> str:
+        """One line: a session's objects hold every tick of it (a 200,000-character dump)."""
+        r = self.result
+        what = ", ".join(f"{k} {r[k]:.4g}" for k in ("Ti", "Kp", "M") if isinstance(
+            r.get(k), float))
+        state = "completed" if r.get("completed") else "not completed"
+        return (f"<SessionOutput {self.folder or 'no folder'}: {r.get('experiments', 0)} "
+                f"experiments, {state}{'; ' + what if what else ''}>")
+
+    def _repr_html_(self) -> str:
+        """In a notebook: the headline, the verdicts, the paper's table and the figures."""
+        from .page import notebook_html
+
+        return notebook_html(self.result, self.folder)
+
 
 def new_session_id(kind: str = "tune") -> str:
     """A session folder's name: the wall-clock start, the command, 4 random hex digits."""
@@ -100,7 +115,9 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 session_id: str | None = None, plots: bool = True,
                 progress: bool | str | None = None,
                 json_path: str | os.PathLike | None = None,
-                html: bool = True, runner: Any = None, setup: PlantSetup | None = None,
+                html: bool = True, follow: bool = False,
+                figures: str | tuple[str, ...] = "png",
+                dpi: float = 110, runner: Any = None, setup: PlantSetup | None = None,
                 log_metadata: dict[str, Any] | None = None, isolate: bool = True,
                 fmu_timeout: float = FMU_TIMEOUT) -> SessionOutput:
     """Run a session: open the plant, run the procedure, record and report it.
@@ -130,6 +147,15 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         and a line per experiment elsewhere; False is silent.
     json_path : str or PathLike, optional
         Also write the result JSON here ("-": stdout).
+    follow : bool
+        The comparison follows the tuning step (:func:`~pilead_fmi.tuning.settings.
+        follow_axis`): its positions at the paper's proportions of ``x_ref - x0`` instead of
+        ``settings.compare_steps`` and ``compare_x_ref`` (the command line's choice where
+        neither is given but ``--x-ref`` is).
+    figures : str or tuple of str
+        The figures' formats: png, svg, pdf, or several ("png,svg").
+    dpi : float
+        The PNGs' resolution.
     html : bool
         Write ``report.html`` in the session folder (:mod:`pilead_fmi.page`): the tables,
         the figures, the decisions and the plant in one self-contained file.
@@ -164,10 +190,21 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     if json_path is not None:
         outputs.check_writable(json_path)
     outputs.check_folder(log_dir, "log_dir")
+    if plots:
+        from .figures import check_formats
+
+        formats = check_formats(figures, dpi)
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
     sid = session_id or new_session_id(command)
     folder = Path(log_dir) / sid
+    if follow:  # the travel is sized for the positions the comparison will take
+        from .tuning.settings import follow_axis
+
+        guess = follow_axis(settings, plant.x0 or 0.0)
+        references = (*settings.references, *guess.references)
+    else:
+        references = settings.references
     result = TuningResult(settings)  # filled as the procedure goes
     renderer = None
     own_runner = runner is None
@@ -176,14 +213,13 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
             from .figures import Renderer
 
             folder.mkdir(parents=True, exist_ok=True)
-            renderer = Renderer(result, folder)
+            renderer = Renderer(result, folder, formats=formats, dpi=dpi)
         if own_runner:
             if isolate:
-                runner = ChildRunner(plant, references=settings.references,
-                                     fmu_timeout=fmu_timeout)
+                runner = ChildRunner(plant, references=references, fmu_timeout=fmu_timeout)
                 setup = runner.setup
             else:
-                runner, setup = open_plant(plant, references=settings.references)
+                runner, setup = open_plant(plant, references=references)
     except BaseException:  # the plant did not open: no session, and no folder of one
         if renderer is not None:
             renderer.cancel()
@@ -191,18 +227,26 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 folder.rmdir()
         raise
     assert setup is not None
+    followed = None
+    if follow:
+        from .tuning.settings import follow_axis
+
+        followed = settings = follow_axis(settings, setup.x0)
+        result.settings = settings
     files: list[Path] = []
     recorders: list[Any] = []
     prog = TerminalProgress(enabled=progress, unit=setup.units.get("output", "m"))
+    shown = _NotesShown(prog)
     recorder = None
     session = Session(runner, setup, settings.analysis, settings.seed, recorders, prog)
     if renderer is not None:
-        renderer.units = setup.units
+        renderer.units = {**setup.units, "u_range": setup.u_range}  # u axes draw the range
         session.part_listeners.append(renderer.part_finished)
     error: BaseException | None = None
     unwritten: CannotFinish | None = None
     meta: dict[str, Any] | None = None
     try:
+        shown.__enter__()
         folder.mkdir(parents=True, exist_ok=True)
         meta = log_metadata or metadata(plant, setup, settings, command, log, started)
         if log != "off":
@@ -216,6 +260,13 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         check(session, settings, press=command != "zn")
         for message in setup.notes:  # what opening the plant found
             session.note(message)
+        if followed is not None:
+            Y = setup.units.get("output", "m")
+            session.note(f"the comparison follows the tuning step of {settings.x_ref - setup.x0:g}"
+                         f" {Y}: steps to {', '.join(f'{x:g}' for x in followed.compare_steps)}"
+                         f" {Y}, Figs. 9-10 and the margins at {followed.compare_x_ref:g} {Y} "
+                         "(the paper's proportions; --compare-steps and --compare-x-ref set "
+                         "them)")
         procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
                       "zn": zn_only}
         procedures[command](session, settings, result=result)
@@ -223,6 +274,7 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         error = exc
     finally:
         prog.close()
+        shown.__exit__(None, None, None)
         data = _result(result, session, setup, plant, sid, started, t0, error)
         # A second Ctrl-C (or a SIGTERM) must not cut the result or the log's footer.
         with uninterrupted():
@@ -259,6 +311,28 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
     return SessionOutput(data, result, session, folder, files, text_report(data))
 
 
+class _NotesShown(logging.Filter):
+    """While the progress display shows the session's notes (a notebook's stderr, a
+    terminal), the session's logger does not pass them on as well: said once."""
+
+    def __init__(self, prog: TerminalProgress):
+        super().__init__()
+        self.prog = prog
+        self.logger = logging.getLogger("pilead_fmi.session")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if self.prog.warnings_only:
+            return record.levelno < logging.WARNING
+        return False
+
+    def __enter__(self) -> None:
+        if self.prog.enabled:
+            self.logger.addFilter(self)
+
+    def __exit__(self, *exc: Any) -> None:
+        self.logger.removeFilter(self)
+
+
 def _page(folder: Path, data: dict[str, Any], session: Session,
           meta: dict[str, Any] | None) -> Path | None:
     """report.html of the session; a failure to write it is a warning, never the
@@ -268,7 +342,7 @@ def _page(folder: Path, data: dict[str, Any], session: Session,
     runs = {r.index: r.trace for r in session.runs}
     try:
         return write_session_page(folder, data, runs.get, meta)
-    except (OSError, ValueError) as exc:
+    except Exception as exc:  # the page must never cost the session its own error
         logging.getLogger(__name__).warning("report.html was not written: %s", exc)
         return None
 

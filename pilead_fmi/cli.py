@@ -189,6 +189,16 @@ def _tuning_options(p: argparse.ArgumentParser, steps: bool = True) -> None:
         g.add_argument("--kp-scan", choices=KP_SCANS,
                        help="step 2 stops scanning down once the choice is certain (auto, "
                             "default) or scans the whole of Fig. 7 (full)")
+        g.add_argument("--overshoot-target", type=float, metavar="M",
+                       help="the overshoot step 2 aims at, in %% (default 35, eq. 3.3a)")
+        g.add_argument("--overshoot-band", type=_pair, metavar="LO,HI",
+                       help="the overshoot band of step 2, in %% (default 30,40)")
+        g.add_argument("--alpha", type=float,
+                       help="the Lead's alpha of eq. (3.7): its zero over its pole "
+                            "(default 0.1)")
+        g.add_argument("--lead-decades", type=float, metavar="D",
+                       help="where the Lead's zero goes: tau = Ti / 10^(D - 0.5), decades "
+                            "above 1/Ti (default 1.5, tau = Ti/10)")
     g.add_argument("--x-ref", type=float, metavar="X",
                    help="the reference position x_ref of the tuning runs, absolute: each step "
                         "goes from the rest position x0 to it (default 0.009 m)")
@@ -201,6 +211,8 @@ def _tuning_options(p: argparse.ArgumentParser, steps: bool = True) -> None:
     g.add_argument("--compare-x-ref", type=float, metavar="X",
                    help="the reference position of Figs. 9 and 10 and of the robustness runs "
                         "(default 0.01 m)")
+    g.add_argument("--pid-filter-hz", type=float, metavar="HZ",
+                   help="the ZN-PID's Butterworth filter of the derivative (default 1000 Hz)")
     g.add_argument("--seed", type=int, help="session seed of the sensor noise (default 0; on "
                    "an FMU file it goes to --seed-param)")
     g.add_argument("--disturbance-force", type=float, metavar="F",
@@ -224,13 +236,22 @@ def _tuning_options(p: argparse.ArgumentParser, steps: bool = True) -> None:
 def _output_options(p: argparse.ArgumentParser, log: bool = True) -> None:
     g = p.add_argument_group("output")
     if log:
-        g.add_argument("--log", choices=LOG_LEVELS, default="full",
+        g.add_argument("--config", metavar="FILE.toml",
+                       help="the plant and settings from a file with the fields of a batch "
+                            "matrix's [scenario] (its checks, its errors with the line); the "
+                            "options given here override it")
+        g.add_argument("--log", choices=LOG_LEVELS,
                        help="MCAP session log: every tick (full, default), experiments and "
                             "decisions only (summary), or none")
     g.add_argument("--log-dir", default="logs", help="folder of the session folders (logs)")
     g.add_argument("--json", metavar="PATH", help="also write the result JSON here ('-': stdout, "
                    "and no tables)")
     g.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    g.add_argument("--figures", default="png", metavar="FORMAT",
+                   help="the figures' files: png (default), svg or pdf, or several "
+                        "comma-separated (png,svg)")
+    g.add_argument("--dpi", type=float, default=110.0,
+                   help="the PNGs' resolution in dots per inch (default 110; 300 for print)")
     g.add_argument("--no-report", action="store_true",
                    help="skip report.html (the session's page for a browser)")
     _quiet(g)
@@ -298,8 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("inspect", epilog=EPILOG, help="show an FMU's interface and variables",
                        description="FMI version, token or GUID, interfaces, inputs, outputs and "
-                                   "parameters with units, start, min and max.")
-    i.add_argument("fmu", metavar="FMU")
+                                   "parameters with units, start, min, max and description.")
+    i.add_argument("fmu", metavar="FMU", help="an FMU file, or a built-in plant by name "
+                   "(vcm_actuator, linear_servo)")
     i.add_argument("--json", action="store_true", help="print JSON")
 
     b = sub.add_parser("build-fmu", epilog=EPILOG, help="build the built-in FMUs from C source",
@@ -424,7 +446,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 TUNING_OPTIONS = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref",
                   "zn_x_ref", "compare_steps", "compare_x_ref", "seed", "disturbance_force",
-                  "robustness", "baselines")
+                  "robustness", "baselines", "overshoot_target", "overshoot_band", "alpha",
+                  "lead_decades", "pid_filter_hz")
 """The TuningSettings fields that are options of tune and zn (dest = field)."""
 
 
@@ -432,17 +455,25 @@ def _given(args: argparse.Namespace, names: Sequence[str]) -> dict[str, Any]:
     return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
 
 
-def _tuning_settings(args: argparse.Namespace) -> Any:
+def _tuning_settings(args: argparse.Namespace, config: Any = None) -> Any:
     from .api import settings_from
 
-    analysis = {"permanent_band": args.permanent_band} if args.permanent_band else None
-    return settings_from(_given(args, TUNING_OPTIONS), analysis)
+    analysis = dict(config.analysis) if config else {}
+    if args.permanent_band:
+        analysis["permanent_band"] = args.permanent_band
+    options = {**(config.settings if config else {}), **_given(args, TUNING_OPTIONS)}
+    return settings_from(options, analysis or None)
 
 
-def _plant_spec(args: argparse.Namespace) -> Any:
+def _plant_spec(args: argparse.Namespace, config: Any = None) -> Any:
     from .wiring import PlantSpec
 
-    return PlantSpec(**_given(args, [f.name for f in dataclasses.fields(PlantSpec)]))
+    given = _given(args, [f.name for f in dataclasses.fields(PlantSpec)])
+    plant = dict(config.plant) if config else {}
+    if "fmu" in given or "model" in given:  # the command line's plant replaces the file's
+        plant.pop("fmu", None)
+        plant.pop("model", None)
+    return PlantSpec(**{**plant, **given})
 
 
 def _not_a_session_note(record: logging.LogRecord) -> bool:
@@ -470,11 +501,25 @@ def cmd_session(args: argparse.Namespace) -> int:
         prestart()
     from . import api
 
+    config = None
+    if getattr(args, "config", None):
+        from .config import load_config
+
+        config = load_config(args.config)
+    command = args.command
+    if config is not None and command == "tune":
+        command = config.command  # the file's procedure: both, pilead or zn
+    log = args.log or (config.log if config else None) or "full"
+    settings = _tuning_settings(args, config)
+    given = {**(config.settings if config else {}), **_given(args, TUNING_OPTIONS)}
+    # A tuning step of the user's own, and no comparison: the comparison follows it.
+    follow = "x_ref" in given and not {"compare_steps", "compare_x_ref"} & set(given)
+    plots = not args.no_plots and (config is None or config.plots is not False)
     with _notes_shown_by_progress(not args.quiet):
-        out = api.run_session(_plant_spec(args), _tuning_settings(args),
-                              command=args.command, log=args.log, log_dir=args.log_dir,
-                              plots=not args.no_plots, json_path=args.json,
-                              html=not args.no_report,
+        out = api.run_session(_plant_spec(args, config), settings, follow=follow,
+                              command=command, log=log, log_dir=args.log_dir,
+                              plots=plots, json_path=args.json,
+                              html=not args.no_report, figures=args.figures, dpi=args.dpi,
                               progress=False if args.quiet else None,
                               isolate=not args.in_process, fmu_timeout=args.fmu_timeout)
     if args.json != "-":
@@ -509,7 +554,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     from .plant import inspect_fmu
     from .text import table
 
-    info = inspect_fmu(args.fmu)
+    info = inspect_fmu(_fmu_or_builtin(args.fmu))
     data = info.to_json()
     if args.json:
         print(json.dumps(data, indent=2, allow_nan=False))
@@ -535,8 +580,22 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             columns += ("dimensions",)
             rows = [(*r, " x ".join(str(d) for d in v.dimensions) or None)
                     for r, v in zip(rows, vs, strict=True)]
+        if any(v.description for v in vs):  # what tells a user how to wire it
+            columns += ("description",)
+            rows = [(*r, v.description or "") for r, v in zip(rows, vs, strict=True)]
         print(table(columns, rows, f"{causality}s:"))
     return 0
+
+
+def _fmu_or_builtin(name: str) -> str:
+    """An FMU's path, or a built-in plant's name (its FMI 2.0 FMU, built where needed)."""
+    from .builtin import MODELS
+
+    if name in MODELS and not os.path.exists(name):
+        from .build import build_fmu
+
+        return str(build_fmu(name, 2).path)
+    return name
 
 
 def cmd_build(args: argparse.Namespace) -> int:

@@ -49,20 +49,60 @@ def _label(run: Run) -> str:
     return f"{c.kind}, Kp = {c.Kp:.4g}, Ti = {c.Ti:.4g} s"
 
 
-def plots(result: TuningResult, folder: Path,
-          units: Mapping[str, str] | None = None) -> list[Path]:
-    """The PNGs of :func:`figures` in ``folder``; their paths."""
+FORMATS = ("png", "svg", "pdf")
+"""The files a figure can be written as (``--figures``): PNG at ``--dpi``, or vector."""
+
+DPI = 110
+"""The PNGs' resolution by default: a figure of 8 in fills a screen's width."""
+
+
+def file_name(name: str, fmt: str = "png") -> str:
+    """A figure's file in a format: ``fig7_overshoot.png`` as ``fig7_overshoot.svg``."""
+    return f"{Path(name).stem}.{fmt}"
+
+
+def check_formats(formats: Any, dpi: Any = DPI) -> tuple[str, ...]:
+    """The figure formats asked for (a name or several, comma-separated), each one of
+    :data:`FORMATS`, and a dpi that is a positive number; InputError otherwise."""
+    from .errors import InputError
+
+    names = formats.split(",") if isinstance(formats, str) else list(formats)
+    names = [n.strip().lower() for n in names if n.strip()]
+    bad = [n for n in names if n not in FORMATS]
+    if bad or not names:
+        raise InputError(f"{','.join(bad) or repr(formats)}: use png, svg or pdf (several "
+                         "comma-separated: png,svg)", "figures")
+    if isinstance(dpi, bool) or not isinstance(dpi, int | float) or not 10 <= dpi <= 1200:
+        raise InputError(f"{dpi!r}: give a resolution of 10 to 1200 dots per inch", "dpi")
+    return tuple(dict.fromkeys(names))
+
+
+def save(fig: Any, folder: Path, name: str, formats: tuple[str, ...] = ("png",),
+         dpi: float = DPI) -> list[Path]:
+    """A figure in each format (PNG at ``dpi``); the files written."""
     out = []
-    for name, fig in figures(result, units).items():
-        fig.savefig(folder / name, dpi=110)
-        out.append(folder / name)
+    for fmt in formats:
+        path = folder / file_name(name, fmt)
+        fig.savefig(path, dpi=dpi if fmt == "png" else "figure",
+                    **({"metadata": {"Date": None}} if fmt == "svg" else {}))
+        out.append(path)
     return out
 
 
-def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dict[str, Any]:
+def plots(result: TuningResult, folder: Path, units: Mapping[str, Any] | None = None,
+          formats: tuple[str, ...] = ("png",), dpi: float = DPI) -> list[Path]:
+    """The files of :func:`figures` in ``folder``, in each of ``formats``; their paths."""
+    out = []
+    for name, fig in figures(result, units).items():
+        out += save(fig, folder, name, formats, dpi)
+    return out
+
+
+def figures(result: TuningResult, units: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Figures that match the paper's Figs. 6-10 in content, and Fig. 11 of the measured
     margins, by file name, in the plant's ``units`` (those of ``PlantSetup.units``; m, V
-    and N where not given): those the result holds the data of.
+    and N where not given; a ``u_range`` there is the drive's range, drawn on every u
+    axis): those the result holds the data of.
 
     Each is a Figure of its own drawn by Agg (:func:`figure`): pyplot's state, and with it
     a notebook's backend and figures, is never touched.
@@ -75,19 +115,59 @@ def figures(result: TuningResult, units: Mapping[str, str] | None = None) -> dic
     return out
 
 
-def _finished(fig: Any, fontsize: int = 8, ncol: int = 1) -> Any:
-    """The figure with a grid on every axes, the legend on the first, the layout tight."""
-    fig.axes[0].legend(fontsize=fontsize, ncol=ncol)
+COLOURS = {"PI": "C0", "PI-Lead": "C1", "PID": "C2"}
+"""One colour per controller, in every figure (and in report.html)."""
+
+
+def _finished(fig: Any, fontsize: int = 8, ncol: int = 1, outside: bool = False) -> Any:
+    """The figure with a grid on every axes, the legend on the first (where matplotlib
+    finds it covers the least data, or ``outside`` below the figure), the layout tight."""
+    if outside:
+        handles, labels = fig.axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, fontsize=fontsize, ncol=ncol, loc="lower center",
+                   frameon=False)
+        fig.tight_layout(rect=(0, 0.04 + 0.03 * math.ceil(len(labels) / ncol), 1, 1))
+    else:
+        fig.axes[0].legend(fontsize=fontsize, ncol=ncol, loc="best")
     for ax in fig.axes:
         ax.grid(alpha=0.3)
-    fig.tight_layout()
+    if not outside:
+        fig.tight_layout()
     # The layout is done: without an engine left on the figure, savefig draws it once
     # (with tight_layout's placeholder it lays the figure out in a draw of its own first).
     fig.set_layout_engine(None)
     return fig
 
 
-def fig6(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
+def _dynamics(runs: list[Run], spare: float = 2.5) -> float | None:
+    """Where the dynamics of these step responses end: the step plus ``spare`` times the
+    slowest 5 % settling time (None where one did not settle: the whole run then)."""
+    settle = [r.response.settling_time_5 for r in runs]
+    if not runs or any(t is None for t in settle):
+        return None
+    step = max(r.experiment.step_time for r in runs)
+    end = step + spare * max(settle)
+    return end if end < max(r.trace.t[-1] for r in runs) else None
+
+
+def _on_dynamics(ax: Any, runs: list[Run]) -> None:
+    end = _dynamics(runs)
+    if end is not None:
+        ax.set_xlim(0, end)
+
+
+def _drive_range(ax: Any, units: Mapping[str, Any] | None, U: str) -> None:
+    """The drive's range as dotted lines on a u axis, where known."""
+    u_range = (units or {}).get("u_range")
+    if not u_range:
+        return
+    for i, v in enumerate(u_range):
+        ax.axhline(v, color="r", ls=":", lw=0.8,
+                   label=f"drive's range [{u_range[0]:g}, {u_range[1]:g}] {U}" if not i else None)
+    ax.legend(fontsize=7, loc="best")
+
+
+def fig6(result: TuningResult, units: Mapping[str, Any] | None = None) -> Any:
     """Fig. 6: the PI step responses of step 1, the first and the penultimate Ti."""
     U, Y = units_of({"units": units})
     if result.ti_search and result.ti_search.runs:
@@ -97,8 +177,8 @@ def fig6(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
                              if decaying else [])
         fig = figure(figsize=(8, 4))
         ax = fig.subplots()
-        for r in picks:
-            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=_label(r))
+        for r, colour in zip(picks, ("0.55", COLOURS["PI"]), strict=False):
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, color=colour, label=_label(r))
         ax.plot(picks[0].trace.t, picks[0].trace.r, "k--", lw=0.8, label="x_ref")
         ax.set(xlabel="t [s]", ylabel=f"x [{Y}]",
                title="Fig. 6: PI step response, initial and penultimate Ti")
@@ -118,6 +198,12 @@ def fig7(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         kp0 = result.gain.points[0][0]
         ax.axvline(kp0, color="gray", ls=":", label=f"Kp_bar = {kp0:.4g}")
         ax.axvline(result.gain.Kp, color="r", ls="--", label=f"Kp = {result.gain.Kp:.4g}")
+        target = result.settings.overshoot_target
+        ax.axhline(target, color="g", lw=0.6)
+        cross = _crossing([p[0] for p in pts], [p[1] for p in pts], target)
+        if cross is not None:
+            ax.plot([cross], [target], "kx", ms=8, mew=1.5,
+                    label=f"M(Kp) = {target:g} % at Kp = {cross:.4g}")
         ax.set(xlabel=f"Kp [{U}/{Y}]", ylabel="M [%]", title="Fig. 7: overshoot M over Kp")
         return _finished(fig)
     return None
@@ -130,22 +216,44 @@ def _named(name: str, run: Any) -> str:
     return f"{name} ({v}: unstable)" if v in UNSTABLE_RUNS else name
 
 
-def fig8(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
-    """Fig. 8: PI against PI-Lead at each comparison step."""
+def _crossing(x: list[float], y: list[float], level: float) -> float | None:
+    """The first x at which the polyline (x, y) crosses ``level`` (linear between points)."""
+    for (x0, y0), (x1, y1) in zip(zip(x, y, strict=True), zip(x[1:], y[1:], strict=True),
+                                  strict=False):
+        if (y0 - level) * (y1 - level) <= 0 and y0 != y1:
+            return x0 + (level - y0) * (x1 - x0) / (y1 - y0)
+    return None
+
+
+def fig8(result: TuningResult, units: Mapping[str, Any] | None = None) -> Any:
+    """Fig. 8: PI against PI-Lead at each comparison step, x(t) and the effort u(t) that
+    is the Lead's price."""
     U, Y = units_of({"units": units})
     steps = [(n, r) for n, r in result.evaluation
              if r.experiment.disturbance is None and n in ("PI", "PI-Lead")]
     if steps:
-        fig = figure(figsize=(8, 4))
-        ax = fig.subplots()
+        fig = figure(figsize=(8, 6))
+        ax, axu = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+        named: set[str] = set()
         for name, r in steps:
-            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8,
-                    color="C0" if name == "PI" else "C1",
-                    label=f"{_named(name, r)}, x_ref = {r.experiment.x_ref:g} {Y}")
-            ax.plot(r.trace.t, r.trace.r, "k--", lw=0.5)
-        ax.set(xlabel="t [s]", ylabel=f"x [{Y}]",
-               title="Fig. 8: PI C(s) against PI-Lead C(s)L(s)")
-        return _finished(fig, fontsize=7, ncol=2)
+            colour = COLOURS[name]
+            # one entry per controller; a run that did not stay stable gets its own
+            label = _named(name, r)
+            label = label if label not in named else None
+            named.add(label or "")
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, color=colour, label=label)
+            ax.plot(r.trace.t, r.trace.r, "k--", lw=0.5,
+                    label="x_ref" if "x_ref" not in named else None)
+            named.add("x_ref")
+            axu.plot(r.trace.t, r.trace.u, lw=0.6, color=colour)
+        _drive_range(axu, units, U)
+        refs = sorted({r.experiment.x_ref for _, r in steps})
+        ax.set(ylabel=f"x [{Y}]", title="Fig. 8: PI C(s) against PI-Lead C(s)L(s), x_ref = "
+               + ", ".join(f"{x:g}" for x in refs) + f" {Y}")
+        axu.set(xlabel="t [s]", ylabel=f"u [{U}]")
+        _on_dynamics(ax, [r for _, r in steps])
+        _clip_u(axu, [r.trace for _, r in steps], [n for n, _ in steps], units, U)
+        return _finished(fig)
     return None
 
 
@@ -158,7 +266,8 @@ def fig9(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         fig = figure(figsize=(8, 5))
         ax, axd = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1]})
         for name, r in dist:
-            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=_named(name, r))
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, color=COLOURS.get(name),
+                    label=_named(name, r))
         ax.plot(dist[0][1].trace.t, dist[0][1].trace.r, "k--", lw=0.5)
         axd.plot(dist[0][1].trace.t, dist[0][1].trace.d, "k", lw=0.8)
         ax.set(ylabel=f"x [{Y}]", title="Fig. 9: response to the external disturbance")
@@ -167,8 +276,8 @@ def fig9(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
     return None
 
 
-def fig10(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
-    """Fig. 10: PI-Lead against ZN-PID, x(t) and u(t)."""
+def fig10(result: TuningResult, units: Mapping[str, Any] | None = None) -> Any:
+    """Fig. 10: PI-Lead against ZN-PID, x(t) and u(t) (the ZN-PID alone after ``zn``)."""
     U, Y = units_of({"units": units})
     pid = [(n, r) for n, r in result.evaluation if n == "PID"]
     if pid:
@@ -178,21 +287,43 @@ def fig10(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
         fig = figure(figsize=(8, 6))
         ax, axu = fig.subplots(2, 1, sharex=True)
         for name, r in pair:
-            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, label=_named(name, r))
-            axu.plot(r.trace.t, r.trace.u, lw=0.6, label=_named(name, r))
-        ax.plot(pair[0][1].trace.t, pair[0][1].trace.r, "k--", lw=0.5)
-        ax.set(ylabel=f"x [{Y}]", title="Fig. 10: PI-Lead against ZN-PID")
+            ax.plot(r.trace.t, r.trace.y_measured, lw=0.8, color=COLOURS.get(name),
+                    label=_named(name, r))
+            axu.plot(r.trace.t, r.trace.u, lw=0.6, color=COLOURS.get(name))
+        ax.plot(pair[0][1].trace.t, pair[0][1].trace.r, "k--", lw=0.5, label="x_ref")
+        _drive_range(axu, units, U)
+        title = ("Fig. 10: PI-Lead against ZN-PID" if len(pair) > 1 else
+                 "Fig. 10: the ZN-PID's step response")
+        ax.set(ylabel=f"x [{Y}]", title=title)
         axu.set(xlabel="t [s]", ylabel=f"u [{U}]")
-        # The derivative kick is a single tick of hundreds of volts: show the dither beside it.
-        u_all = np.concatenate([r.trace.u[np.isfinite(r.trace.u)] for _, r in pair])
-        lo, hi = _percentiles_over_time([r.trace for _, r in pair], "u", (0.5, 99.5))
-        pad = 0.2 * (hi - lo) + 0.5
-        if u_all.max() > hi + pad or u_all.min() < lo - pad:
-            axu.set_ylim(lo - pad, hi + pad)
-            axu.text(0.99, 0.95, f"peak u = {u_all.max():.3g} {U}, min {u_all.min():.3g} "
-                     f"{U} (clipped)", transform=axu.transAxes, ha="right", va="top", fontsize=8)
+        _on_dynamics(ax, [r for _, r in pair])
+        _clip_u(axu, [r.trace for _, r in pair], [n for n, _ in pair], units, U)
         return _finished(fig)
     return None
+
+
+def _clip_u(axu: Any, traces: list[Trace], names: list[str],
+            units: Mapping[str, Any] | None, U: str) -> None:
+    """A u axis that shows the dither and the drive's range beside a derivative kick (a
+    single tick of hundreds of volts), each peak off the axis named with its controller."""
+    lo, hi = _percentiles_over_time(traces, "u", (0.5, 99.5))
+    u_range = (units or {}).get("u_range")
+    if u_range:
+        lo, hi = min(lo, u_range[0]), max(hi, u_range[1])
+    pad = 0.1 * (hi - lo) + 0.5
+    spans: dict[str, tuple[float, float]] = {}
+    for name, tr in zip(names, traces, strict=True):
+        u = tr.u[np.isfinite(tr.u)]
+        if u.size:
+            a, b = spans.get(name, (math.inf, -math.inf))
+            spans[name] = (min(a, float(u.min())), max(b, float(u.max())))
+    off = [f"{name} {a:.3g} to {b:.3g} {U}" for name, (a, b) in spans.items()
+           if b > hi + pad or a < lo - pad]
+    if off:
+        axu.set_ylim(lo - pad, hi + pad)
+        axu.text(0.99, 0.95, "u beyond this axis: " + ", ".join(off),
+                 transform=axu.transAxes, ha="right", va="top", fontsize=7,
+                 bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
 
 
 def _percentiles_over_time(traces: list[Trace], channel: str,
@@ -212,9 +343,6 @@ def _percentiles_over_time(traces: list[Trace], channel: str,
     return np.interp(np.asarray(q) / 100.0 * share[-1], share, v[order])
 
 
-COLOURS = {"PI": "C0", "PI-Lead": "C1", "PID": "C2"}
-
-
 def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
     """Fig. 11: the measured L of every loop, as a Bode plot with the crossovers and the
     phase crossing marked, and as a Nyquist plot with each loop's Ms circle (the points of
@@ -225,11 +353,13 @@ def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None)
     # Margins fixed, not "constrained": that layout measures every tick label of the log
     # axes twice a draw, and this figure is drawn last, while the session waits: fixed, it
     # is saved in half the time.
-    fig = figure(figsize=(12, 6.5))
-    grid = fig.add_gridspec(2, 2, width_ratios=(1.4, 1), left=0.06, right=0.98, bottom=0.08,
-                            top=0.91, wspace=0.16, hspace=0.06)
+    fig = figure(figsize=(12, 8.5))
+    n_loops = len(result.robustness)
+    grid = fig.add_gridspec(3, 2, width_ratios=(1.4, 1), left=0.06, right=0.98,
+                            bottom=0.07 + 0.025 * n_loops, top=0.93, wspace=0.16, hspace=0.08)
     ax_mag = fig.add_subplot(grid[0, 0])
     ax_ph = fig.add_subplot(grid[1, 0], sharex=ax_mag)
+    ax_s = fig.add_subplot(grid[2, 0], sharex=ax_mag)
     ax_nq = fig.add_subplot(grid[:, 1])
     t = np.linspace(0, 2 * np.pi, 200)
     for name, r in result.robustness.items():
@@ -247,13 +377,18 @@ def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None)
                  f"{plus_minus(v.gm_db, sd['gm_db'])} dB, Ms {plus_minus(v.ms, sd['ms'])}")
         ax_mag.semilogx(fr.omega[used], mag[used], "o-", color=colour, ms=3, lw=1, label=label)
         ax_mag.semilogx(fr.omega[~used], mag[~used], "o", color=colour, ms=4, mfc="none")
+        s_db = -20 * np.log10(np.abs(1 + L))
+        ax_s.semilogx(fr.omega[used], s_db[used], "o-", color=colour, ms=3, lw=1)
+        ax_s.semilogx(fr.omega[~used], s_db[~used], "o", color=colour, ms=4, mfc="none")
+        if v.ms is not None and np.isfinite(v.ms):
+            ax_s.axhline(20 * math.log10(v.ms), color=colour, ls="--", lw=0.8)
         ax_ph.semilogx(fr.omega[used], phase, "o-", color=colour, ms=3, lw=1)
         if v.omega_c is not None:
             ax_ph.plot([v.omega_c] * 2, [-180, v.pm_deg - 180], color=colour, lw=2.5)
         if v.omega_180 is not None:
             ax_mag.plot([v.omega_180] * 2, [0, -v.gm_db], color=colour, lw=2.5)
         near = used & (np.abs(L) < 4)
-        ax_nq.plot(L.real[near], L.imag[near], "o-", color=colour, ms=3, lw=1, label=name)
+        ax_nq.plot(L.real[near], L.imag[near], "o-", color=colour, ms=3, lw=1)
         ax_nq.plot(-1 + np.cos(t) / v.ms, np.sin(t) / v.ms, "--", color=colour, lw=0.8)
     ax_mag.axhline(0, color="k", lw=0.6)
     ax_ph.axhline(-180, color="k", lw=0.6)
@@ -261,7 +396,11 @@ def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None)
                  "omega_c, the gain margin at the -180 deg crossing; hollow: left out)")
     ax_mag.set(ylabel="|L| [dB]")
     ax_mag.tick_params(labelbottom=False)
-    ax_ph.set(xlabel="omega [rad/s]", ylabel="arg L [deg]")
+    ax_ph.tick_params(labelbottom=False)
+    ax_ph.set(ylabel="arg L [deg]")
+    ax_s.axhline(0, color="k", lw=0.6)
+    ax_s.set(xlabel="omega [rad/s]", ylabel="|S| [dB] (dashed: Ms)")
+    ax_s.set_ylim(max(ax_s.get_ylim()[0], -40), None)
     ax_mag.set_ylim(max(ax_mag.get_ylim()[0], -60), None)
     ax_ph.set_ylim(max(ax_ph.get_ylim()[0], -400), None)
     ax_nq.plot([-1], [0], "k+", ms=10)
@@ -272,14 +411,16 @@ def margins_figure(result: TuningResult, units: Mapping[str, str] | None = None)
     # A 1-2-5 grid labelled in plain numbers (10, 100, 1000 rad/s): the default grid at
     # every digit and the mathtext labels (10^k, parsed at each draw) were a third of the
     # figure's time, and it is drawn while the session waits.
-    for ax in (ax_mag, ax_ph):
+    for ax in (ax_mag, ax_ph, ax_s):
         ax.xaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
-    for ax in (ax_mag, ax_ph, ax_nq):
+    for ax in (ax_mag, ax_ph, ax_s, ax_nq):
         ax.grid(alpha=0.3, which="both")
-    ax_mag.legend(fontsize=7, loc="lower left")
-    ax_nq.legend(fontsize=8)
+    # Below the axes, where no point is: the margins of each loop.
+    handles, labels = ax_mag.get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="lower left", bbox_to_anchor=(0.05, 0.0),
+               frameon=False)
     return fig
 
 
@@ -393,8 +534,8 @@ def thinned(result: TuningResult, memo: dict[int, tuple[Trace, Trace]] | None = 
     return out.getvalue()
 
 
-def _draw_in_child(payload: tuple[bytes, Any, str, list[str]], beat: Any) -> list[str]:
-    data, units, folder, names = payload
+def _draw_in_child(payload: tuple[Any, ...], beat: Any) -> list[tuple[str, list[str]]]:
+    data, units, folder, names, formats, dpi = payload
     result = pickle.loads(data)
     drawn = []
     for name, _, build in FIGURES:
@@ -402,8 +543,8 @@ def _draw_in_child(payload: tuple[bytes, Any, str, list[str]], beat: Any) -> lis
             with beat.doing(f"drawing {name}"):
                 fig = build(result, units)
                 if fig is not None:
-                    fig.savefig(Path(folder) / name, dpi=110)
-                    drawn.append(name)
+                    files = save(fig, Path(folder), name, formats, dpi)
+                    drawn.append((name, [str(f) for f in files]))
     return drawn
 
 
@@ -467,11 +608,13 @@ class Renderer:
     finished is kept idle for this process's next session (:data:`_SPARE`)."""
 
     def __init__(self, result: TuningResult, folder: Path,
-                 units: Mapping[str, str] | None = None):
+                 units: Mapping[str, Any] | None = None, formats: tuple[str, ...] = ("png",),
+                 dpi: float = DPI):
         self.result, self.folder, self.units = result, folder, units
+        self.formats, self.dpi = tuple(formats), dpi
         self._parts: queue.Queue[tuple[list[str], bytes] | None] = queue.Queue()
         self._thin: dict[int, tuple[Trace, Trace]] = {}
-        self._done: dict[str, Path] = {}
+        self._done: dict[str, list[Path]] = {}
         self._error: BaseException | None = None
         self._child = _figure_process()
         self._thread = threading.Thread(target=self._run, daemon=True, name="figures")
@@ -488,11 +631,12 @@ class Renderer:
         from .supervise import RemoteError
 
         try:
-            drawn = self._child.call("draw", (data, self.units, str(self.folder.absolute()), names),
-                                     DRAW_STALL)
+            drawn = self._child.call("draw", (data, self.units, str(self.folder.absolute()),
+                                              names, self.formats, self.dpi), DRAW_STALL)
         except RemoteError as exc:
             raise exc.error or exc from None
-        self._done.update((name, self.folder / name) for name in drawn)
+        self._done.update((name, [self.folder / Path(f).name for f in files])
+                          for name, files in drawn)
 
     def _run(self) -> None:
         try:
@@ -525,7 +669,7 @@ class Renderer:
                 _SPARE.append(self._child)  # for this process's next session
             else:  # dead, or cut short in a request (Ctrl-C): its answer would be the next's
                 self._child.kill()
-        return [self._done[name] for name, _, _ in FIGURES if name in self._done]
+        return [f for name, _, _ in FIGURES for f in self._done.get(name, ())]
 
     def cancel(self) -> None:
         """Stop drawing at once (the session failed or was interrupted): what is drawn

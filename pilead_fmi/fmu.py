@@ -178,7 +178,8 @@ class FmuInfo:
             "platforms": list(self.platforms),
             "variables": [
                 {k: getattr(v, k) for k in ("name", "vr", "type", "causality", "variability",
-                                            "initial", "unit", "start", "min", "max")}
+                                            "initial", "unit", "start", "min", "max",
+                                            "description")}
                 | {"dimensions": list(v.dimensions)}
                 for v in self.variables
             ],

@@ -502,6 +502,16 @@ def _page(title: str, body: str, plot_specs: list[dict[str, Any]], js: str | Non
             f'<pre id="js-errors" hidden></pre>{scripts}</body></html>\n')
 
 
+def _terminal(data: Mapping[str, Any]) -> str:
+    """The tables as the terminal printed them (none for a session stopped before its
+    numbers were complete: the HTML tables show what it has)."""
+    try:
+        text = text_report(dict(data))
+    except (TypeError, KeyError, ValueError):
+        return ""
+    return f"<details><summary>The terminal's text</summary><pre>{esc(text)}</pre></details>"
+
+
 def session_page(data: Mapping[str, Any], folder: Path | None = None,
                  traces: list[dict[str, Any]] | None = None,
                  meta: Mapping[str, Any] | None = None, js: str | None = None) -> str:
@@ -533,10 +543,30 @@ def session_page(data: Mapping[str, Any], folder: Path | None = None,
              f'experiments; <span class="{cls}">{esc(status)}</span></p>',
              _verdicts(data), "<h2>Result</h2>", _headline(data), _paper(data),
              "<!--PLOTS-->", _figures(folder), "<h2>Tables</h2>", _tables(data),
-             "<details><summary>The terminal's text</summary><pre>"
-             f"{esc(text_report(dict(data)))}</pre></details>",
+             _terminal(data),
              _decisions(data), _plant(data, meta)]
     return _page(title, "\n".join(p for p in parts if p), plots(data, traces or []), js)
+
+
+NOTEBOOK_STYLE = """<style>.pilead table{border-collapse:collapse;font-size:.85em;margin:.4em 0}
+.pilead th,.pilead td{border:1px solid #ddd;padding:.15em .45em;text-align:right}
+.pilead td:first-child{text-align:left}.pilead .ok{color:#080}.pilead .bad{color:#b00}
+.pilead img{max-width:100%}.pilead figure{margin:.5em 0}</style>"""
+
+
+def notebook_html(data: Mapping[str, Any], folder: Path | None) -> str:
+    """A session in a notebook cell: the headline, the verdicts, the paper's table, and
+    the figures of its folder inline (no script: a notebook shows it as it is)."""
+    session = data.get("session") or {}
+    status = ("completed" if data.get("completed") else
+              f"not completed: {data.get('error', 'stopped')}")
+    head = (f"<p><b>pilead-fmi {esc((data.get('plant') or {}).get('name', ''))}</b> "
+            f"{esc(session.get('id', ''))}: {_num(data.get('experiments'))} experiments, "
+            f"{esc(status)}" + (f"; <code>{esc(folder / REPORT_NAME)}</code>"
+                                if folder is not None and (folder / REPORT_NAME).is_file()
+                                else "") + "</p>")
+    parts = [head, _verdicts(data), _headline(data), _paper(data), _figures(folder)]
+    return NOTEBOOK_STYLE + '<div class="pilead">' + "\n".join(p for p in parts if p) + "</div>"
 
 
 def write_session_page(folder: Path, data: Mapping[str, Any],

@@ -252,3 +252,44 @@ def schema_of(cls: type) -> dict[str, Any]:
         return {float: N, int: INT, str: S, bool: B}.get(t, ANY)
 
     return {f.name: leaf(hints[f.name]) for f in dataclasses.fields(cls)}
+
+
+# -- the published JSON Schema (docs/result.schema.json) -------------------------------------
+
+def json_schema(schema: Any = None) -> dict[str, Any]:
+    """The result JSON's layout (:func:`result_schema` of every procedure) as a JSON Schema
+    (draft 2020-12), generated from this module's one description of it: tables are
+    objects (keys they do not name are allowed: new keys keep :data:`SCHEMA_VERSION`), a
+    leaf may be null (a non-finite number is written as null)."""
+    if schema is None:
+        top = _to_json_schema(result_schema("both"))
+        top.update({"$schema": "https://json-schema.org/draft/2020-12/schema",
+                    "title": "pilead-fmi result.json",
+                    "description": "The result of a pilead-fmi session (tune, pilead or zn), "
+                                   f"schema_version {SCHEMA_VERSION}. Generated from "
+                                   "pilead_fmi/schema.py: python -m pilead_fmi.schema",
+                    "required": ["schema_version", "tool_version", "plant", "completed"]})
+        return top
+    return _to_json_schema(schema)
+
+
+def _to_json_schema(schema: Any) -> dict[str, Any]:
+    if schema == ANY:
+        return {}
+    if isinstance(schema, dict):
+        if not schema:
+            return {"type": ["object", "null"]}
+        return {"type": ["object", "null"],
+                "properties": {k: _to_json_schema(v) for k, v in schema.items()}}
+    if isinstance(schema, list):
+        return {"type": ["array", "null"], "items": _to_json_schema(schema[0])}
+    if isinstance(schema, tuple):
+        return {"anyOf": [_to_json_schema(s) for s in schema]}
+    return {"type": [schema, "null"]}
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    sys.stdout.write(json.dumps(json_schema(), indent=2) + "\n")

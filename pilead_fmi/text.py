@@ -165,15 +165,20 @@ def verdicts_text(data: dict[str, Any]) -> str:
 
 
 def plus_minus(value: float | None, sd: float | None, digits: int = 3) -> str:
-    """``value +- sd`` to ``digits`` digits; the value alone where ``sd`` is below half
-    its last digit (a deviation the shown digits do not reach says nothing)."""
+    """``value +- sd``, both to the decimal of the deviation's second digit (2.004 +- 0.048,
+    41.4 +- 1.3); the value alone, to ``digits`` digits, where ``sd`` is below half its last
+    digit (a deviation the shown digits do not reach says nothing)."""
     if value is None:
         return "-"
     text = f"{value:.{digits}g}"
-    if sd is None or not math.isfinite(sd) or value == 0:
+    if sd is None or not math.isfinite(sd) or sd <= 0 or value == 0:
         return text
     last = 10 ** (math.floor(math.log10(abs(value))) - digits + 1)
-    return text if sd < 0.5 * last else f"{text} +- {sd:.2g}"
+    if sd < 0.5 * last:
+        return text
+    # value and deviation to the same decimal: two digits of the deviation
+    places = max(0, 1 - math.floor(math.log10(sd)))
+    return f"{value:.{places}f} +- {sd:.{places}f}"
 
 
 def robustness_text(data: dict[str, Any]) -> str:

@@ -119,3 +119,36 @@ def export_vendor(module: str, name: str) -> Path:
         assert done.returncode == 0 and fmu.is_file(), \
             f"pythonfmu could not export tests/vendor/{module}.py:\n{done.stdout}{done.stderr}"
     return fmu
+
+
+SCHEMA = TESTS.parent / "docs" / "result.schema.json"
+
+
+def _is_result(data: object) -> bool:
+    return isinstance(data, dict) and {"schema_version", "plant", "completed"} <= set(data)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def results_fit_the_published_schema(tmp_path_factory):
+    """Every result JSON the tests produced (in their temporary folders, by this process or
+    a child) is valid against docs/result.schema.json, checked by jsonschema at the end."""
+    yield
+    try:
+        import jsonschema
+    except ImportError:  # the test extra has it; a bare install checks nothing here
+        return
+    import json
+
+    validator = jsonschema.Draft202012Validator(json.loads(SCHEMA.read_text()))
+    bad = []
+    for path in Path(tmp_path_factory.getbasetemp()).rglob("*.json"):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if _is_result(data):
+            errors = sorted(validator.iter_errors(data), key=lambda e: list(e.path))
+            if errors:
+                e = errors[0]
+                bad.append(f"{path}: {'.'.join(map(str, e.path))}: {e.message}")
+    assert not bad, "result JSONs that break docs/result.schema.json:\n" + "\n".join(bad)

@@ -380,7 +380,8 @@ def test_replay_with_another_band(live, tmp_path, capsys):
     code, _, err = run_cli(capsys, "replay", live.path, "--permanent-band", "1,1",
                            "--log-dir", tmp_path, "--no-plots", "--log", "off")
     assert code == 3
-    line = one_line(err)
+    *notes, line = err.strip().splitlines()  # the replayed warnings, as tune wrote them
+    assert all(n.startswith("! ") for n in notes), notes
     assert "cannot answer experiment" in line and "needs a live run" in line
 
 
@@ -402,7 +403,8 @@ def test_replay_of_a_truncated_live_log_stops_where_the_log_ends(live, tmp_path,
     code, _, err = run_cli(capsys, "replay", part, "--log-dir", tmp_path, "--no-plots",
                            "--log", "off")
     assert code == 3
-    warning, error = err.strip().splitlines()
+    warning, *notes, error = err.strip().splitlines()  # notes: the replayed warnings
+    assert all(n.startswith("! ") for n in notes), notes
     assert "21 completed experiment(s) recovered" in warning
     assert "experiment 21" in error and "truncated after 21 experiments" in error
 

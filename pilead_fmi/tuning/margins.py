@@ -269,8 +269,9 @@ def _travel_budget(session: Session, st: TuningSettings, settings: rb.Robustness
 def _pm(value: float | None, sd: float | None, label: str, unit: str) -> str:
     if value is None:
         return f"{label} none in the grid"
-    return f"{label} = {value:.4g}" + (f" +- {sd:.2g}" if sd is not None else "") + \
-        (f" {unit}" if unit else "")
+    from ..text import plus_minus  # the deviation where it reaches the digits, as the tables
+
+    return f"{label} = {plus_minus(value, sd, 4)}" + (f" {unit}" if unit else "")
 
 
 def _input_range(session: Session, controller: Controller, op: Run

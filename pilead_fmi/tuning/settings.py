@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -342,3 +343,27 @@ _CHECKS: tuple[Check, ...] = (
 )
 """Every check of :class:`TuningSettings`, in the order they are made: the first that fails
 names its field. Error messages are part of the interface (the command line prints them)."""
+
+
+PAPER_COMPARISON = ((5.0, 10.0, 15.0), 10.0, 9.0)
+"""The paper's comparison against its tuning step (Section 4): steps of 5, 10 and 15 mm and
+Figs. 9-10 at 10 mm, beside a tuning step of 9 mm (as multiples of 1/9 of it)."""
+
+
+def follow_axis(st: TuningSettings, x0: float) -> TuningSettings:
+    """The comparison at the paper's proportions of this tuning step ``x_ref - x0``: where
+    a user tunes a rad or mm axis at its own step, the comparison is not run at the paper's
+    metres (13 encoder counts of a rotary axis are quantisation noise). Each position is
+    rounded to three digits of the step, so that the paper's 9 mm step gives its 5, 10 and
+    15 mm exactly."""
+    steps, at, of = PAPER_COMPARISON
+    s = st.x_ref - x0
+    if s == 0 or not math.isfinite(s):
+        return st
+    digits = 2 - math.floor(math.log10(abs(s)))
+
+    def place(k: float) -> float:
+        return round(x0 + s * k / of, digits)
+
+    return dataclasses.replace(st, compare_steps=tuple(place(k) for k in steps),
+                               compare_x_ref=place(at))
