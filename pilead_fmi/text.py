@@ -194,9 +194,10 @@ def robustness_text(data: dict[str, Any]) -> str:
                   "phi_m(M) [deg]", "points", "distortion [%]"), rows,
                  "Robustness, measured: a multisine w added to u at the operating point, "
                  "L = 1/S - 1 from S = U/W\n(+-: one standard deviation of the estimate "
-                 "from the sensor noise and the plant's distortion at this amplitude, shown "
-                 "where it reaches the digits;\nnot the spread over amplitudes or operating "
-                 "points; phi_m(M): the paper's estimate from the overshoot, eqs. 3.4-3.5)")]
+                 "from the sensor noise and the plant's distortion at this\namplitude, "
+                 "where it reaches the digits shown; not the spread over amplitudes or "
+                 "operating points;\nphi_m(M): the paper's estimate from the overshoot, "
+                 "eqs. 3.4-3.5)")]
     U, _ = units_of(data.get("plant"))
     out.append("excitation: " + ", ".join(f"{n} {m['amplitude']:.3g} {U} a tone" for n, m in
                                           rob.items())

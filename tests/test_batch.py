@@ -189,6 +189,13 @@ def test_example_reports(example_runs):
     assert "| m=0.8,seed=2 | ✅ pass |" in md
     assert example_runs["step_summary"].read_text() == "earlier step\n" + md + "\n"
     assert "| Kp [V/m] |" in md and "| Ku [V/m] |" in md  # one plant: the unit in the header
+    # the margins measured on each loop, in every report; report.html links each session's
+    assert "lead_pm_deg" in rows[0] and "| pm PI / PI-Lead [deg] |" in md
+    assert all(s["values"]["lead_pm_deg"] > s["values"]["pi_pm_deg"] for s in data["scenarios"])
+    page = (out / "report.html").read_text()
+    for s in data["scenarios"]:
+        link = f'{s["folder"]}/report.html'
+        assert f'<a href="{link}">' in page and (out / link).is_file()
 
 
 @pytest.mark.slow

@@ -167,8 +167,10 @@ def test_mcap_library_reads_and_decodes_the_file(small):
         for _, _, message, tick in reader.iter_decoded_messages(topics=[TICK_TOPIC]):
             tr = traces[tick.experiment]
             k = tick.tick
-            starts.setdefault(tick.experiment, message.log_time - k * TICK_NS)
-            assert message.log_time == starts[tick.experiment] + k * TICK_NS
+            starts.setdefault(tick.experiment, message.publish_time - k * TICK_NS)
+            assert message.publish_time == starts[tick.experiment] + k * TICK_NS
+            # log_time on the session's wall clock: its start (2026-01-01) plus the timeline
+            assert message.log_time == EPOCH_2026 + message.publish_time
             for name in tr.channels:
                 assert struct.pack("<d", getattr(tick, name)) == tr.channels[name][k].tobytes()
             seen += 1
@@ -567,6 +569,10 @@ def test_recorder_refuses_after_close(tmp_path, small):
         SessionRecorder(tmp_path / "x.mcap", level="everything")
 
 
+EPOCH_2026 = 1_767_225_600 * 10**9
+"""2026-01-01T00:00:00+00:00, the ``small`` session's start, in ns since 1970."""
+
+
 def test_time_base_is_integer_ns(small):
     """log_time comes from integers: tick k of an experiment at start + k * 100 000 ns, exactly,
     however long the session (no float t is ever rounded into a time)."""
@@ -574,6 +580,7 @@ def test_time_base_is_integer_ns(small):
     starts = [e.message["start_ns"] for e in log.experiments]
     assert all(isinstance(s, int) and s % 10**9 == 0 for s in starts)
     assert starts == sorted(starts) and starts[0] >= 10**9
+    assert log.metadata["timeline"]["epoch_ns"] == EPOCH_2026
     assert math.isclose(TICK_NS * 1e-9, 1e-4)
 
 

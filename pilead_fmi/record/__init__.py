@@ -10,9 +10,12 @@ One file per session (``logs/<session>/session.mcap``); docs/mcap-schema.md docu
 - a metadata record ``pilead-fmi`` (how the session was made), and ``result.json`` attached
   when the session ends.
 
-Time base: ``log_time`` counts ns on a session timeline computed from integers only. Experiment
-i starts at ``start_ns`` (a whole second, at least GAP_NS after whatever came before) and tick k
-lies at ``start_ns + k * TICK_NS``; decisions lie between experiments, NOTE_SPACING_NS apart.
+Time base: ``publish_time`` counts ns on a session timeline computed from integers only.
+Experiment i starts at ``start_ns`` (a whole second, at least GAP_NS after whatever came
+before) and tick k lies at ``start_ns + k * TICK_NS``; decisions lie between experiments,
+NOTE_SPACING_NS apart. ``log_time`` is the same instant on the session's wall clock: the
+timeline plus ``epoch_ns``, the session's start (metadata ``timeline``), so that a viewer
+shows the day the session ran.
 
 By layer, as the mcap library splits itself: :mod:`.layout` (topics, schemas, the timeline: what
 both sides agree on), :mod:`.writer` (the MCAP records, tick chunks as numpy arrays),

@@ -111,7 +111,8 @@ EXPERIMENT_JSON_SCHEMA: dict[str, Any] = {
         "seed": {"type": ["integer", "null"], "description": "noise seed of the run"},
         "dt": {"type": "number", "description": "tick, s"},
         "ticks": {"type": "integer", "description": "ticks the run recorded"},
-        "start_ns": {"type": "integer", "description": "log_time of its tick 0, ns"},
+        "start_ns": {"type": "integer", "description": "publish_time of its tick 0 on the "
+                     "experiment timeline, ns (its log_time: timeline.epoch_ns + start_ns)"},
         "aborted": {"type": ["string", "null"], "description": "why the envelope stopped it"},
         "verdict": {"type": "string", "description": "what the analysis read"},
         "metrics": {"type": "object", "description": "overshoot [%], times [s], errors [m], u"},

@@ -85,9 +85,12 @@ class SessionRecorder:
         setup, plant = given.get("setup"), given.get("plant")
         self._units = channel_units(setup.get("units") if isinstance(setup, dict) else None)
         dt = plant.get("dt") if isinstance(plant, dict) else None
+        # log_time on the session's wall clock (a viewer shows the day the session ran);
+        # publish_time keeps the experiment timeline the tool computes from integers.
+        self._epoch = epoch_ns(given.get("started"))
         meta = {"format_version": FORMAT_VERSION, "timeline": {
             "tick_ns": tick_ns(dt) if isinstance(dt, int | float) and dt > 0 else TICK_NS,
-            "gap_ns": GAP_NS, "note_spacing_ns": NOTE_SPACING_NS},
+            "gap_ns": GAP_NS, "note_spacing_ns": NOTE_SPACING_NS, "epoch_ns": self._epoch},
             "log_level": level, **given}
         try:
             self._file.metadata(METADATA_NAME, metadata_strings(meta))
@@ -210,8 +213,8 @@ class SessionRecorder:
             self._write_ticks(trace, start)
         end = start + max(n - 1, 0) * tick_ns(trace.dt)
         msg = experiment_message(run, start)
-        self._file.messages([(self._exp_channel, start,
-                              json.dumps(msg, allow_nan=False).encode())])
+        self._file.messages([(self._exp_channel, self._epoch + start,
+                              json.dumps(msg, allow_nan=False).encode(), start)])
         self._file.flush()  # the commit: this experiment survives a kill from here on
         self._clock = end
         self._note_time = end + NOTE_SPACING_NS
@@ -223,17 +226,18 @@ class SessionRecorder:
         t = self._note_time
         self._note_time += NOTE_SPACING_NS
         self._clock = max(self._clock, t)
-        sec, nsec = divmod(t, 1_000_000_000)
+        sec, nsec = divmod(self._epoch + t, 1_000_000_000)
         data = {"timestamp": {"sec": sec, "nsec": nsec}, "level": LOG_LEVELS.get(level, 0),
                 "message": message, "name": "pilead-fmi", "file": "", "line": 0}
-        self._file.messages([(self._log_channel, t, json.dumps(data).encode())])
+        self._file.messages([(self._log_channel, self._epoch + t, json.dumps(data).encode(),
+                              t)])
         self._file.flush()
 
     def _finish(self, result: Mapping[str, Any] | None) -> None:
         if result is not None:
             data = json.dumps(result, indent=2, allow_nan=False).encode() + b"\n"
             self._file.attachment(RESULT_ATTACHMENT, "application/json", data,
-                                  max(self._clock, self._note_time))
+                                  self._epoch + max(self._clock, self._note_time))
         self._file.finish()
 
     def _tick_layout(self, trace: Trace) -> None:
@@ -268,7 +272,8 @@ class SessionRecorder:
         k = np.arange(n, dtype=np.uint64)
         times = k * np.uint64(tick_ns(trace.dt)) + np.uint64(start)
         rec["sequence"] = (k + np.uint64(self._ticks_written)) & np.uint64(0xFFFFFFFF)
-        rec["log_time"] = times
+        logged = times + np.uint64(self._epoch)
+        rec["log_time"] = logged
         rec["publish_time"] = times
         p = rec["payload"]
         p["experiment"] = trace.index
@@ -282,10 +287,27 @@ class SessionRecorder:
         for i in range(0, n, per_chunk):
             j = min(i + per_chunk, n)
             pairs = np.empty((j - i, 2), dtype="<u8")
-            pairs[:, 0] = times[i:j]
+            pairs[:, 0] = logged[i:j]
             pairs[:, 1] = offsets[:j - i]
-            self._file.chunk(rec[i:j].view(np.uint8), int(times[i]), int(times[j - 1]),
+            self._file.chunk(rec[i:j].view(np.uint8), int(logged[i]), int(logged[j - 1]),
                              [(self._tick_channel, j - i, pairs)])
+
+
+def epoch_ns(started: Any) -> int:
+    """The session's wall-clock start in ns since 1970 (UTC), from the metadata's ISO 8601
+    ``started``; now, where it has none."""
+    import datetime as _dt
+
+    if isinstance(started, str):
+        try:
+            when = _dt.datetime.fromisoformat(started)
+        except ValueError:
+            when = None
+        if when is not None:
+            if when.tzinfo is None:
+                when = when.replace(tzinfo=_dt.UTC)
+            return int(when.timestamp()) * 1_000_000_000
+    return time.time_ns() // 1_000_000_000 * 1_000_000_000
 
 
 def _next_second(ns: int) -> int:

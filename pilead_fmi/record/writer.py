@@ -150,18 +150,21 @@ class McapFile:
         self._start = start if self._start is None else min(self._start, start)
         self._end = max(self._end, end)
 
-    def messages(self, messages: Sequence[tuple[int, int, bytes]]) -> None:
-        """A chunk of a few messages (channel id, log time, data), e.g. JSON ones."""
+    def messages(self, messages: Sequence[tuple[int, int, bytes] | tuple[int, int, bytes, int]]
+                 ) -> None:
+        """A chunk of a few messages (channel id, log time, data[, publish time: the log
+        time where not given]), e.g. JSON ones."""
         b = RecordBuilder()
         index: dict[int, list[tuple[int, int]]] = {}
-        for cid, t, data in messages:
+        for cid, t, data, *published in messages:
             index.setdefault(cid, []).append((t, b.count))
             seq = self._counts.get(cid, 0) + len(index[cid]) - 1
-            Message(channel_id=cid, log_time=t, data=data, publish_time=t,
+            Message(channel_id=cid, log_time=t, data=data,
+                    publish_time=published[0] if published else t,
                     sequence=seq & 0xFFFFFFFF).write(b)
         records = b.end()
         pairs = [(cid, len(v), np.array(v, dtype="<u8").tobytes()) for cid, v in index.items()]
-        times = [t for _, t, _ in messages]
+        times = [m[1] for m in messages]
         self.chunk(records, min(times), max(times), pairs)
 
     def flush(self) -> None:
