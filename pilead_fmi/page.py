@@ -647,6 +647,8 @@ def batch_page(report: Mapping[str, Any], out: Path) -> str:
     """The batch's report.html: one row per scenario, with its status, verdicts and
     measured margins, linked to its session's report."""
     c = report["counts"]
+    units = {s.get("gain_unit") for s in report["scenarios"] if s.get("gain_unit")}
+    gain = f" [{units.pop()}]" if len(units) == 1 else ""  # one plant's unit in the header
     rows = []
     for s in report["scenarios"]:
         page = Path(s["folder"]) / REPORT_NAME
@@ -668,8 +670,9 @@ def batch_page(report: Mapping[str, Any], out: Path) -> str:
             f'failed, {c["errors"]} errors (exit {report["exit_code"]}; '
             f'{report["wall_time"]:.1f} s on {esc(report["executor"])}, started '
             f'{esc(report["started"])})</p>'
-            + html_table(("scenario", "status", "Ti [s]", "Kp", "M [%]", "PI pm [deg]",
-                          "PI Ms", "PI-Lead pm [deg]", "PI-Lead gm [dB]", "PI-Lead Ms", "Ku",
+            + html_table(("scenario", "status", "Ti [s]", f"Kp{gain}", "M [%]", "PI pm [deg]",
+                          "PI Ms", "PI-Lead pm [deg]", "PI-Lead gm [dB]", "PI-Lead Ms",
+                          f"Ku{gain}",
                           "verdicts", "recommended", "criteria", "why"), rows,
                          "Margins measured on each loop (robustness); verdicts where judged"))
     return _page(f"pilead-fmi batch {Path(report['matrix']).name}", body, [], None)

@@ -149,6 +149,7 @@ def test_a_notebook_says_each_note_once(tmp_path, capsys, actuator):
 def test_a_session_displays_in_a_notebook(zn_session):
     short = repr(zn_session)
     assert len(short) < 200 and "SessionOutput" in short and "experiments" in short
+    assert len(repr(zn_session.tuning)) < 200 and "Ku " in repr(zn_session.tuning)
     page = zn_session._repr_html_()
     assert "Ku" in page and page.count('<figure><img alt="') == 2
     assert "<script" not in page

@@ -140,3 +140,13 @@ class TuningResult:
     """The relay experiment's :class:`~pilead_fmi.relay.RelayResult`, where it ran."""
     baselines: dict[str, Baseline] = dataclasses.field(default_factory=dict)
     """The bench's methods beside ZN (``--baselines``), by name."""
+
+    def __repr__(self) -> str:
+        """One line (the fields hold every tick of every run: a notebook would print them)."""
+        found = [f"{k} {v:.4g}" for k, v in (("Ti", self.Ti),
+                                               ("Kp", self.gain.Kp if self.gain else None),
+                                               ("Ku", self.zn.value if self.zn else None))
+                 if isinstance(v, float)]
+        parts = ", ".join(f"{p} {'done' if ok else 'stopped'}" for p, ok in self.parts.items())
+        return (f"<TuningResult {'; '.join(found) or 'nothing found yet'}"
+                f"{'; ' + parts if parts else ''}; {len(self.evaluation)} comparison runs>")

@@ -326,6 +326,9 @@ _CHECKS: tuple[Check, ...] = (
           "must lie inside the overshoot band {s.overshoot_band[0]:g} to "
           "{s.overshoot_band[1]:g} %"),
     Check("alpha", _inside(0, 1), "must lie in (0, 1) (got {v})"),
+    # The Lead's zero at 1/Ti x 10^(D - 0.5): above the integrator's, below the loop's rate.
+    Check("lead_decades", _inside(0, 4, closed_high=True),
+          "must lie in (0, 4] decades above 1/Ti (got {v})"),
     Check("min_duration", lambda v, s: v <= s.max_duration,
           "must not exceed max_duration ({s.max_duration:g} s)"),
     Check("disturbance_force", lambda v, _: v is None or number(v),
