@@ -15,6 +15,7 @@ import base64
 import html
 import json
 import math
+import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -236,17 +237,19 @@ def _plant(data: Mapping[str, Any], meta: Mapping[str, Any] | None) -> str:
 # -- figures ---------------------------------------------------------------------------------
 
 MIME = {".png": "image/png", ".svg": "image/svg+xml"}
+FIGURE_STEM = re.compile(r"fig(\d+)_[a-z0-9_]+")
+"""A figure's file name without its suffix (pilead_fmi.figures.FIGURES)."""
 
 
 def _figures(folder: Path | None) -> str:
     """Every figure of the session folder, embedded (PNG, else SVG); a PDF is linked."""
     if folder is None or not folder.is_dir():
         return ""
-    from .figures import FIGURES
-
+    # By the figures' own numbering (fig6_..., fig11_...), without importing them (numpy).
+    found = {m.group(0): int(m.group(1)) for f in folder.iterdir()
+             if (m := FIGURE_STEM.fullmatch(f.stem))}
     out = []
-    for name, _, _ in FIGURES:
-        stem = Path(name).stem
+    for stem in sorted(found, key=found.__getitem__):
         for ext, mime in MIME.items():
             f = folder / (stem + ext)
             if f.is_file():
