@@ -239,7 +239,9 @@ def test_a_built_in_plant_without_a_stroke_takes_any_reference(tmp_path, capsys)
                     tmp_path, capsys)
     assert code == 0, err
     kept = json.loads(next(tmp_path.glob("*/result.json")).read_text())
-    assert {e["x_ref"] for e in kept["evaluation"]} == {0.01}
+    # the comparison follows the tuning step (no --compare-x-ref): 10/9 of it, 0.0667 m
+    assert {e["x_ref"] for e in kept["evaluation"]} == {0.0667}
+    assert any("the comparison follows the tuning step" in d for d in kept["decisions"])
     assert 0.06 in {r["x_ref"] for r in kept["runs"]}  # the ZN search, at 0.06 m
     assert kept["plant"]["envelope"]["y_max"] > 0.06
 
