@@ -87,8 +87,9 @@ def test_inspect_shows_the_vendors_names_units_and_ranges(dc_servo, capsys):
     assert main(["inspect", str(dc_servo)]) == 0
     text = capsys.readouterr().out
     rows = {ln.split()[0]: ln.split() for ln in text.splitlines() if ln.strip()}
-    assert rows["drive.u_cmd"][4:] == ["V", "0", "-24", "24"]
-    assert rows["motor.J"][4:] == ["kg.m2", "3.8e-05", "1e-07", "0.01"]
+    assert rows["drive.u_cmd"][4:8] == ["V", "0", "-24", "24"]
+    assert rows["motor.J"][4:8] == ["kg.m2", "3.8e-05", "1e-07", "0.01"]
+    description = " ".join(rows["drive.u_cmd"][8:])  # what tells a user how to wire it
     assert rows["encoder.angle"][4] == "rad" and rows["load.tau"][4] == "N.m"
     assert rows["encoder.counts"][2:6] == ["Integer", "fixed", "-", "16384"]  # not 1.638e+04
     assert "stepSize 0.0001" in text and "FMI 2.0" in text
@@ -97,6 +98,7 @@ def test_inspect_shows_the_vendors_names_units_and_ranges(dc_servo, capsys):
     by_name = {v["name"]: v for v in data["variables"]}
     u = by_name["drive.u_cmd"]
     assert (u["causality"], u["unit"], u["min"], u["max"]) == ("input", "V", -24.0, 24.0)
+    assert description and description == u["description"]  # the vendor's, as declared
     assert (by_name["motor.k"]["unit"], by_name["motor.k"]["max"]) == ("N.m/A", 5.0)
     assert by_name["sensor.seed"]["type"] == "Integer"
     assert data["default_experiment"]["stepSize"] == 1e-4
