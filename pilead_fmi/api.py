@@ -15,6 +15,7 @@ import contextlib
 import dataclasses
 import datetime as _dt
 import functools
+import logging
 import os
 import secrets
 import time
@@ -65,6 +66,21 @@ class SessionOutput:
     files: list[Path]
     text: str
 
+    def __repr__(self) -> str:
+        """One line: a session's objects hold every tick of it (a 200,000-character dump)."""
+        r = self.result
+        what = ", ".join(f"{k} {r[k]:.4g}" for k in ("Ti", "Kp", "M") if isinstance(
+            r.get(k), float))
+        state = "completed" if r.get("completed") else "not completed"
+        return (f"<SessionOutput {self.folder or 'no folder'}: {r.get('experiments', 0)} "
+                f"experiments, {state}{'; ' + what if what else ''}>")
+
+    def _repr_html_(self) -> str:
+        """In a notebook: the headline, the verdicts, the paper's table and the figures."""
+        from .page import notebook_html
+
+        return notebook_html(self.result, self.folder)
+
 
 def new_session_id(kind: str = "tune") -> str:
     """A session folder's name: the wall-clock start, the command, 4 random hex digits."""
@@ -97,8 +113,11 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                 *, command: Command = "tune", log: LogLevel = "full",
                 log_dir: str | os.PathLike = "logs",
                 session_id: str | None = None, plots: bool = True,
-                progress: bool | None = None, json_path: str | os.PathLike | None = None,
-                runner: Any = None, setup: PlantSetup | None = None,
+                progress: bool | str | None = None,
+                json_path: str | os.PathLike | None = None,
+                html: bool = True, follow: bool = False,
+                figures: str | tuple[str, ...] = "png",
+                dpi: float = 110, runner: Any = None, setup: PlantSetup | None = None,
                 log_metadata: dict[str, Any] | None = None, isolate: bool = True,
                 fmu_timeout: float = FMU_TIMEOUT) -> SessionOutput:
     """Run a session: open the plant, run the procedure, record and report it.
@@ -128,6 +147,18 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         and a line per experiment elsewhere; False is silent.
     json_path : str or PathLike, optional
         Also write the result JSON here ("-": stdout).
+    follow : bool
+        The comparison follows the tuning step (:func:`~pilead_fmi.tuning.settings.
+        follow_axis`): its positions at the paper's proportions of ``x_ref - x0`` instead of
+        ``settings.compare_steps`` and ``compare_x_ref`` (the command line's choice where
+        neither is given but ``--x-ref`` is).
+    figures : str or tuple of str
+        The figures' formats: png, svg, pdf, or several ("png,svg").
+    dpi : float
+        The PNGs' resolution.
+    html : bool
+        Write ``report.html`` in the session folder (:mod:`pilead_fmi.page`): the tables,
+        the figures, the decisions and the plant in one self-contained file.
     runner, setup : optional
         Run on this runner with this setup instead of opening ``plant`` (replay).
     log_metadata : dict, optional
@@ -160,16 +191,18 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
                       "--in-process, where its process is supervised"):
             return _run_session(plant, settings, command, log, log_dir, session_id, plots,
                                 progress, json_path, runner, setup, log_metadata, isolate,
-                                fmu_timeout)
+                                fmu_timeout, html, follow, figures, dpi)
     return _run_session(plant, settings, command, log, log_dir, session_id, plots, progress,
-                        json_path, runner, setup, log_metadata, isolate, fmu_timeout)
+                        json_path, runner, setup, log_metadata, isolate, fmu_timeout, html,
+                        follow, figures, dpi)
 
 
 def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, log: LogLevel,
                  log_dir: str | os.PathLike, session_id: str | None, plots: bool,
                  progress: bool | None, json_path: str | os.PathLike | None, runner: Any,
                  setup: PlantSetup | None, log_metadata: dict[str, Any] | None, isolate: bool,
-                 fmu_timeout: float) -> SessionOutput:
+                 fmu_timeout: float, html: bool, follow: bool, figures: str | tuple[str, ...],
+                 dpi: float) -> SessionOutput:
     if log not in LOG_LEVELS:
         raise InputError(f"unknown log level {log!r}: use one of {', '.join(LOG_LEVELS)}",
                          "log")
@@ -178,10 +211,21 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
     if json_path is not None:
         outputs.check_writable(json_path)
     outputs.check_folder(log_dir, "log_dir")
+    if plots:
+        from .figures import check_formats
+
+        formats = check_formats(figures, dpi)
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
     sid = session_id or new_session_id(command)
     folder = Path(log_dir) / sid
+    if follow:  # the travel is sized for the positions the comparison will take
+        from .tuning.settings import follow_axis
+
+        guess = follow_axis(settings, plant.x0 or 0.0)
+        references = (*settings.references, *guess.references)
+    else:
+        references = settings.references
     result = TuningResult(settings)  # filled as the procedure goes
     renderer = None
     own_runner = runner is None
@@ -190,14 +234,13 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
             from .figures import Renderer
 
             folder.mkdir(parents=True, exist_ok=True)
-            renderer = Renderer(result, folder)
+            renderer = Renderer(result, folder, formats=formats, dpi=dpi)
         if own_runner:
             if isolate:
-                runner = ChildRunner(plant, references=settings.references,
-                                     fmu_timeout=fmu_timeout)
+                runner = ChildRunner(plant, references=references, fmu_timeout=fmu_timeout)
                 setup = runner.setup
             else:
-                runner, setup = open_plant(plant, references=settings.references)
+                runner, setup = open_plant(plant, references=references)
     except BaseException:  # the plant did not open: no session, and no folder of one
         if renderer is not None:
             renderer.cancel()
@@ -205,19 +248,28 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
                 folder.rmdir()
         raise
     assert setup is not None
+    followed = None
+    if follow:
+        from .tuning.settings import follow_axis
+
+        followed = settings = follow_axis(settings, setup.x0)
+        result.settings = settings
     files: list[Path] = []
     recorders: list[Any] = []
     prog = TerminalProgress(enabled=progress, unit=setup.units.get("output", "m"))
+    shown = _NotesShown(prog)
     recorder = None
     session = Session(runner, setup, settings.analysis, settings.seed, recorders, prog)
     if renderer is not None:
-        renderer.units = setup.units
+        renderer.units = {**setup.units, "u_range": setup.u_range}  # u axes draw the range
         session.part_listeners.append(renderer.part_finished)
     error: BaseException | None = None
     unwritten: CannotFinish | None = None
     spare: Path | None = None
+    meta: dict[str, Any] | None = None
     with InterruptShield() as shield:
         try:
+            shown.__enter__()
             folder.mkdir(parents=True, exist_ok=True)
             # Room for result.json, held before the log can fill the disk.
             spare = outputs.reserve(folder / "result.json")
@@ -234,6 +286,14 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
                 files.append(folder / "session.mcap")
             for message in setup.notes:  # what opening the plant found
                 session.note(message)
+            if followed is not None:
+                Y = setup.units.get("output", "m")
+                session.note(f"the comparison follows the tuning step of "
+                             f"{settings.x_ref - setup.x0:g} {Y}: steps to "
+                             f"{', '.join(f'{x:g}' for x in followed.compare_steps)} {Y}, "
+                             f"Figs. 9-10 and the margins at {followed.compare_x_ref:g} {Y} "
+                             "(the paper's proportions; --compare-steps and --compare-x-ref "
+                             "set them)")
             procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
                           "zn": zn_only}
             procedures[command](session, settings, result=result)
@@ -247,6 +307,7 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
                 except BaseException as exc:
                     error = error or exc
             prog.close()
+            shown.__exit__(None, None, None)
             data = _result(result, session, setup, plant, sid, started, t0, error)
             write_target = folder / "result.json"
             kept = None
@@ -280,6 +341,10 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
                     files += renderer.finish()
                 else:
                     renderer.cancel()
+            if html:
+                page = _page(folder, data, session, meta)
+                if page is not None:
+                    files.append(page)
     if error is not None:
         raise error
     if unwritten is not None:
@@ -294,6 +359,42 @@ def _log_lost(exc: CannotFinish, recorder: Any, kept: Path | None) -> str:
     where = (f"{kept} holds the result so far (completed: false)" if kept is not None else
              "result.json could not be written either")
     return f"{exc}: the log keeps its first {n} experiment(s); {where}"
+
+
+class _NotesShown(logging.Filter):
+    """While the progress display shows the session's notes (a notebook's stderr, a
+    terminal), the session's logger does not pass them on as well: said once."""
+
+    def __init__(self, prog: TerminalProgress):
+        super().__init__()
+        self.prog = prog
+        self.logger = logging.getLogger("pilead_fmi.session")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if self.prog.warnings_only:
+            return record.levelno < logging.WARNING
+        return False
+
+    def __enter__(self) -> None:
+        if self.prog.enabled:
+            self.logger.addFilter(self)
+
+    def __exit__(self, *exc: Any) -> None:
+        self.logger.removeFilter(self)
+
+
+def _page(folder: Path, data: dict[str, Any], session: Session,
+          meta: dict[str, Any] | None) -> Path | None:
+    """report.html of the session; a failure to write it is a warning, never the
+    session's (its result and log are already written)."""
+    from .page import write_session_page
+
+    runs = {r.index: r.trace for r in session.runs}
+    try:
+        return write_session_page(folder, data, runs.get, meta)
+    except Exception as exc:  # the page must never cost the session its own error
+        logging.getLogger(__name__).warning("report.html was not written: %s", exc)
+        return None
 
 
 def _result(result: TuningResult, session: Session, setup: PlantSetup, plant: PlantSpec,
