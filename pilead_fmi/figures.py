@@ -148,13 +148,13 @@ def _finished(fig: Any, fontsize: int = 8, ncol: int = 1, outside: bool = False)
 
 def _dynamics(runs: list[Run], spare: float = 2.5) -> float | None:
     """Where the dynamics of these step responses end: the step plus ``spare`` times the
-    slowest 5 % settling time (None where one did not settle: the whole run then)."""
+    slowest 5 % settling time, at most the longest run's end (a run that ended once decided
+    ends with its dynamics); None where one did not settle: the whole run then."""
     settle = [r.response.settling_time_5 for r in runs]
     if not runs or any(t is None for t in settle):
         return None
     step = max(r.experiment.step_time for r in runs)
-    end = step + spare * max(settle)
-    return end if end < max(r.trace.t[-1] for r in runs) else None
+    return min(step + spare * max(settle), max(r.trace.t[-1] for r in runs))
 
 
 def _on_dynamics(ax: Any, runs: list[Run]) -> None:

@@ -80,6 +80,7 @@ COMMON_SCHEMA: dict[str, Any] = {
     "error": S,
     "verdicts": {n: {"verdict": S, "why": S} for n in ("PI", "PI-Lead", "PID")},
     "recommended": {"controller": S, "why": S},
+    "robustness_status": {n: {"status": S, "reason": S} for n in ("PI", "PI-Lead", "PID")},
 }
 PREDICTED = {"stable": B, "winding": N, "pm_deg": N, "gm_db": N, "ms": N, "delay_margin_s": N,
              "omega_c": N}

@@ -64,7 +64,7 @@ def test_zn_alone_draws_the_pid_alone_with_the_drives_range(zn_session):
     assert lo < setup.u_range[0] and hi > setup.u_range[1]  # the range shows whole
     # the time axis ends with the dynamics, not with the run
     run = zn_session.tuning.evaluation[0][1]
-    assert ax.get_xlim()[1] < run.trace.t[-1]
+    assert ax.get_xlim()[1] <= run.trace.t[-1]  # a decided run ends with them
     # Fig. 11 has |S| under the Bode plot, its legend outside the axes
     margins = figs["fig11_margins.png"]
     assert any(a.get_ylabel().startswith("|S| [dB]") for a in margins.axes)
