@@ -90,7 +90,7 @@ def test_back_calculation_with_gain_1_is_the_tools_anti_windup():
     ref = dataclasses.replace(c, u_min=-5.0, u_max=5.0).discretize(1e-4)
     x, xn = np.zeros(2), np.zeros(2)
     kernel = np.array([control_step(ref.A, ref.B, ref.C, ref.D, ref.Kaw, ref.u_min, ref.u_max,
-                                    0.5, x, xn, v) for v in e])
+                                    ref.relay, 0.5, x, xn, v) for v in e])
     ours = design(c, 1e-4, u_ff=0.5, limits=(-5, 5)).controller_object().run(e)
     assert np.array_equal(ours, kernel)
     assert np.mean(np.abs(kernel) == 5.0) > 0.2  # it saturated

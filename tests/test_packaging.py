@@ -45,8 +45,10 @@ def test_every_third_party_import_is_declared():
             imported |= {n.split(".")[0] for n in names}
     third_party = imported - set(sys.stdlib_module_names) - {"pilead_fmi"}
     needed = {dists[m][0].lower().replace("_", "-") for m in third_party}
-    # dask.distributed is the batch extra's, imported only where --scheduler asks for it
-    assert needed - runtime == {"distributed"} and "dask" in extras["batch"]
+    # dask.distributed is the batch extra's, imported only where --scheduler asks for it;
+    # plotly the report extra's, imported only to draw report.html's interactive plots
+    assert needed - runtime == {"distributed", "plotly"} and "dask" in extras["batch"]
+    assert "plotly" in extras["report"]
     assert {"zstandard", "lz4"} <= needed & runtime  # record/ compresses chunks itself
     assert "mcap-ros1-support" not in runtime and "mcap-ros1-support" in extras["test"]
 

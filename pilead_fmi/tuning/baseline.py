@@ -60,7 +60,7 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
     if force is None and setup.weight is not None:
         force = -0.5 * setup.weight
     if force:
-        start = _press_time(session, st, out)
+        start = press_time(session, st, out)
         press = Pulse(start, st.disturbance_hold, st.disturbance_ramp, force)
         recovery = st.disturbance_duration - (st.disturbance_start + 2 * st.disturbance_ramp
                                               + st.disturbance_hold)
@@ -90,7 +90,7 @@ PRESS_MARGIN = 0.2
 2 % band, as the paper's engineer waits before pressing the cartridge down."""
 
 
-def _press_time(session: Session, st: TuningSettings, steps: list[tuple[str, Run]]) -> float:
+def press_time(session: Session, st: TuningSettings, steps: list[tuple[str, Run]]) -> float:
     """When to press: ``disturbance_start``, or later where the responses at that reference
     settle later (both controllers are pressed at the same time, for a fair comparison)."""
     settled = [r.experiment.step_time + r.response.settling_time_2 for _, r in steps

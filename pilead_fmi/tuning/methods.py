@@ -33,7 +33,7 @@ from ..loop import Pulse
 from ..relay import RelayResult, relay_experiment
 from ..session import Run, Session
 from . import baselines as rules
-from .baseline import PID_FILTER_NYQUIST, _press_time
+from .baseline import PID_FILTER_NYQUIST, press_time
 from .margins import loop_robustness
 from .results import Baseline, TuningResult
 from .runs import gain_unit, run_once
@@ -265,7 +265,7 @@ def evaluate(session: Session, st: TuningSettings, b: Baseline) -> None:
     if force is None and setup.weight is not None:
         force = -0.5 * setup.weight
     if force and setup.disturbance is not None:
-        start = _press_time(session, st, b.evaluation)
+        start = press_time(session, st, b.evaluation)
         press = Pulse(start, st.disturbance_hold, st.disturbance_ramp, force)
         recovery = st.disturbance_duration - (st.disturbance_start + 2 * st.disturbance_ramp
                                               + st.disturbance_hold)
