@@ -71,6 +71,13 @@ class AnalysisSettings:
         two oscillations, and the spectrum is taken.
     max_frequency_fraction : the highest frequency looked for, as a fraction of the sample
         rate (a quarter: four samples a period still show a peak and a trough).
+    windup_overshoot, windup_saturation : a step response of a controller with integral
+        action that overshoots by at least
+        windup_overshoot percent (a swing to nearly twice the step) while u lies beyond the
+        drive's range for at least windup_saturation of the ticks up to its peak is a windup
+        swing: the drive's, not the linear loop's (verdict ``saturated``). A linear loop
+        that overshoots 80 % has a damping of 0.07 and rings for many cycles; it does not
+        read so.
     """
 
     permanent_band: tuple[float, float] = (0.95, 1.05)
@@ -90,6 +97,8 @@ class AnalysisSettings:
     rest_fraction: float = 0.2
     frequency_tolerance: float = 0.1
     max_frequency_fraction: float = 0.25
+    windup_overshoot: float = 80.0
+    windup_saturation: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("permanent_band", "settle_bands"):
@@ -133,6 +142,8 @@ _SETTING_RANGES = {
     "rest_fraction": (0.0, 1.0, "in (0, 1]"),
     "frequency_tolerance": (0.0, math.inf, "a positive number"),
     "max_frequency_fraction": (0.0, 0.5, "in (0, 0.5]"),
+    "windup_overshoot": (0.0, math.inf, "a positive overshoot in percent"),
+    "windup_saturation": (0.0, 1.0, "in (0, 1]"),
 }
 """(low, high, what): every analysis setting is a finite number in (low, high]."""
 
@@ -148,6 +159,9 @@ class Oscillation:
     needs_longer: bool  # still oscillating at the end, too few cycles for a verdict
     plateau_fraction: float | None
     fit: tuple[int, int] = (0, 0)  # the samples of the cycles the growth was fitted on
+    early_growth: float | None = None
+    """The growth of the first cycle after the first peak (None: the late fit includes it):
+    a linear loop's is its late growth, a saturated loop's is not."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,8 +190,9 @@ class Response:
     omega_spectral: float = 0.0
     """The spectral peak of the cycles the oscillation was read on, rad/s (0: none)."""
     limit_cycle: bool = False
-    """A permanent oscillation during which u leaves the input's range: the saturated loop's
-    limit cycle, whose growth reads 1 whatever the gain past the ultimate point."""
+    """A permanent oscillation during which u leaves the input's range, or whose envelope
+    stopped at a level (:func:`_level_limited`): the saturated loop's limit cycle, whose
+    growth reads 1 whatever the gain past the ultimate point."""
     note: str | None = None
     """Why the reading is less certain than usual (e.g. the two frequencies disagree)."""
     overshoot_final: float = 0.0
@@ -185,8 +200,16 @@ class Response:
 
     @property
     def decays(self) -> bool:
-        """Counts as a decaying run for the searches: no oscillation that persists."""
-        return self.verdict in ("none", "decaying", "hunting")
+        """Counts as a decaying run for the searches: no oscillation that persists (a
+        windup swing the step settled from included)."""
+        return self.verdict in ("none", "decaying", "hunting") or self.settled_saturated
+
+    @property
+    def settled_saturated(self) -> bool:
+        """A windup swing the step settled from, not a limit cycle that persists (whose
+        amplitude may lie inside a settling band)."""
+        return self.verdict == "saturated" and not self.limit_cycle and (
+            self.settling_time_2 is not None or self.settling_time_5 is not None)
 
     def metrics(self) -> dict[str, Any]:
         keys = ("overshoot", "rise_time", "settling_time_2", "settling_time_5",
@@ -237,7 +260,17 @@ def oscillation(ys: np.ndarray, t: np.ndarray, h: float, s: AnalysisSettings) ->
         return Oscillation(by_growth, omega, growth, cycles, False, None, window)
     plateau = _plateau_fraction(ys, t, tp[start:], omega, s)
     verdict = "hunting" if plateau >= s.hunting_plateau_fraction else "permanent"
-    return Oscillation(verdict, omega, growth, cycles, False, plateau, window)
+    return Oscillation(verdict, omega, growth, cycles, False, plateau, window,
+                       _early_growth(swings, start))
+
+
+def _early_growth(swings: np.ndarray, start: int) -> float | None:
+    """The growth of the first cycle after the first peak (its three swings), where the
+    late fit starts after it: a saturated loop meets its limit cycle within a cycle or two
+    of the step, and the late fit only sees the level it stopped at."""
+    if start < 2:
+        return None
+    return float(swings[2] / swings[0])
 
 
 def _plateau_fraction(ys, t, tp, omega, s: AnalysisSettings) -> float:
@@ -326,6 +359,12 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     fa, fb = osc.fit
     limit_cycle = bool(u_range is not None and fb > fa and osc.verdict == "permanent" and np.any(
         (u[fa:fb] < u_range[0]) | (u[fa:fb] > u_range[1])))
+    verdict, growth, why = osc.verdict, osc.growth, None
+    # A multisine keeps the output moving by design: its envelope says nothing of the drive.
+    excited = exp.excitation is not None
+    if not limit_cycle and not excited:
+        verdict, growth, why = _level_limited(osc, s)
+        limit_cycle = why is not None
 
     # Overshoot M, eq. (3.3): the first peak after the first crossing of the reference, in
     # the step's own part of the run (a press's release must not count as the step's peak).
@@ -352,9 +391,13 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     sat = None
     if u_range is not None and len(finite_u):
         sat = float(np.mean((finite_u < u_range[0]) | (finite_u > u_range[1])))
-    verdict = "aborted" if trace.aborted else osc.verdict
+        # Windup needs an integrator: a P loop's clipped step is read as it is.
+        if why is None and verdict in ("none", "decaying") and peak_time is not None \
+                and exp.controller.kind != "P" and not excited:
+            verdict, why = _windup(u, t, peak_time, overshoot, u_range, s, verdict)
+    verdict = "aborted" if trace.aborted else verdict
     return Response(
-        verdict=verdict, reason=trace.aborted, omega_osc=reading.omega, growth=osc.growth,
+        verdict=verdict, reason=trace.aborted or why, omega_osc=reading.omega, growth=growth,
         cycles=osc.cycles, needs_longer=osc.needs_longer and not trace.aborted, noise=sigma,
         overshoot=float(overshoot), peak_time=peak_time, rise_time=rise,
         settling_time_2=settle[0], settling_time_5=settle[1],
@@ -368,6 +411,51 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
         omega_spectral=reading.omega_spectral, limit_cycle=limit_cycle, note=reading.note,
         overshoot_final=overshoot_final,
     )
+
+
+def _level_limited(osc: Oscillation, s: AnalysisSettings) -> tuple[Verdict, float | None,
+                                                                    str | None]:
+    """A saturated loop's limit cycle read from the envelope alone: the late cycles hold
+    their amplitude (growth within ``limit_cycle_tolerance`` of 1) while the earlier ones
+    grew or decayed outside the permanent band. A linear loop's envelope changes by the
+    same factor every cycle; one that stops at a level has met an amplitude the drive sets
+    (a clip or a slew limit inside the declared range, where u itself shows nothing).
+
+    Entered from below (the early cycles grew), the loop's small-signal growth is the early
+    one, past the ultimate point: ``diverging`` at that growth. Entered from above (from
+    the step's clipped transient), the linear loop's growth cannot be read: ``saturated``.
+    Returns (verdict, growth, why); why is None where the envelope is a linear one."""
+    g, early = osc.growth, osc.early_growth
+    if osc.verdict != "permanent" or g is None or early is None or \
+            abs(g - 1.0) > s.limit_cycle_tolerance:
+        return osc.verdict, g, None
+    lo, hi = s.permanent_band
+    if early > hi:
+        return "diverging", early, (f"the envelope grew by {early:.3g} a cycle, then held its "
+                                    "amplitude: the drive limits it")
+    if early < lo:
+        return "saturated", g, (f"the envelope shrank by {early:.3g} a cycle, then held its "
+                                "amplitude: a limit cycle the drive's saturation sets")
+    return osc.verdict, g, None
+
+
+def _windup(u: np.ndarray, t: np.ndarray, peak_time: float, overshoot: float,
+            u_range: tuple[float, float], s: AnalysisSettings,
+            verdict: Verdict) -> tuple[Verdict, str | None]:
+    """A windup swing: the step overshoots by ``windup_overshoot`` % or more while u lies
+    beyond the drive's range for ``windup_saturation`` of the ticks up to its peak."""
+    if overshoot < s.windup_overshoot:
+        return verdict, None
+    upto = u[:int(np.searchsorted(t - t[0], peak_time)) + 1]
+    upto = upto[np.isfinite(upto)]
+    if not len(upto):
+        return verdict, None
+    beyond = float(np.mean((upto < u_range[0]) | (upto > u_range[1])))
+    if beyond < s.windup_saturation:
+        return verdict, None
+    return "saturated", (f"a windup swing: the step overshoots {overshoot:.3g} % while u lies "
+                         f"beyond the drive's range for {100 * beyond:.3g} % of the ticks up "
+                         "to its peak")
 
 
 def _overshoot_from(ys: np.ndarray, x0: float, final: float, h: float) -> float:

@@ -32,10 +32,14 @@ __all__ = [
     "Verdict",
 ]
 
-Verdict = Literal["none", "decaying", "permanent", "diverging", "hunting", "aborted"]
+Verdict = Literal["none", "decaying", "permanent", "diverging", "hunting", "saturated",
+                  "aborted"]
 """What a response shows: no oscillation, one that dies out, one that persists (growth per
-cycle inside the permanent band), one that grows, a friction limit cycle (hunting), or a run
-the safety envelope stopped (counts as diverging)."""
+cycle inside the permanent band), one that grows, a friction limit cycle (hunting), a
+response the drive's saturation shapes (saturated: a limit cycle whose envelope stopped at
+the amplitude the drive sets, or a windup swing of about twice the step while u sat beyond
+the drive's range; the linear loop's growth cannot be read from it), or a run the safety
+envelope stopped (counts as diverging)."""
 VERDICTS: tuple[Verdict, ...] = get_args(Verdict)
 
 ControllerKind = Literal["P", "PI", "PI-Lead", "PID", "relay"]

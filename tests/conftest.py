@@ -95,6 +95,13 @@ def ringing_axis() -> Path:
     return export_vendor("ringing_axis", "RingingAxis")
 
 
+@pytest.fixture(scope="session")
+def leadscrew_axis() -> Path:
+    """The vendor's slew-limited lead-screw axis (tests/vendor/leadscrew_axis.py), in mm,
+    exported by pythonfmu once per test session."""
+    return export_vendor("leadscrew_axis", "LeadscrewAxis")
+
+
 def export_vendor(module: str, name: str) -> Path:
     """tests/vendor/MODULE.py exported by pythonfmu into the session's cache as NAME.fmu
     (skips where pythonfmu is missing or ships no binary for this platform)."""

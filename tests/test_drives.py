@@ -46,10 +46,32 @@ def test_the_loop_gain_and_step_1_hold_on_a_drive_that_clips(clipping_drive, cli
         assert 250 < lg.value < 360 and lg.value < ku / 3
         # u of the sized step's P run stays inside the drive's clip
         assert lg.value * abs(lg.x_ref - setup.x0) < 1.5 * clip
-        ult, _ = integrator_time(s, tuning_settings(st, lg), lg.value)
+        ult, _ = integrator_time(s, tuning_settings(st, lg), lg.value, drive_limits=True)
     w_pi, w_gc = ultimate(lambda w: Controller.pi(lg.value, 1 / w), 0.5, 2000, *CORE)
-    # (before: omega_gc_bar 66 % low; the clip still trims the PI's growing oscillation)
-    assert within(ult.value, w_pi, 0.03) and within(ult.omega, w_gc, 0.05)
+    # (before: omega_gc_bar 66 % low, then 4 % low: the clip trimmed the PI's growing
+    # oscillation to a limit cycle that read growth 0.999; it is now read on half the step,
+    # and the crossing still takes the frequency of the last run below it on the full one)
+    assert within(ult.value, w_pi, 0.01) and within(ult.omega, w_gc, 0.02)
+
+
+def test_the_zn_search_reads_a_clipped_limit_cycle_as_past_the_ultimate_gain(clipping_drive):
+    """A drive that clips at 1 V inside its declared +-10 V: past the ultimate gain the P
+    loop's limit cycle held its amplitude (growth 0.99998) and read as a linear
+    'permanent' below the point, and Ku read 1457 V/m (exact 1312). The envelope that shrank
+    into a level reads 'saturated'; the search goes on on half the step, and Ku and Tu are
+    the linear core's."""
+    from pilead_fmi.tuning import ziegler_nichols
+
+    spec = PlantSpec(fmu=str(clipping_drive), **WIRING, params={"clip": 1.0})
+    runner, setup = open_plant(spec)
+    with runner.plant:
+        s = Session(runner, setup)
+        st = TuningSettings(kp0=307.5, x_ref=0.00225)
+        ult, _ = ziegler_nichols(s, st, 307.5, None, drive_limits=True)
+    assert any(r.response.verdict == "saturated" for r in s.runs)
+    assert any("is saturated" in n and "half the step" in n for _, n in s.notes)
+    ku, w180 = ultimate(Controller.p, 10, 1e5, *CORE)
+    assert within(ult.value, ku, 0.01) and within(ult.omega, w180, 0.01)
 
 
 @pytest.mark.slow
@@ -146,3 +168,43 @@ def test_a_sharp_resonance_is_measured_on_a_denser_grid(resonant_servo, Kp):
     assert abs(v.gm_db - exact["gm_db"]) < 0.1  # the bound is 1 dB
     assert within(v.ms, exact["ms"], 0.005)  # the bound is 3 %
     assert abs(v.pm_deg - exact["pm_deg"]) < 0.1
+
+
+LEADSCREW = (7.2, 0.02, 0.001)
+"""tests/vendor/leadscrew_axis.py's linear part: K mm/(V s), T s, tau s (its defaults)."""
+
+
+def test_tune_on_a_slew_limited_vendor_axis(leadscrew_axis, tmp_path, capsys):
+    """A vendor's DC-motor lead-screw axis (pythonfmu): +-24 V declared, a drive that slews
+    at 1500 V/s, in mm, resting at 20 mm, a 9 mm step. The P step commands u far beyond the
+    supply, and the slew limit holds limit cycles well below the linear ultimate gain.
+    The loop gain keeps a wide margin below the linear Ku, step 1's readings near growth 1
+    are checked on a smaller step (where the drive leaves the loop linear), and the
+    controller recommended is stable with the bounds on the exact linear part."""
+    import json
+
+    from groundtruth import margins as exact_margins
+
+    from pilead_fmi.cli import main
+
+    out = tmp_path / "r.json"
+    code = main(["tune", "--fmu", str(leadscrew_axis), "--input", "Drive.VoltageCommand",
+                 "--output", "Axis.Position", "--true-output", "Axis.PositionTrue",
+                 "--x-ref", "29", "--compare-steps", "25,29,33", "--compare-x-ref", "29",
+                 "--robustness", "quick", "--log", "off", "--no-plots", "--quiet",
+                 "--log-dir", str(tmp_path), "--json", str(out)])
+    capsys.readouterr()
+    r = json.loads(out.read_text())
+    ku, _ = ultimate(Controller.p, 1, 1e4, *LEADSCREW)
+    assert r["kp_bar_source"] == "found" and r["Kp_bar"] < ku / 3
+    said = "\n".join(r["decisions"])
+    assert "is saturated" in said and "half the step" in said
+    name = r["recommended"]["controller"]
+    assert name is not None and code == 0
+    c = Controller.from_params({k: v for k, v in r["controllers"][name].items()
+                                if k not in ("equation", "run", "predicted", "robustness")})
+    e = exact_margins(c, *LEADSCREW)
+    assert e["pm_deg"] >= 30 and e["gm_db"] >= 6 and e["ms"] <= 2.3, (name, e)
+    # step 1 reads the linear part's ultimate point (its runs kept inside the slew)
+    w_pi, w_gc = ultimate(lambda w: Controller.pi(r["Kp_bar"], 1 / w), 0.5, 2000, *LEADSCREW)
+    assert within(r["omega_pi_bar"], w_pi, 0.02) and within(r["omega_gc_bar"], w_gc, 0.02)

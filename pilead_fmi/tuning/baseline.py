@@ -19,14 +19,16 @@ PID_FILTER_NYQUIST = 0.4
 
 
 def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
-                    omega: float | None) -> tuple[Ultimate, Controller]:
+                    omega: float | None, drive_limits: bool = False
+                    ) -> tuple[Ultimate, Controller]:
     """The baseline (Section 4): raise a P gain to the ultimate Ku, read Tu; PID with
     Kp = 0.6 Ku, Ti = 0.5 Tu, Td = 0.125 Tu and a Butterworth F(s), eq. (4.3). No
     anti-windup, as in the paper: the derivative kick saturates the amplifier."""
     session.note(f"Ziegler-Nichols: P control from Kp = {kp0:g} up")
     unit = gain_unit(session)
     ult = ultimate_search(session, st, kp0, st.zn_factor, Controller.p, st.zn_step,
-                          "Ziegler-Nichols", "Kp", unit, first_omega=omega)
+                          "Ziegler-Nichols", "Kp", unit, first_omega=omega,
+                          drive_limits=drive_limits)
     Tu = 2 * math.pi / ult.omega
     filter_hz = st.pid_filter_hz
     dt = ult.runs[-1].trace.dt

@@ -61,7 +61,7 @@ def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
         why = _nonlinear(session, st, found, runs)
         if why is None:
             return found
-        k, x_ref = found.value, _halved(setup.x0, found.x_ref)
+        k, x_ref = found.value, halved(setup.x0, found.x_ref)
         if len([r for r in runs if r.experiment.step.startswith("loop gain")]) >= st.max_runs:
             break
         session.note(f"loop gain k: {why}: the drive limits this step; the search is redone on "
@@ -76,7 +76,8 @@ def _unit(session: Session) -> str:
     return session.setup.units.get("output", "m")
 
 
-def _halved(x0: float, x_ref: float) -> float:
+def halved(x0: float, x_ref: float) -> float:
+    """The reference position half as far from the rest position."""
     return x0 + 0.5 * (x_ref - x0)
 
 
@@ -111,7 +112,7 @@ def _search(session: Session, st: TuningSettings, k: float, x_ref: float,
                 return run
             halvings += 1
             sat = run.response.sat_fraction or 0.0
-            x_ref = _halved(setup.x0, x_ref)
+            x_ref = halved(setup.x0, x_ref)
             points.clear()  # the runs on the larger step read another loop
             session.note(f"loop gain k: the P step at k = {k:.4g} {unit} commands u beyond the "
                          f"drive's range for {100 * sat:.3g} % of its ticks: its overshoot is "
@@ -184,7 +185,7 @@ def _nonlinear(session: Session, st: TuningSettings, found: LoopGain,
                               st.step_duration, "loop gain (linearity)", settle=True,
                               stop=SETTLE)
         runs.append(full)
-    half = run_lengthened(session, st, Controller.p(found.value), _halved(setup.x0, found.x_ref),
+    half = run_lengthened(session, st, Controller.p(found.value), halved(setup.x0, found.x_ref),
                           st.step_duration, "loop gain (linearity)", settle=True, stop=SETTLE)
     runs.append(half)
     t_full, t_half = full.response.rise_time, half.response.rise_time

@@ -107,7 +107,7 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
         plain.append(op)
     r = op.response
     settle = r.settling_time_2 if r.settling_time_2 is not None else r.settling_time_5
-    if not r.decays or settle is None:
+    if not (r.decays or r.settled_saturated) or settle is None:
         raise CannotFinish(f"its step to {x_ref:g} {Y} does not settle ({r.verdict}): no "
                            "operating point to excite it at")
     rises = [p.response.rise_time for p in plain if p.response.rise_time]

@@ -34,8 +34,8 @@ def pilead(session: Session, st: TuningSettings, result: TuningResult, kp0: floa
     k = kp0
     found = result.loop_gain is not None and result.loop_gain.source == "found"
     for attempt in range(st.k_retries + 1):
-        result.ti_search, result.Ti = integrator_time(session, st, k, _too_high(session, k,
-                                                                                found))
+        result.ti_search, result.Ti = integrator_time(
+            session, st, k, _too_high(session, k, found), drive_limits(result))
         try:
             result.gain = gain(session, st, k, result.Ti, result.ti_search.omega)
             break
@@ -71,6 +71,14 @@ def pilead(session: Session, st: TuningSettings, result: TuningResult, kp0: floa
         session.note(f"step 3: {g.why}: the PI-Lead is not run on the axis", WARNING)
     elif g.adapted:
         session.note(f"step 3: {g.why}: {g.chosen.equation()}", WARNING)
+
+
+def drive_limits(result: TuningResult) -> bool:
+    """Whether the loop gain search found the drive limiting the user's P step (and sized
+    the tuning step down for it): the searches then check a reading near growth 1 on a
+    smaller step (:func:`~.ultimate.ultimate_search`)."""
+    lg = result.loop_gain
+    return lg is not None and lg.x_ref is not None and lg.x_ref != result.settings.x_ref
 
 
 def _dt(session: Session) -> float:
@@ -175,7 +183,8 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
             omega = None
 
         def zn_part() -> None:
-            result.zn, result.pid = ziegler_nichols(session, st, kp0, omega)
+            result.zn, result.pid = ziegler_nichols(session, st, kp0, omega,
+                                                    drive_limits(result))
 
         _part(session, result, "zn", zn_part)
     if result.pi is not None or result.pid is not None:
@@ -255,7 +264,8 @@ def zn_only(session: Session, st: TuningSettings,
     st = tuning_settings(st, result.loop_gain)
 
     def zn_part() -> None:
-        result.zn, result.pid = ziegler_nichols(session, st, result.loop_gain.value, None)
+        result.zn, result.pid = ziegler_nichols(session, st, result.loop_gain.value, None,
+                                                drive_limits(result))
 
     if _part(session, result, "zn", zn_part):
         _part(session, result, "comparison", lambda: _compare_what_is_there(session, st, result))

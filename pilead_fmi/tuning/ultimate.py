@@ -3,6 +3,7 @@ and the Ziegler-Nichols baseline (in Kp)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 
@@ -11,30 +12,41 @@ from ..control import Controller
 from ..errors import CannotFinish
 from ..session import Run, Session
 from ..stops import ABORT_REASONS, NONFINITE
+from .loop_gain import halved
 from .results import Ultimate
 from .runs import duration_for, oscillation_stop, run_lengthened
 from .settings import WARNING, TuningSettings
 
 
 def unstable(run: Run, analysis: AnalysisSettings,
-             runs: Sequence[tuple[float, Run]] = (), value: float | None = None) -> bool:
+             runs: Sequence[tuple[float, Run]] = (), value: float | None = None,
+             limited: bool = False) -> bool:
     """Past the ultimate point: growing (a fitted growth per cycle of 1 or more, or a run
     the envelope stopped), or the saturated loop's limit cycle, whose amplitude the input's
-    range holds at growth 1 (within the limit-cycle tolerance) whatever the gain.
+    range holds at growth 1 (within the limit-cycle tolerance) whatever the gain, or one
+    the analysis read as ``saturated`` (its envelope stopped at the drive's level).
 
     ``runs`` (the search's other runs, by ``value``) tell a limit cycle from a linear loop
     whose u merely passes a range the plant does not enforce: where a run at a higher value
     grows clearly (past the tolerance), the loop is still linear at these amplitudes, and
-    this run's growth must reach 1 itself.
+    this run's growth must reach 1 itself (a growth read on an envelope the drive stopped
+    is no such evidence). ``limited``: the search has met the drive's limit cycle (a run
+    read ``saturated``), so a growth within the tolerance of 1 is that limit cycle too,
+    where u shows nothing of it (a drive that clips inside its declared range).
     """
     r = run.response
-    if r.verdict in ("diverging", "aborted"):
+    if r.verdict in ("diverging", "aborted") or (r.verdict == "saturated"
+                                                 and not r.settled_saturated):
+        # saturated: where the search could not make the reading linear on a smaller step
+        # (ultimate_search), the drive's limit cycle is taken as past the point; a windup
+        # swing the step settled from is not.
         return True
     if r.verdict != "permanent" or r.growth is None:
         return False
     tol = analysis.limit_cycle_tolerance
-    held = r.limit_cycle and (value is None or not any(
+    held = (r.limit_cycle or limited) and (value is None or not any(
         v > value and o.response.growth is not None and o.response.growth > 1.0 + tol
+        and not o.response.limit_cycle
         and o.response.verdict in ("permanent", "diverging", "aborted") for v, o in runs))
     return r.growth >= (1.0 - tol if held else 1.0)
 
@@ -51,8 +63,25 @@ def _not_a_number(label: str, name: str, value: float, unit: str, runs: list[Run
                            "check the FMU and its start values")
 
 
+def _same(a, b, st: TuningSettings) -> bool:
+    """Two readings of one loop on a step and its half agree, as a linear loop's do: the
+    same overshoot (within a percent of the step) and growth (within the limit-cycle
+    tolerance)."""
+    tol = st.analysis.limit_cycle_tolerance
+    if a.growth is None or b.growth is None:
+        return False
+    return abs(a.overshoot - b.overshoot) <= 1.0 and abs(a.growth / b.growth - 1.0) <= tol
+
+
+def _drive_limited(r) -> bool:
+    """A reading the drive shaped: ``saturated``, or a limit cycle during which u leaves
+    the drive's range. Its amplitude is the drive's, and a drive that slews or clips can
+    hold one well below the linear loop's ultimate point."""
+    return r.verdict == "saturated" or (r.verdict == "permanent" and r.limit_cycle)
+
+
 def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
-              analysis: AnalysisSettings) -> tuple[float, float]:
+              analysis: AnalysisSettings, limited: bool = False) -> tuple[float, float]:
     """Where the fitted growth per cycle crosses 1, and the oscillation frequency there.
 
     Log growth is interpolated linearly in log value between the nearest run below the
@@ -61,15 +90,20 @@ def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
     and kept inside the final bracket [lo, hi]. A limit cycle past the point reads growth
     1 too: its crossing is the bracket's upper end, where the limit cycle began.
     """
+    tol = analysis.limit_cycle_tolerance
+
     def usable(r: Run) -> bool:
         g = r.response.growth
-        return g is not None and g > 0 and r.response.omega_osc > 0 and \
-            r.response.verdict != "hunting"
+        # A saturated run's growth is the drive's, not the linear loop's; so is a growth
+        # within the tolerance of 1 where the search met the drive's limit cycle.
+        held = limited and r.response.verdict == "permanent" and g is not None and \
+            abs(g - 1.0) <= tol
+        return _usable(r) and not held
 
-    below = sorted((v, r) for v, r in runs if v <= lo and not unstable(r, analysis, runs, v)
-                   and usable(r))
-    above = sorted((v, r) for v, r in runs if v >= hi and unstable(r, analysis, runs, v)
-                   and usable(r))
+    below = sorted((v, r) for v, r in runs if v <= lo and usable(r)
+                   and not unstable(r, analysis, runs, v, limited))
+    above = sorted((v, r) for v, r in runs if v >= hi and usable(r)
+                   and unstable(r, analysis, runs, v, limited))
     pair = None
     if below and above:
         pair = below[-1], above[0]
@@ -118,7 +152,7 @@ def _usable(run: Run) -> bool:
     asks growth past 1 of its upper end)."""
     r = run.response
     return r.growth is not None and r.growth > 0 and r.omega_osc > 0 and \
-        r.verdict != "hunting"
+        r.verdict not in ("hunting", "saturated")
 
 
 def _secant(a: tuple[float, Run], b: tuple[float, Run]) -> float | None:
@@ -135,7 +169,7 @@ def _secant(a: tuple[float, Run], b: tuple[float, Run]) -> float | None:
 
 def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
                 hi: tuple[float, Run] | None, st: TuningSettings, factor: float,
-                analysis: AnalysisSettings) -> tuple[float, bool]:
+                analysis: AnalysisSettings, limited: bool = False) -> tuple[float, bool]:
     """The next value to run, and whether the crossing of growth 1 is known to the search's
     precision already (``refine``: the bracket that narrow, or a run within a quarter of it
     of the crossing its neighbours' secant predicts, ``NEAR_FRACTION``).
@@ -147,7 +181,7 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
     after a run with no turning point at all).
     """
     below = sorted(((v, r) for v, r in runs if v <= lo[0] and _usable(r)
-                    and not unstable(r, analysis, runs, v)), key=lambda p: p[0])
+                    and not unstable(r, analysis, runs, v, limited)), key=lambda p: p[0])
     near = st.refine / NEAR_FRACTION
     if hi is None:
         guess = _secant(below[-2], below[-1]) if len(below) >= 2 else None
@@ -181,25 +215,86 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
 def ultimate_search(session: Session, st: TuningSettings, start: float, factor: float,
                     make: Callable[[float], Controller], x_ref: float, label: str,
                     name: str, unit: str, first_omega: float | None,
-                    too_high: str | None = None) -> Ultimate:
+                    too_high: str | None = None, drive_limits: bool = False) -> Ultimate:
     """Raise a parameter by ``factor`` from ``start`` until the run stops decaying, then
     refine to ``st.refine`` where the fitted growth per cycle crosses 1.
 
     ``make`` builds the controller for a value; larger values are less stable.
     ``too_high`` is the remedy named where the first runs do not decay even after backing
     off (default: a lower --kp0).
+
+    A reading the drive shaped (``saturated`` by its envelope; where ``drive_limits``, also a
+    limit cycle beyond the drive's range or a windup swing) is not the ultimate point: it is
+    read again on half the step (``k_step_halvings`` times at most in a search), where the
+    drive leaves the loop linear; a reading that comes out the same there was the linear
+    loop's after all. ``drive_limits``: the loop gain search found the drive limiting its P
+    step, so a growth within the limit-cycle tolerance of 1 (a limit cycle that shows in
+    neither u nor the envelope) is read again on half the step too.
     """
     runs: list[tuple[float, Run]] = []
     omega = first_omega
+    halvings = 0
+    x0 = session.setup.x0
+    Y = session.setup.units.get("output", "m")
+    linear = False  # a saturated-looking reading read the same on half the step
 
     def trial(value: float, tag: str, periods: float | None = None) -> Run:
-        nonlocal omega
-        run = run_lengthened(session, st, make(value), x_ref,
-                             duration_for(st, omega, periods=periods), tag,
-                             stop=oscillation_stop(omega))
+        nonlocal omega, x_ref, halvings, linear
+        before, probing = None, False
+        tol = session.analysis.limit_cycle_tolerance
+        while True:
+            run = run_lengthened(session, st, make(value), x_ref,
+                                 duration_for(st, omega, periods=periods), tag,
+                                 stop=oscillation_stop(omega))
+            r = run.response
+            if before is not None and (r.verdict == "saturated" or probing) and \
+                    _same(before.response, r, st):
+                # A linear loop reads the same on any step: the envelope's change was a
+                # second mode of the loop (a resonance), not the drive.
+                linear = True
+                x_ref = before.experiment.x_ref
+                halvings -= 1
+                session.note(f"{label}: run {run.index} reads as run {before.index} did on "
+                             "twice the step: the loop is linear there, and its reading "
+                             "stands", WARNING)
+            if linear and r.verdict == "saturated":
+                run.response = dataclasses.replace(r, verdict="permanent", reason=None,
+                                                   limit_cycle=False)
+                r = run.response
+            probing = drive_limits and not linear and r.verdict == "permanent" and \
+                not r.limit_cycle and r.growth is not None and abs(r.growth - 1.0) <= tol
+            # The envelope's own evidence always asks for the half step; a windup swing
+            # and a growth near 1 do where the drive limited the P step (on the paper's
+            # actuator they are the drive's range, read as the paper reads it). A limit
+            # cycle beyond the declared range keeps its reading (unstable's ``held``): on
+            # ever smaller steps a slewing drive's runs end undecided.
+            again = (r.verdict == "saturated" and r.limit_cycle) or (
+                drive_limits and (r.verdict == "saturated" or probing))
+            if not again or halvings >= st.k_step_halvings:
+                break
+            before = run
+            # A saturated oscillation is not the ultimate point: the drive set its
+            # amplitude, and its growth is not the loop's. A linear loop's growth does not
+            # depend on the step, so the search goes on on a smaller one (as the loop
+            # gain's does), where the drive leaves the loop linear.
+            halvings += 1
+            x_ref = halved(x0, x_ref)
+            why = r.reason or ("a growth within the tolerance of 1, on a drive that "
+                               "limited the P step" if probing else
+                               "a limit cycle during which u leaves the drive's range")
+            session.note(f"{label}: run {run.index} at {name} = {value:.4g} {unit} is "
+                         f"saturated ({why}): not the ultimate point; the search goes "
+                         f"on on half the step, to {x_ref:.4g} {Y}", WARNING)
+        if _drive_limited(r) and not linear and halvings:
+            session.note(f"{label}: run {run.index} at {name} = {value:.4g} {unit} is still "
+                         f"saturated on the step to {x_ref:.4g} {Y} after halving it "
+                         f"{halvings} times: taken as past the ultimate point, so the value "
+                         "read is a bound the drive sets, not the linear loop's (a drive "
+                         "that slews holds a limit cycle below it); a step nearer the rest "
+                         f"position {x0:g} {Y} reads it linearly", WARNING)
         runs.append((value, run))
-        if run.response.omega_osc > 0 and run.response.verdict != "hunting":
-            omega = max(run.response.omega_osc, omega or 0.0)
+        if r.omega_osc > 0 and r.verdict not in ("hunting", "saturated"):
+            omega = max(r.omega_osc, omega or 0.0)
         return run
 
     value = start
@@ -221,7 +316,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     hi: tuple[float, Run] | None = None
     analysis = session.analysis
     while True:
-        aim, done = _next_value(runs, lo, hi, st, factor, analysis)
+        aim, done = _next_value(runs, lo, hi, st, factor, analysis, bool(halvings))
         if done:
             break
         if len(runs) >= st.max_runs:
@@ -233,7 +328,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             raise CannotFinish(f"{label}: refinement took more than {st.max_runs} runs")
         run = trial(aim, label if hi is None else f"{label} (refine)",
                     st.coarse_periods if hi is None else None)
-        if not unstable(run, analysis, runs, aim):
+        if not unstable(run, analysis, runs, aim, bool(halvings)):
             if run.response.verdict == "permanent" and hi is None:
                 session.note(f"{label}: {name} = {aim:.4g} {unit} oscillates permanently but "
                              f"still decays slowly (growth {run.response.growth:.3f}); one step "
@@ -246,13 +341,14 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             hi = (aim, run)
         r = run.response
         tol = analysis.limit_cycle_tolerance
-        if first and r.limit_cycle and r.growth is not None and r.growth <= 1.0 + tol:
+        if first and r.verdict == "permanent" and r.limit_cycle and r.growth is not None \
+                and r.growth <= 1.0 + tol:
             # Held at growth 1 by the input's range, or a linear loop near its ultimate
             # point whose u passes a range the plant does not enforce? One step further
             # tells: a limit cycle stays at 1, a linear loop grows clearly; and the
             # refinement then reads every run between by the same light.
             further = trial(aim * factor, label, st.coarse_periods)
-            if not unstable(run, analysis, runs, aim):
+            if not unstable(run, analysis, runs, aim, bool(halvings)):
                 lo, hi = (aim, run), (aim * factor, further)
         if first:
             session.note(f"{label}: first non-decaying run at {name} = {hi[0]:.4g} {unit} "
@@ -263,7 +359,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
                      f"the run at "
                      f"{name} = {lo[0]:.4g} {unit}, by the growth of the runs below it")
     top = hi[0] if hi is not None else lo[0] * (1 + st.refine)
-    value, omega_bar = _crossing(runs, lo[0], top, analysis)
+    value, omega_bar = _crossing(runs, lo[0], top, analysis, bool(halvings))
     if not omega_bar > 0:
         raise CannotFinish(f"{label}: the runs at the ultimate {name} = {value:.4g} {unit} show "
                            "no oscillation frequency; the output may be too coarse or noisy "

@@ -116,7 +116,9 @@ def _unstable_why(bad: Sequence[Run], units: Mapping[str, str]) -> str:
     r = bad[0]
     resp = r.response
     what = {"aborted": f"was stopped ({resp.reason})" if resp.reason else "was stopped",
-            "diverging": "diverged", "permanent": "kept oscillating"}[resp.verdict]
+            "diverging": "diverged", "permanent": "kept oscillating",
+            "saturated": "kept oscillating in a limit cycle the drive's saturation sets"
+            }[resp.verdict]
     at = f", oscillating at ~{resp.omega_osc:.3g} rad/s" if resp.omega_osc else ""
     return (f"{len(bad)} of its runs did not stay stable: run {r.index} {what}{at}, "
             f"|u| up to {resp.u_peak:.3g} {U}")
@@ -154,7 +156,10 @@ def judge(runs: Sequence[Run], margins: MarginValues | None, dt: float, *,
                 return Verdict("fragile", "its loop, predicted from the PI's measured loop, "
                                f"breaks the bounds ({'; '.join(bad)}): not run on the axis")
         return Verdict("not measured", "not run")
-    bad = [r for r in runs if r.response.verdict in UNSTABLE_RUNS]
+    # A saturated run that settled was a windup swing the loop recovered from; one that
+    # did not is a limit cycle on the axis.
+    bad = [r for r in runs if r.response.verdict in UNSTABLE_RUNS or (
+        r.response.verdict == "saturated" and not r.response.settled_saturated)]
     if bad:
         return Verdict("unstable", f"it destabilises this plant: {_unstable_why(bad, units)}")
     unsettled = [r for r in runs if r.response.settling_time_2 is None
