@@ -8,7 +8,6 @@ import atexit
 import io
 import logging
 import math
-import os
 import pickle
 import queue
 import subprocess
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from .loop import Trace
+from .outputs import write_whole
 from .session import Run
 from .text import plus_minus, units_of
 from .tuning import TuningResult
@@ -84,14 +84,9 @@ def save(fig: Any, folder: Path, name: str, formats: tuple[str, ...] = ("png",),
     out = []
     for fmt in formats:
         path = folder / file_name(name, fmt)
-        # Written whole or not at all: a disk that fills mid-way leaves no 0-byte or half file.
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            fig.savefig(tmp, dpi=dpi if fmt == "png" else "figure", format=fmt,
-                        **({"metadata": {"Date": None}} if fmt == "svg" else {}))
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        write_whole(path, lambda tmp, fmt=fmt: fig.savefig(
+            tmp, dpi=dpi if fmt == "png" else "figure", format=fmt,
+            **({"metadata": {"Date": None}} if fmt == "svg" else {})))
         out.append(path)
     return out
 

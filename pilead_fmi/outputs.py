@@ -8,12 +8,14 @@ import contextlib
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from .errors import InputError
 
-__all__ = ["RESULT_RESERVE", "check_folder", "check_writable", "reserve", "write_json"]
+__all__ = ["RESULT_RESERVE", "check_folder", "check_writable", "reserve", "write_json",
+           "write_whole"]
 
 RESULT_RESERVE = 1 << 20
 """Bytes held on the disk for a session's result.json while its log grows (1 MiB: a full
@@ -149,9 +151,15 @@ def write_json(data: dict[str, Any], path: str | os.PathLike,
     if reserved is not None and _into_reserved(text, reserved, p):
         return
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    write_whole(p, lambda tmp: tmp.write_text(text))
+
+
+def write_whole(path: Path, write: Callable[[Path], Any]) -> None:
+    """``path`` written whole or not at all by ``write`` (given a temporary path beside it):
+    a disk that fills mid-way leaves no 0-byte or half file, and no temporary."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_text(text)
-        os.replace(tmp, p)
+        write(tmp)
+        os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -20,6 +20,7 @@ from xml.etree import ElementTree as ET
 
 from .. import __version__
 from ..errors import CANNOT_FINISH, CRITERIA_FAILED, CannotFinish, printable
+from ..outputs import write_whole
 from .matrix import Matrix
 
 SUMMARY_SCHEMA = 1
@@ -238,16 +239,6 @@ def reserve_reports(out: Path, scenarios: int) -> Path | None:
     return reserve(out / "reports", base + each * scenarios)
 
 
-def _write_whole(path: Path, data: bytes) -> None:
-    """``path`` written whole or not at all: no 0-byte or half report, no temporary left."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def write_reports(report: Mapping[str, Any], out: Path,
                   reserved: Path | None = None) -> list[Path]:
     """summary.json, summary.csv, summary.md (also appended to $GITHUB_STEP_SUMMARY) and
@@ -270,7 +261,7 @@ def write_reports(report: Mapping[str, Any], out: Path,
     lost: list[tuple[Path, OSError]] = []
     for path, data in zip(files, texts, strict=True):
         try:
-            _write_whole(path, data)
+            write_whole(path, lambda tmp, data=data: tmp.write_bytes(data))
         except OSError as exc:
             lost.append((path, exc))
     step = os.environ.get("GITHUB_STEP_SUMMARY")
