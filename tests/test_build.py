@@ -116,7 +116,8 @@ def test_inspect_lists_variables(fmus, model, version, capsys):
     v = {x["name"]: x for x in data["variables"]}
     assert v[INPUTS[model]]["causality"] == "input"
     assert set(v[INPUTS[model]]) == {"name", "vr", "type", "causality", "variability",
-                                     "initial", "unit", "start", "min", "max", "dimensions"}
+                                     "initial", "unit", "start", "min", "max", "dimensions",
+                                     "description"}
 
 
 def test_no_compiler_is_one_clear_line(tmp_path, monkeypatch, capsys):

@@ -9,6 +9,7 @@ timed out or raised, 1 a criterion failed, 0 all passed.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json as _json
 import math
@@ -116,6 +117,7 @@ def main(matrix: str | Path, *, jobs: int = 1, scheduler: str | None = None,
     out = Path(out)
     check_folder(out, "out")
     loaded = load(matrix, out=out, timeout=timeout, log=log, max_scenarios=max_scenarios)
+    fresh = not Path(out).exists()
     spare = reserve_reports(out, len(loaded.scenarios))  # before the logs can fill the disk
     executor: Executor
     # A second Ctrl-C, however soon after the first, must not cost the reports.
@@ -138,6 +140,9 @@ def main(matrix: str | Path, *, jobs: int = 1, scheduler: str | None = None,
         finally:
             if spare is not None:
                 spare.unlink(missing_ok=True)
+            if fresh:  # a matrix refused before any scenario ran leaves no folder behind
+                with contextlib.suppress(OSError):
+                    Path(out).rmdir()
     c = report["counts"]
     print(f"pilead-fmi batch: {c['scenarios']} scenarios, {c['passed']} passed, {c['failed']} "
           f"failed, {c['errors']} errors in {report['wall_time']:.1f} s; reports in "
