@@ -97,9 +97,7 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     if result.robustness_status:
         # Per loop: measured, not measured (no excitation the travel holds), or failed.
         out["robustness_status"] = dict(result.robustness_status)
-    if result.relay_seed is not None:
-        out["relay"] = relay_json(result)
-    if result.baselines:
+    if result.baselines or result.relay is not None:
         from .tuning.methods import bench_json, bench_rows
 
         out["baselines"] = bench_json(result)
@@ -119,18 +117,6 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     out["plant_time"], out["experiments_by_step"] = plant_time(session.runs)
     out["decisions"] = [msg for _, msg in session.notes]
     return clean(out)
-
-
-def relay_json(result: TuningResult) -> dict[str, Any]:
-    """The relay that seeded the searches (docs/relay-seed.md): its amplitude d, hysteresis
-    h, Ku, Tu and plant seconds, and where each search started from it; ``seeded`` says it
-    only seeded them (the procedure decided as before)."""
-    relay = result.relay_seed
-    out = {"role": "seed", **relay.to_json()}
-    out["seeds"] = [{"Ku": s.Ku, "omega": s.omega, "inv_ti": s.inv_ti, "omega_pi": s.omega_pi,
-                     "step1_start": s.step1_start(), "zn_start": s.zn_start()}
-                    for s in result.seeds]
-    return out
 
 
 def guards_json(result: TuningResult) -> dict[str, Any]:
