@@ -211,10 +211,9 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
     if json_path is not None:
         outputs.check_writable(json_path)
     outputs.check_folder(log_dir, "log_dir")
-    if plots:
-        from .figures import check_formats
+    from .figures import check_formats
 
-        formats = check_formats(figures, dpi)
+    formats = check_formats(figures, dpi)  # a bad option is refused though plots are off
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
     sid = session_id or new_session_id(command)

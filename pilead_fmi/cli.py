@@ -503,7 +503,7 @@ def cmd_session(args: argparse.Namespace) -> int:
     from . import api
 
     config = None
-    if getattr(args, "config", None):
+    if getattr(args, "config", None) is not None:
         from .config import load_config
 
         config = load_config(args.config)

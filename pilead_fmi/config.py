@@ -33,6 +33,9 @@ def load_config(path: str | Path) -> Config:
     from .batch.matrix import load
     from .wiring import PlantSpec
 
+    if not str(path).strip():
+        raise InputError("empty: give the path of a TOML file with a [scenario]",
+                         "config")
     p = Path(path)
     m = load(p, out=p.parent.absolute())
     if len(m.scenarios) != 1:

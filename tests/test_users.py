@@ -52,6 +52,17 @@ def test_figure_options_are_checked(formats, dpi, field):
     assert e.value.field == field
 
 
+@pytest.mark.parametrize("argv,field", [(["--figures", "abc"], "--figures"),
+                                        (["--dpi", "nan"], "--dpi"),
+                                        (["--config", ""], "--config")])
+def test_a_bad_output_option_is_refused_though_plots_are_off(argv, field, tmp_path, capsys):
+    """Refused before any experiment: a typo in --figures is a typo with --no-plots too."""
+    code = cli.main(["tune", *argv, "--no-plots", "--log-dir", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and f"error: {field}:" in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())  # no session was started
+
+
 def test_zn_alone_draws_the_pid_alone_with_the_drives_range(zn_session):
     setup = zn_session.session.setup
     figs = figures.figures(zn_session.tuning, {**setup.units, "u_range": setup.u_range})
