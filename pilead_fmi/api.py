@@ -203,6 +203,74 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
                  setup: PlantSetup | None, log_metadata: dict[str, Any] | None, isolate: bool,
                  fmu_timeout: float, html: bool, follow: bool, figures: str | tuple[str, ...],
                  dpi: float) -> SessionOutput:
+    _check_call(log, command, json_path, log_dir)
+    from .figures import check_formats
+
+    formats = check_formats(figures, dpi)  # a bad option is refused though plots are off
+    started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    t0 = time.monotonic()
+    sid = session_id or new_session_id(command)
+    out = _Outcome(Path(log_dir) / sid)
+    result = TuningResult(settings)  # filled as the procedure goes
+    own_runner = runner is None
+    renderer, runner, setup = _start(plant, _references(settings, plant, follow), result,
+                                     out.folder, formats, dpi, runner, setup, isolate,
+                                     fmu_timeout)
+    followed = None
+    if follow:
+        from .tuning.settings import follow_axis
+
+        followed = settings = follow_axis(settings, setup.x0)
+        result.settings = settings
+    recorders: list[Any] = []
+    prog = TerminalProgress(enabled=progress, unit=setup.units.get("output", "m"))
+    shown = _NotesShown(prog)
+    session = Session(runner, setup, settings.analysis, settings.seed, recorders, prog)
+    if renderer is not None:
+        renderer.units = {**setup.units, "u_range": setup.u_range}  # u axes draw the range
+        session.part_listeners.append(renderer.part_finished)
+    with InterruptShield() as shield:
+        try:
+            shown.__enter__()
+            _begin(out, session, settings, command, log, plant, setup, started, log_metadata,
+                   followed)
+            procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
+                          "zn": zn_only}
+            procedures[command](session, settings, result=result)
+        except BaseException as exc:  # keep what ran, then let the error go on
+            out.error = exc
+        finally:
+            _close_shield(shield, out)
+            prog.close()
+            shown.__exit__(None, None, None)
+            data = _result(result, session, setup, plant, sid, started, t0, out.error)
+            _write_and_close(out, data, json_path, runner if own_runner else None)
+            _draw_and_page(out, renderer, html, data, session)
+    if out.error is not None:
+        raise out.error
+    if out.unwritten is not None:
+        raise out.unwritten
+    return SessionOutput(data, result, session, out.folder, out.files, text_report(data))
+
+
+@dataclasses.dataclass
+class _Outcome:
+    """What a session holds and has written while it runs, and how it ended: its files,
+    its log, the room held for result.json, the error that stopped it and the output that
+    could not be written."""
+
+    folder: Path
+    files: list[Path] = dataclasses.field(default_factory=list)
+    recorder: Any = None
+    spare: Path | None = None
+    meta: dict[str, Any] | None = None
+    error: BaseException | None = None
+    unwritten: CannotFinish | None = None
+
+
+def _check_call(log: LogLevel, command: Command, json_path: str | os.PathLike | None,
+                log_dir: str | os.PathLike) -> None:
+    """The call's words and paths, before anything opens."""
     if log not in LOG_LEVELS:
         raise InputError(f"unknown log level {log!r}: use one of {', '.join(LOG_LEVELS)}",
                          "log")
@@ -211,30 +279,33 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
     if json_path is not None:
         outputs.check_writable(json_path)
     outputs.check_folder(log_dir, "log_dir")
-    from .figures import check_formats
 
-    formats = check_formats(figures, dpi)  # a bad option is refused though plots are off
-    started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-    t0 = time.monotonic()
-    sid = session_id or new_session_id(command)
-    folder = Path(log_dir) / sid
+
+def _references(settings: TuningSettings, plant: PlantSpec,
+                follow: bool) -> tuple[float, ...]:
+    """The positions the session will take, for sizing the travel."""
     if follow:  # the travel is sized for the positions the comparison will take
         from .tuning.settings import follow_axis
 
         guess = follow_axis(settings, plant.x0 or 0.0)
-        references = (*settings.references, *guess.references)
-    else:
-        references = settings.references
-    result = TuningResult(settings)  # filled as the procedure goes
+        return (*settings.references, *guess.references)
+    return settings.references
+
+
+def _start(plant: PlantSpec, references: tuple[float, ...], result: TuningResult,
+           folder: Path, formats: tuple[str, ...] | None, dpi: float, runner: Any,
+           setup: PlantSetup | None, isolate: bool,
+           fmu_timeout: float) -> tuple[Any, Any, PlantSetup]:
+    """The figure process (where ``formats`` are given) and the plant, opened: (the
+    renderer or None, the runner, its setup)."""
     renderer = None
-    own_runner = runner is None
     try:
-        if plots:  # drawn in a process of their own as the parts finish
+        if formats is not None:  # drawn in a process of their own as the parts finish
             from .figures import Renderer
 
             folder.mkdir(parents=True, exist_ok=True)
             renderer = Renderer(result, folder, formats=formats, dpi=dpi)
-        if own_runner:
+        if runner is None:
             if isolate:
                 runner = ChildRunner(plant, references=references, fmu_timeout=fmu_timeout)
                 setup = runner.setup
@@ -247,108 +318,101 @@ def _run_session(plant: PlantSpec, settings: TuningSettings, command: Command, l
                 folder.rmdir()
         raise
     assert setup is not None
-    followed = None
-    if follow:
-        from .tuning.settings import follow_axis
+    return renderer, runner, setup
 
-        followed = settings = follow_axis(settings, setup.x0)
-        result.settings = settings
-    files: list[Path] = []
-    recorders: list[Any] = []
-    prog = TerminalProgress(enabled=progress, unit=setup.units.get("output", "m"))
-    shown = _NotesShown(prog)
-    recorder = None
-    session = Session(runner, setup, settings.analysis, settings.seed, recorders, prog)
-    if renderer is not None:
-        renderer.units = {**setup.units, "u_range": setup.u_range}  # u axes draw the range
-        session.part_listeners.append(renderer.part_finished)
-    error: BaseException | None = None
-    unwritten: CannotFinish | None = None
-    spare: Path | None = None
-    meta: dict[str, Any] | None = None
-    with InterruptShield() as shield:
+
+def _begin(out: _Outcome, session: Session, settings: TuningSettings, command: Command,
+           log: LogLevel, plant: PlantSpec, setup: PlantSetup, started: str,
+           log_metadata: dict[str, Any] | None, followed: TuningSettings | None) -> None:
+    """The session's folder, the room for its result, the checks, its log and its first
+    notes."""
+    out.folder.mkdir(parents=True, exist_ok=True)
+    # Room for result.json, held before the log can fill the disk.
+    out.spare = outputs.reserve(out.folder / "result.json")
+    # A setting this plant cannot run is the session's one line, before its notes,
+    # and before its log is begun.
+    check(session, settings, press=command != "zn")
+    out.meta = log_metadata or metadata(plant, setup, settings, command, log, started)
+    if log != "off":
+        from .record import SessionRecorder
+
+        out.recorder = SessionRecorder(out.folder / "session.mcap", level=log,
+                                       metadata=out.meta)
+        # The session keeps its own copy of the list it was given: add to that one.
+        session.recorders.append(out.recorder)
+        out.files.append(out.folder / "session.mcap")
+    for message in setup.notes:  # what opening the plant found
+        session.note(message)
+    if followed is not None:
+        session.note(_follow_note(followed, setup))
+
+
+def _follow_note(followed: TuningSettings, setup: PlantSetup) -> str:
+    """The note of a comparison that follows the user's own tuning step."""
+    Y = setup.units.get("output", "m")
+    return (f"the comparison follows the tuning step of "
+            f"{followed.x_ref - setup.x0:g} {Y}: steps to "
+            f"{', '.join(f'{x:g}' for x in followed.compare_steps)} {Y}, "
+            f"Figs. 9-10 and the margins at {followed.compare_x_ref:g} {Y} "
+            "(the paper's proportions; --compare-steps and --compare-x-ref "
+            "set them)")
+
+
+def _close_shield(shield: InterruptShield, out: _Outcome) -> None:
+    """From here on a Ctrl-C or SIGTERM waits for the files."""
+    for _ in range(2):  # a first signal in the instant before: the second pass holds
         try:
-            shown.__enter__()
-            folder.mkdir(parents=True, exist_ok=True)
-            # Room for result.json, held before the log can fill the disk.
-            spare = outputs.reserve(folder / "result.json")
-            # A setting this plant cannot run is the session's one line, before its notes,
-            # and before its log is begun.
-            check(session, settings, press=command != "zn")
-            meta = log_metadata or metadata(plant, setup, settings, command, log, started)
-            if log != "off":
-                from .record import SessionRecorder
+            shield.closing()  # any Ctrl-C or SIGTERM from here on waits for the files
+            break
+        except BaseException as exc:
+            out.error = out.error or exc
 
-                recorder = SessionRecorder(folder / "session.mcap", level=log, metadata=meta)
-                # The session keeps its own copy of the list it was given: add to that one.
-                session.recorders.append(recorder)
-                files.append(folder / "session.mcap")
-            for message in setup.notes:  # what opening the plant found
-                session.note(message)
-            if followed is not None:
-                Y = setup.units.get("output", "m")
-                session.note(f"the comparison follows the tuning step of "
-                             f"{settings.x_ref - setup.x0:g} {Y}: steps to "
-                             f"{', '.join(f'{x:g}' for x in followed.compare_steps)} {Y}, "
-                             f"Figs. 9-10 and the margins at {followed.compare_x_ref:g} {Y} "
-                             "(the paper's proportions; --compare-steps and --compare-x-ref "
-                             "set them)")
-            procedures = {"tune": _tune, "pilead": functools.partial(_tune, zn=False),
-                          "zn": zn_only}
-            procedures[command](session, settings, result=result)
-        except BaseException as exc:  # keep what ran, then let the error go on
-            error = exc
-        finally:
-            for _ in range(2):  # a first signal in the instant before: the second pass holds
-                try:
-                    shield.closing()  # any Ctrl-C or SIGTERM from here on waits for the files
-                    break
-                except BaseException as exc:
-                    error = error or exc
-            prog.close()
-            shown.__exit__(None, None, None)
-            data = _result(result, session, setup, plant, sid, started, t0, error)
-            write_target = folder / "result.json"
-            kept = None
+
+def _write_and_close(out: _Outcome, data: dict[str, Any],
+                     json_path: str | os.PathLike | None, runner: Any) -> None:
+    """result.json (into the room held for it) and the user's JSON; then the log closed
+    with the result, and the runner where the session opened it."""
+    write_target = out.folder / "result.json"
+    kept = None
+    try:
+        outputs.write_json(data, write_target, reserved=out.spare)
+        out.files.append(write_target)
+        kept = write_target
+        if json_path is not None:
             try:
-                outputs.write_json(data, write_target, reserved=spare)
-                files.append(write_target)
-                kept = write_target
-                if json_path is not None:
-                    try:
-                        outputs.write_json(data, json_path)
-                    except OSError as exc:  # checked before the session; a disk fills up
-                        unwritten = CannotFinish(
-                            f"the result JSON could not be written to {json_path} "
-                            f"({exc.strerror or exc}): it is in {write_target}")
-            except OSError as exc:
-                unwritten = CannotFinish(f"{write_target} could not be written "
-                                         f"({exc.strerror or exc})")
-            finally:
-                if spare is not None:
-                    spare.unlink(missing_ok=True)
-                if recorder is not None:
-                    try:
-                        recorder.close(data)
-                    except CannotFinish as exc:  # the disk filled: say where, and what is kept
-                        if not isinstance(error, KeyboardInterrupt | Terminated):
-                            error = CannotFinish(_log_lost(exc, recorder, kept))
-                if own_runner:
-                    runner.close()
-            if renderer is not None:
-                if error is None:
-                    files += renderer.finish()
-                else:
-                    renderer.cancel()
-            if html:
-                page = _page(folder, data, session, meta)
-                if page is not None:
-                    files.append(page)
-    if error is not None:
-        raise error
-    if unwritten is not None:
-        raise unwritten
-    return SessionOutput(data, result, session, folder, files, text_report(data))
+                outputs.write_json(data, json_path)
+            except OSError as exc:  # checked before the session; a disk fills up
+                out.unwritten = CannotFinish(
+                    f"the result JSON could not be written to {json_path} "
+                    f"({exc.strerror or exc}): it is in {write_target}")
+    except OSError as exc:
+        out.unwritten = CannotFinish(f"{write_target} could not be written "
+                                     f"({exc.strerror or exc})")
+    finally:
+        if out.spare is not None:
+            out.spare.unlink(missing_ok=True)
+        if out.recorder is not None:
+            try:
+                out.recorder.close(data)
+            except CannotFinish as exc:  # the disk filled: say where, and what is kept
+                if not isinstance(out.error, KeyboardInterrupt | Terminated):
+                    out.error = CannotFinish(_log_lost(exc, out.recorder, kept))
+        if runner is not None:
+            runner.close()
+
+
+def _draw_and_page(out: _Outcome, renderer: Any, html: bool, data: dict[str, Any],
+                   session: Session) -> None:
+    """The figures not drawn yet (none after an error) and report.html."""
+    if renderer is not None:
+        if out.error is None:
+            out.files += renderer.finish()
+        else:
+            renderer.cancel()
+    if html:
+        page = _page(out.folder, data, session, out.meta)
+        if page is not None:
+            out.files.append(page)
 
 
 def _log_lost(exc: CannotFinish, recorder: Any, kept: Path | None) -> str:
