@@ -79,6 +79,14 @@ def text_report(data: dict[str, Any]) -> str:
     """Table 1, M(Kp), the controllers in the paper's notation and the metrics table, in
     the plant's units."""
     U, Y = units_of(data.get("plant"))
+    parts = []
+    for section in TEXT_SECTIONS:
+        parts += section(data, U, Y)
+    return "\n\n".join(parts) + "\n"
+
+
+def _loop_gain_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """Section 2: the search for the loop gain k, and the k the steps use."""
     gain = f"{U}/{Y}"
     parts = []
     if data.get("k_search"):
@@ -88,83 +96,146 @@ def text_report(data: dict[str, Any]) -> str:
     if "Kp_bar" in data:
         parts.append(f"loop gain k = Kp_bar = {data['Kp_bar']:.4g} {gain} "
                      f"({data['kp_bar_source']})")
-    if "ti_search" in data:
-        rows = [(r["omega_pi"], r["omega_osc"] if r["verdict"] != "none" else None,
-                 r["verdict"], r["growth"]) for r in data["ti_search"]]
-        parts.append(table(("omega_pi [rad/s]", "omega_osc [rad/s]", "verdict", "growth/cycle"),
-                           rows, "Table 1: step 1, integrator time (Kp = Kp_bar; '-': no "
-                           "oscillation)"))
-        parts.append(f"ultimate 1/Ti_bar = {data['omega_pi_bar']:.4g} rad/s, omega_gc_bar = "
-                     f"{data['omega_gc_bar']:.4g} rad/s  ->  Ti = {data['Ti']:.4g} s (eq. 3.2)")
-    if "kp_scan" in data:
-        rows = [(r["Kp"], r["M"], r["verdict"], "yes" if r["settled"] else "no")
-                for r in sorted(data["kp_scan"], key=lambda r: r["Kp"])]
-        parts.append(table((f"Kp [{gain}]", "M [%]", "verdict", "settled"), rows,
-                           "Fig. 7: step 2, overshoot M(Kp)"))
-        parts.append(f"Kp = {data['Kp']:.4g} {gain} with M = {data['M']:.3g} %  ->  zeta = "
-                     f"{data['zeta']:.3f}, phi_m = {data['phi_m_deg']:.1f} deg (paper's estimate, "
-                     "eqs. 3.4-3.5)")
-        if data.get("gain_note"):
-            parts.append(f"note: {data['gain_note']}")
-    if "zn" in data:
-        z = data["zn"]
-        parts.append(f"Ziegler-Nichols: Ku = {z['Ku']:.4g} {gain}, Tu = {z['Tu']:.4g} s")
-    if data.get("controllers"):
-        named = data["controllers"]
-        pad = max(len(n) for n in named) + 1
-        parts.append("\n".join(["Controllers:"] + [f"  {n + ':':<{pad}} {v['equation']}"
-                                                   for n, v in named.items()]))
-    if data.get("evaluation"):
-        step_rows, u_rows = [], []
-        for e in data["evaluation"]:
-            m = e["metrics"]
-            d = m.get("disturbance") or {}
-            key = (e["controller"], e["x_ref"], "yes" if e["disturbance"] else "")
-            if e["verdict"] in NOT_STABLE:  # no metric of a run that did not stay stable
-                step_rows.append((*key, e["verdict"], *[None] * 9))
-            else:
-                step_rows.append((*key, "", m["overshoot"], m["rise_time"], m["settling_time_2"],
-                                  m["settling_time_5"], m["steady_state_error"], m["iae"],
-                                  d.get("peak_pressed"), d.get("peak_released"),
-                                  d.get("recovery_time")))
-            u_rows.append((*key, m["u_peak"], m["u_tv"], m["u_noise"], m["sat_fraction"]))
-        head = ("controller", f"x_ref [{Y}]", "dist")
-        parts.append(table((*head, "run", "M [%]", "t_r [s]", "t_s2 [s]", "t_s5 [s]",
-                            f"e_ss [{Y}]", f"IAE [{Y} s]", f"pressed [{Y}]", f"released [{Y}]",
-                            "recovery [s]"),
-                           step_rows, "Section 4: the response (t_s '-': not settled; run: a "
-                           "run that did not stay stable, whose response has no metrics; "
-                           "disturbance: peak deviation while pressed and after release)"))
-        parts.append(table((*head, f"|u| max [{U}]", f"TV(u) [{U}]", f"u noise [{U}]",
-                            "saturated"),
-                           u_rows, "Section 4: the control effort (Fig. 10)"))
-    if data.get("plant", {}).get("name") == "vcm_actuator" and "Kp" in data:
-        from .paper import comparison
+    return parts
 
-        parts.append(table(("", "paper", "pilead-fmi", "difference"), comparison(data),
-                           "The paper (Section 4) against this run"))
-    if data.get("robustness"):
-        parts.append(robustness_text(data))
-    if data.get("lead_noise"):
-        n = data["lead_noise"]
-        parts.append(f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} {U} (PI) -> "
-                     f"{n['u_noise_PI_Lead']:.3g} {U} (PI-Lead), x{n['ratio']:.3g}")
-    if data.get("verdicts"):
-        parts.append(verdicts_text(data))
-    if data.get("bench"):
-        parts.append(bench_text(data))
-    if data.get("plant_time"):
-        rows = [(step, data["experiments_by_step"][step], sec)
-                for step, sec in data["plant_time"].items()]
-        rows.append(("all", data["experiments"], sum(data["plant_time"].values())))
-        parts.append(table(("step", "experiments", "plant time [s]"), rows,
-                           "Plant time (what a slow FMU or a real axis pays for)"))
+
+def _ti_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """Table 1: step 1, the integrator time (eq. 3.2)."""
+    if "ti_search" not in data:
+        return []
+    rows = [(r["omega_pi"], r["omega_osc"] if r["verdict"] != "none" else None,
+             r["verdict"], r["growth"]) for r in data["ti_search"]]
+    return [table(("omega_pi [rad/s]", "omega_osc [rad/s]", "verdict", "growth/cycle"),
+                  rows, "Table 1: step 1, integrator time (Kp = Kp_bar; '-': no "
+                  "oscillation)"),
+            f"ultimate 1/Ti_bar = {data['omega_pi_bar']:.4g} rad/s, omega_gc_bar = "
+            f"{data['omega_gc_bar']:.4g} rad/s  ->  Ti = {data['Ti']:.4g} s (eq. 3.2)"]
+
+
+def _gain_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """Fig. 7: step 2, the overshoot M over Kp, and the Kp chosen (eqs. 3.4-3.5)."""
+    if "kp_scan" not in data:
+        return []
+    gain = f"{U}/{Y}"
+    rows = [(r["Kp"], r["M"], r["verdict"], "yes" if r["settled"] else "no")
+            for r in sorted(data["kp_scan"], key=lambda r: r["Kp"])]
+    parts = [table((f"Kp [{gain}]", "M [%]", "verdict", "settled"), rows,
+                   "Fig. 7: step 2, overshoot M(Kp)"),
+             f"Kp = {data['Kp']:.4g} {gain} with M = {data['M']:.3g} %  ->  zeta = "
+             f"{data['zeta']:.3f}, phi_m = {data['phi_m_deg']:.1f} deg (paper's estimate, "
+             "eqs. 3.4-3.5)"]
+    if data.get("gain_note"):
+        parts.append(f"note: {data['gain_note']}")
+    return parts
+
+
+def _zn_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """The ultimate point of the Ziegler-Nichols baseline."""
+    if "zn" not in data:
+        return []
+    z = data["zn"]
+    return [f"Ziegler-Nichols: Ku = {z['Ku']:.4g} {U}/{Y}, Tu = {z['Tu']:.4g} s"]
+
+
+def _controllers_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """The controllers in the paper's notation."""
+    if not data.get("controllers"):
+        return []
+    named = data["controllers"]
+    pad = max(len(n) for n in named) + 1
+    return ["\n".join(["Controllers:"] + [f"  {n + ':':<{pad}} {v['equation']}"
+                                          for n, v in named.items()])]
+
+
+def _evaluation_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """Section 4: the response and the control effort of every comparison run."""
+    if not data.get("evaluation"):
+        return []
+    step_rows, u_rows = [], []
+    for e in data["evaluation"]:
+        m = e["metrics"]
+        d = m.get("disturbance") or {}
+        key = (e["controller"], e["x_ref"], "yes" if e["disturbance"] else "")
+        if e["verdict"] in NOT_STABLE:  # no metric of a run that did not stay stable
+            step_rows.append((*key, e["verdict"], *[None] * 9))
+        else:
+            step_rows.append((*key, "", m["overshoot"], m["rise_time"], m["settling_time_2"],
+                              m["settling_time_5"], m["steady_state_error"], m["iae"],
+                              d.get("peak_pressed"), d.get("peak_released"),
+                              d.get("recovery_time")))
+        u_rows.append((*key, m["u_peak"], m["u_tv"], m["u_noise"], m["sat_fraction"]))
+    head = ("controller", f"x_ref [{Y}]", "dist")
+    return [table((*head, "run", "M [%]", "t_r [s]", "t_s2 [s]", "t_s5 [s]",
+                   f"e_ss [{Y}]", f"IAE [{Y} s]", f"pressed [{Y}]", f"released [{Y}]",
+                   "recovery [s]"),
+                  step_rows, "Section 4: the response (t_s '-': not settled; run: a "
+                  "run that did not stay stable, whose response has no metrics; "
+                  "disturbance: peak deviation while pressed and after release)"),
+            table((*head, f"|u| max [{U}]", f"TV(u) [{U}]", f"u noise [{U}]",
+                   "saturated"),
+                  u_rows, "Section 4: the control effort (Fig. 10)")]
+
+
+def _paper_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """The paper's numbers beside this run's, on the paper's actuator."""
+    if data.get("plant", {}).get("name") != "vcm_actuator" or "Kp" not in data:
+        return []
+    from .paper import comparison
+
+    return [table(("", "paper", "pilead-fmi", "difference"), comparison(data),
+                  "The paper (Section 4) against this run")]
+
+
+def _robustness_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """The measured margins (:func:`robustness_text`)."""
+    return [robustness_text(data)] if data.get("robustness") else []
+
+
+def _lead_noise_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """What the Lead does to the noise in u at rest."""
+    if not data.get("lead_noise"):
+        return []
+    n = data["lead_noise"]
+    return [f"Lead noise: u noise at rest {n['u_noise_PI']:.3g} {U} (PI) -> "
+            f"{n['u_noise_PI_Lead']:.3g} {U} (PI-Lead), x{n['ratio']:.3g}"]
+
+
+def _verdicts_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """The verdicts and the recommendation (:func:`verdicts_text`)."""
+    return [verdicts_text(data)] if data.get("verdicts") else []
+
+
+def _bench_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """The tuning methods' bench (:func:`bench_text`)."""
+    return [bench_text(data)] if data.get("bench") else []
+
+
+def _plant_time_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """The plant time of every step."""
+    if not data.get("plant_time"):
+        return []
+    rows = [(step, data["experiments_by_step"][step], sec)
+            for step, sec in data["plant_time"].items()]
+    rows.append(("all", data["experiments"], sum(data["plant_time"].values())))
+    return [table(("step", "experiments", "plant time [s]"), rows,
+                  "Plant time (what a slow FMU or a real axis pays for)")]
+
+
+def _unfinished_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
+    """The parts of the procedure that did not finish."""
     unfinished = [p for p, done in (data.get("completed_parts") or {}).items() if not done]
-    if unfinished:
-        where = "see the error below" if data.get("error") else \
-            "the verdicts say which loop was not measured"
-        parts.append(f"not finished: {', '.join(unfinished)} ({where})")
-    return "\n\n".join(parts) + "\n"
+    if not unfinished:
+        return []
+    where = "see the error below" if data.get("error") else \
+        "the verdicts say which loop was not measured"
+    return [f"not finished: {', '.join(unfinished)} ({where})"]
+
+
+TEXT_SECTIONS = (_loop_gain_text, _ti_text, _gain_text, _zn_text, _controllers_text,
+                 _evaluation_text, _paper_text, _robustness_text, _lead_noise_text,
+                 _verdicts_text, _bench_text, _plant_time_text, _unfinished_text)
+"""The sections of :func:`text_report`, in the order printed; each gives its parts (none
+where the result holds no data of it), from the result JSON and the units of u and y."""
 
 
 NOT_STABLE = ("aborted", "diverging", "permanent")
