@@ -38,71 +38,119 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
     out.update(extra or {})
     out["plant"] = plant
     out["settings"] = result.settings.to_json()
-    if result.loop_gain:
-        lg = result.loop_gain
-        out["Kp_bar"] = lg.value
-        out["kp_bar_source"] = lg.source
-        if lg.x_ref is not None and lg.x_ref != result.settings.x_ref:
-            out["tuning_x_ref"] = lg.x_ref  # the step the drive's linear range allowed
-        if lg.reason:
-            out["kp_bar_reason"] = lg.reason
-        out["k_search"] = [{"Kp": r.experiment.controller.Kp, "M": r.response.overshoot_final,
-                            "verdict": r.response.verdict, "index": r.index} for r in lg.runs]
-    if result.ti_search:
-        u = result.ti_search
-        out["ti_search"] = [
-            {"omega_pi": 1.0 / r.experiment.controller.Ti, "Ti": r.experiment.controller.Ti,
-             "omega_osc": r.response.omega_osc if r.response.verdict != "none" else 0.0,
-             **{k: v for k, v in _run_json(r).items() if k != "omega_osc"}}
-            for r in u.runs]
-        out["omega_pi_bar"] = u.value
-        out["omega_gc_bar"] = u.omega
-        out["ti_backoffs"] = u.backed_off
-        out["Ti"] = result.Ti
-    if result.gain:
-        g = result.gain
-        out["kp_scan"] = [{"Kp": kp, "M": r.response.overshoot, "verdict": r.response.verdict,
-                           "settled": r.response.settling_time_5 is not None, "index": r.index}
-                          for kp, r in g.points]
-        out.update({"Kp": g.Kp, "M": g.M, "zeta": g.zeta, "phi_m_deg": g.phi_m_deg,
-                    "phi_m_note": "the paper's estimate from M by eqs. (3.4)-(3.5)",
-                    "gain_note": g.note})
+    for part in RESULT_PARTS:
+        out.update(part(result))
+    out.update(_session_runs_json(result, session))
+    return clean(out)
+
+
+def _loop_gain_json(result: TuningResult) -> dict[str, Any]:
+    """Section 2: the loop gain k (``Kp_bar``), where it came from, and its search."""
+    if not result.loop_gain:
+        return {}
+    lg = result.loop_gain
+    out: dict[str, Any] = {"Kp_bar": lg.value, "kp_bar_source": lg.source}
+    if lg.x_ref is not None and lg.x_ref != result.settings.x_ref:
+        out["tuning_x_ref"] = lg.x_ref  # the step the drive's linear range allowed
+    if lg.reason:
+        out["kp_bar_reason"] = lg.reason
+    out["k_search"] = [{"Kp": r.experiment.controller.Kp, "M": r.response.overshoot_final,
+                        "verdict": r.response.verdict, "index": r.index} for r in lg.runs]
+    return out
+
+
+def _ti_json(result: TuningResult) -> dict[str, Any]:
+    """Step 1: Table 1, the ultimate point and Ti (eq. 3.2)."""
+    if not result.ti_search:
+        return {}
+    u = result.ti_search
+    return {"ti_search": [
+        {"omega_pi": 1.0 / r.experiment.controller.Ti, "Ti": r.experiment.controller.Ti,
+         "omega_osc": r.response.omega_osc if r.response.verdict != "none" else 0.0,
+         **{k: v for k, v in _run_json(r).items() if k != "omega_osc"}}
+        for r in u.runs],
+        "omega_pi_bar": u.value, "omega_gc_bar": u.omega, "ti_backoffs": u.backed_off,
+        "Ti": result.Ti}
+
+
+def _gain_json(result: TuningResult) -> dict[str, Any]:
+    """Step 2: M(Kp) and the Kp chosen, with the paper's estimate (eqs. 3.4-3.5)."""
+    if not result.gain:
+        return {}
+    g = result.gain
+    return {"kp_scan": [{"Kp": kp, "M": r.response.overshoot, "verdict": r.response.verdict,
+                         "settled": r.response.settling_time_5 is not None, "index": r.index}
+                        for kp, r in g.points],
+            "Kp": g.Kp, "M": g.M, "zeta": g.zeta, "phi_m_deg": g.phi_m_deg,
+            "phi_m_note": "the paper's estimate from M by eqs. (3.4)-(3.5)",
+            "gain_note": g.note}
+
+
+def _lead_json(result: TuningResult) -> dict[str, Any]:
+    """Step 3: the Lead run (the paper's, where none was run)."""
     lead_run = result.pi_lead or result.lead_paper
-    if lead_run:
-        out["lead"] = {"tau": lead_run.tau, "alpha": lead_run.alpha, "K_L": lead_run.K_L}
-    out.update(guards_json(result))
-    if result.zn:
-        z, pid = result.zn, result.pid
-        out["zn"] = {"Ku": z.value, "Tu": 2 * math.pi / z.omega, "Kp": pid.Kp, "Ti": pid.Ti,
-                     "Td": pid.Td, "filter_order": pid.filter_order, "filter_hz": pid.filter_hz,
-                     "search": [{"Kp": r.experiment.controller.Kp, **_run_json(r)}
-                                for r in z.runs]}
-    out["controllers"] = {name: {"equation": c.equation(), **c.params()}
-                          for name, c in (("PI", result.pi), ("PI-Lead", result.pi_lead),
-                                          ("PID", result.pid)) if c is not None}
-    out["evaluation"] = [
-        {"controller": name, "x_ref": run.experiment.x_ref,
-         "disturbance": run.experiment.disturbance is not None, "index": run.index,
-         "verdict": run.response.verdict, "metrics": run.response.metrics()}
-        for name, run in result.evaluation]
+    if not lead_run:
+        return {}
+    return {"lead": {"tau": lead_run.tau, "alpha": lead_run.alpha, "K_L": lead_run.K_L}}
+
+
+def _zn_json(result: TuningResult) -> dict[str, Any]:
+    """The Ziegler-Nichols baseline: Ku, Tu, its PID (eq. 4.3) and its search."""
+    if not result.zn:
+        return {}
+    z, pid = result.zn, result.pid
+    return {"zn": {"Ku": z.value, "Tu": 2 * math.pi / z.omega, "Kp": pid.Kp, "Ti": pid.Ti,
+                   "Td": pid.Td, "filter_order": pid.filter_order, "filter_hz": pid.filter_hz,
+                   "search": [{"Kp": r.experiment.controller.Kp, **_run_json(r)}
+                              for r in z.runs]}}
+
+
+def _comparison_json(result: TuningResult) -> dict[str, Any]:
+    """Section 4: the controllers, every comparison run's metrics, the Lead's noise and
+    the measured margins of every final loop."""
+    out: dict[str, Any] = {
+        "controllers": {name: {"equation": c.equation(), **c.params()}
+                        for name, c in (("PI", result.pi), ("PI-Lead", result.pi_lead),
+                                        ("PID", result.pid)) if c is not None},
+        "evaluation": [
+            {"controller": name, "x_ref": run.experiment.x_ref,
+             "disturbance": run.experiment.disturbance is not None, "index": run.index,
+             "verdict": run.response.verdict, "metrics": run.response.metrics()}
+            for name, run in result.evaluation]}
     noise = lead_noise(result)
     if noise:
         out["lead_noise"] = noise
     if result.robustness:
         out["robustness"] = {name: robustness_json(result, name, r)
                              for name, r in result.robustness.items()}
-    out["verdicts"] = {n: v.to_json() for n, v in result.verdicts.items()}
+    return out
+
+
+def _verdicts_json(result: TuningResult) -> dict[str, Any]:
+    """The verdict on every controller, the one recommended, and how each loop's
+    measurement went."""
+    out: dict[str, Any] = {"verdicts": {n: v.to_json() for n, v in result.verdicts.items()}}
     if result.recommended is not None:
         out["recommended"] = result.recommended.to_json()
     if result.robustness_status:
         # Per loop: measured, not measured (no excitation the travel holds), or failed.
         out["robustness_status"] = dict(result.robustness_status)
-    if result.baselines or result.relay is not None:
-        from .tuning.methods import bench_json, bench_rows
+    return out
 
-        out["baselines"] = bench_json(result)
-        out["bench"] = bench_rows(result)
-    out["runs"] = [
+
+def _bench_json(result: TuningResult) -> dict[str, Any]:
+    """The tuning methods' bench (``--baselines``), where it ran."""
+    if not (result.baselines or result.relay is not None):
+        return {}
+    from .tuning.methods import bench_json, bench_rows
+
+    return {"baselines": bench_json(result), "bench": bench_rows(result)}
+
+
+def _session_runs_json(result: TuningResult, session: Session) -> dict[str, Any]:
+    """Every experiment of the session, the parts that finished, and the plant time."""
+    seconds, by_step = plant_time(session.runs)
+    return {"runs": [
         {"index": r.index, "step": r.experiment.step,
          "controller": r.experiment.controller.params(), "x_ref": r.experiment.x_ref,
          "duration": r.experiment.duration, "ran": r.trace.n * r.trace.dt,
@@ -110,13 +158,12 @@ def result_json(result: TuningResult, session: Session, plant: dict[str, Any],
          "verdict": r.response.verdict,
          "reason": r.response.reason, "omega_osc": r.response.omega_osc,
          "growth": r.response.growth, "overshoot": r.response.overshoot}
-        for r in session.runs]
-    out["completed_parts"] = dict(result.parts)
-    out["experiments"] = len(session.runs)
-    out["ticks"] = int(sum(r.trace.n for r in session.runs))
-    out["plant_time"], out["experiments_by_step"] = plant_time(session.runs)
-    out["decisions"] = [msg for _, msg in session.notes]
-    return clean(out)
+        for r in session.runs],
+        "completed_parts": dict(result.parts),
+        "experiments": len(session.runs),
+        "ticks": int(sum(r.trace.n for r in session.runs)),
+        "plant_time": seconds, "experiments_by_step": by_step,
+        "decisions": [msg for _, msg in session.notes]}
 
 
 def guards_json(result: TuningResult) -> dict[str, Any]:
@@ -145,6 +192,11 @@ def guards_json(result: TuningResult) -> dict[str, Any]:
         if result.pi_paper_robustness is not None:
             out["pi_paper"]["robustness"] = result.pi_paper_robustness.margins.to_json()
     return out
+
+
+RESULT_PARTS = (_loop_gain_json, _ti_json, _gain_json, _lead_json, guards_json, _zn_json,
+                _comparison_json, _verdicts_json, _bench_json)
+"""The parts of :func:`result_json` from the result, in the order the JSON holds them."""
 
 
 def plant_time(runs: Sequence[Run]) -> tuple[dict[str, float], dict[str, int]]:
