@@ -42,6 +42,7 @@
 
 #include "pilead_model.h"
 #include "sensor.h"
+#include "sensor_model.h"
 
 PILEAD_DEFINE_MODEL
 
@@ -51,46 +52,25 @@ typedef struct {
 } State;
 
 Status model_initialize(Instance *inst) {
-    State *s = calloc(1, sizeof *s);
-    if (!s) return ST_FATAL;
-    inst->model = s;
     V(position_true) = V(p0);
     V(rate) = 0.0;
-    if (sensor_init(&s->sensor, V(dead_time), V(sample_period), V(noise_amplitude), 0.0, V(seed),
-                    V(position_true)) != 0)
-        return ST_FATAL;
+    State *s = sensor_model_new(inst, sizeof(State), V(position_true));
+    if (!s) return ST_FATAL;
     V(position) = s->sensor.output;
     return ST_OK;
 }
 
 /* Exact solution of T w' = K u - w, p' = w over h at constant u. */
-static void advance(Instance *inst, double u, double h) {
+static double advance(Instance *inst, double u, double h) {
     double w_inf = V(gain) * u;
     double e = exp(-h / V(lag));
     V(position_true) += w_inf * h + (V(rate) - w_inf) * V(lag) * (1.0 - e);
     V(rate) = w_inf + (V(rate) - w_inf) * e;
+    return V(position_true);
 }
 
 Status model_do_step(Instance *inst, double t, double h) {
-    State *s = inst->model;
-    double u = V(command) + V(load);
-    double t_end = t + h;
-    if (h / s->sensor.period > PILEAD_MAX_WORK) {
-        log_message(inst, ST_ERROR, "logStatusError",
-                    "a step of %g s takes %.3g sensor samples, more than %g: take shorter steps",
-                    h, h / s->sensor.period, PILEAD_MAX_WORK);
-        return ST_ERROR;
-    }
-    /* Advance to each sensor sample instant inside the step, then to its end. */
-    while (t < t_end) {
-        double next = (double)s->sensor.k * s->sensor.period;
-        double t_to = next > t && next < t_end - 1e-9 * s->sensor.period ? next : t_end;
-        advance(inst, u, t_to - t);
-        t = t_to;
-        sensor_update(&s->sensor, t, V(position_true));
-    }
-    V(position) = s->sensor.output;
-    return ST_OK;
+    return sensor_model_step(inst, t, h, V(command) + V(load), advance, VR_position);
 }
 
 Status model_evaluate(Instance *inst) {
@@ -109,10 +89,4 @@ Status model_event(Instance *inst, Event *event) {
     return ST_OK;
 }
 
-void model_free(Instance *inst) {
-    State *s = inst->model;
-    if (!s) return;
-    sensor_free(&s->sensor);
-    free(s);
-    inst->model = NULL;
-}
+void model_free(Instance *inst) { sensor_model_free(inst); }

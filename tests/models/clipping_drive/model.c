@@ -32,6 +32,7 @@
 
 #include "pilead_model.h"
 #include "sensor.h"
+#include "sensor_model.h"
 
 PILEAD_DEFINE_MODEL
 
@@ -40,24 +41,21 @@ typedef struct {
 } State;
 
 Status model_initialize(Instance *inst) {
-    State *s = calloc(1, sizeof *s);
-    if (!s) return ST_FATAL;
-    inst->model = s;
     V(position_true) = V(p0);
     V(rate) = 0.0;
     V(u_applied) = 0.0;
-    if (sensor_init(&s->sensor, V(dead_time), V(sample_period), V(noise_amplitude), 0.0, V(seed),
-                    V(position_true)) != 0)
-        return ST_FATAL;
+    State *s = sensor_model_new(inst, sizeof(State), V(position_true));
+    if (!s) return ST_FATAL;
     V(position) = s->sensor.output;
     return ST_OK;
 }
 
-static void advance(Instance *inst, double u, double h) {
+static double advance(Instance *inst, double u, double h) {
     double w_inf = V(gain) * u;
     double e = exp(-h / V(lag));
     V(position_true) += w_inf * h + (V(rate) - w_inf) * V(lag) * (1.0 - e);
     V(rate) = w_inf + (V(rate) - w_inf) * e;
+    return V(position_true);
 }
 
 /* The drive: clipped to +-clip, then moved towards it by at most slew h. */
@@ -73,29 +71,9 @@ static double drive(Instance *inst, double h) {
 }
 
 Status model_do_step(Instance *inst, double t, double h) {
-    State *s = inst->model;
-    double t_end = t + h;
-    if (h / s->sensor.period > PILEAD_MAX_WORK) {
-        log_message(inst, ST_ERROR, "logStatusError", "a step of %g s is too long", h);
-        return ST_ERROR;
-    }
     double u = drive(inst, h);
     V(u_applied) = u;
-    while (t < t_end) {
-        double next = (double)s->sensor.k * s->sensor.period;
-        double t_to = next > t && next < t_end - 1e-9 * s->sensor.period ? next : t_end;
-        advance(inst, u, t_to - t);
-        t = t_to;
-        sensor_update(&s->sensor, t, V(position_true));
-    }
-    V(position) = s->sensor.output;
-    return ST_OK;
+    return sensor_model_step(inst, t, h, u, advance, VR_position);
 }
 
-void model_free(Instance *inst) {
-    State *s = inst->model;
-    if (!s) return;
-    sensor_free(&s->sensor);
-    free(s);
-    inst->model = NULL;
-}
+void model_free(Instance *inst) { sensor_model_free(inst); }

@@ -35,6 +35,7 @@
 
 #include "pilead_model.h"
 #include "sensor.h"
+#include "sensor_model.h"
 
 PILEAD_DEFINE_MODEL
 
@@ -89,9 +90,8 @@ static void transition(State *s, double h) {
 }
 
 Status model_initialize(Instance *inst) {
-    State *s = calloc(1, sizeof *s);
+    State *s = sensor_model_new(inst, sizeof(State), V(p0));
     if (!s) return ST_FATAL;
-    inst->model = s;
     double wp = V(wp), zp = V(zp), wz = V(wz), zz = V(zz), K = V(gain), T = V(lag);
     double a0 = wp * wp, a1 = 2.0 * zp * wp, b0, b1, d;
     if (wz > 0.0) {
@@ -111,14 +111,12 @@ Status model_initialize(Instance *inst) {
     s->a[3][2] = 1.0;
     s->x[3] = V(p0);
     V(position_true) = V(p0);
-    if (sensor_init(&s->sensor, V(dead_time), V(sample_period), V(noise_amplitude), 0.0, V(seed),
-                    V(position_true)) != 0)
-        return ST_FATAL;
     V(position) = s->sensor.output;
     return ST_OK;
 }
 
-static void advance(State *s, double u, double h) {
+static double advance(Instance *inst, double u, double h) {
+    State *s = inst->model;
     if (h != s->h) transition(s, h);
     double y[N];
     for (int i = 0; i < N; i++) {
@@ -127,31 +125,12 @@ static void advance(State *s, double u, double h) {
         y[i] = v;
     }
     memcpy(s->x, y, sizeof y);
+    V(position_true) = s->x[3];
+    return s->x[3];
 }
 
 Status model_do_step(Instance *inst, double t, double h) {
-    State *s = inst->model;
-    double t_end = t + h, u = V(command) + V(load);
-    if (h / s->sensor.period > PILEAD_MAX_WORK) {
-        log_message(inst, ST_ERROR, "logStatusError", "a step of %g s is too long", h);
-        return ST_ERROR;
-    }
-    while (t < t_end) {
-        double next = (double)s->sensor.k * s->sensor.period;
-        double t_to = next > t && next < t_end - 1e-9 * s->sensor.period ? next : t_end;
-        advance(s, u, t_to - t);
-        t = t_to;
-        V(position_true) = s->x[3];
-        sensor_update(&s->sensor, t, s->x[3]);
-    }
-    V(position) = s->sensor.output;
-    return ST_OK;
+    return sensor_model_step(inst, t, h, V(command) + V(load), advance, VR_position);
 }
 
-void model_free(Instance *inst) {
-    State *s = inst->model;
-    if (!s) return;
-    sensor_free(&s->sensor);
-    free(s);
-    inst->model = NULL;
-}
+void model_free(Instance *inst) { sensor_model_free(inst); }

@@ -38,6 +38,7 @@
 
 #include "pilead_model.h"
 #include "sensor.h"
+#include "sensor_model.h"
 
 PILEAD_DEFINE_MODEL
 
@@ -57,7 +58,8 @@ static void derivatives(const Instance *inst, const double *x, double u, double 
     dx[3] = x[2];
 }
 
-static void advance(Instance *inst, State *s, double u, double h) {
+static double advance(Instance *inst, double u, double h) {
+    State *s = inst->model;
     double limit = fmin(s->sensor.period, 2.0 * M_PI / V(w_res)) / 50.0;
     int n = (int)ceil(h / limit - 1e-9);
     if (n < 1) n = 1;
@@ -74,44 +76,19 @@ static void advance(Instance *inst, State *s, double u, double h) {
         for (int j = 0; j < 4; j++) x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
     }
     V(y_true) = s->x[3];
+    return V(y_true);
 }
 
 Status model_initialize(Instance *inst) {
-    State *s = calloc(1, sizeof *s);
-    if (!s) return ST_FATAL;
-    inst->model = s;
     V(y_true) = 0.0;
-    if (sensor_init(&s->sensor, V(dead_time), V(sample_period), V(noise_amplitude), 0.0, V(seed),
-                    0.0) != 0)
-        return ST_FATAL;
+    State *s = sensor_model_new(inst, sizeof(State), 0.0);
+    if (!s) return ST_FATAL;
     V(y) = s->sensor.output;
     return ST_OK;
 }
 
 Status model_do_step(Instance *inst, double t, double h) {
-    State *s = inst->model;
-    double t_end = t + h;
-    if (h / s->sensor.period > PILEAD_MAX_WORK) {
-        log_message(inst, ST_ERROR, "logStatusError",
-                    "a step of %g s takes %.3g sensor samples, more than %g: take shorter steps",
-                    h, h / s->sensor.period, PILEAD_MAX_WORK);
-        return ST_ERROR;
-    }
-    while (t < t_end) {
-        double next = (double)s->sensor.k * s->sensor.period;
-        double t_to = next > t && next < t_end - 1e-9 * s->sensor.period ? next : t_end;
-        advance(inst, s, V(u), t_to - t);
-        t = t_to;
-        sensor_update(&s->sensor, t, V(y_true));
-    }
-    V(y) = s->sensor.output;
-    return ST_OK;
+    return sensor_model_step(inst, t, h, V(u), advance, VR_y);
 }
 
-void model_free(Instance *inst) {
-    State *s = inst->model;
-    if (!s) return;
-    sensor_free(&s->sensor);
-    free(s);
-    inst->model = NULL;
-}
+void model_free(Instance *inst) { sensor_model_free(inst); }
