@@ -107,8 +107,8 @@ def model_dir(model: str | os.PathLike) -> Path:
 def _sources(src: Path, fmi_version: int) -> list[Path]:
     common = models_root() / "common"
     glue = common / f"fmi{fmi_version}_glue.c"
-    shared = [common / "fmu_core.c", common / "fmu_core.h", common / "pilead_model.h"]
-    shared += sorted(common.glob("sensor*.h"))
+    # every header of common/: the contract, the sensor, the parts the models share
+    shared = [common / "fmu_core.c", *sorted(common.glob("*.h"))]
     return [glue, *shared, *sorted(src.glob("*.c")), *sorted(src.glob("*.h"))]
 
 

@@ -43,6 +43,7 @@
 #include "pilead_model.h"
 #include "sensor.h"
 #include "sensor_model.h"
+#include "servo_lag.h"
 
 PILEAD_DEFINE_MODEL
 
@@ -62,11 +63,7 @@ Status model_initialize(Instance *inst) {
 
 /* Exact solution of T w' = K u - w, p' = w over h at constant u. */
 static double advance(Instance *inst, double u, double h) {
-    double w_inf = V(gain) * u;
-    double e = exp(-h / V(lag));
-    V(position_true) += w_inf * h + (V(rate) - w_inf) * V(lag) * (1.0 - e);
-    V(rate) = w_inf + (V(rate) - w_inf) * e;
-    return V(position_true);
+    return servo_lag_advance(&V(position_true), &V(rate), V(gain), V(lag), u, h);
 }
 
 Status model_do_step(Instance *inst, double t, double h) {

@@ -33,6 +33,7 @@
 #include "pilead_model.h"
 #include "sensor.h"
 #include "sensor_model.h"
+#include "servo_lag.h"
 
 PILEAD_DEFINE_MODEL
 
@@ -51,11 +52,7 @@ Status model_initialize(Instance *inst) {
 }
 
 static double advance(Instance *inst, double u, double h) {
-    double w_inf = V(gain) * u;
-    double e = exp(-h / V(lag));
-    V(position_true) += w_inf * h + (V(rate) - w_inf) * V(lag) * (1.0 - e);
-    V(rate) = w_inf + (V(rate) - w_inf) * e;
-    return V(position_true);
+    return servo_lag_advance(&V(position_true), &V(rate), V(gain), V(lag), u, h);
 }
 
 /* The drive: clipped to +-clip, then moved towards it by at most slew h. */

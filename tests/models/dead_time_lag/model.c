@@ -29,6 +29,7 @@
 #include "pilead_model.h"
 #include "sensor.h"
 #include "sensor_model.h"
+#include "servo_lag.h"
 
 PILEAD_DEFINE_MODEL
 
@@ -48,10 +49,7 @@ Status model_initialize(Instance *inst) {
 /* Exact solution of T w' = K u - w, p' = w over h at constant u. */
 static double advance(Instance *inst, double u, double h) {
     State *s = inst->model;
-    double w_inf = V(gain) * u, e = exp(-h / V(lag));
-    V(y_true) += w_inf * h + (s->rate - w_inf) * V(lag) * (1.0 - e);
-    s->rate = w_inf + (s->rate - w_inf) * e;
-    return V(y_true);
+    return servo_lag_advance(&V(y_true), &s->rate, V(gain), V(lag), u, h);
 }
 
 Status model_do_step(Instance *inst, double t, double h) {
