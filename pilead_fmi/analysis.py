@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from .checks import Check, check_all
 from .signals import (
     NOISE_BAND,
     detrend,
@@ -101,23 +101,7 @@ class AnalysisSettings:
     windup_saturation: float = 0.2
 
     def __post_init__(self) -> None:
-        for name in ("permanent_band", "settle_bands"):
-            pair = getattr(self, name)
-            if not (isinstance(pair, tuple | list) and len(pair) == 2):
-                raise InputError(f"must be two numbers LO, HI (got {pair!r})", name)
-        for name, (low, high, what) in _SETTING_RANGES.items():
-            values = getattr(self, name)
-            for v in values if isinstance(values, tuple | list) else (values,):
-                if isinstance(v, bool) or not isinstance(v, int | float) or \
-                        not (math.isfinite(v) and low < v <= high):
-                    raise InputError(f"must be {what} (got {v!r})", name)
-        for name in ("skip_cycles", "min_fit_cycles"):
-            if not isinstance(getattr(self, name), int):
-                raise InputError(f"must be a whole number (got {getattr(self, name)!r})", name)
-        lo, hi = self.permanent_band
-        if not 0 < lo <= 1 <= hi:
-            raise InputError(f"must satisfy 0 < LO <= 1 <= HI (got {lo:g}, {hi:g})",
-                             "permanent_band")
+        check_all(self, _CHECKS)
 
     def to_json(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v
@@ -146,6 +130,32 @@ _SETTING_RANGES = {
     "windup_saturation": (0.0, 1.0, "in (0, 1]"),
 }
 """(low, high, what): every analysis setting is a finite number in (low, high]."""
+
+
+def _pair(v: Any, _: Any) -> bool:
+    return isinstance(v, tuple | list) and len(v) == 2
+
+
+def _in_range(low: float, high: float) -> Any:
+    """A finite number in (low, high], not a bool."""
+    return lambda v, _: (not isinstance(v, bool) and isinstance(v, int | float)
+                         and math.isfinite(v) and low < v <= high)
+
+
+_CHECKS = (
+    *(Check(name, _pair, "must be two numbers LO, HI (got {v!r})")
+      for name in ("permanent_band", "settle_bands")),
+    *(Check(name, _in_range(low, high), f"must be {what} (got {{v!r}})",
+            each=name in ("permanent_band", "settle_bands"))
+      for name, (low, high, what) in _SETTING_RANGES.items()),
+    *(Check(name, lambda v, _: isinstance(v, int), "must be a whole number (got {v!r})")
+      for name in ("skip_cycles", "min_fit_cycles")),
+    Check("permanent_band", lambda v, _: 0 < v[0] <= 1 <= v[1],
+          "must satisfy 0 < LO <= 1 <= HI (got {v[0]:g}, {v[1]:g})"),
+)
+"""AnalysisSettings' rules (pilead_fmi.checks), in the order they are checked: the pairs'
+shape, every setting's range (each element of a pair), the whole numbers, the permanent
+band about 1."""
 
 
 @dataclasses.dataclass(frozen=True)
