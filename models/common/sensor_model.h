@@ -5,27 +5,39 @@
  * keeps only its own dynamics: a function that advances them by h at a constant input and
  * gives the true position.
  *
- * Include after pilead_model.h and sensor.h, with MODEL_VARIABLES declaring the
- * parameters dead_time, sample_period, noise_amplitude and seed. The model's State
- * struct must begin with its Sensor.
+ * Include in place of pilead_model.h (it includes that and sensor.h), with MODEL_VARIABLES
+ * declaring the parameter dead_time and SENSOR_NOISE_PARAMETERS. The model's State struct
+ * must begin with its Sensor.
  */
 #ifndef PILEAD_SENSOR_MODEL_H
 #define PILEAD_SENSOR_MODEL_H
 
+/* The sensor's noise and sampling, rows of MODEL_VARIABLES: the noise in the position's
+ * unit, at most noise_max. */
+#define SENSOR_NOISE_PARAMETERS(X, unit, noise_max)                                          \
+    X(noise_amplitude, REAL, PARAMETER, FIXED, unit, 0.0, 0.0, noise_max,                    \
+      "Amplitude of the uniform, zero-mean sensor noise")                                   \
+    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0, "Seed of the sensor noise") \
+    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")
+
 #include <stdlib.h>
+
+#include "pilead_model.h"
+#include "sensor.h"
 
 /* Advance the model's dynamics by h at constant input u; the true position after it. */
 typedef double (*SensorAdvance)(Instance *inst, double u, double h);
 
 /* The model's state of `size` bytes, zeroed, as inst->model, its Sensor (the first member)
- * started at x0 from the parameters; NULL where memory ran out (model_free frees what
- * was allocated). */
-static inline void *sensor_model_new(Instance *inst, size_t size, double x0) {
+ * started at x0 from the parameters and its first sample written to the variable `output`;
+ * NULL where memory ran out (model_free frees what was allocated). */
+static inline void *sensor_model_new(Instance *inst, size_t size, double x0, unsigned output) {
     Sensor *s = calloc(1, size);
     if (!s) return NULL;
     inst->model = s;
     if (sensor_init(s, V(dead_time), V(sample_period), V(noise_amplitude), 0.0, V(seed), x0) != 0)
         return NULL;
+    inst->v[output] = s->output;
     return s;
 }
 

@@ -23,10 +23,7 @@
     X(lag, REAL, PARAMETER, FIXED, "s", 0.016, 1e-6, 1e3, "Time constant T")                  \
     X(dead_time, REAL, PARAMETER, FIXED, "s", 0.012, 0.0, 1.0,                                \
       "Dead time tau, rounded to whole sample periods")                                       \
-    X(noise_amplitude, REAL, PARAMETER, FIXED, "m", 0.0, 0.0, 1.0,                            \
-      "Amplitude of the uniform, zero-mean sensor noise")                                     \
-    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0, "Seed of the sensor noise")          \
-    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")   \
+    SENSOR_NOISE_PARAMETERS(X, "m", 1.0)                                                    \
     X(p0, REAL, PARAMETER, FIXED, "m", 0.0, -1e3, 1e3, "Initial position")                    \
     X(der_position_true, REAL, LOCAL, CONTINUOUS, "m/s", 0.0, NAN, NAN,                       \
       "Derivative of position_true (Model Exchange)")                                         \
@@ -38,10 +35,7 @@
 #define MODEL_STATES(S) S(position_true, der_position_true) S(rate, der_rate)
 #define MODEL_EVENT_INDICATORS(E)
 
-#include <stdlib.h>
 
-#include "pilead_model.h"
-#include "sensor.h"
 #include "sensor_model.h"
 #include "servo_lag.h"
 
@@ -55,10 +49,7 @@ typedef struct {
 Status model_initialize(Instance *inst) {
     V(position_true) = V(p0);
     V(rate) = 0.0;
-    State *s = sensor_model_new(inst, sizeof(State), V(position_true));
-    if (!s) return ST_FATAL;
-    V(position) = s->sensor.output;
-    return ST_OK;
+    return sensor_model_new(inst, sizeof(State), V(position_true), VR_position) ? ST_OK : ST_FATAL;
 }
 
 /* Exact solution of T w' = K u - w, p' = w over h at constant u. */

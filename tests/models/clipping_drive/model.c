@@ -22,16 +22,11 @@
     X(dead_time, REAL, PARAMETER, FIXED, "s", 0.012, 0.0, 1.0, "Dead time tau")               \
     X(clip, REAL, PARAMETER, FIXED, "V", 10.0, 1e-6, 1e6, "The drive clips its command here")  \
     X(slew, REAL, PARAMETER, FIXED, "V/s", 0.0, 0.0, 1e9, "Slew-rate limit (0: none)")        \
-    X(noise_amplitude, REAL, PARAMETER, FIXED, "m", 0.0, 0.0, 1.0, "Uniform sensor noise")    \
-    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0, "Noise seed")           \
-    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")   \
+    SENSOR_NOISE_PARAMETERS(X, "m", 1.0)                                                    \
     X(p0, REAL, PARAMETER, FIXED, "m", 0.0, -1e3, 1e3, "Initial position")                    \
     X(rate, REAL, LOCAL, CONTINUOUS, "m/s", 0.0, NAN, NAN, "Velocity")
 
-#include <stdlib.h>
 
-#include "pilead_model.h"
-#include "sensor.h"
 #include "sensor_model.h"
 #include "servo_lag.h"
 
@@ -45,10 +40,7 @@ Status model_initialize(Instance *inst) {
     V(position_true) = V(p0);
     V(rate) = 0.0;
     V(u_applied) = 0.0;
-    State *s = sensor_model_new(inst, sizeof(State), V(position_true));
-    if (!s) return ST_FATAL;
-    V(position) = s->sensor.output;
-    return ST_OK;
+    return sensor_model_new(inst, sizeof(State), V(position_true), VR_position) ? ST_OK : ST_FATAL;
 }
 
 static double advance(Instance *inst, double u, double h) {

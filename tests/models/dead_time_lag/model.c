@@ -18,16 +18,10 @@
     X(lag, REAL, PARAMETER, FIXED, "s", 0.005, 1e-6, 1e3, "Time constant T")                  \
     X(dead_time, REAL, PARAMETER, FIXED, "s", 0.015, 0.0, 1.0,                                \
       "Dead time tau, rounded to whole sample periods")                                       \
-    X(noise_amplitude, REAL, PARAMETER, FIXED, "mm", 0.0, 0.0, 1e3,                           \
-      "Amplitude of the uniform, zero-mean sensor noise")                                     \
-    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0, "Seed of the noise")   \
-    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")
+    SENSOR_NOISE_PARAMETERS(X, "mm", 1e3)
 
 #include <math.h>
-#include <stdlib.h>
 
-#include "pilead_model.h"
-#include "sensor.h"
 #include "sensor_model.h"
 #include "servo_lag.h"
 
@@ -40,10 +34,7 @@ typedef struct {
 
 Status model_initialize(Instance *inst) {
     V(y_true) = 0.0;
-    State *s = sensor_model_new(inst, sizeof(State), 0.0);
-    if (!s) return ST_FATAL;
-    V(y) = s->sensor.output;
-    return ST_OK;
+    return sensor_model_new(inst, sizeof(State), 0.0, VR_y) ? ST_OK : ST_FATAL;
 }
 
 /* Exact solution of T w' = K u - w, p' = w over h at constant u. */

@@ -25,16 +25,11 @@
     X(zp, REAL, PARAMETER, FIXED, "1", 0.03, 1e-4, 2.0, "Damping of the resonance")           \
     X(wz, REAL, PARAMETER, FIXED, "rad/s", 300.0, 0.0, 1e5, "Antiresonance (0: none)")       \
     X(zz, REAL, PARAMETER, FIXED, "1", 0.03, 0.0, 2.0, "Damping of the antiresonance")        \
-    X(noise_amplitude, REAL, PARAMETER, FIXED, "m", 0.0, 0.0, 1.0, "Uniform sensor noise")    \
-    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0, "Noise seed")           \
-    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")   \
+    SENSOR_NOISE_PARAMETERS(X, "m", 1.0)                                                    \
     X(p0, REAL, PARAMETER, FIXED, "m", 0.0, -1e3, 1e3, "Initial position")
 
-#include <stdlib.h>
 #include <string.h>
 
-#include "pilead_model.h"
-#include "sensor.h"
 #include "sensor_model.h"
 
 PILEAD_DEFINE_MODEL
@@ -90,7 +85,7 @@ static void transition(State *s, double h) {
 }
 
 Status model_initialize(Instance *inst) {
-    State *s = sensor_model_new(inst, sizeof(State), V(p0));
+    State *s = sensor_model_new(inst, sizeof(State), V(p0), VR_position);
     if (!s) return ST_FATAL;
     double wp = V(wp), zp = V(zp), wz = V(wz), zz = V(zz), K = V(gain), T = V(lag);
     double a0 = wp * wp, a1 = 2.0 * zp * wp, b0, b1, d;
@@ -111,7 +106,6 @@ Status model_initialize(Instance *inst) {
     s->a[3][2] = 1.0;
     s->x[3] = V(p0);
     V(position_true) = V(p0);
-    V(position) = s->sensor.output;
     return ST_OK;
 }
 

@@ -28,16 +28,10 @@
     X(zeta_anti, REAL, PARAMETER, FIXED, "1", 0.03, 0.0, 10.0, "Antiresonance damping")       \
     X(w_res, REAL, PARAMETER, FIXED, "rad/s", 450.0, 1e-3, 1e6, "Resonance frequency")        \
     X(zeta_res, REAL, PARAMETER, FIXED, "1", 0.03, 1e-4, 10.0, "Resonance damping")          \
-    X(noise_amplitude, REAL, PARAMETER, FIXED, "m", 0.0, 0.0, 1.0,                            \
-      "Amplitude of the uniform, zero-mean sensor noise")                                     \
-    X(seed, REAL, PARAMETER, FIXED, "1", 1.0, 0.0, 9007199254740992.0, "Seed of the noise")   \
-    X(sample_period, REAL, PARAMETER, FIXED, "s", 1e-4, 1e-6, 1.0, "Sensor sample period")
+    SENSOR_NOISE_PARAMETERS(X, "m", 1.0)
 
 #include <math.h>
-#include <stdlib.h>
 
-#include "pilead_model.h"
-#include "sensor.h"
 #include "sensor_model.h"
 
 PILEAD_DEFINE_MODEL
@@ -81,10 +75,7 @@ static double advance(Instance *inst, double u, double h) {
 
 Status model_initialize(Instance *inst) {
     V(y_true) = 0.0;
-    State *s = sensor_model_new(inst, sizeof(State), 0.0);
-    if (!s) return ST_FATAL;
-    V(y) = s->sensor.output;
-    return ST_OK;
+    return sensor_model_new(inst, sizeof(State), 0.0, VR_y) ? ST_OK : ST_FATAL;
 }
 
 Status model_do_step(Instance *inst, double t, double h) {
