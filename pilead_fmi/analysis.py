@@ -348,16 +348,10 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     s = settings
     exp = trace.experiment
     dt = trace.dt
-    k0 = min(exp.step_tick(dt), max(trace.n - 1, 0))
-    t = trace.t[k0:]
-    y = trace.y_measured[k0:]
-    u = trace.u[k0:]
+    k0, t, y, u = _window(trace)
     step = exp.step_size
     sign = 1.0 if step >= 0 else -1.0
     sigma = noise_sigma(trace.y_measured[np.isfinite(trace.y_measured)])
-    finite = np.flatnonzero(~np.isfinite(y))
-    if len(finite):  # a run stopped on a non-finite output is read up to it
-        t, y, u = t[:finite[0]], y[:finite[0]], u[:finite[0]]
     if len(y) < 8:
         return _empty(trace, sigma)
     # The step's own oscillation is read before any disturbance arrives.
@@ -366,32 +360,13 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     osc, ys, h = reading.osc, reading.ys, reading.h
     if n_step < len(y):
         ys = np.concatenate([ys, lowpass(y, reading.cutoff, dt)[n_step:]])
-    fa, fb = osc.fit
-    limit_cycle = bool(u_range is not None and fb > fa and osc.verdict == "permanent" and np.any(
-        (u[fa:fb] < u_range[0]) | (u[fa:fb] > u_range[1])))
-    verdict, growth, why = osc.verdict, osc.growth, None
     # A multisine keeps the output moving by design: its envelope says nothing of the drive.
     excited = exp.excitation is not None
-    if not limit_cycle and not excited:
-        verdict, growth, why = _level_limited(osc, s)
-        limit_cycle = why is not None
-
-    # Overshoot M, eq. (3.3): the first peak after the first crossing of the reference, in
-    # the step's own part of the run (a press's release must not count as the step's peak).
-    k_cross = _first_crossing(ys[:n_step], exp.x_ref, sign)
-    overshoot, peak_time = 0.0, None
-    if k_cross is not None and step != 0:
-        tp = turning_points(ys[:n_step], h)
-        after = tp[tp >= k_cross]
-        k_peak = int(after[0]) if len(after) else \
-            k_cross + int(np.argmax(sign * ys[k_cross:n_step]))
-        overshoot = 100.0 * (ys[k_peak] - exp.x_ref) / step
-        peak_time = float(t[k_peak] - t[0])
+    verdict, growth, why, limit_cycle = _oscillation_verdict(osc, u, u_range, excited, s)
+    overshoot, peak_time = _overshoot(ys, t, n_step, exp, sign, h)
     overshoot_final = _overshoot_from(ys, exp.x0, float(np.mean(ys[-max(
         int(s.rest_fraction * len(ys)), 2):])), h)
-    k10 = _first_crossing(ys, exp.x0 + 0.1 * step, sign)
-    k90 = _first_crossing(ys, exp.x0 + 0.9 * step, sign)
-    rise = float(t[k90] - t[k10]) if k10 is not None and k90 is not None else None
+    rise = _rise_time(ys, t, exp, sign)
     floor = s.band_noise_sigmas * sigma
     settle = [_settling(ys, t, exp.x_ref, max(b * abs(step), floor)) for b in s.settle_bands]
 
@@ -402,8 +377,7 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
     if u_range is not None and len(finite_u):
         sat = float(np.mean((finite_u < u_range[0]) | (finite_u > u_range[1])))
         # Windup needs an integrator: a P loop's clipped step is read as it is.
-        if why is None and verdict in ("none", "decaying") and peak_time is not None \
-                and exp.controller.kind != "P" and not excited:
+        if why is None and _may_wind_up(verdict, peak_time, exp, excited):
             verdict, why = _windup(u, t, peak_time, overshoot, u_range, s, verdict)
     verdict = "aborted" if trace.aborted else verdict
     return Response(
@@ -421,6 +395,67 @@ def analyze(trace: Any, settings: AnalysisSettings = AnalysisSettings(),
         omega_spectral=reading.omega_spectral, limit_cycle=limit_cycle, note=reading.note,
         overshoot_final=overshoot_final,
     )
+
+
+def _window(trace: Any) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """The tick of the step and t, y, u from it on, up to a non-finite output (a run
+    stopped on one is read up to it)."""
+    exp = trace.experiment
+    k0 = min(exp.step_tick(trace.dt), max(trace.n - 1, 0))
+    t = trace.t[k0:]
+    y = trace.y_measured[k0:]
+    u = trace.u[k0:]
+    finite = np.flatnonzero(~np.isfinite(y))
+    if len(finite):  # a run stopped on a non-finite output is read up to it
+        t, y, u = t[:finite[0]], y[:finite[0]], u[:finite[0]]
+    return k0, t, y, u
+
+
+def _oscillation_verdict(osc: Oscillation, u: np.ndarray, u_range: tuple[float, float] | None,
+                         excited: bool, s: AnalysisSettings
+                         ) -> tuple[Verdict, float | None, str | None, bool]:
+    """The oscillation's verdict, growth, why (where the drive limits it) and whether it is
+    the saturated loop's limit cycle: u beyond the drive's range during a permanent
+    oscillation, or an envelope that stops at a level (:func:`_level_limited`)."""
+    fa, fb = osc.fit
+    limit_cycle = bool(u_range is not None and fb > fa and osc.verdict == "permanent" and np.any(
+        (u[fa:fb] < u_range[0]) | (u[fa:fb] > u_range[1])))
+    verdict, growth, why = osc.verdict, osc.growth, None
+    if not limit_cycle and not excited:
+        verdict, growth, why = _level_limited(osc, s)
+        limit_cycle = why is not None
+    return verdict, growth, why, limit_cycle
+
+
+def _overshoot(ys: np.ndarray, t: np.ndarray, n_step: int, exp: Any, sign: float,
+               h: float) -> tuple[float, float | None]:
+    """Overshoot M, eq. (3.3), and the time of its peak: the first peak after the first
+    crossing of the reference, in the step's own part of the run (a press's release must
+    not count as the step's peak)."""
+    k_cross = _first_crossing(ys[:n_step], exp.x_ref, sign)
+    step = exp.step_size
+    if k_cross is None or step == 0:
+        return 0.0, None
+    tp = turning_points(ys[:n_step], h)
+    after = tp[tp >= k_cross]
+    k_peak = int(after[0]) if len(after) else \
+        k_cross + int(np.argmax(sign * ys[k_cross:n_step]))
+    return 100.0 * (ys[k_peak] - exp.x_ref) / step, float(t[k_peak] - t[0])
+
+
+def _rise_time(ys: np.ndarray, t: np.ndarray, exp: Any, sign: float) -> float | None:
+    """From 10 % to 90 % of the step; None where it does not reach both."""
+    k10 = _first_crossing(ys, exp.x0 + 0.1 * exp.step_size, sign)
+    k90 = _first_crossing(ys, exp.x0 + 0.9 * exp.step_size, sign)
+    return float(t[k90] - t[k10]) if k10 is not None and k90 is not None else None
+
+
+def _may_wind_up(verdict: Verdict, peak_time: float | None, exp: Any, excited: bool) -> bool:
+    """Whether a step response could be a windup swing: it settles or decays, it peaked,
+    its controller has an integrator (a P loop's clipped step is read as it is), and no
+    multisine drives it."""
+    return (verdict in ("none", "decaying") and peak_time is not None
+            and exp.controller.kind != "P" and not excited)
 
 
 def _level_limited(osc: Oscillation, s: AnalysisSettings) -> tuple[Verdict, float | None,
