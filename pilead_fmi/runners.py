@@ -135,32 +135,16 @@ def _setup(plant: Plant, spec: PlantSpec, references: Sequence[float],
     FMU declares, else the defaults."""
     get: Callable[[str], float] = lambda name: plant.get([name])[0]  # noqa: E731
     prof, roles, unit = spec.profile, spec.roles(), units(spec, plant.info)
-    travel = spec.travel
-    if travel is None and prof and prof.travel_parameters:
-        travel = (get(prof.travel_parameters[0]), get(prof.travel_parameters[1]))
-    out = plant.output
-    if travel is None and out.min is not None and out.max is not None:
-        travel = (out.min, out.max)
+    travel = _declared_travel(plant, spec, get)
     if spec.x0 is not None and travel is not None and not travel[0] <= spec.x0 <= travel[1]:
         raise InputError(f"the rest position {spec.x0:g} {unit['output']} lies outside the "
                          f"travel [{travel[0]:.4g}, {travel[1]:.4g}] {unit['output']}: give "
                          "one inside it", "x0")
-    if prof is not None and spec.x0 is not None:  # a built-in plant starts where it is told
-        plant.start_values[prof.rest_parameter] = spec.x0
-        plant.reset()
-    if spec.x0 is not None and prof is None:
-        rest = spec.x0
-    else:
-        rest = get(prof.rest_parameter if prof else roles.output)
+    rest = _rest(plant, spec, roles, get)
     u_ff = spec.u_ff if spec.u_ff is not None else \
         get(prof.u_ff_variable) if prof and prof.u_ff_variable else 0.0
     u_range = input_range(spec, plant.info)
-    if u_range is not None and not u_range[0] < u_ff < u_range[1]:
-        # At an end of its range the drive pushes one way only: no loop can hold the axis.
-        where = "at an end of" if u_ff in u_range else "outside"
-        raise InputError(f"u = {u_ff:g} {unit['input']} at rest lies {where} the drive's "
-                         f"range [{u_range[0]:g}, {u_range[1]:g}] {unit['input']}: give the "
-                         "input that holds the axis at rest, inside the range", "u_ff")
+    _check_u_ff(u_ff, u_range, unit)
     if travel is None:
         span = DEFAULT_TRAVEL_STEPS * max(abs(x - rest) for x in references)
         travel = (rest - span, rest + span)
@@ -172,6 +156,43 @@ def _setup(plant: Plant, spec: PlantSpec, references: Sequence[float],
                       weight=weight, kp0=prof.kp0 if prof else None,
                       units=unit, disturbance=roles.disturbance,
                       notes=_notes(plant, roles), info=plant.info.to_json())
+
+
+def _declared_travel(plant: Plant, spec: PlantSpec,
+                     get: Callable[[str], float]) -> tuple[float, float] | None:
+    """The travel the spec gives, else the built-in profile's parameters, else the output's
+    declared min and max; None where nothing declares it."""
+    prof = spec.profile
+    travel = spec.travel
+    if travel is None and prof and prof.travel_parameters:
+        travel = (get(prof.travel_parameters[0]), get(prof.travel_parameters[1]))
+    out = plant.output
+    if travel is None and out.min is not None and out.max is not None:
+        travel = (out.min, out.max)
+    return travel
+
+
+def _rest(plant: Plant, spec: PlantSpec, roles: Roles, get: Callable[[str], float]) -> float:
+    """The rest position every step starts from: the spec's (a built-in plant is started
+    there), else where the plant rests."""
+    prof = spec.profile
+    if prof is not None and spec.x0 is not None:  # a built-in plant starts where it is told
+        plant.start_values[prof.rest_parameter] = spec.x0
+        plant.reset()
+    if spec.x0 is not None and prof is None:
+        return spec.x0
+    return get(prof.rest_parameter if prof else roles.output)
+
+
+def _check_u_ff(u_ff: float, u_range: tuple[float, float] | None,
+                unit: Mapping[str, str]) -> None:
+    """The input at rest inside the drive's range, else InputError."""
+    if u_range is not None and not u_range[0] < u_ff < u_range[1]:
+        # At an end of its range the drive pushes one way only: no loop can hold the axis.
+        where = "at an end of" if u_ff in u_range else "outside"
+        raise InputError(f"u = {u_ff:g} {unit['input']} at rest lies {where} the drive's "
+                         f"range [{u_range[0]:g}, {u_range[1]:g}] {unit['input']}: give the "
+                         "input that holds the axis at rest, inside the range", "u_ff")
 
 
 def _notes(plant: Plant, roles: Roles) -> tuple[str, ...]:
@@ -229,49 +250,58 @@ class LogRunner:
         need = experiment.ticks(dt)
         answers = {}
         for r in same:
-            if r.experiment is None or r.trace is None:
-                continue
-            if r.trace.decided and experiment.stop is not None:
-                # Ended where its reading was decided: as it ran (with other analysis
-                # settings too, which read the recorded runs, not longer ones).
-                got = r.trace if r.trace.n <= need else None
-            elif reading is not None and experiment.stop is not None and \
-                    r.experiment.stop is None:  # a log of full-length runs: cut as live
-                got = decided.cut(r.trace, experiment, *reading, need)
-            elif r.experiment.ticks(r.trace.dt) >= need and (r.trace.n >= need or
-                                                            r.trace.aborted):
-                got = r.trace.truncated(need)  # a longer recording: its first part
-            else:
-                got = None
+            got = _recorded_answer(r, experiment, reading, need)
             if got is not None:
                 answers[id(r)] = got
         fits = [r for r in same if id(r) in answers]
         if not fits:
-            c = experiment.controller
-            what = ", ".join(f"{k} = {v:.6g}" for k, v in c.params().items()
-                             if isinstance(v, float))
-            longest = max((r.experiment.duration for r in same if r.experiment), default=None)
-            why = (f"it holds that experiment only for {longest:g} s" if longest is not None
-                   else "it holds no run of that specification")
-            cut = (f"; the log is truncated after {len(self.log.experiments)} experiments"
-                   if self.log.truncated else "")
-            try:
-                Y = self.log.setup().units.get("output", "m")
-            except InputError:  # no setup recorded: the SI default
-                Y = "m"
-            raise CannotFinish(
-                f"{self.log.path.name} cannot answer experiment {index} ({experiment.step or 'run'}"
-                f": {c.kind} {what}, x_ref = {experiment.x_ref:g} {Y}, {experiment.duration:g} s): "
-                f"{why}{cut}; the procedure with these settings needs a live run")
+            raise CannotFinish(self._unanswered(experiment, index, same))
         best = min(fits, key=lambda r: (r.seed != seed, r.index != index,
                                         r.experiment.ticks(dt) if r.experiment else 0))
         return dataclasses.replace(answers[id(best)], experiment=experiment, index=index)
+
+    def _unanswered(self, experiment: Experiment, index: int, same: list[Any]) -> str:
+        """The one line of an experiment the log holds no run for."""
+        c = experiment.controller
+        what = ", ".join(f"{k} = {v:.6g}" for k, v in c.params().items()
+                         if isinstance(v, float))
+        longest = max((r.experiment.duration for r in same if r.experiment), default=None)
+        why = (f"it holds that experiment only for {longest:g} s" if longest is not None
+               else "it holds no run of that specification")
+        cut = (f"; the log is truncated after {len(self.log.experiments)} experiments"
+               if self.log.truncated else "")
+        try:
+            Y = self.log.setup().units.get("output", "m")
+        except InputError:  # no setup recorded: the SI default
+            Y = "m"
+        return (f"{self.log.path.name} cannot answer experiment {index} ({experiment.step or 'run'}"
+                f": {c.kind} {what}, x_ref = {experiment.x_ref:g} {Y}, {experiment.duration:g} s): "
+                f"{why}{cut}; the procedure with these settings needs a live run")
 
     def close(self) -> None:
         """Nothing to free: the log is in memory."""
 
 
 # -- the FMU in a supervised child process --------------------------------------------------
+
+
+def _recorded_answer(r: Any, experiment: Experiment,
+                     reading: tuple[AnalysisSettings, tuple[float, float] | None] | None,
+                     need: int) -> Trace | None:
+    """A recorded run's trace as the answer to ``experiment`` of ``need`` ticks, or None
+    where it cannot stand for it."""
+    if r.experiment is None or r.trace is None:
+        return None
+    if r.trace.decided and experiment.stop is not None:
+        # Ended where its reading was decided: as it ran (with other analysis
+        # settings too, which read the recorded runs, not longer ones).
+        return r.trace if r.trace.n <= need else None
+    if reading is not None and experiment.stop is not None and \
+            r.experiment.stop is None:  # a log of full-length runs: cut as live
+        return decided.cut(r.trace, experiment, *reading, need)
+    if r.experiment.ticks(r.trace.dt) >= need and (r.trace.n >= need or r.trace.aborted):
+        return r.trace.truncated(need)  # a longer recording: its first part
+    return None
 
 
 class ChildRunner(PlantProcess):
