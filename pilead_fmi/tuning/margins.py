@@ -96,20 +96,9 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
     The loop's :class:`Robustness`; CannotFinish where it cannot be measured.
     """
     setup = session.setup
-    U, Y = setup.units.get("input", "V"), setup.units.get("output", "m")
+    U = setup.units.get("input", "V")
     x_ref = st.compare_x_ref
-    plain = [r for r in steps if r.experiment.disturbance is None
-             and r.experiment.excitation is None]
-    op = next((r for r in plain if r.experiment.x_ref == x_ref), None)
-    if op is None:
-        op = run_once(session, controller, x_ref, st.step_duration, "robustness (step)",
-                      stop=SETTLE_2)
-        plain.append(op)
-    r = op.response
-    settle = r.settling_time_2 if r.settling_time_2 is not None else r.settling_time_5
-    if not (r.decays or r.settled_saturated) or settle is None:
-        raise CannotFinish(f"its step to {x_ref:g} {Y} does not settle ({r.verdict}): no "
-                           "operating point to excite it at")
+    op, plain, settle = _operating_point(session, st, controller, steps)
     rises = [p.response.rise_time for p in plain if p.response.rise_time]
     omega = rb.crossover_estimate(min(rises) if rises else None, settings)
     dt = op.trace.dt
@@ -156,15 +145,8 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
         session.note(f"robustness of {name}: run {run.index} {why}: halving the amplitude to "
                      f"{excitation.amplitude:.3g} {U} a tone", WARNING)
     if why is not None:
-        message = f"run {run.index} {why} even at {excitation.amplitude:.3g} {U} a tone" + (
-            f", sized from the travel ({budgeted.why})" if budgeted is not None else
-            f", after halving {attempt} times")
-        if _left_travel(run):
-            raise TravelExceeded(message)
-        raise CannotFinish(message)
-    why_amp = amp.why if excitation.amplitude == amp.value else \
-        f"{excitation.amplitude:.3g} {U} a tone, " + (
-            budgeted.why if budgeted is not None else f"halved from {amp.why}")
+        _unmeasured(run, why, excitation, budgeted, attempt, U)
+    why_amp = _amplitude_why(excitation, amp, budgeted, U)
     periods = min((run.trace.n - excitation.start) // excitation.period - discard,
                   settings.periods)
     m = rb.estimate(run.trace.u, excitation, discard, dt, settings, periods,
@@ -175,6 +157,57 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
         m, refine = _refine(session, settings, name, controller, x_ref, m, bands, start, settle,
                            u0, u_range, sigma_u, source)
         duration += refine.trace.n * dt
+    _note_margins(session, settings, name, m)
+    return Robustness(m, op, run, duration, refine)
+
+
+def _operating_point(session: Session, st: TuningSettings, controller: Controller,
+                     steps: Sequence[Run]) -> tuple[Run, list[Run], float]:
+    """The loop's settled step to ``compare_x_ref`` (the comparison's, else run now), its
+    plain step responses and the settling time the excitation waits for; CannotFinish
+    where the step does not settle."""
+    Y = session.setup.units.get("output", "m")
+    x_ref = st.compare_x_ref
+    plain = [r for r in steps if r.experiment.disturbance is None
+             and r.experiment.excitation is None]
+    op = next((r for r in plain if r.experiment.x_ref == x_ref), None)
+    if op is None:
+        op = run_once(session, controller, x_ref, st.step_duration, "robustness (step)",
+                      stop=SETTLE_2)
+        plain.append(op)
+    r = op.response
+    settle = r.settling_time_2 if r.settling_time_2 is not None else r.settling_time_5
+    if not (r.decays or r.settled_saturated) or settle is None:
+        raise CannotFinish(f"its step to {x_ref:g} {Y} does not settle ({r.verdict}): no "
+                           "operating point to excite it at")
+    return op, plain, settle
+
+
+def _unmeasured(run: Run, why: str, excitation: rb.Multisine, budgeted: rb.Amplitude | None,
+                attempt: int, U: str) -> None:
+    """Raise why the last excited run could not be read: TravelExceeded where it left the
+    travel, else CannotFinish."""
+    message = f"run {run.index} {why} even at {excitation.amplitude:.3g} {U} a tone" + (
+        f", sized from the travel ({budgeted.why})" if budgeted is not None else
+        f", after halving {attempt} times")
+    if _left_travel(run):
+        raise TravelExceeded(message)
+    raise CannotFinish(message)
+
+
+def _amplitude_why(excitation: rb.Multisine, amp: rb.Amplitude,
+                   budgeted: rb.Amplitude | None, U: str) -> str:
+    """How the amplitude measured was chosen: the design's, or halved, or sized from the
+    travel."""
+    return amp.why if excitation.amplitude == amp.value else \
+        f"{excitation.amplitude:.3g} {U} a tone, " + (
+            budgeted.why if budgeted is not None else f"halved from {amp.why}")
+
+
+def _note_margins(session: Session, settings: rb.RobustnessSettings, name: str,
+                  m: rb.Margins) -> None:
+    """The session's notes of a loop's measured margins, and of its distortion where the
+    plant answered nonlinearly."""
     v, sd = m.values, m.sd
     left = int(len(m.response.omega) - m.response.used.sum())
     session.note(f"robustness of {name}: " + ", ".join(filter(None, [
@@ -188,7 +221,6 @@ def loop_robustness(session: Session, st: TuningSettings, settings: rb.Robustnes
                      "friction makes): these are the margins of its best linear approximation at "
                      "this excitation, and they change with its amplitude; the uncertainties "
                      "include the distortion", WARNING)
-    return Robustness(m, op, run, duration, refine)
 
 
 def _refine(session: Session, settings: rb.RobustnessSettings, name: str,
