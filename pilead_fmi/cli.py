@@ -168,7 +168,6 @@ def _declared(value: float | None) -> str | None:
 
 def cmd_inspect(args: argparse.Namespace) -> int:
     from .plant import inspect_fmu
-    from .text import table
 
     info = inspect_fmu(_fmu_or_builtin(args.fmu))
     data = info.to_json()
@@ -186,21 +185,30 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     causalities += sorted({v.causality for v in info.variables} - set(order))
     arrays = any(v.dimensions for v in info.variables)
     for causality in causalities:
-        vs = [v for v in info.variables if v.causality == causality]
         print()
-        columns = ("name", "vr", "type", "variability", "unit", "start", "min", "max")
-        rows = [(v.name, v.vr, v.type, v.variability, v.unit, *map(_declared, (v.start, v.min,
-                                                                               v.max)))
-                for v in vs]
-        if arrays:  # the size of each dimension, or the structural parameter that sets it
-            columns += ("dimensions",)
-            rows = [(*r, " x ".join(str(d) for d in v.dimensions) or None)
-                    for r, v in zip(rows, vs, strict=True)]
-        if any(v.description for v in vs):  # what tells a user how to wire it
-            columns += ("description",)
-            rows = [(*r, v.description or "") for r, v in zip(rows, vs, strict=True)]
-        print(table(columns, rows, f"{causality}s:"))
+        print(_variables_table([v for v in info.variables if v.causality == causality],
+                               f"{causality}s:", arrays))
     return 0
+
+
+def _variables_table(vs: Sequence[Any], title: str, arrays: bool) -> str:
+    """The variables of one causality as inspect prints them: with their dimensions where
+    the FMU has arrays, and their descriptions where any has one (what tells a user how to
+    wire it)."""
+    from .text import table
+
+    columns = ("name", "vr", "type", "variability", "unit", "start", "min", "max")
+    rows = [(v.name, v.vr, v.type, v.variability, v.unit, *map(_declared, (v.start, v.min,
+                                                                           v.max)))
+            for v in vs]
+    if arrays:  # the size of each dimension, or the structural parameter that sets it
+        columns += ("dimensions",)
+        rows = [(*r, " x ".join(str(d) for d in v.dimensions) or None)
+                for r, v in zip(rows, vs, strict=True)]
+    if any(v.description for v in vs):  # what tells a user how to wire it
+        columns += ("description",)
+        rows = [(*r, v.description or "") for r, v in zip(rows, vs, strict=True)]
+    return table(columns, rows, title)
 
 
 def _fmu_or_builtin(name: str) -> str:
