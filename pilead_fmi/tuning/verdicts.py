@@ -146,16 +146,7 @@ def judge(runs: Sequence[Run], margins: MarginValues | None, dt: float, *,
     """
     units = units or {}
     if not runs:
-        if predicted is not None:
-            v = predicted.values
-            if not predicted.stable:
-                return Verdict("unstable", "its loop, predicted from the PI's measured loop, "
-                               "is not stable: not run on the axis")
-            bad = faults(v, dt) if v is not None else []
-            if bad:
-                return Verdict("fragile", "its loop, predicted from the PI's measured loop, "
-                               f"breaks the bounds ({'; '.join(bad)}): not run on the axis")
-        return Verdict("not measured", "not run")
+        return _not_run(predicted, dt)
     # A saturated run that settled was a windup swing the loop recovered from; one that
     # did not is a limit cycle on the axis.
     bad = [r for r in runs if r.response.verdict in UNSTABLE_RUNS or (
@@ -170,7 +161,27 @@ def judge(runs: Sequence[Run], margins: MarginValues | None, dt: float, *,
         return Verdict("unsettled", f"{len(unsettled)} of its {len(runs)} runs did not settle "
                        f"(run {r.index}, the step to {r.experiment.x_ref:g} {Y}: "
                        f"{r.response.verdict})")
-    settled = f"settled in all {len(runs)} of its runs"
+    return _settled(f"settled in all {len(runs)} of its runs", margins, dt, asked, unmeasured)
+
+
+def _not_run(predicted: Any, dt: float) -> Verdict:
+    """The verdict on a controller that was not run: its predicted loop's, where it is
+    unstable or breaks the bounds; else not measured."""
+    if predicted is not None:
+        v = predicted.values
+        if not predicted.stable:
+            return Verdict("unstable", "its loop, predicted from the PI's measured loop, "
+                           "is not stable: not run on the axis")
+        bad = faults(v, dt) if v is not None else []
+        if bad:
+            return Verdict("fragile", "its loop, predicted from the PI's measured loop, "
+                           f"breaks the bounds ({'; '.join(bad)}): not run on the axis")
+    return Verdict("not measured", "not run")
+
+
+def _settled(settled: str, margins: MarginValues | None, dt: float, asked: bool,
+             unmeasured: str | None) -> Verdict:
+    """The verdict on a controller whose runs all settled: by its measured margins."""
     if margins is None:
         if asked:
             return Verdict("not measured", f"{settled}, but its margins could not be measured: "
