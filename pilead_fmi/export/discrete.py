@@ -148,17 +148,7 @@ def design(controller: Controller, dt: float, *, name: str | None = None,
     aw_gain : float
         The back-calculation gain, > 0 (1: Kaw = B / D, the tool's rule).
     """
-    if not (isinstance(dt, float | int) and math.isfinite(dt) and dt >= 1 / MAX_RATE_HZ):
-        raise InputError(f"the sample time must be at least {1 / MAX_RATE_HZ:g} s (a rate "
-                         f"of at most {MAX_RATE_HZ:g} Hz), got {dt!r}", "rate")
-    if anti_windup not in ANTI_WINDUPS:
-        raise InputError(f"unknown anti-windup {anti_windup!r}: use one of "
-                         f"{', '.join(ANTI_WINDUPS)}", "anti_windup")
-    if not (math.isfinite(u_ff)):
-        raise InputError(f"u_ff must be finite, got {u_ff}", "u_ff")
-    lo, hi = (-math.inf, math.inf) if limits is None else (float(limits[0]), float(limits[1]))
-    if math.isnan(lo) or math.isnan(hi) or not lo < hi:
-        raise InputError(f"need LO < HI, got {lo:g}, {hi:g}", "limits")
+    lo, hi = _checked_call(dt, anti_windup, u_ff, limits)
     plain = dataclasses.replace(controller, u_min=None, u_max=None)
     if prewarp_hz is None:
         d = plain.discretize(dt)  # the loop's own state space, from the same cache
@@ -170,25 +160,50 @@ def design(controller: Controller, dt: float, *, name: str | None = None,
     Kaw = np.zeros(n)
     gain = 0.0
     if limited and anti_windup == "back-calculation" and n:
-        if not (math.isfinite(aw_gain) and aw_gain > 0):
-            raise InputError(f"the back-calculation gain must be > 0, got {aw_gain}",
-                             "aw_gain")
-        if abs(D) < 1e-12:
-            raise InputError(f"{plain.kind}: back-calculation needs a controller with direct "
-                             "feed-through; use --anti-windup clamping", "anti_windup")
-        Kaw = B / D if aw_gain == 1.0 else aw_gain * B / D  # B / D: the tool's own Kaw
-        zeros = np.linalg.eigvals(A - np.outer(Kaw, C))
-        if np.any(np.abs(zeros) >= 1 - 1e-9):
-            raise InputError(f"{plain.kind}: with back-calculation gain {aw_gain:g} the "
-                             "saturated controller is not stable (|eig(A - Kaw C)| >= 1); "
-                             "take a smaller gain or clamping", "aw_gain")
-        gain = float(aw_gain)
+        Kaw, gain = _back_calculation(plain.kind, A, B, C, D, aw_gain)
     return DiscreteDesign(name or plain.kind, plain, float(dt), prewarp_hz,
                           np.ascontiguousarray(A, dtype=np.float64),
                           np.ascontiguousarray(B, dtype=np.float64),
                           np.ascontiguousarray(C, dtype=np.float64), float(D), float(u_ff), lo,
                           hi, anti_windup if limited and n else "none", gain,
                           np.ascontiguousarray(Kaw, dtype=np.float64))
+
+
+def _checked_call(dt: float, anti_windup: str, u_ff: float,
+                  limits: tuple[float, float] | None) -> tuple[float, float]:
+    """The sample time, the anti-windup's name, u_ff and the limits checked; the limits
+    (LO, HI), infinite where none are given."""
+    if not (isinstance(dt, float | int) and math.isfinite(dt) and dt >= 1 / MAX_RATE_HZ):
+        raise InputError(f"the sample time must be at least {1 / MAX_RATE_HZ:g} s (a rate "
+                         f"of at most {MAX_RATE_HZ:g} Hz), got {dt!r}", "rate")
+    if anti_windup not in ANTI_WINDUPS:
+        raise InputError(f"unknown anti-windup {anti_windup!r}: use one of "
+                         f"{', '.join(ANTI_WINDUPS)}", "anti_windup")
+    if not (math.isfinite(u_ff)):
+        raise InputError(f"u_ff must be finite, got {u_ff}", "u_ff")
+    lo, hi = (-math.inf, math.inf) if limits is None else (float(limits[0]), float(limits[1]))
+    if math.isnan(lo) or math.isnan(hi) or not lo < hi:
+        raise InputError(f"need LO < HI, got {lo:g}, {hi:g}", "limits")
+    return lo, hi
+
+
+def _back_calculation(kind: str, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: float,
+                      aw_gain: float) -> tuple[np.ndarray, float]:
+    """The back-calculation gain Kaw = aw_gain B / D and aw_gain, checked: a controller with
+    direct feed-through whose saturated dynamics A - Kaw C are stable."""
+    if not (math.isfinite(aw_gain) and aw_gain > 0):
+        raise InputError(f"the back-calculation gain must be > 0, got {aw_gain}",
+                         "aw_gain")
+    if abs(D) < 1e-12:
+        raise InputError(f"{kind}: back-calculation needs a controller with direct "
+                         "feed-through; use --anti-windup clamping", "anti_windup")
+    Kaw = B / D if aw_gain == 1.0 else aw_gain * B / D  # B / D: the tool's own Kaw
+    zeros = np.linalg.eigvals(A - np.outer(Kaw, C))
+    if np.any(np.abs(zeros) >= 1 - 1e-9):
+        raise InputError(f"{kind}: with back-calculation gain {aw_gain:g} the "
+                         "saturated controller is not stable (|eig(A - Kaw C)| >= 1); "
+                         "take a smaller gain or clamping", "aw_gain")
+    return Kaw, float(aw_gain)
 
 
 def _prewarped(c: Controller, dt: float,
