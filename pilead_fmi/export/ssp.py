@@ -35,38 +35,11 @@ def plant_file(src: Any, index: int | None) -> PlantFile:
     (with that run's noise seed): a built-in plant is built again from its sources (and
     said so where it differs from the session's file), an FMU file is the one the log
     names."""
-    from ..builtin import MODELS
-    from ..wiring import PlantSpec
-
     result_plant = src.result.get("plant") or {}
     meta = (src.log.metadata if src.log is not None else {}) or {}
-    if isinstance(meta.get("plant"), dict):
-        spec = PlantSpec.from_json(meta["plant"])
-    elif result_plant.get("name") in MODELS:
-        fmi = str(result_plant.get("fmi_version") or "2").split(".")[0]
-        spec = PlantSpec(model=result_plant["name"], fmi=int(fmi))
-    else:
-        raise InputError(f"{src.label}: the SSP needs the plant FMU, which the result does not "
-                         "locate: give the session folder or its session.mcap")
+    spec = _session_spec(src, result_plant, meta)
     roles = spec.roles()
-    note = None
-    if spec.fmu is None:
-        from ..build import build_fmu
-
-        path = build_fmu(spec.model, spec.fmi).path
-        import hashlib
-
-
-        sha = hashlib.sha256(path.read_bytes()).hexdigest()
-        if result_plant.get("sha256") and sha != result_plant["sha256"]:
-            note = (f"the built-in {spec.model} FMU built now (sha256 {sha[:12]}) differs from "
-                    f"the session's ({str(result_plant['sha256'])[:12]}): its sources or the "
-                    "compiler changed since")
-    else:
-        path = Path(spec.fmu)
-        recorded = (meta.get("fmu") or {}).get("path")
-        if not path.is_file() and recorded:
-            path = Path(recorded)
+    path, note = _fmu_path(spec, result_plant, meta)
     if spec.interface == "me":
         note = ((note + "; ") if note else "") + (
             "the session ran the plant's Model Exchange interface (integrated by the tool); "
@@ -81,6 +54,43 @@ def plant_file(src: Any, index: int | None) -> PlantFile:
         if seed is not None:
             params[seed_param] = float(seed)
     return PlantFile(path, roles.input, roles.output, params, note)
+
+
+def _session_spec(src: Any, result_plant: dict[str, Any], meta: dict[str, Any]) -> Any:
+    """The session's PlantSpec: the log's, else the built-in plant the result names."""
+    from ..builtin import MODELS
+    from ..wiring import PlantSpec
+
+    if isinstance(meta.get("plant"), dict):
+        return PlantSpec.from_json(meta["plant"])
+    if result_plant.get("name") in MODELS:
+        fmi = str(result_plant.get("fmi_version") or "2").split(".")[0]
+        return PlantSpec(model=result_plant["name"], fmi=int(fmi))
+    raise InputError(f"{src.label}: the SSP needs the plant FMU, which the result does not "
+                     "locate: give the session folder or its session.mcap")
+
+
+def _fmu_path(spec: Any, result_plant: dict[str, Any],
+              meta: dict[str, Any]) -> tuple[Path, str | None]:
+    """The plant's FMU file and a note where it is not the session's: a built-in plant
+    built again (whose file may differ), else the FMU the spec or the log names."""
+    if spec.fmu is not None:
+        path = Path(spec.fmu)
+        recorded = (meta.get("fmu") or {}).get("path")
+        if not path.is_file() and recorded:
+            path = Path(recorded)
+        return path, None
+    import hashlib
+
+    from ..build import build_fmu
+
+    path = build_fmu(spec.model, spec.fmi).path
+    sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    if result_plant.get("sha256") and sha != result_plant["sha256"]:
+        return path, (f"the built-in {spec.model} FMU built now (sha256 {sha[:12]}) differs "
+                      f"from the session's ({str(result_plant['sha256'])[:12]}): its sources "
+                      "or the compiler changed since")
+    return path, None
 
 
 def _q(prefix: str, tag: str) -> str:
