@@ -133,8 +133,9 @@ def run_session(plant: PlantSpec = PlantSpec(), settings: TuningSettings = Tunin
         The procedure's settings.
     command : {"tune", "pilead", "zn"}
         Steps 1-3, ZN and the comparison; the same without ZN; the ZN baseline alone.
-    log : {"full", "summary", "off"}
-        The session log: every tick, experiments and decisions only, or none.
+    log : {"full", "viewer", "summary", "off"}
+        The session log: every tick, the same with t and e written out for a viewer
+        (Foxglove), experiments and decisions only, or none.
     log_dir : str or PathLike
         Where the session folder goes.
     session_id : str, optional

@@ -217,7 +217,8 @@ def _output_options(p: argparse.ArgumentParser, log: bool = True) -> None:
                             "matrix's [scenario] (its checks, its errors with the line); the "
                             "options given here override it")
         g.add_argument("--log", choices=LOG_LEVELS,
-                       help="MCAP session log: every tick (full, default), experiments and "
+                       help="MCAP session log: every tick (full, default), the same with t "
+                            "and e written out for Foxglove (viewer), experiments and "
                             "decisions only (summary), or none")
     g.add_argument("--log-dir", default="logs", help="folder of the session folders (logs)")
     g.add_argument("--json", metavar="PATH", help="also write the result JSON here ('-': stdout, "

@@ -219,7 +219,7 @@ EXPERIMENT_SPEC = {
 EXPERIMENT_MESSAGE = {
     "index": INT, "step": S, "experiment": EXPERIMENT_SPEC, "seed": INT, "dt": N, "ticks": INT,
     "start_ns": INT, "aborted": S, "decided": B, "verdict": S, "metrics": ANY, "response": ANY,
-    "extras": [S],
+    "extras": [S], "derived": [S],
 }
 EXPERIMENT_REQUIRED = ("index",)
 SETUP = {"name": S, "x0": N, "u_ff": N, "u_range": [N], "weight": N, "kp0": N,

@@ -60,8 +60,9 @@ COMMANDS: tuple[Command, ...] = get_args(Command)
 COMMAND_OF: dict[Procedure, Command] = {"pilead": "pilead", "zn": "zn", "both": "tune"}
 """The session command that runs a procedure."""
 
-LogLevel = Literal["full", "summary", "off"]
-"""The session log: every tick (full), experiments and decisions only (summary), or none."""
+LogLevel = Literal["full", "viewer", "summary", "off"]
+"""The session log: every tick (full: less t and e, which follow from the experiment; viewer:
+with t and e too, for Foxglove), experiments and decisions only (summary), or none."""
 LOG_LEVELS: tuple[LogLevel, ...] = get_args(LogLevel)
 
 KpScan = Literal["auto", "full"]

@@ -26,6 +26,16 @@ from pilead_fmi.record import parse_ros1_schema, read_session
 def real_log(tmp_path_factory) -> Path:
     """A short real session on the linear servo: three experiments, every tick recorded,
     with the metadata `pilead-fmi zn` writes (so that replay takes it for one of its own)."""
+    return _servo_log(tmp_path_factory, "full")
+
+
+@pytest.fixture(scope="module")
+def viewer_log(tmp_path_factory) -> Path:
+    """The same at ``--log viewer``: t and e in the ticks too."""
+    return _servo_log(tmp_path_factory, "viewer")
+
+
+def _servo_log(tmp_path_factory, level: str) -> Path:
     from pilead_fmi import api
     from pilead_fmi.control import Controller
     from pilead_fmi.loop import Experiment
@@ -37,8 +47,8 @@ def real_log(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("logs") / "session.mcap"
     spec = api.PlantSpec(model="linear_servo")
     runner, setup = open_plant(spec)
-    meta = api.metadata(spec, setup, TuningSettings(kp0=300.0), "zn", "full", "2026-12-16")
-    recorder = SessionRecorder(path, level="full", metadata=meta)
+    meta = api.metadata(spec, setup, TuningSettings(kp0=300.0), "zn", level, "2026-12-16")
+    recorder = SessionRecorder(path, level=level, metadata=meta)
     with runner.plant:
         session = Session(runner, setup, recorders=[recorder])
         for kp in (300.0, 600.0, 1200.0):
@@ -51,8 +61,8 @@ def rewrite(src: Path, dst: Path, *, metadata: Callable[[dict], dict] | None = N
             message: Callable[[dict], dict] | None = None,
             tick: Callable[[Any], None] | None = None) -> Path:
     """``src`` written again with its pilead-fmi metadata (decoded JSON values), its
-    /experiments messages and its /ticks (a numpy record, edited in place) passed through
-    the given edits; every chunk gets its valid CRC."""
+    /experiments messages and its /ticks and /derived (a numpy record, edited in place)
+    passed through the given edits; every chunk gets its valid CRC."""
     with open(src, "rb") as f, open(dst, "wb") as g:
         r = make_reader(f)
         summary = r.get_summary()
@@ -66,7 +76,7 @@ def rewrite(src: Path, dst: Path, *, metadata: Callable[[dict], dict] | None = N
             data = msg.data
             if channel.topic == "/experiments" and message:
                 data = json.dumps(message(json.loads(data))).encode()
-            if channel.topic == "/ticks" and tick:
+            if channel.topic in ("/ticks", "/derived") and tick:
                 row = np.frombuffer(data, parse_ros1_schema(schema.data.decode())).copy()
                 tick(row[0])
                 data = row.tobytes()
@@ -249,36 +259,65 @@ def _in(experiment: int, edit: Callable[[Any], None]) -> Callable[[Any], None]:
 
 
 def _set(**fields: Callable[[Any], float]) -> Callable[[Any], None]:
+    """An edit of these fields of a tick, of those its topic holds (/ticks or /derived)."""
     def edit(row: Any) -> None:
         for name, value in fields.items():
-            row[name] = value(row)
+            if name in row.dtype.names:
+                row[name] = value(row)
     return edit
 
 
-INCOHERENT = [  # (which experiment, the edit, the channel named)
-    (0, _set(u=lambda r: r["u"] / 2), "'s u at tick"),
-    (1, _set(y_measured=lambda r: r["y_measured"] * 1.05), "'s e at tick"),
-    (2, _set(e=lambda r: r["e"] + 1e-6), "'s e at tick"),
-    (0, _set(t=lambda r: r["t"] * 1.01), "'s t at tick"),
-    (1, _set(y_measured=lambda r: r["y_measured"] * 1.05, e=lambda r: r["r"] - r["y_measured"]),
-     "'s u at tick"),
-    (2, _set(r=lambda r: r["r"] * 2, e=lambda r: r["r"] - r["y_measured"]), "'s r at tick"),
-]
+INCOHERENT = {  # id: (which experiment, the edit, the channel named in format 1, in format 2)
+    "u-halved": (0, _set(u=lambda r: r["u"] / 2), "'s u at tick", "'s u at tick"),
+    # format 2 rebuilds e from the scaled y: u no longer follows from it
+    "y-scaled": (1, _set(y_measured=lambda r: r["y_measured"] * 1.05), "'s e at tick",
+                 "'s u at tick"),
+    # the channels format 2 does not store (a viewer log's ticks hold them: below)
+    "e-not-r-y": (2, _set(e=lambda r: r["e"] + 1e-6), "'s e at tick", None),
+    "t-stretched": (0, _set(t=lambda r: r["t"] * 1.01), "'s t at tick", None),
+    "y-and-e-scaled": (1, _set(y_measured=lambda r: r["y_measured"] * 1.05,
+                               e=lambda r: r["r"] - r["y_measured"]),
+                       "'s u at tick", "'s u at tick"),
+    "r-doubled": (2, _set(r=lambda r: r["r"] * 2, e=lambda r: r["r"] - r["y_measured"]),
+                  "'s r at tick", "'s r at tick"),
+}
+FORMAT1 = Path(__file__).parent / "logs" / "format1.mcap"
+"""A log written by format 1 (every channel in /ticks; see tests/test_record.py)."""
 
 
-@pytest.mark.parametrize("experiment,edit,needle", INCOHERENT,
-                         ids=["u-halved", "y-scaled", "e-not-r-y", "t-stretched",
-                              "y-and-e-scaled", "r-doubled"])
-def test_a_log_that_does_not_hold_together_is_refused(real_log, tmp_path, experiment, edit,
-                                                      needle):
-    """Rewritten with valid CRCs, so that only the channels' relations can tell."""
-    bad = rewrite(real_log, tmp_path / "bad.mcap", tick=_in(experiment, edit))
+def _refused(bad: Path, experiment: int, needle: str) -> None:
     read_session(bad)  # the bytes are sound: it reads
     code, err = replay(bad)
     assert code == 2 and "Traceback" not in err, err
     line = err.strip().splitlines()[-1]
     assert len(err.strip().splitlines()) == 1, err
     assert f"experiment {experiment}{needle}" in line and "does not hold together" in line
+
+
+@pytest.mark.parametrize("case", [k for k, v in INCOHERENT.items() if v[3]])
+def test_a_log_that_does_not_hold_together_is_refused(real_log, tmp_path, case):
+    """Rewritten with valid CRCs, so that only the channels' relations can tell."""
+    experiment, edit, _, needle = INCOHERENT[case]
+    _refused(rewrite(real_log, tmp_path / "bad.mcap", tick=_in(experiment, edit)), experiment,
+             needle)
+
+
+@pytest.mark.parametrize("case", list(INCOHERENT))
+def test_a_format_1_log_that_does_not_hold_together_is_refused(tmp_path, case):
+    """The same edits of a format-1 log, whose ticks hold t, r, e and d too (it has two
+    experiments: the edits of the third go to the second)."""
+    experiment, edit, needle, _ = INCOHERENT[case]
+    experiment = min(experiment, 1)
+    _refused(rewrite(FORMAT1, tmp_path / "bad.mcap", tick=_in(experiment, edit)), experiment,
+             needle)
+
+
+@pytest.mark.parametrize("case", list(INCOHERENT))
+def test_a_viewer_log_that_does_not_hold_together_is_refused(viewer_log, tmp_path, case):
+    """A viewer log stores t and e in its ticks too: they are checked as stored."""
+    experiment, edit, needle, _ = INCOHERENT[case]
+    _refused(rewrite(viewer_log, tmp_path / "bad.mcap", tick=_in(experiment, edit)),
+             experiment, needle)
 
 
 def test_a_log_rewritten_unchanged_holds_together(real_log, tmp_path):

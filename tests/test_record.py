@@ -23,9 +23,11 @@ from mcap_ros1.decoder import DecoderFactory
 from pilead_fmi import api, cli
 from pilead_fmi.control import Controller
 from pilead_fmi.errors import CannotFinish, InputError
-from pilead_fmi.loop import Experiment, Pulse, Trace
+from pilead_fmi.loop import DERIVED, Experiment, Pulse, Trace
 from pilead_fmi.record import (
+    DERIVED_TOPIC,
     EXPERIMENT_TOPIC,
+    LEFT_OUT,
     LOG_TOPIC,
     TICK_NS,
     TICK_TOPIC,
@@ -163,22 +165,28 @@ def test_mcap_library_reads_and_decodes_the_file(small):
         topics = {c.id: c.topic for c in summary.channels.values()}
         counts = {topics[c]: n for c, n in stats.channel_message_counts.items()}
         ticks = sum(t.n for t in traces.values())
-        assert counts == {TICK_TOPIC: ticks, EXPERIMENT_TOPIC: 4, LOG_TOPIC: len(small.notes)}
+        # t and e only where they do not follow from the experiment: the synthetic run
+        assert counts == {TICK_TOPIC: ticks, DERIVED_TOPIC: traces[3].n, EXPERIMENT_TOPIC: 4,
+                          LOG_TOPIC: len(small.notes)}
         assert summary.schemas[next(c.schema_id for c in summary.channels.values()
                                     if c.topic == TICK_TOPIC)].encoding == "ros1msg"
-        seen = 0
+        seen = {TICK_TOPIC: 0, DERIVED_TOPIC: 0}
         starts: dict[int, int] = {}
-        for _, _, message, tick in reader.iter_decoded_messages(topics=[TICK_TOPIC]):
+        for _, channel, message, tick in reader.iter_decoded_messages(
+                topics=[TICK_TOPIC, DERIVED_TOPIC]):
             tr = traces[tick.experiment]
             k = tick.tick
             starts.setdefault(tick.experiment, message.publish_time - k * TICK_NS)
             assert message.publish_time == starts[tick.experiment] + k * TICK_NS
             # log_time on the session's wall clock: its start (2026-01-01) plus the timeline
             assert message.log_time == EPOCH_2026 + message.publish_time
-            for name in tr.channels:
+            names = LEFT_OUT if channel.topic == DERIVED_TOPIC else \
+                [c for c in tr.channels if c not in LEFT_OUT]
+            assert not any(hasattr(tick, c) for c in tr.channels if c not in names)
+            for name in names:
                 assert struct.pack("<d", getattr(tick, name)) == tr.channels[name][k].tobytes()
-            seen += 1
-        assert seen == ticks
+            seen[channel.topic] += 1
+        assert seen == {TICK_TOPIC: ticks, DERIVED_TOPIC: traces[3].n}
         exps = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=[EXPERIMENT_TOPIC])]
         logs = [(m.log_time, json.loads(m.data))
                 for _, _, m in reader.iter_messages(topics=[LOG_TOPIC])]
@@ -189,6 +197,7 @@ def test_mcap_library_reads_and_decodes_the_file(small):
         assert Experiment.from_json(e["experiment"]) == small.runs[e["index"]].experiment
         assert e["start_ns"] == starts[e["index"]] and e["start_ns"] % 1_000_000_000 == 0
         assert e["ticks"] == traces[e["index"]].n
+        assert e["derived"] == ([] if e["index"] == 3 else list(LEFT_OUT))
     ends = [starts[i] + (traces[i].n - 1) * TICK_NS for i in range(4)]
     assert all(starts[i + 1] - ends[i] >= 1_000_000_000 for i in range(3))
     for t, m in logs:
@@ -596,3 +605,89 @@ def test_a_failing_disk_surfaces_as_cannot_finish(tmp_path, small):
     rec.experiment(small.runs[0])
     with pytest.raises(CannotFinish, match="No space left on device"):
         rec.close()
+
+
+# -- what is stored: format 2 leaves out what follows from the experiment ---------------------
+
+FORMAT1 = Path(__file__).parent / "logs" / "format1.mcap"
+
+
+def _format1_session(path: Path, level: str = "full") -> list[Run]:
+    """The session of tests/logs/format1.mcap, written by the format-1 recorder (pilead-fmi
+    0.x at commit 8dcbb02, before format 2) with exactly these calls: two short runs on the
+    built-in actuator, the second with a disturbance pulse."""
+    runner, setup = open_plant()
+    meta = api.metadata(api.PlantSpec(), setup, TuningSettings(), "tune", level,
+                        "2026-01-01T00:00:00+00:00")
+    rec = SessionRecorder(path, level, meta)
+    s = Session(runner, setup, recorders=[rec])
+    x0, ff = setup.x0, setup.u_ff
+    s.note("format 1")
+    s.run(Experiment(Controller.pi(300, 0.05), 0.009, 0.06, x0=x0, u_ff=ff, step="a",
+                     step_time=0.01))
+    s.note("a warning", logging.WARNING)
+    s.run(Experiment(Controller.pi(300, 0.05), 0.009, 0.06, x0=x0, u_ff=ff, step="b",
+                     step_time=0.01, disturbance=Pulse(0.02, 0.01, 0.005, -1.0)))
+    runner.close()
+    rec.close({"completed": True})
+    return s.runs
+
+
+def _tick_topics(path: Path) -> dict[str, tuple[int, set[str]]]:
+    """topic -> (messages, fields of its schema) of a log's tick topics."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    out = {}
+    for c in summary.channels.values():
+        if c.topic in (TICK_TOPIC, DERIVED_TOPIC):
+            fields = parse_ros1_schema(summary.schemas[c.schema_id].data.decode()).names
+            out[c.topic] = (summary.statistics.channel_message_counts.get(c.id, 0),
+                            set(fields))
+    return out
+
+
+def test_a_format_1_log_reads_as_the_same_runs_do_now(tmp_path, fmus, capsys):
+    """A log of the previous format (every channel in every tick) still reads, bit for bit
+    the traces the same runs give today, holds together and replays --against its FMU."""
+    from pilead_fmi.record.coherence import check_coherent
+
+    old = read_session(FORMAT1)
+    assert old.metadata["format_version"] == 1
+    assert _tick_topics(FORMAT1)[TICK_TOPIC][1] >= set(DERIVED)
+    runs = _format1_session(tmp_path / "now.mcap")
+    now = read_session(tmp_path / "now.mcap")
+    assert now.metadata["format_version"] == 2
+    assert old.channels == now.channels == tuple(runs[0].trace.channels)
+    for run, a, b in zip(runs, old.experiments, now.experiments, strict=True):
+        same_trace(a.trace, run.trace)
+        same_trace(b.trace, run.trace)
+        assert "derived" not in a.message and b.message["derived"] == list(LEFT_OUT)
+    check_coherent(old)
+    code, _, err = run_cli(capsys, "replay", FORMAT1, "--against", fmus[("vcm_actuator", 2)],
+                           "--json", tmp_path / "against.json")
+    assert code == 0, err
+    rows = json.loads((tmp_path / "against.json").read_text())["experiments"]
+    assert [r["rms_error"] for r in rows] == [0.0, 0.0]
+
+
+def test_only_what_cannot_be_derived_is_stored(tmp_path, small):
+    """A full log's ticks hold no t and e (the reader rebuilds them; r and d, which weigh
+    nothing compressed, stay for Foxglove); a viewer log's hold them too; the traces read
+    back are the same."""
+    full, viewer = tmp_path / "full.mcap", tmp_path / "viewer.mcap"
+    runs = _format1_session(full)
+    _format1_session(viewer, "viewer")
+    n = sum(r.trace.n for r in runs)
+    topics = _tick_topics(full)
+    assert set(topics) == {TICK_TOPIC} and topics[TICK_TOPIC][0] == n
+    assert not topics[TICK_TOPIC][1] & set(LEFT_OUT) and {"r", "d"} <= topics[TICK_TOPIC][1]
+    topics = _tick_topics(viewer)
+    assert set(topics) == {TICK_TOPIC} and topics[TICK_TOPIC][0] == n
+    assert topics[TICK_TOPIC][1] >= set(DERIVED)
+    a, b = read_session(full), read_session(viewer)
+    assert [e.message["derived"] for e in b.experiments] == [[], []]
+    for x, y in zip(a.experiments, b.experiments, strict=True):
+        same_trace(x.trace, y.trace)
+    assert full.stat().st_size < viewer.stat().st_size
+    # The synthetic run of `small`, whose e is not r - y: its t and e stored as they were
+    assert read_session(small.path).experiments[3].message["derived"] == []

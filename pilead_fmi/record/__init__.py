@@ -3,8 +3,11 @@
 One file per session (``logs/<session>/session.mcap``); docs/mcap-schema.md documents it:
 
 - ``/ticks``: one ``ros1`` message per 1e-4 s tick (schema ``pilead_fmi/Tick``, flat fields:
-  the experiment and tick indices as ``uint32``, every channel of the trace as ``float64``),
-  so that Foxglove decodes it natively and float64 stays bit-exact, NaN and inf included.
+  the experiment and tick indices as ``uint32``, every channel of the trace that does not
+  follow from the experiment as ``float64``), so that Foxglove decodes it natively and
+  float64 stays bit-exact, NaN and inf included. t and e are rebuilt by the reader bit for
+  bit (each experiment message's ``derived``); a ``viewer`` log stores them in /ticks too,
+  and a run whose channels do not follow from its specification on ``/derived``.
 - ``/experiments``: one JSON message per experiment, written after its ticks: its commit mark.
 - ``/log``: the procedure's decisions as ``foxglove.Log`` JSON messages.
 - a metadata record ``pilead-fmi`` (how the session was made), and ``result.json`` attached
@@ -25,9 +28,11 @@ back, complete or cut off by a kill). A log standing in for the plant is
 """
 
 from .layout import (
+    DERIVED_TOPIC,
     EXPERIMENT_TOPIC,
     FORMAT_VERSION,
     GAP_NS,
+    LEFT_OUT,
     LOG_TOPIC,
     METADATA_NAME,
     NOTE_SPACING_NS,
@@ -48,9 +53,11 @@ from .reader import (
 from .recorder import SessionRecorder, experiment_message
 
 __all__ = [
+    "DERIVED_TOPIC",
     "EXPERIMENT_TOPIC",
     "FORMAT_VERSION",
     "GAP_NS",
+    "LEFT_OUT",
     "LOG_TOPIC",
     "METADATA_NAME",
     "NOTE_SPACING_NS",

@@ -60,21 +60,22 @@ def incoherence(rec: RecordedExperiment) -> str | None:
     if problem:
         return problem + f" (t = k dt, dt = {dt:g} s)"
     r, y, e = (ch[c].astype(np.float64) for c in ("r", "y_measured", "e"))
+    exp = rec.experiment
+    if exp is not None:  # r and d first: an e rebuilt from the profile names r, not e
+        want = derived(exp, dt, y)
+        for name in ("r", "d"):
+            got = ch[name].astype(np.float64)
+            tol = ROUNDING * _eps(ch[name]) * np.maximum(np.abs(want[name]), 1e-300)
+            problem = _first_off(name, got, want[name], tol, t)
+            if problem:
+                return problem + " (the experiment's profile)"
     if not np.isnan(e).all():
         tol_e = ROUNDING * _eps(ch["e"]) * (np.abs(r) + np.abs(y))
         problem = _first_off("e", e, r - y, tol_e, t)
         if problem:
             return problem + " (e = r - y_measured)"
-    exp = rec.experiment
     if exp is None:  # a foreign log's experiment without its specification
         return None
-    want = derived(exp, dt, y)
-    for name in ("r", "d"):
-        got = ch[name].astype(np.float64)
-        tol = ROUNDING * _eps(ch[name]) * np.maximum(np.abs(want[name]), 1e-300)
-        problem = _first_off(name, got, want[name], tol, t)
-        if problem:
-            return problem + " (the experiment's profile)"
     return _u_problem(exp, dt, e, ch["u"], t)
 
 

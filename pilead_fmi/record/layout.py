@@ -20,15 +20,28 @@ from ..errors import InputError
 from ..schema import clean
 
 TICK_TOPIC = "/ticks"
+LEFT_OUT = ("t", "e")
+"""The channels a log's ticks leave out (format 2): they follow from the experiment and
+y_measured (t = k dt, e = r - y), and the reader rebuilds them bit for bit. Of the four that
+follow (:data:`pilead_fmi.loop.DERIVED`) they are the two that weigh: on the default tune's
+log, compressed, t 7.2 and e 3.3 B a tick, r and d (constant, or piecewise linear) 0.1 B
+together, so r and d stay, for viewers to plot (Foxglove)."""
+DERIVED_TOPIC = "/derived"
+"""The :data:`LEFT_OUT` channels of a run whose channels do not follow from its specification
+(no run of the tool's own), in a log whose /ticks leave them out."""
 EXPERIMENT_TOPIC = "/experiments"
 LOG_TOPIC = "/log"
 TICK_SCHEMA = "pilead_fmi/Tick"
+DERIVED_SCHEMA = "pilead_fmi/Derived"
 EXPERIMENT_SCHEMA = "pilead_fmi.Experiment"
 LOG_SCHEMA = "foxglove.Log"
 METADATA_NAME = "pilead-fmi"
 RESULT_ATTACHMENT = "result.json"
-FORMAT_VERSION = 1
-"""Version of our schema (docs/mcap-schema.md); in the metadata as ``format_version``."""
+FORMAT_VERSION = 2
+"""Version of our schema (docs/mcap-schema.md); in the metadata as ``format_version``.
+Version 1 stored t and e in every tick; version 2 stores them only where they do not follow
+from the experiment (:data:`LEFT_OUT`, :data:`DERIVED_TOPIC`), and says per experiment which
+the reader rebuilds (its message's ``derived``)."""
 
 TICK_NS = 100_000
 """ns per tick on the timeline at the loop's default 1e-4 s, as an integer so that no float
@@ -123,6 +136,10 @@ EXPERIMENT_JSON_SCHEMA: dict[str, Any] = {
         "response": {"type": "object", "description": "the full reading (non-finite: null)"},
         "extras": {"type": "array", "items": {"type": "string"},
                    "description": "the plant's recorded extra outputs"},
+        "derived": {"type": "array", "items": {"type": "string"}, "description": (
+            "the channels of its ticks not stored, to rebuild bit for bit from the "
+            "experiment: t = tick dt, e = r - y_measured with r its profile ([]: stored, "
+            "in /ticks or on /derived)")},
     },
     "required": ["index"],
 }
@@ -159,9 +176,15 @@ def channel_units(ports: Mapping[str, str] | None = None) -> dict[str, str]:
     return {k: ports.get(PORT_OF.get(k, "")) or v for k, v in UNITS.items()}
 
 
-def tick_schema_text(channels: Sequence[str], units: Mapping[str, str] = UNITS) -> str:
+TICK_TITLE = "# pilead-fmi: one tick of the closed loop (SI units; docs/mcap-schema.md)"
+DERIVED_TITLE = ("# pilead-fmi: the channels of a tick that follow from its experiment "
+                 "(docs/mcap-schema.md)")
+
+
+def tick_schema_text(channels: Sequence[str], units: Mapping[str, str] = UNITS,
+                     title: str = TICK_TITLE) -> str:
     """The ros1msg definition of a tick with these channels (comments carry the units)."""
-    lines = ["# pilead-fmi: one tick of the closed loop (SI units; docs/mcap-schema.md)",
+    lines = [title,
              "uint32 experiment  # index of the experiment in the session",
              "uint32 tick  # index of the tick in the experiment"]
     for f, name in zip(field_names(channels), channels, strict=True):

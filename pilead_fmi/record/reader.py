@@ -3,7 +3,9 @@
 It reads a file in one linear pass, record by record, up to the footer: the same pass reads
 a complete file and one without footer (a killed session), which keeps every experiment
 whose experiment message it reached. Ticks come back bit-identical; a chunk that holds
-only ticks becomes one numpy array without a loop over its messages.
+only ticks becomes one numpy array without a loop over its messages. The channels a log
+leaves out because they follow from the experiment (format 2: its message's ``derived``)
+are rebuilt bit for bit by the loop's own function; a format-1 log stored them all.
 """
 
 from __future__ import annotations
@@ -28,10 +30,11 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 
 from .. import schema
 from ..errors import InputError
-from ..loop import CHANNELS, Envelope, Experiment, Trace
+from ..loop import CHANNELS, Envelope, Experiment, Trace, derived
 from ..plant import DT
 from ..session import PlantSetup
 from .layout import (
+    DERIVED_TOPIC,
     EXPERIMENT_TOPIC,
     INDEX_FIELDS,
     LOG_LEVELS,
@@ -256,31 +259,37 @@ class _Scan:
         self.attachments: dict[str, bytes] = {}
         self.committed: list[dict[str, Any]] = []
         self.logs: list[dict[str, Any]] = []
-        self.tick_parts: list[np.ndarray] = []  # payload rows, in file order
+        # The tick topics (/ticks and /derived): their payload types and record types, and
+        # their payload rows not yet claimed by an experiment message, in file order.
+        self.payloads: dict[int, np.dtype] = {}
+        self.record_types: dict[int, np.dtype] = {}
+        self.tick_parts: dict[int, list[np.ndarray]] = {}
         self.traces: dict[int, dict[str, np.ndarray]] = {}
         self.tick_channel: int | None = None
-        self.payload: np.dtype | None = None
-        self.record_type: np.dtype | None = None
 
     def channel(self, ch: Channel) -> None:
         self.channels[ch.id] = ch
         schema = self.schemas.get(ch.schema_id)
-        if ch.topic == TICK_TOPIC and schema is not None and schema.encoding == "ros1msg":
-            self.tick_channel = ch.id
-            self.payload = parse_ros1_schema(schema.data.decode())
+        if ch.topic in (TICK_TOPIC, DERIVED_TOPIC) and schema is not None and \
+                schema.encoding == "ros1msg":
+            if ch.topic == TICK_TOPIC:
+                self.tick_channel = ch.id
+            payload = parse_ros1_schema(schema.data.decode())
             for f in INDEX_FIELDS:
-                if f not in self.payload.names:
-                    raise InputError(f"{self.path.name}: the {TICK_TOPIC} schema lacks the "
+                if f not in payload.names:
+                    raise InputError(f"{self.path.name}: the {ch.topic} schema lacks the "
                                      f"field {f!r} (see docs/mcap-schema.md)")
-            self.record_type = record_type(self.payload)
+            self.payloads[ch.id] = payload
+            self.record_types[ch.id] = record_type(payload)
+            self.tick_parts.setdefault(ch.id, [])
 
     def message(self, cid: int, data: bytes) -> None:
-        if cid == self.tick_channel:
-            assert self.payload is not None
-            if len(data) != self.payload.itemsize:
+        payload = self.payloads.get(cid)
+        if payload is not None:
+            if len(data) != payload.itemsize:
                 raise InputError(f"{self.path.name}: a tick message has {len(data)} bytes, its "
-                                 f"schema {self.payload.itemsize}")
-            self.tick_parts.append(np.frombuffer(data, self.payload))
+                                 f"schema {payload.itemsize}")
+            self.tick_parts[cid].append(np.frombuffer(data, payload))
             return
         ch = self.channels.get(cid)
         if ch is None or ch.topic not in (EXPERIMENT_TOPIC, LOG_TOPIC):
@@ -354,13 +363,15 @@ class _Scan:
         if crc and zlib.crc32(data) != crc:
             raise InputError(f"{where} fails its CRC check: the file was altered or "
                              "corrupted; refusing it")
-        rt = self.record_type
-        if rt is not None and len(data) % rt.itemsize == 0 and data:
+        # The fast path: a chunk of the ticks of one topic, named by its first record's channel.
+        cid = struct.unpack_from("<H", data, 9)[0] if len(data) >= 11 else None
+        rt = self.record_types.get(cid) if cid is not None else None
+        if rt is not None and len(data) % rt.itemsize == 0:
             rows = np.frombuffer(data, rt)
             if (rows["op"] == Opcode.MESSAGE).all() and \
                     (rows["length"] == rt.itemsize - 9).all() and \
-                    (rows["channel"] == self.tick_channel).all():
-                self.tick_parts.append(rows["payload"])  # the fast path: a chunk of ticks
+                    (rows["channel"] == cid).all():
+                self.tick_parts[cid].append(rows["payload"])
                 return
         # A chunk that is not all ticks: its records one by one, those a chunk may hold.
         s = ReadDataStream(io.BytesIO(data))
@@ -373,25 +384,41 @@ class _Scan:
                 s.read(length)
 
     def _claim(self, index: int) -> None:
-        """Take the ticks of experiment ``index`` out of the pending ones (its commit)."""
-        if not self.tick_parts:
-            return
-        rows = np.concatenate(self.tick_parts) if len(self.tick_parts) > 1 else \
-            self.tick_parts[0]
+        """Take the ticks of experiment ``index`` out of the pending ones of each tick topic
+        (its commit): its /ticks columns, and its /derived ones where the log holds them."""
+        cols: dict[str, np.ndarray] = {}
+        for cid in sorted(self.tick_parts, key=lambda c: c != self.tick_channel):
+            rows = self._take(cid, index)
+            if rows is None:
+                continue
+            if cols and len(rows) != len(cols["tick"]):
+                raise InputError(f"{self.path.name} is damaged: experiment {index} has "
+                                 f"{len(cols['tick'])} ticks on {TICK_TOPIC} but {len(rows)} on "
+                                 f"{self.channels[cid].topic}")
+            for name in rows.dtype.names:
+                cols.setdefault(name, np.ascontiguousarray(rows[name]))
+        if cols:
+            self.traces[index] = cols
+
+    def _take(self, cid: int, index: int) -> np.ndarray | None:
+        """The rows of experiment ``index`` on tick channel ``cid``, in tick order."""
+        parts = self.tick_parts[cid]
+        if not parts:
+            return None
+        rows = np.concatenate(parts) if len(parts) > 1 else parts[0]
         mine = rows["experiment"] == index
         if mine.all():
-            self.tick_parts = []
+            self.tick_parts[cid] = []
         else:
             rest = rows[~mine]
-            self.tick_parts = [rest] if len(rest) else []
+            self.tick_parts[cid] = [rest] if len(rest) else []
             rows = rows[mine]
         if not len(rows):
-            return
+            return None
         ticks = rows["tick"]
         if len(ticks) > 1 and not (np.diff(ticks.astype(np.int64)) > 0).all():
             rows = rows[np.argsort(ticks, kind="stable")]
-        self.traces[index] = {name: np.ascontiguousarray(rows[name])
-                              for name in rows.dtype.names}
+        return rows
 
 
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
@@ -411,14 +438,20 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
 
 def _session_log(scan: _Scan, truncated: bool) -> SessionLog:
     fields: dict[str, str] = {}
-    if scan.tick_channel is not None:
+    payload_names: list[str] = []
+    for cid in sorted(scan.payloads, key=lambda c: c != scan.tick_channel):
         try:
-            fields = json.loads(scan.channels[scan.tick_channel].metadata.get("fields", "{}"))
+            mapping = json.loads(scan.channels[cid].metadata.get("fields", "{}"))
         except json.JSONDecodeError:
-            fields = {}
-    payload_names = [n for n in (scan.payload.names if scan.payload is not None else ())
-                     if n not in INDEX_FIELDS]
-    channel_names = tuple(fields.get(n, n) for n in payload_names)
+            mapping = {}
+        for n in scan.payloads[cid].names:
+            if n not in INDEX_FIELDS and n not in payload_names:
+                payload_names.append(n)
+                fields.setdefault(n, mapping.get(n, n) if isinstance(mapping, dict) else n)
+    stored = [fields.get(n, n) for n in payload_names]
+    if any(isinstance(m.get("derived"), list) and m["derived"] for m in scan.committed):
+        stored += [c for c in CHANNELS if c not in stored]  # rebuilt from the experiment
+    channel_names = _ordered(stored)
     experiments = []
     for msg in scan.committed:
         index = msg["index"]
@@ -432,7 +465,17 @@ def _session_log(scan: _Scan, truncated: bool) -> SessionLog:
         cols = scan.traces.get(index)
         if cols is not None:
             dt = float(msg.get("dt") or DT)
-            ch = {fields.get(n, n): cols[n] for n in payload_names}
+            ch = {fields.get(n, n): cols[n] for n in payload_names if n in cols}
+            rebuilt = msg.get("derived")
+            if isinstance(rebuilt, list) and rebuilt and exp is not None and \
+                    "y_measured" in ch:
+                # What the recorder left out because it follows from the experiment: the
+                # loop's own function makes it again, bit for bit (checked when written).
+                with np.errstate(invalid="ignore"):  # a NaN or inf y makes a NaN e, as live
+                    want = derived(exp, dt, ch["y_measured"])
+                ch.update({c: want[c] for c in rebuilt if c in want and len(want[c]) ==
+                           len(cols["tick"])})
+            ch = {c: ch[c] for c in _ordered(list(ch))}
             ch = _complete_channels(ch, cols["tick"], dt)
             trace = Trace(experiment=exp if exp is not None else _placeholder(ch), dt=dt,
                           channels=ch, aborted=msg.get("aborted"), index=index,
@@ -454,6 +497,11 @@ def _session_log(scan: _Scan, truncated: bool) -> SessionLog:
             result = None
     return SessionLog(scan.path, scan.metadata, experiments, notes, result, truncated,
                       channel_names)
+
+
+def _ordered(names: list[str]) -> tuple[str, ...]:
+    """Trace channels in the loop's order: :data:`CHANNELS`, then the extras as stored."""
+    return tuple([c for c in CHANNELS if c in names] + [c for c in names if c not in CHANNELS])
 
 
 def _complete_channels(ch: dict[str, np.ndarray], tick: np.ndarray,

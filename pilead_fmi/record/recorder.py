@@ -11,6 +11,7 @@ experiment whose experiment message it reaches.
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import json
 import logging
 import queue
@@ -24,15 +25,19 @@ import numpy as np
 from mcap.opcode import Opcode
 
 from ..errors import CannotFinish, InputError
-from ..loop import Trace
+from ..loop import CHANNELS, Experiment, Trace, derived
 from ..schema import clean
 from ..session import Run
 from .layout import (
+    DERIVED_SCHEMA,
+    DERIVED_TITLE,
+    DERIVED_TOPIC,
     EXPERIMENT_JSON_SCHEMA,
     EXPERIMENT_SCHEMA,
     EXPERIMENT_TOPIC,
     FORMAT_VERSION,
     GAP_NS,
+    LEFT_OUT,
     LOG_JSON_SCHEMA,
     LOG_LEVELS,
     LOG_SCHEMA,
@@ -42,6 +47,7 @@ from .layout import (
     RESULT_ATTACHMENT,
     TICK_NS,
     TICK_SCHEMA,
+    TICK_TITLE,
     TICK_TOPIC,
     channel_units,
     field_names,
@@ -55,6 +61,24 @@ from .writer import CHUNK_BYTES, McapFile
 
 log = logging.getLogger(__name__)
 
+LEVELS = ("full", "viewer", "summary")
+"""What a recorder writes: every tick, less the channels that follow from the experiment
+(full), every tick with every channel (viewer, for Foxglove), no ticks (summary)."""
+DERIVED_CHANNELS = tuple(c for c in CHANNELS if c in LEFT_OUT)
+"""The fields of a /derived tick, in the trace's order (t, e)."""
+
+
+@dataclasses.dataclass
+class _Layout:
+    """One tick topic as written: its channel, its record type, its (field, channel) pairs,
+    and the buffer its records are laid out in."""
+
+    channel: int
+    record_type: np.dtype
+    fields: list[tuple[str, str]]
+    buffer: np.ndarray | None = None
+    written: int = 0  # ticks written, for the messages' sequence numbers
+
 
 class SessionRecorder:
     """Records a session to MCAP: ``experiment(run)`` after each run, ``note`` for decisions,
@@ -63,7 +87,9 @@ class SessionRecorder:
     Parameters
     ----------
     path : the file to write (``logs/<session>/session.mcap``).
-    level : ``full`` (every tick) or ``summary`` (experiment messages and decisions only).
+    level : ``full`` (every tick, less t and e, which follow from the experiment),
+        ``viewer`` (every tick with t and e too, for a viewer such as Foxglove) or
+        ``summary`` (experiment messages and decisions only).
     metadata : how the session was made (JSON-able; :func:`pilead_fmi.api.metadata`).
     compression : chunk compression, ``zstd`` (default), ``lz4`` or ``none``.
     background : encode and write in a background thread (default); False writes at once.
@@ -72,8 +98,8 @@ class SessionRecorder:
     def __init__(self, path: str | Path, level: str = "full",
                  metadata: Mapping[str, Any] | None = None, *, compression: str = "zstd",
                  chunk_bytes: int = CHUNK_BYTES, background: bool = True):
-        if level not in ("full", "summary"):
-            raise InputError(f"unknown log level {level!r}: use full or summary")
+        if level not in LEVELS:
+            raise InputError(f"unknown log level {level!r}: use {', '.join(LEVELS)}")
         self.path = Path(path)
         self.level = level
         self.chunk_bytes = int(chunk_bytes)
@@ -103,11 +129,9 @@ class SessionRecorder:
         except BaseException:
             self._file.close()
             raise
-        self._tick_channel: int | None = None
+        self._ticks: _Layout | None = None
+        self._derived: _Layout | None = None
         self._channels: tuple[str, ...] = ()
-        self._record_type: np.dtype | None = None
-        self._buffer: np.ndarray | None = None
-        self._ticks_written = 0
         self._clock = 0  # the latest log_time used on the timeline
         self._note_time = 0  # where the next decision goes
         self.stats = {"encode_s": 0.0, "ticks": 0, "experiments": 0}
@@ -209,17 +233,21 @@ class SessionRecorder:
         trace = run.trace
         start = _next_second(max(self._clock, self._note_time - NOTE_SPACING_NS) + GAP_NS)
         n = trace.n
-        if self.level == "full" and n:
-            self._write_ticks(trace, start)
-        end = start + max(n - 1, 0) * tick_ns(trace.dt)
         msg = experiment_message(run, start)
+        if self.level != "summary" and n:
+            # t and e are left out where they follow from the experiment: the reader rebuilds
+            # them bit for bit, as checked here on the message it will read.
+            rebuilt = self.level == "full" and follows(msg, trace)
+            self._write_ticks(trace, start, rebuilt)
+            msg["derived"] = list(LEFT_OUT) if rebuilt else []
+        end = start + max(n - 1, 0) * tick_ns(trace.dt)
         self._file.messages([(self._exp_channel, self._epoch + start,
                               json.dumps(msg, allow_nan=False).encode(), start)])
         self._file.flush()  # the commit: this experiment survives a kill from here on
         self._clock = end
         self._note_time = end + NOTE_SPACING_NS
         self.stats["encode_s"] += time.perf_counter() - t0
-        self.stats["ticks"] += n if self.level == "full" else 0
+        self.stats["ticks"] += n if self.level != "summary" else 0
         self.stats["experiments"] += 1
 
     def _write_note(self, message: str, level: int) -> None:
@@ -240,48 +268,61 @@ class SessionRecorder:
                                   self._epoch + max(self._clock, self._note_time))
         self._file.finish()
 
-    def _tick_layout(self, trace: Trace) -> None:
-        """The tick schema and channel, from the first recorded trace's channels."""
-        self._channels = tuple(trace.channels)
-        text = tick_schema_text(self._channels, self._units)
-        payload = parse_ros1_schema(text)
-        self._record_type = record_type(payload)
-        sid = self._file.schema(TICK_SCHEMA, "ros1msg", text.encode())
-        fields = dict(zip(field_names(self._channels), self._channels, strict=True))
-        self._tick_channel = self._file.channel(TICK_TOPIC, "ros1", sid, {
+    def _layout(self, topic: str, schema: str, channels: tuple[str, ...],
+                title: str) -> _Layout:
+        """A tick topic's schema and channel, for these trace channels."""
+        text = tick_schema_text(channels, self._units, title)
+        rt = record_type(parse_ros1_schema(text))
+        sid = self._file.schema(schema, "ros1msg", text.encode())
+        fields = dict(zip(field_names(channels), channels, strict=True))
+        cid = self._file.channel(topic, "ros1", sid, {
             "fields": json.dumps(fields), "units": json.dumps(self._units)})
-        self._fields = list(fields.items())
+        return _Layout(cid, rt, list(fields.items()))
 
-    def _write_ticks(self, trace: Trace, start: int) -> None:
-        if self._tick_channel is None:
-            self._tick_layout(trace)
-        assert self._record_type is not None
-        if set(trace.channels) - set(self._channels):
-            extra = sorted(set(trace.channels) - set(self._channels))
+    def _write_ticks(self, trace: Trace, start: int, rebuilt: bool) -> None:
+        if self._ticks is None:
+            # The session's fields are the first recorded trace's, less what follows from
+            # the experiment (a viewer log keeps them: one message a tick for Foxglove).
+            self._channels = tuple(c for c in trace.channels
+                                   if self.level == "viewer" or c not in LEFT_OUT)
+            self._ticks = self._layout(TICK_TOPIC, TICK_SCHEMA, self._channels, TICK_TITLE)
+        if set(trace.channels) - set(self._channels) - set(LEFT_OUT):
+            extra = sorted(set(trace.channels) - set(self._channels) - set(LEFT_OUT))
             log.warning("experiment %d has channels %s that the first did not have; they are "
                         "not recorded", trace.index, ", ".join(extra))
         n = trace.n
-        size = self._record_type.itemsize
-        if self._buffer is None or len(self._buffer) < n:
-            # One buffer for all experiments; the constant header fields are set once.
-            self._buffer = np.empty(max(n, 1 << 16), self._record_type)
-            self._buffer["op"] = Opcode.MESSAGE
-            self._buffer["length"] = size - 9
-            self._buffer["channel"] = self._tick_channel
-        rec = self._buffer[:n]
         k = np.arange(n, dtype=np.uint64)
         times = k * np.uint64(tick_ns(trace.dt)) + np.uint64(start)
-        rec["sequence"] = (k + np.uint64(self._ticks_written)) & np.uint64(0xFFFFFFFF)
         logged = times + np.uint64(self._epoch)
+        self._write_layout(self._ticks, trace, k, times, logged)
+        if not rebuilt and not set(LEFT_OUT) <= set(self._channels):
+            if self._derived is None:
+                self._derived = self._layout(DERIVED_TOPIC, DERIVED_SCHEMA, DERIVED_CHANNELS,
+                                             DERIVED_TITLE)
+            self._write_layout(self._derived, trace, k, times, logged)
+
+    def _write_layout(self, layout: _Layout, trace: Trace, k: np.ndarray, times: np.ndarray,
+                      logged: np.ndarray) -> None:
+        """A trace's ticks on one topic, in chunks of about ``chunk_bytes``."""
+        n = trace.n
+        size = layout.record_type.itemsize
+        if layout.buffer is None or len(layout.buffer) < n:
+            # One buffer for all experiments; the constant header fields are set once.
+            layout.buffer = np.empty(max(n, 1 << 16), layout.record_type)
+            layout.buffer["op"] = Opcode.MESSAGE
+            layout.buffer["length"] = size - 9
+            layout.buffer["channel"] = layout.channel
+        rec = layout.buffer[:n]
+        rec["sequence"] = (k + np.uint64(layout.written)) & np.uint64(0xFFFFFFFF)
         rec["log_time"] = logged
         rec["publish_time"] = times
         p = rec["payload"]
         p["experiment"] = trace.index
         p["tick"] = k
-        for f, name in self._fields:
+        for f, name in layout.fields:
             col = trace.channels.get(name)
             p[f] = col if col is not None else np.nan
-        self._ticks_written += n
+        layout.written += n
         per_chunk = max(self.chunk_bytes // size, 1)
         offsets = np.arange(per_chunk, dtype=np.uint64) * np.uint64(size)
         for i in range(0, n, per_chunk):
@@ -290,7 +331,27 @@ class SessionRecorder:
             pairs[:, 0] = logged[i:j]
             pairs[:, 1] = offsets[:j - i]
             self._file.chunk(rec[i:j].view(np.uint8), int(logged[i]), int(logged[j - 1]),
-                             [(self._tick_channel, j - i, pairs)])
+                             [(layout.channel, j - i, pairs)])
+
+
+def follows(message: Mapping[str, Any], trace: Trace) -> bool:
+    """Whether the trace's t and e (:data:`LEFT_OUT`) are, bit for bit, what the reader
+    rebuilds from its experiment message (:func:`pilead_fmi.loop.derived` of the
+    specification as the message holds it, after JSON, and of its y_measured): true for
+    every run the loop made."""
+    try:
+        spec = json.loads(json.dumps(message["experiment"], allow_nan=False))
+        exp = Experiment.from_json(spec)
+        with np.errstate(invalid="ignore"):  # a NaN or inf y makes a NaN e, as in the loop
+            want = derived(exp, float(message["dt"]), trace.channels["y_measured"])
+    except (InputError, KeyError, TypeError, ValueError):
+        return False
+    for name in LEFT_OUT:
+        got = trace.channels.get(name)
+        if got is None or got.dtype != np.float64 or len(got) != len(want[name]) or \
+                got.tobytes() != np.ascontiguousarray(want[name]).tobytes():
+            return False
+    return True
 
 
 def epoch_ns(started: Any) -> int:
