@@ -24,7 +24,7 @@ import numpy as np
 from .canvas import COLOURS, DPI, FORMATS, check_formats, figure, file_name, save  # noqa: F401
 from .loop import Trace
 from .margin_figures import margins_figure, methods_figure
-from .step_figures import fig6, fig7, fig8, fig9, fig10
+from .step_figures import fig6, fig7, fig8, fig9, fig10, m_branches  # noqa: F401
 from .step_figures import percentiles_over_time as _percentiles_over_time  # noqa: F401
 from .tuning import TuningResult
 

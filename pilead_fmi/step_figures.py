@@ -71,27 +71,72 @@ def fig6(result: TuningResult, units: Mapping[str, Any] | None = None) -> Any:
     return None
 
 
+def m_branches(points: list[tuple[float, Run]]
+               ) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
+    """Step 2's M(Kp) as its two branches, each sorted by Kp: the low-gain one (M falling as
+    Kp rises, up to M's minimum) and the high-gain one (from the minimum on, where the gain is
+    chosen, eq. 3.3a). Only the runs that settled, as step 2 reads them."""
+    pts = sorted((kp, r.response.overshoot) for kp, r in points
+                 if r.response.decays and r.response.settling_time_5 is not None)
+    if not pts:
+        return [], []
+    i = min(range(len(pts)), key=lambda j: pts[j][1])
+    return pts[:i + 1], pts[i:]
+
+
 def fig7(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
-    """Fig. 7: the overshoot M over Kp of step 2."""
+    """Fig. 7: the overshoot M over Kp of step 2, both branches of M(Kp), the band and the
+    target, and where M crosses the target on the high-gain branch (eq. 3.3a)."""
     U, Y = units_of({"units": units})
-    if result.gain:
-        pts = sorted((kp, r.response.overshoot) for kp, r in result.gain.points)
-        fig = figure(figsize=(6, 4))
-        ax = fig.subplots()
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=4)
-        ax.axhspan(*result.settings.overshoot_band, color="g", alpha=0.15, label="M band")
-        kp0 = result.gain.points[0][0]
-        ax.axvline(kp0, color="gray", ls=":", label=f"Kp_bar = {kp0:.4g}")
-        ax.axvline(result.gain.Kp, color="r", ls="--", label=f"Kp = {result.gain.Kp:.4g}")
-        target = result.settings.overshoot_target
-        ax.axhline(target, color="g", lw=0.6)
-        cross = _crossing([p[0] for p in pts], [p[1] for p in pts], target)
-        if cross is not None:
-            ax.plot([cross], [target], "kx", ms=8, mew=1.5,
-                    label=f"M(Kp) = {target:g} % at Kp = {cross:.4g}")
-        ax.set(xlabel=f"Kp [{U}/{Y}]", ylabel="M [%]", title="Fig. 7: overshoot M over Kp")
-        return finished(fig)
-    return None
+    if not result.gain:
+        return None
+    gain, st = result.gain, result.settings
+    low, high = m_branches(gain.points)
+    fig = figure(figsize=(7, 4.6))
+    ax = fig.subplots()
+    colour = COLOURS["PI"]
+    if len(low) > 1:
+        ax.plot(*zip(*low, strict=True), "o--", ms=4, color=colour, mfc="white",
+                label="M(Kp), low-gain branch")
+    if high:
+        ax.plot(*zip(*high, strict=True), "o-", ms=4, color=colour,
+                label="M(Kp), high-gain branch (chosen on)")
+    unsettled = [(kp, r.response.overshoot) for kp, r in gain.points
+                 if not (r.response.decays and r.response.settling_time_5 is not None)
+                 and math.isfinite(r.response.overshoot)]
+    if unsettled:
+        ax.plot(*zip(*unsettled, strict=True), "x", color="0.5", ms=6,
+                label="did not settle (left out)")
+    ax.axhspan(*st.overshoot_band, color="g", alpha=0.15,
+               label=f"M band [{st.overshoot_band[0]:g}, {st.overshoot_band[1]:g}] %")
+    target = st.overshoot_target
+    ax.axhline(target, color="g", lw=0.9, label=f"target M = {target:g} %")
+    kp0 = gain.points[0][0]
+    ax.axvline(kp0, color="gray", ls=":", label=f"Kp_bar = {kp0:.4g} (the scan's start)")
+    cross = _crossing([p[0] for p in high], [p[1] for p in high], target)
+    if cross is not None:
+        ax.plot([cross], [target], "kx", ms=10, mew=2,
+                label=f"M crosses {target:g} % at Kp = {cross:.4g}")
+    ax.plot([gain.Kp], [gain.confirmation.response.overshoot], "o", color="r", mfc="none",
+            ms=11, mew=1.5, label=f"chosen Kp = {gain.Kp:.4g}: measured M = {gain.M:.1f} %")
+    if len(low) == 1:
+        # The scan down stopped before M's minimum: --kp-scan auto once the choice was
+        # certain, or the end of kp_range.
+        why = "the choice was certain; --kp-scan full scans it" if st.kp_scan == "auto" \
+            else "the end of kp_range"
+        ax.annotate(f"M's minimum and the low-gain branch lie below Kp = {low[0][0]:.4g}:\n"
+                    f"not scanned ({why})", xy=(low[0][0], low[0][1]),
+                    xytext=(0.02, 0.97), textcoords="axes fraction", va="top", fontsize=7,
+                    color="0.3", arrowprops={"arrowstyle": "->", "color": "0.5", "lw": 0.7})
+    kps = [kp for kp, _ in gain.points]
+    if max(kps) > 4 * min(kps):
+        from matplotlib.ticker import LogFormatter
+
+        ax.set_xscale("log")  # a full scan spans a decade and more
+        ax.xaxis.set_major_formatter(LogFormatter(labelOnlyBase=False))
+        ax.xaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False, minor_thresholds=(2, 1)))
+    ax.set(xlabel=f"Kp [{U}/{Y}]", ylabel="M [%]", title="Fig. 7: overshoot M over Kp")
+    return finished(fig, fontsize=7, ncol=2, outside=True)
 
 
 def _named(name: str, run: Any) -> str:
