@@ -340,6 +340,9 @@ def load(path: str | Path, out: str | Path = "batch-out", timeout: float = 600.0
     except RecursionError:  # arrays or tables nested thousands deep: no matrix is
         raise InputError(f"{path.name}: its arrays or tables are nested too deep to read "
                          "(a matrix needs two or three levels)") from None
+    if not data:  # an empty file ran one default scenario and passed: a false green
+        raise InputError(f"{path.name} is empty (no [scenario], no [matrix]): a matrix names "
+                         "its scenarios; see examples/matrix.toml")
     lines = TomlLines(text)
     errors = MatrixErrors(path, lines)
     for key, value in data.items():

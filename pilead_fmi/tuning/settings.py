@@ -242,6 +242,14 @@ def _at_most(top: float) -> Callable[[Any, Any], bool]:
     return lambda v, _: v <= top
 
 
+def _at_least(low: float) -> Callable[[Any, Any], bool]:
+    return lambda v, _: v >= low
+
+
+def _between(low: float, high: float) -> Callable[[Any, Any], bool]:
+    return lambda v, _: number(v) and low <= v <= high
+
+
 def _whole(low: int) -> Callable[[Any, Any], bool]:
     return lambda v, _: not isinstance(v, bool) and isinstance(v, int) and v >= low
 
@@ -279,8 +287,36 @@ _BASELINE_NAMES = tuple(dict.fromkeys(("all", *BASELINE_METHODS,
 _POSITIVE = "must be a positive number (got {v!r})"
 _WHOLE = "must be a whole number of at least {low} (got {{v!r}})"
 _AT_MOST = "must be at most {top:g}{unit} (got {{v:g}})"
+_AT_LEAST = "must be at least {low:g}{unit}: {why} (got {{v:g}})"
+_SECONDS = "must be a time from 0 to 600 s (got {v!r})"
 _FACTOR = "must be greater than 1 and at most 100 (got {v!r})"
 _REFERENCE = "must be a reference position, a finite number (got {v!r})"
+
+MAX_FILTER_HZ = 5e5
+"""The highest cutoff of F(s) (eq. 4.3), Hz: the Nyquist frequency of the shortest tick."""
+
+_FLOORS: tuple[tuple[str, float, str, str], ...] = (
+    ("ti0", 1e-5, " s", "an integrator time under ten of the shortest ticks (1e-06 s) is no "
+     "integrator the loop can run; the paper starts from 0.1 s"),
+    ("refine", 1e-4, "", "no run reads its growth per cycle finer through the noise; a finer "
+     "refinement only spends max_runs (default 0.01)"),
+    ("periods", 2.0, " periods", "the growth per cycle is fitted on the later half of a run, "
+     "which needs two periods at least (default 10)"),
+    ("coarse_periods", 2.0, " periods", "a run must show a cycle after the step's first "
+     "swing to tell decaying from not (default 6)"),
+    ("min_duration", 0.01, " s", "a run shorter than 10 ms holds no step response of a motion "
+     "axis (the paper's rises in about 20 ms)"),
+    ("max_duration", 0.01, " s", "a run shorter than 10 ms holds no step response of a motion "
+     "axis (the paper's rises in about 20 ms)"),
+    ("step_duration", 0.01, " s", "a step run shorter than 10 ms cannot settle"),
+    ("disturbance_hold", 0.001, " s", "a press held under 1 ms is a knock, not the press of "
+     "Fig. 9"),
+    ("disturbance_duration", 0.01, " s", "a run shorter than 10 ms holds no press"),
+    ("pid_filter_hz", 1.0, " Hz", "F(s) of eq. (4.3) filters the noise above the loop's "
+     "bandwidth; below 1 Hz it filters the loop itself"),
+)
+"""(field, lowest, unit, why): the physical floor of each positive setting, checked after it
+is known to be a positive number."""
 
 _CHECKS: tuple[Check, ...] = (
     # The shapes first: the rules below read the elements.
@@ -298,6 +334,15 @@ _CHECKS: tuple[Check, ...] = (
                               ("step_duration", MAX_EXPERIMENT_SECONDS, " s"),
                               ("disturbance_duration", MAX_EXPERIMENT_SECONDS, " s"),
                               ("periods", 1000.0, " periods"), ("refine", 0.5, ""))),
+    # The physical floor of each: a positive 1e-300 is as absurd as a negative.
+    *(Check(name, _at_least(low), _AT_LEAST.format(low=low, unit=unit, why=why))
+      for name, low, unit, why in _FLOORS),
+    *(Check(name, _between(0.0, MAX_EXPERIMENT_SECONDS), _SECONDS)
+      for name in ("disturbance_start", "disturbance_ramp")),
+    Check("coarse_periods", _at_most(1000.0), _AT_MOST.format(top=1000.0, unit=" periods")),
+    Check("pid_filter_hz", _at_most(MAX_FILTER_HZ), "must be at most 500000 Hz, the Nyquist "
+          "frequency of the shortest tick (1e-06 s): a cutoff above it filters nothing "
+          "(got {v:g})"),
     *(Check(name, _whole(low), _WHOLE.format(low=low))
       for name, low in (("max_runs", 1), ("backoffs", 0), ("k_retries", 0),
                         ("k_step_halvings", 0), ("pid_filter_order", 1), ("seed", 0))),

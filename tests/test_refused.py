@@ -1,0 +1,90 @@
+"""Inputs that used to be accepted and are refused in one line, exit 2, before anything runs
+(issue 27, round three): an empty matrix file, settings past their physical bounds.
+
+The command line runs for real, in a subprocess; nothing is mocked.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pilead_fmi.batch import matrix, validate
+from pilead_fmi.errors import InputError
+from pilead_fmi.tuning import TuningSettings
+
+
+def pilead(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pilead_fmi.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=cwd)
+
+
+@pytest.mark.parametrize("text", ["", "\n\n", "# a matrix, to be written\n"],
+                         ids=["empty", "blank-lines", "a-comment"])
+def test_an_empty_matrix_is_refused_in_one_line(tmp_path, text):
+    """It ran one default scenario and passed: a CI job green on nothing it meant."""
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    done = pilead("batch", str(path), "--out", str(out), cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    (line,) = done.stderr.splitlines()
+    assert line.startswith("pilead-fmi batch: error: m.toml is empty")
+    assert not out.exists()
+
+
+def test_a_matrix_of_one_default_scenario_still_runs_when_it_says_so(tmp_path):
+    """A [scenario] table, even an empty one, is a matrix of one: only nothing at all is."""
+    path = tmp_path / "m.toml"
+    path.write_text("[scenario]\n")
+    assert len(matrix.load(path, out=tmp_path / "out").scenarios) == 1
+
+
+ABSURD = [
+    ("periods", 1e-300, "must be at least 2 periods: the growth per cycle is fitted"),
+    ("coarse_periods", 0.5, "must be at least 2 periods"),
+    ("coarse_periods", 1e9, "must be at most 1000 periods"),
+    ("ti0", 1e-300, "must be at least 1e-05 s"),
+    ("refine", 1e-300, "must be at least 0.0001"),
+    ("min_duration", 1e-300, "must be at least 0.01 s"),
+    ("step_duration", 1e-9, "must be at least 0.01 s: a step run shorter than 10 ms"),
+    ("disturbance_hold", 1e-300, "must be at least 0.001 s"),
+    ("pid_filter_hz", 1e-300, "must be at least 1 Hz"),
+    ("pid_filter_hz", 1e12, "must be at most 500000 Hz, the Nyquist frequency"),
+    ("disturbance_ramp", -1.0, "must be a time from 0 to 600 s"),
+    ("disturbance_start", 1e300, "must be a time from 0 to 600 s"),
+]
+
+
+@pytest.mark.parametrize("name,value,needle", ABSURD, ids=[f"{n}={v:g}" for n, v, _ in ABSURD])
+def test_absurd_settings_name_their_bound_and_its_reason(name, value, needle):
+    with pytest.raises(InputError) as exc:
+        TuningSettings(**{name: value})
+    assert exc.value.field == name and needle in exc.value.message
+
+
+def test_the_settings_the_tests_and_the_paper_use_pass_their_bounds():
+    TuningSettings()
+    TuningSettings(periods=6, min_duration=0.3, max_duration=1.5, step_duration=0.5,
+                   refine=0.05, disturbance_start=0.3, disturbance_hold=0.2,
+                   disturbance_duration=0.8, disturbance_ramp=0.0)
+
+
+def test_periods_1e300_in_a_matrix_is_refused_at_the_check_with_its_line(tmp_path):
+    """settings.periods = 1e-300 passed the check and ran."""
+    path = tmp_path / "m.toml"
+    path.write_text('[scenario]\nprocedure = "zn"\nfmu = "linear_servo"\nlog = "off"\n'
+                    '[scenario.settings]\nkp0 = 300\nperiods = 1e-300\n')
+    found = validate.check_specs(matrix.load(path, out=tmp_path / "out").scenarios)
+    assert [(f, "must be at least 2 periods" in t) for _, f, t, _ in found] == \
+        [("settings.periods", True)]
+    out = tmp_path / "out"
+    done = pilead("batch", str(path), "--out", str(out), cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    (line,) = done.stderr.splitlines()
+    assert line.startswith("pilead-fmi batch: error: m.toml:7: scenario.settings.periods: "
+                           "must be at least 2 periods")
+    assert not out.exists()
