@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, PlantFailed
 from .loop import play
 from .record import SessionLog
 from .wiring import DEFAULT_UNITS, PlantSpec, check_wiring, units
 
-__all__ = ["model_fit", "model_fit_contained", "model_fit_text"]
+__all__ = ["model_fit", "model_fit_contained", "model_fit_failed", "model_fit_text"]
 
 
 def _against_spec(log: SessionLog, info: Any, input: str | None, output: str | None,
@@ -109,6 +109,15 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
                 skipped_d = True
             y, done, status = play(plant, u, d, watch)
             plant.flush_log()
+            fault = (f"the FMU returned {_status(status)} at t = {(done - 1) * plant.dt:.4f} "
+                     f"s: {plant.status_detail()}" if status else None)
+            bad = np.flatnonzero(~np.isfinite(y[:done]))
+            if len(bad) and np.isfinite(tr.y_measured[bad[0]]):
+                # An output that turns NaN was left out of the fit: a false green (rms 0).
+                what = "NaN" if np.isnan(y[bad[0]]) else "infinite"
+                fault = fault or (f"its output {out!r} is {what} from t = "
+                                  f"{bad[0] * plant.dt:.4f} s")
+                done = int(bad[0])
             err = y[:done] - tr.y_measured[:done]
             err = err[np.isfinite(err)]
             rows.append({
@@ -117,9 +126,7 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
                 "ticks": int(tr.n), "compared": int(len(err)),
                 "rms_error": float(np.sqrt(np.mean(err**2))) if len(err) else None,
                 "peak_error": float(np.max(np.abs(err))) if len(err) else None,
-                "fmu_error": (f"the FMU returned status {status} at t = "
-                              f"{(done - 1) * plant.dt:.4f} s: {plant.status_detail()}"
-                              if status else None),
+                "fmu_error": fault,
             })
         fmu_name, sha = plant.info.path.name, plant.info.sha256
     rms = [r["rms_error"] for r in rows if r["rms_error"] is not None]
@@ -135,6 +142,13 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
         "peak_error": max((r["peak_error"] for r in rows if r["peak_error"] is not None),
                           default=None),
     })
+
+
+def _status(code: int) -> str:
+    """An FMI status by its name, as the standard spells it (3: error)."""
+    from .fmi import STATUS
+
+    return f"status {code} ({STATUS[code]})" if 0 <= code < len(STATUS) else f"status {code}"
 
 
 def _tick(log: SessionLog) -> float:
@@ -155,6 +169,21 @@ def model_fit_contained(log: SessionLog, fmu: str | Path, *,
 
     with PlantProcess(Path(fmu).name, fmu_timeout or FMU_TIMEOUT) as proc:
         return proc.model_fit(str(log.path), str(fmu), **kwargs)
+
+
+def model_fit_failed(data: dict[str, Any]) -> PlantFailed | None:
+    """The error of a fit whose FMU failed (an error status, or an output that turned NaN)
+    in any experiment, naming the FMU, the first such experiment and its cause; None where
+    every experiment ran to its end. ``replay --against`` writes the report first, then
+    raises it (exit 3): a fit up to a failure is no fit of the model."""
+    failed = [r for r in data["experiments"] if r.get("fmu_error")]
+    if not failed:
+        return None
+    first = failed[0]
+    return PlantFailed(f"{data['fmu']} failed in {len(failed)} of {len(data['experiments'])} "
+                       f"experiment(s) driven open loop: experiment {first['index']}: "
+                       f"{first['fmu_error']}; the report shows each experiment's fit up to "
+                       "its failure")
 
 
 def model_fit_text(data: dict[str, Any]) -> str:

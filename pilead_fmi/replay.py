@@ -56,7 +56,7 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
     if session_log.warning:
         print(f"pilead-fmi replay: warning: {session_log.warning}", file=sys.stderr)
     if against:
-        from .model_check import model_fit_contained, model_fit_text
+        from .model_check import model_fit_contained, model_fit_failed, model_fit_text
         from .record.coherence import check_coherent
 
         if permanent_band:
@@ -72,6 +72,9 @@ def main(log_file: str | Path, *, against: str | Path | None = None,
             write_json(data, json)
         if json != "-":
             sys.stdout.write(model_fit_text(data))
+        failed = model_fit_failed(data)
+        if failed:
+            raise failed
         return 0
     if progress is None:  # replay reads, it does not simulate: a status line on a terminal,
         progress = "warnings"  # elsewhere its warnings only, as tune writes them

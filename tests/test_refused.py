@@ -6,6 +6,7 @@ The command line runs for real, in a subprocess; nothing is mocked.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -88,3 +89,58 @@ def test_periods_1e300_in_a_matrix_is_refused_at_the_check_with_its_line(tmp_pat
     assert line.startswith("pilead-fmi batch: error: m.toml:7: scenario.settings.periods: "
                            "must be at least 2 periods")
     assert not out.exists()
+
+
+# -- replay --against an FMU that fails ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def faulty_log(faulty, tmp_path_factory) -> Path:
+    """Two short P experiments of the faulty integrator, recorded with every tick."""
+    from pilead_fmi.control import Controller
+    from pilead_fmi.loop import Experiment
+    from pilead_fmi.record import SessionRecorder
+    from pilead_fmi.runners import open_plant
+    from pilead_fmi.session import Session
+    from pilead_fmi.wiring import PlantSpec
+
+    path = tmp_path_factory.mktemp("against") / "session.mcap"
+    runner, setup = open_plant(PlantSpec(fmu=str(faulty), input="u", output="y"))
+    recorder = SessionRecorder(path, level="full", metadata={
+        "plant": {"fmu": str(faulty), "input": "u", "output": "y"}})
+    with runner.plant:
+        session = Session(runner, setup, recorders=[recorder])
+        for kp in (100.0, 200.0):
+            session.run(Experiment(Controller.p(kp), 0.005, 0.3))
+    recorder.close()
+    return path
+
+
+@pytest.mark.parametrize("param,cause", [
+    ("fail_time=0.1", "experiment 0: the FMU returned status 3 (error) at t = 0.1000 s: "
+                      "simulated failure at t = 0.1 s"),
+    ("nan_time=0.1", "experiment 0: its output 'y' is NaN from t = 0.1001 s"),
+], ids=["error-status", "nan-output"])
+def test_replay_against_an_fmu_that_fails_exits_3_naming_it(faulty, faulty_log, tmp_path,
+                                                            param, cause):
+    """It exited 0 with the failure in a table column (and a NaN output left out of the fit
+    read rms_error 0): a model check green on a model that cannot run the log."""
+    report = tmp_path / "against.json"
+    done = pilead("replay", str(faulty_log), "--against", str(faulty), "--param", param,
+                  "--json", str(report), cwd=tmp_path)
+    assert done.returncode == 3, done.stderr
+    (line,) = done.stderr.splitlines()
+    assert line.startswith(f"pilead-fmi replay: error: {faulty.name} failed in 2 of 2 "
+                           "experiment(s) driven open loop: ")
+    assert cause in line
+    rows = json.loads(report.read_text())["experiments"]  # the report is kept
+    assert [r["compared"] for r in rows] == [1001, 1001] and all(r["fmu_error"] for r in rows)
+    assert "rms_error" in done.stdout  # and the table printed before the line
+
+
+def test_replay_against_an_fmu_that_runs_the_log_exits_0(faulty, faulty_log, tmp_path):
+    done = pilead("replay", str(faulty_log), "--against", str(faulty), "--json", "-",
+                  cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    assert data["rms_error"] == 0.0 and not any(r["fmu_error"] for r in data["experiments"])
