@@ -144,3 +144,52 @@ def test_replay_against_an_fmu_that_runs_the_log_exits_0(faulty, faulty_log, tmp
     assert done.returncode == 0, done.stderr
     data = json.loads(done.stdout)
     assert data["rms_error"] == 0.0 and not any(r["fmu_error"] for r in data["experiments"])
+
+
+# -- the real cause: a plant with no lag of its own, a NaN at the start -------------------------
+
+
+def integrator(faulty: Path, *extra: str) -> list[str]:
+    """The faulty model with no fault switched on: y' = K u, a pure integrator."""
+    return ["--fmu", str(faulty), "--input", "u", "--output", "y", "--no-plots",
+            "--robustness", "off", "--log", "off", *extra]
+
+
+@pytest.mark.slow
+def test_a_pure_integrator_is_named_as_such_in_zn(faulty, tmp_path):
+    """It read "the output may be too coarse or noisy" (or "confirm: must be positive"):
+    the P loop on K/s oscillates only at the Nyquist rate, by the tick's delay."""
+    done = pilead("zn", *integrator(faulty, "--kp0", "300", "--log-dir", str(tmp_path)),
+                  cwd=tmp_path)
+    assert done.returncode == 3, done.stderr
+    line = done.stderr.splitlines()[-1]
+    assert "Traceback" not in done.stderr and "too coarse" not in line
+    assert "Ziegler-Nichols: the P loop decays at every Kp up to " in line
+    assert "only the sampling makes it oscillate" in line and "Nyquist" in line
+    assert "no lag or dead time of its own (it acts as a pure integrator)" in line
+
+
+@pytest.mark.slow
+def test_a_pure_integrator_is_named_as_such_in_step_1(faulty, tmp_path):
+    """Step 1 read an ultimate Ti of half a tick and went on to step 2's "band unreachable
+    ... give a lower --kp0" three times over: a type-two loop decays at any Ti."""
+    done = pilead("tune", *integrator(faulty, "--kp0", "300", "--log-dir", str(tmp_path)),
+                  cwd=tmp_path)
+    assert done.returncode == 3, done.stderr
+    line = done.stderr.splitlines()[-1]
+    assert "step 1: the PI loop decays at every Ti down to Ti = " in line
+    assert "a type-two loop" in line and "pure integrator" in line
+    assert "give a lower --kp0" not in line and "step 2" not in line
+
+
+@pytest.mark.slow
+def test_a_nan_in_the_loop_gain_search_says_nan(faulty, tmp_path):
+    """The search for k (the start of a tune without --kp0) lowered k run after run on a
+    NaN output and ended "no P gain with an overshoot of 10 % in 40 runs; give --kp0 K"."""
+    done = pilead("tune", *integrator(faulty, "--u-range=-10,10", "--param", "nan_time=0.01",
+                                      "--log-dir", str(tmp_path)), cwd=tmp_path)
+    assert done.returncode == 3, done.stderr
+    (line,) = [ln for ln in done.stderr.splitlines() if ln.startswith("pilead-fmi")]
+    assert line.startswith("pilead-fmi tune: error: loop gain k: the measured output is NaN "
+                           "or infinite in every run")
+    assert "from t = 0.0101 s of the first" in line and "--kp0" not in line

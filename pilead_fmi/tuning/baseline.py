@@ -11,7 +11,7 @@ from ..session import Run, Session
 from .results import Ultimate
 from .runs import PRESS, SETTLE_2, gain_unit, run_once
 from .settings import WARNING, TuningSettings
-from .ultimate import ultimate_search
+from .ultimate import NO_LAG, ultimate_search
 
 PID_FILTER_NYQUIST = 0.4
 """The PID's Butterworth may sit at most at this fraction of the loop's Nyquist frequency
@@ -28,7 +28,7 @@ def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
     unit = gain_unit(session)
     ult = ultimate_search(session, st, kp0, st.zn_factor, Controller.p, st.zn_step,
                           "Ziegler-Nichols", "Kp", unit, first_omega=omega,
-                          drive_limits=drive_limits)
+                          drive_limits=drive_limits, sampled=_sampled_kp(unit))
     Tu = 2 * math.pi / ult.omega
     filter_hz = st.pid_filter_hz
     dt = ult.runs[-1].trace.dt
@@ -42,6 +42,24 @@ def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
     session.note(f"Ziegler-Nichols: Ku = {ult.value:.4g} {unit}, Tu = {Tu:.4g} s: "
                  f"{pid.equation()}")
     return ult, pid
+
+
+SAMPLED_NYQUIST = 0.5
+"""A P loop whose ultimate oscillation lies above this fraction of the Nyquist frequency
+pi/dt oscillates by the tick's delay alone: a pure integrator K/s under P control with a
+one-tick delay goes unstable at Kp = 2/(K dt), at the Nyquist frequency itself, while a
+plant with a lag of its own (tau) oscillates near 1/sqrt(tau dt), far below it."""
+
+
+def _sampled_kp(unit: str):
+    def why(kp: float, omega: float, dt: float) -> str | None:
+        if omega < SAMPLED_NYQUIST * math.pi / dt:
+            return None
+        return (f"the P loop decays at every Kp up to {kp:.4g} {unit}, where only the "
+                f"sampling makes it oscillate (at {omega:.4g} rad/s, "
+                f"{omega * dt / math.pi:.2g} x the Nyquist frequency of the {dt:g} s "
+                f"loop): {NO_LAG}")
+    return why
 
 
 def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Controller | None,

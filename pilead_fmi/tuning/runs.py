@@ -6,8 +6,10 @@ import math
 
 from ..control import Controller
 from ..decided import Stop
+from ..errors import CannotFinish
 from ..loop import Experiment, Pulse
 from ..session import Run, Session
+from ..stops import ABORT_REASONS, NONFINITE
 from .settings import TuningSettings
 
 
@@ -40,7 +42,10 @@ def oscillation_stop(omega: float | None) -> Stop:
     period = 2 * math.pi / omega if omega and omega > 0 else None
     quiet = QUIET_PERIODS * period if period else QUIET_DEFAULT
     confirm = min(0.05, period / LOOKS_PER_PERIOD) if period else 0.05
-    return Stop("oscillation", min_time=quiet, confirm=round(confirm, 4), quiet=round(quiet, 4))
+    # At most one look a 0.1 ms: an oscillation near the Nyquist rate of a 10 kHz loop
+    # (a period of 0.2 ms) rounded its look to 0 s, which the Stop refuses.
+    return Stop("oscillation", min_time=quiet, confirm=max(round(confirm, 4), 1e-4),
+                quiet=max(round(quiet, 4), 1e-4))
 
 
 SETTLE = Stop("settle", band=0.05)
@@ -94,3 +99,15 @@ def run_once(session: Session, c: Controller, x_ref: float, duration: float, ste
     setup = session.setup
     return session.run(Experiment(c, x_ref, duration, x0=setup.x0, u_ff=setup.u_ff,
                                   disturbance=disturbance, step=step, stop=stop))
+
+
+def not_a_number(label: str, name: str, value: float, unit: str, runs: list[Run]) -> None:
+    """A plant whose output is NaN or infinite in every run is no loop gain too high: say so
+    (the gain was halved run after run, and the output stayed not a number)."""
+    nonfinite = ABORT_REASONS[NONFINITE]
+    if runs and all((r.trace.aborted or "").startswith(nonfinite) for r in runs):
+        first = runs[0].trace
+        raise CannotFinish(f"{label}: {nonfinite} in every run, down to {name} = {value:.4g} "
+                           f"{unit} (from t = {(first.n - 1) * first.dt:.4g} s of the first): "
+                           "the plant's output is not a number, which no loop gain causes; "
+                           "check the FMU and its start values")

@@ -11,7 +11,7 @@ from ..session import Run, Session
 from .results import GainScan, Ultimate
 from .runs import SETTLE, run_lengthened
 from .settings import WARNING, TuningSettings
-from .ultimate import ultimate_search
+from .ultimate import NO_LAG, ultimate_search
 
 
 def integrator_time(session: Session, st: TuningSettings, kp0: float,
@@ -25,10 +25,28 @@ def integrator_time(session: Session, st: TuningSettings, kp0: float,
     ult = ultimate_search(
         session, st, 1.0 / st.ti0, st.ti_factor, lambda w: Controller.pi(kp0, 1.0 / w),
         st.x_ref, "step 1", "1/Ti", "rad/s", first_omega=1.0 / st.ti0, too_high=too_high,
-        drive_limits=drive_limits)
+        drive_limits=drive_limits, sampled=_sampled_ti)
     Ti = 10.0 / max(ult.omega, ult.value)
     session.note(f"step 1: Ti = 10 / max({ult.omega:.4g}, {ult.value:.4g}) = {Ti:.4g} s, eq. (3.2)")
     return ult, Ti
+
+
+SAMPLED_TI_TICKS = 2.0
+"""Step 1's ultimate Ti_bar is the loop's lag: with a PI on K / (s (tau s + 1)) the loop
+oscillates at 1/Ti = 1/tau (Routh), and the sampling adds about half a tick. A Ti_bar under
+two ticks leaves the plant less than 1.5 ticks of lag of its own: the oscillation is the
+sampling's, and a plant without lag (a pure integrator: with the PI a type-two loop)
+decays at every Ti the loop can run."""
+
+
+def _sampled_ti(w: float, omega: float, dt: float) -> str | None:
+    """Why step 1's ultimate 1/Ti = ``w`` is the sampling's (None where it is the plant's)."""
+    if 1.0 / w >= SAMPLED_TI_TICKS * dt:
+        return None
+    return (f"the PI loop decays at every Ti down to Ti = {1.0 / w:.3g} s, {1.0 / (dt * w):.2g} "
+            f"tick(s) of the {dt:g} s loop, where only the sampling makes it oscillate (at "
+            f"{omega:.4g} rad/s): a type-two loop (the PI's integrator and the plant's) that "
+            f"decays at any Ti it can run; {NO_LAG}")
 
 
 class BandUnreachable(CannotFinish):

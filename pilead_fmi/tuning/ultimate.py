@@ -11,11 +11,20 @@ from ..analysis import AnalysisSettings
 from ..control import Controller
 from ..errors import CannotFinish
 from ..session import Run, Session
-from ..stops import ABORT_REASONS, NONFINITE
 from .loop_gain import halved
 from .results import Ultimate
-from .runs import duration_for, oscillation_stop, run_lengthened
+from .runs import duration_for, not_a_number, oscillation_stop, run_lengthened
 from .settings import WARNING, TuningSettings
+
+SampledOnly = Callable[[float, float, float], "str | None"]
+"""(value, omega, dt) -> why the ultimate point is the loop's sampling's, not the plant's."""
+
+NO_LAG = ("the plant has no lag or dead time of its own (it acts as a pure integrator), so "
+          "its loop has no ultimate point for the method to read; check that the FMU's "
+          "output is the axis position behind its drive and sensor (their lag), or tune "
+          "such a plant by its bandwidth: P control, Kp = the crossover you want divided by "
+          "the plant's gain")
+"""The cause and the fix where an ultimate point is the sampling's only."""
 
 
 def unstable(run: Run, analysis: AnalysisSettings,
@@ -49,18 +58,6 @@ def unstable(run: Run, analysis: AnalysisSettings,
         and not o.response.limit_cycle
         and o.response.verdict in ("permanent", "diverging", "aborted") for v, o in runs))
     return r.growth >= (1.0 - tol if held else 1.0)
-
-
-def _not_a_number(label: str, name: str, value: float, unit: str, runs: list[Run]) -> None:
-    """A plant whose output is NaN or infinite in every run is no loop gain too high: say so
-    (the gain was halved run after run, and the output stayed not a number)."""
-    nonfinite = ABORT_REASONS[NONFINITE]
-    if runs and all((r.trace.aborted or "").startswith(nonfinite) for r in runs):
-        first = runs[0].trace
-        raise CannotFinish(f"{label}: {nonfinite} in every run, down to {name} = {value:.4g} "
-                           f"{unit} (from t = {(first.n - 1) * first.dt:.4g} s of the first): "
-                           "the plant's output is not a number, which no loop gain causes; "
-                           "check the FMU and its start values")
 
 
 def _same(a, b, st: TuningSettings) -> bool:
@@ -215,7 +212,8 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
 def ultimate_search(session: Session, st: TuningSettings, start: float, factor: float,
                     make: Callable[[float], Controller], x_ref: float, label: str,
                     name: str, unit: str, first_omega: float | None,
-                    too_high: str | None = None, drive_limits: bool = False) -> Ultimate:
+                    too_high: str | None = None, drive_limits: bool = False,
+                    sampled: SampledOnly | None = None) -> Ultimate:
     """Raise a parameter by ``factor`` from ``start`` until the run stops decaying, then
     refine to ``st.refine`` where the fitted growth per cycle crosses 1.
 
@@ -230,6 +228,10 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     loop's after all. ``drive_limits``: the loop gain search found the drive limiting its P
     step, so a growth within the limit-cycle tolerance of 1 (a limit cycle that shows in
     neither u nor the envelope) is read again on half the step too.
+
+    ``sampled`` tells an ultimate point that only the loop's sampling makes (a plant with no
+    lag of its own): given the value, the frequency of the oscillation and the tick, the
+    reason why, raised in place of the reading however the runs read.
     """
     runs: list[tuple[float, Run]] = []
     omega = first_omega
@@ -302,7 +304,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     run = trial(value, f"{label}", st.coarse_periods)
     while not run.response.decays:
         if backed_off >= st.backoffs:
-            _not_a_number(label, name, value, unit, [r for _, r in runs])
+            not_a_number(label, name, value, unit, [r for _, r in runs])
             hint = too_high or ("the loop gain is too high for this plant; give a lower "
                                 "--kp0 (or --kp0 auto)")
             raise CannotFinish(f"{label}: the loop does not decay even at {name} = {value:.4g} "
@@ -360,6 +362,13 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
                      f"{name} = {lo[0]:.4g} {unit}, by the growth of the runs below it")
     top = hi[0] if hi is not None else lo[0] * (1 + st.refine)
     value, omega_bar = _crossing(runs, lo[0], top, analysis, bool(halvings))
+    if sampled is not None:
+        # The fastest oscillation at or past the point: where only the sampling makes the
+        # loop oscillate, it is near the Nyquist rate, beyond what the analysis reads.
+        fastest = max((r.response.omega_osc for v, r in runs if v >= lo[0]), default=0.0)
+        why = sampled(value, max(omega_bar, fastest), runs[-1][1].trace.dt)
+        if why:
+            raise CannotFinish(f"{label}: {why}")
     if not omega_bar > 0:
         raise CannotFinish(f"{label}: the runs at the ultimate {name} = {value:.4g} {unit} show "
                            "no oscillation frequency; the output may be too coarse or noisy "
