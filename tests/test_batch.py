@@ -13,6 +13,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -513,6 +514,54 @@ def test_dask_vendor_fmu_travels_by_content(dask_cluster, faulty, tmp_path):
     assert "simulated failure at t = 0.2 s" in s["reason"]  # the FMU ran on the worker
     sha = m.scenarios[0].fmu_sha256
     assert (cache_root() / "content" / sha[:24] / "drive.fmu").is_file()
+
+
+@pytest.mark.slow
+def test_a_stopped_dask_batch_counts_what_finished(dask_cluster, tmp_path):
+    """After SIGTERM the reports held 2 finished scenarios while 4 folders held a completed
+    result: the scenario running on the worker went on after the reports. Now the worker's
+    busy slot is stopped too, and the reports count exactly what the folders hold."""
+    path = tmp_path / "m.toml"
+    path.write_text('[scenario]\nprocedure = "zn"\nfmu = "linear_servo"\nlog = "summary"\n'
+                    '[scenario.settings]\nkp0 = 300\nrobustness = "off"\n'
+                    "[matrix]\nseed = [1, 2, 3, 4, 5, 6]\n")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "pilead_fmi.cli", "batch", str(path),
+                             "--scheduler", dask_cluster, "--out", str(out)],
+                            stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT)
+
+    def completed() -> set[str]:
+        done = set()
+        for f in out.glob("*/result.json"):
+            try:
+                if json.loads(f.read_text()).get("completed"):
+                    done.add(f.parent.name)
+            except ValueError:  # being written
+                pass
+        return done
+
+    def running() -> set[str]:  # folders of scenarios inside their session for 0.5 s
+        return {f.name for f in out.glob("seed=*") if f.name not in completed()
+                and time.time() - f.stat().st_mtime > 0.5}
+
+    deadline = time.monotonic() + 180
+    while (len(completed()) < 2 or not running()) and time.monotonic() < deadline \
+            and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and "Traceback" not in err, err
+    time.sleep(3.0)  # anything still running on the worker would finish by now
+    scenarios = summary(out)["scenarios"]
+    told = {s["id"] for s in scenarios if s["status"] in ("pass", "fail")}
+    assert told == completed(), (told, completed())
+    cut = [s for s in scenarios if s["error_kind"] == "interrupted"]
+    assert cut and len(told) + len(cut) == 6
+    # the one running on the worker was stopped as a tune is, not killed: its result kept
+    kept = [json.loads((out / s["result_json"]).read_text()) for s in cut if s["result_json"]]
+    assert kept and all(r["completed"] is False for r in kept)
+    counted = re.search(r"the reports hold the (\d+) scenarios that finished", err)
+    assert counted and int(counted.group(1)) == len(told)
 
 
 # -- an interrupted batch keeps what finished -------------------------------------------------

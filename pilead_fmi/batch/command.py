@@ -61,7 +61,7 @@ def run_matrix(matrix: Matrix, executor: Executor, where: str,
             errors.add(path, message)
         errors.raise_any()
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-    t0 = time.monotonic()
+    t0, wall0 = time.monotonic(), time.time() - 1.0  # a file system's coarse mtimes
     summaries: list[dict[str, Any]] = []
     progress = progress or BatchProgress(len(matrix.scenarios), executor.slots)
     lock = threading.Lock()
@@ -82,7 +82,7 @@ def run_matrix(matrix: Matrix, executor: Executor, where: str,
         progress.close()
     if stopped:  # the reports tell what finished; the rest are interrupted
         finished = {s["index"] for s in summaries}
-        summaries += [interrupted_summary(s) for s in matrix.scenarios
+        summaries += [interrupted_summary(s, since=wall0) for s in matrix.scenarios
                       if s.index not in finished]
     timeout = matrix.scenarios[0].timeout if matrix.scenarios else 0.0
     report = batch_summary(matrix, summaries, started, time.monotonic() - t0, where,

@@ -70,10 +70,20 @@ def execute(spec: ScenarioSpec, blob: bytes | None = None) -> dict[str, Any]:
     return summary
 
 
-def interrupted_summary(spec: ScenarioSpec) -> dict[str, Any]:
-    """A scenario the batch was stopped before it finished (Ctrl-C, SIGTERM)."""
+def interrupted_summary(spec: ScenarioSpec, since: float | None = None) -> dict[str, Any]:
+    """A scenario the batch was stopped before it told its summary (Ctrl-C, SIGTERM): judged
+    from its folder where its session finished there (since ``since``, the batch's start on
+    the wall clock: an earlier batch's result in the same --out is not this one's)."""
     return error_summary(spec, "interrupted", "the batch was interrupted before this scenario "
-                         "finished")
+                         "finished", since=since)
+
+
+def stop_slots() -> int:
+    """Stop this process's busy slots as an interrupted batch does (run on every Dask worker
+    when a batch is stopped): each scenario keeps its log and a result.json."""
+    n = len(POOL._all)
+    POOL.kill_all()
+    return n
 
 
 def check_remote(specs: Sequence[ScenarioSpec],
@@ -222,6 +232,7 @@ class DaskExecutor:
         del started  # the scheduler does not say when a task starts
         futures = {self._submit(execute, s, self.blobs.get(s.fmu_sha256 or ""),
                                 key=f"pilead-fmi-{s.id}"): s for s in specs}
+        told: set[Any] = set()
         try:
             for f in self._distributed.as_completed(list(futures), loop=self.client.loop):
                 spec = futures[f]
@@ -234,10 +245,28 @@ class DaskExecutor:
                     detail = " ".join(str(exc).split())  # Dask's message spans lines
                     summary = error_summary(spec, "crash",
                                             f"{lost}: {type(exc).__name__}: {detail}")
+                told.add(f)
                 done(summary)
-        except BaseException:  # Ctrl-C: drop what has not started
-            self.client.cancel(list(futures))
+        except BaseException:  # Ctrl-C, SIGTERM: drop what has not started, stop the rest
+            self._stop(futures, told, done)
             raise
+
+    def _stop(self, futures: Mapping[Any, ScenarioSpec], told: set[Any],
+              done: Callable[[dict[str, Any]], None]) -> None:
+        """A stopped batch on the cluster: the tasks not started are cancelled; a running
+        one would go on in its worker's slot and finish after the reports (which held 2
+        finished scenarios where 4 folders held a completed result), so every worker's busy
+        slots are stopped as a local batch's are (their scenarios keep a result.json with
+        completed: false), and the summaries of tasks that finished meanwhile are taken.
+        The rest are then judged from what their folders hold (:func:`interrupted_summary`)."""
+        pending = [f for f in futures if f not in told]
+        for f in pending:  # finished before the stop: their own summaries
+            if f.status == "finished":
+                with contextlib.suppress(Exception):
+                    done(f.result(timeout=5))
+        self.client.cancel(pending)  # a running task's scenario goes on in its slot: stop it
+        with contextlib.suppress(Exception):
+            self.client.run(stop_slots)
 
     def close(self) -> None:
         with contextlib.suppress(Exception):

@@ -73,14 +73,16 @@ def base_summary(spec: ScenarioSpec) -> dict[str, Any]:
             "worker": worker(), "process": None}
 
 
-def error_summary(spec: ScenarioSpec, kind: str, reason: str) -> dict[str, Any]:
+def error_summary(spec: ScenarioSpec, kind: str, reason: str,
+                  since: float | None = None) -> dict[str, Any]:
     """The summary of a scenario that did not come back from its process. One whose
     session finished (its result.json complete: the summary, not the work, was lost with a
-    Dask scheduler or a process that died after it) is judged from that result."""
+    Dask scheduler or a process that died after it) is judged from that result; with
+    ``since`` (a time.time()), only a folder written since then is read."""
     s = base_summary(spec)
     s.update(status="error", error_kind=kind, reason=reason)
     folder = Path(spec.out) / spec.id
-    if folder.is_dir():
+    if folder.is_dir() and (since is None or _written_since(folder, since)):
         result = _read_result(folder)
         if result is not None:
             _add_result(s, result)
@@ -91,6 +93,14 @@ def error_summary(spec: ScenarioSpec, kind: str, reason: str) -> dict[str, Any]:
                     "from its result.json")]))
         s.update(_files(folder, Path(spec.out)))
     return s
+
+
+def _written_since(folder: Path, since: float) -> bool:
+    """The scenario's folder was made (or its result written) at or after ``since``."""
+    try:
+        return max(p.stat().st_mtime for p in (folder, *folder.glob("result.json"))) >= since
+    except OSError:
+        return False
 
 
 def _read_result(folder: Path) -> dict[str, Any] | None:
