@@ -25,6 +25,7 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 
 from .errors import CannotFinish
+from .fmu_log import NativeLog, native_log
 from .stops import MAX_EVENT_ITERATIONS, MAX_EVENTS
 
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
@@ -136,6 +137,8 @@ class Fmi:
         """Model Exchange: RK4 sub-steps per step (co-simulation FMUs integrate on their own)."""
         self.fmu = self.fmpy_class(guid=info.token, unzipDirectory=str(folder),
                                    modelIdentifier=identifier, instanceName="plant")
+        self.native_log: NativeLog | None = None
+        """The FMU's log bounded in C (:mod:`pilead_fmi.fmu_log`), None: through ``logger``."""
 
     # -- life cycle (the plant calls these in order: instantiate or reset, setup_experiment,
     #    values, enter_initialization, exit_initialization) ----------------------------------
@@ -223,14 +226,19 @@ class Fmi2(Fmi):
             self.logger(status, category, message)
 
         cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(ctypes.byref(cb))
-        except Exception:  # the proxy only formats printf arguments
-            pass
+        self.native_log = native_log() if self.native_log is None else self.native_log
+        if self.native_log is not None:  # bounded in C, read when the experiment ends
+            cb.logger = ctypes.cast(self.native_log.fmi2, fmi2CallbackLoggerTYPE)
+            cb.componentEnvironment = self.native_log.env
+        else:
+            cb.logger = fmi2CallbackLoggerTYPE(logger)
+            try:
+                from fmpy.logging import addLoggerProxy
+                addLoggerProxy(ctypes.byref(cb))
+            except Exception:  # the proxy only formats printf arguments
+                pass
         # The FMU keeps a pointer to the struct (FMI 2.0, 2.1.5): it must outlive the instance.
         self._callbacks = cb
         # Logging on: with it off an FMU must not call the logger at all (FMI 2.0, 2.1.5),
@@ -300,7 +308,11 @@ class Fmi3(Fmi):
         def log_message(env, status, category, message):  # noqa: ARG001
             self.logger(status, category, message)
 
-        self.fmu.instantiate(loggingOn=True, logMessage=log_message)
+        # fmpy passes no instance environment: the process's one log in C
+        self.native_log = native_log(shared=True) if self.native_log is None \
+            else self.native_log
+        self.fmu.instantiate(loggingOn=True, logMessage=log_message if self.native_log is None
+                             else self.native_log.fmi3)
         self.debug_logging()
 
     def enter_initialization(self) -> None:

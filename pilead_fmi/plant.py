@@ -222,6 +222,17 @@ class Plant:
 
     # -- life cycle --------------------------------------------------------------------------
 
+    def _pull(self) -> None:
+        """The messages the FMU logged in C since the last pull (:mod:`pilead_fmi.fmu_log`:
+        the first and last of them, and a count of the rest), decoded and escaped here."""
+        native = getattr(getattr(self, "fmi", None), "native_log", None)
+        if native is None or not native.env:
+            return
+        kept, dropped = native.take()
+        for status, category, message in kept:
+            self._logger(status, category, message)
+        self._dropped += dropped
+
     def _logger(self, status: int, category: bytes | None, message: bytes | None) -> None:
         # A chatty FMU (a message a step) must not fill the memory between two flushes.
         # The oldest goes: the last words before an error are what explains it.
@@ -244,7 +255,9 @@ class Plant:
         """The FMU's last error message, with the last words it logged before it (any
         category, any status: a drive says why in a warning, then fails with a generic
         error), escaped: what the one line of a failure quotes."""
-        messages = self._messages if messages is None else messages
+        if messages is None:
+            self._pull()
+            messages = self._messages
         at = next((i for i in range(len(messages) - 1, -1, -1) if messages[i][0] >= 3), None)
         if at is None:
             return ""
@@ -312,6 +325,7 @@ class Plant:
         """Pass the FMU's buffered log messages on to Python logging."""
         levels = (logging.DEBUG, logging.WARNING, logging.WARNING, logging.ERROR, logging.CRITICAL,
                   logging.INFO)
+        self._pull()
         for status, category, message in self._messages:
             log.log(levels[min(max(status, 0), 5)], "%s [%s] %s", self.info.path.name, category,
                     message)
@@ -334,6 +348,8 @@ class Plant:
         with contextlib.suppress(Exception):
             self.fmi.free()
         self.flush_log()
+        if getattr(self.fmi, "native_log", None) is not None:
+            self.fmi.native_log.close()  # the instance, which held it, is gone
 
     def __enter__(self) -> Plant:
         return self

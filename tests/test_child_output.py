@@ -106,3 +106,31 @@ def test_a_child_whose_supervisor_is_gone_leaves_without_a_traceback(tmp_path):
         child.kill()
         raise
     assert "Traceback" not in err.read_text() and "BrokenPipe" not in err.read_text()
+
+
+def test_a_chatty_fmus_log_is_bounded_at_the_source(faulty, caplog):
+    """An FMU that logs a message at every step (through its FMI logger callback) keeps the
+    first and last KEEP of an experiment and a count of the rest: bounded in C, where the
+    callback is (pilead_fmi.fmu_log), before any decoding or escaping."""
+    import logging
+
+    import numpy as np
+
+    from pilead_fmi import fmu_log
+    from pilead_fmi.loop import play
+    from pilead_fmi.plant import Plant
+
+    n = 3000
+    with Plant(faulty, "u", "y", start_values={"step_log": 1.0}) as plant:
+        assert plant.fmi.native_log is not None  # the C callback, not Python's
+        plant.reset()
+        plant.flush_log()
+        caplog.clear()
+        with caplog.at_level(logging.DEBUG, logger="pilead_fmi.plant"):
+            play(plant, np.full(n, 0.5), np.zeros(n))
+            plant.flush_log()
+    said = [r.getMessage() for r in caplog.records if r.name == "pilead_fmi.plant"]
+    steps = [m for m in said if "[logDebug] commanded u = 0.5 V at t = " in m]
+    assert len(steps) == 2 * fmu_log.KEEP
+    assert steps[0].endswith("at t = 0 s") and steps[-1].endswith(f"at t = {(n - 1) * 1e-4:.4g} s")
+    assert any(f"{n - 2 * fmu_log.KEEP} more log messages not kept" in m for m in said)
