@@ -266,6 +266,24 @@ def cases() -> list[Case]:
         Case("zn: Ctrl-C twice, 1.5 ms apart", [*zn_faulty, "--param", "hang_time=0.2"],
              keep=KEEP, optional=NOROB, interrupt=(1.0, signal.SIGINT), twice=0.0015,
              wait_for="logs/*/session.mcap"),
+        # -- round three, second part (issue 27): accepted, wrong cause, chatty
+        Case("batch: an empty matrix file", ["batch", "{dir}/blank.toml", "--out", "{dir}/out"],
+             setup="blank.toml"),
+        Case("batch: settings.periods = 1e-300", ["batch", "{dir}/periods.toml", "--out",
+                                                  "{dir}/out"], setup="periods.toml"),
+        Case("replay --against: FMU returns an error at 0.1 s",
+             [*replay, "{log}", "--against", "{fmu}", "--input", "u", "--output", "y",
+              "--param", "fail_time=0.1"], needs="log"),
+        Case("replay --against: the FMU's output turns NaN at 0.1 s",
+             [*replay, "{log}", "--against", "{fmu}", "--input", "u", "--output", "y",
+              "--param", "nan_time=0.1"], needs="log"),
+        Case("tune: a pure integrator (the faulty model, no fault)", tune_faulty,
+             optional=NOROB),
+        Case("tune: NaN output from 0.01 s, in the search for k",
+             ["tune", "--fmu", "{fmu}", "--input", "u", "--output", "y", "--u-range=-10,10",
+              *RUN, "--param", "nan_time=0.01"], optional=NOROB),
+        Case("zn: a chatty FMU, a log message a step (FMI logger)",
+             [*zn_faulty, "--param", "step_log=1"], expect="any", optional=NOROB, timeout=120),
     ]
 
 
@@ -280,6 +298,9 @@ MATRICES = {
                   '[matrix]\nseed = [1]\n',
     "one.toml": '[scenario]\nprocedure = "zn"\nfmu = "linear_servo"\nlog = "off"\n'
                 '[scenario.settings]\nkp0 = 300\n{robustness}[matrix]\nseed = [1]\n',
+    "blank.toml": "",
+    "periods.toml": '[scenario]\nprocedure = "zn"\nfmu = "linear_servo"\nlog = "off"\n'
+                    '[scenario.settings]\nkp0 = 300\nperiods = 1e-300\n{robustness}',
     "three.toml": '[scenario]\nprocedure = "pilead"\nlog = "summary"\n'
                   '[scenario.settings]\n{robustness}[matrix]\nseed = [1, 2, 3, 4, 5, 6]\n',
 }
@@ -629,7 +650,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH", help="also write the rows as JSON here")
     ap.add_argument("--timeout", type=float, default=60.0,
                     help=f"seconds per case (default 60; a case that may hang has {HANG:g})")
-    ap.add_argument("--only", metavar="TEXT", help="run only the cases whose name holds TEXT")
+    ap.add_argument("--only", metavar="TEXT", action="append",
+                    help="run only the cases whose name holds TEXT (repeatable: any of them)")
     ap.add_argument("--memory", type=float, default=8.0,
                     help="address-space limit of each case in GiB (default 8)")
     opts = ap.parse_args(argv)
@@ -642,7 +664,7 @@ def main(argv: list[str] | None = None) -> int:
         prepare(env, work)
         rows = []
         for n, case in enumerate(cases()):
-            if opts.only and opts.only not in case.name:
+            if opts.only and not any(text in case.name for text in opts.only):
                 continue
             folder = work / f"case{n:02d}"
             folder.mkdir()

@@ -77,8 +77,22 @@ class _Output:
     BLOCK = 1 << 16
     """Bytes read at once: a pipe's capacity."""
 
+    PIPE_BYTES = 1 << 20
+    """The pipe's capacity asked for (Linux's default limit for a user): 0.1 s of a chatty
+    FMU's 100 bytes a step at 100 kHz of loop, so that the pump may wait between reads."""
+
+    COALESCE = 0.01
+    """Seconds the pump waits after a read that found less than a block: an FMU whose
+    stdout is line-buffered (so that its last words before a crash are in the pipe) writes
+    each line by itself, and a pump woken for every one spent as much CPU as the loop
+    (zn 1.5x as long at 100 bytes a step); waiting, it reads a block of them at a time."""
+
     def __init__(self) -> None:
         self.read_fd, self.write_fd = os.pipe()
+        with contextlib.suppress(OSError, AttributeError):  # Linux only; else the default
+            import fcntl
+
+            fcntl.fcntl(self.read_fd, fcntl.F_SETPIPE_SZ, self.PIPE_BYTES)
         self._head: list[bytes] = []
         self._lines: collections.deque[bytes] = collections.deque(maxlen=OUTPUT_LINES // 2)
         self.dropped = 0
@@ -105,6 +119,8 @@ class _Output:
                     data, cut, pending = data + b"\n", len(data) + 1, b""
                 if cut:
                     self._take(data[:cut])
+                if len(block) < self.BLOCK // 2:
+                    time.sleep(self.COALESCE)
         if pending:
             self._take(pending + b"\n")
 
@@ -142,7 +158,7 @@ class _Output:
 
     def settle(self) -> None:
         """Give the pump a moment to take in what a dying child wrote last."""
-        time.sleep(0.05)
+        time.sleep(0.05 + self.COALESCE)
 
 
 def _text(raw: bytes) -> str:
