@@ -482,7 +482,8 @@ def run(case: Case, folder: Path, env: Env, default_timeout: float) -> dict:
             args += [opt] + ([val] if val is not None else [])
         elif opt != "--robustness":
             notes.append(f"run without {opt} (unknown there)")
-    unknown = [a for a in case.args[1:] if a.startswith("--") and not env.knows(command, a)]
+    unknown = [a for a in case.args[1:]
+               if a.startswith("--") and not env.knows(command, a.split("=")[0])]
     if unknown:
         notes.append(f"(option unknown there: {' '.join(unknown)})")
     if case.needs == "log" and env.log is None:
