@@ -107,7 +107,7 @@ def _search(session: Session, st: TuningSettings, k: float, x_ref: float,
             run = run_lengthened(session, st, Controller.p(k), x_ref, st.step_duration,
                                  "loop gain", settle=True, stop=SETTLE)
             runs.append(run)
-            _runs_away(st, runs, k, unit)
+            _not_a_number_yet(st, runs, k, unit)
             if not _saturated(run, st) or halvings >= st.k_step_halvings:
                 points.append((k, run))
                 return run
@@ -173,26 +173,12 @@ def _search(session: Session, st: TuningSettings, k: float, x_ref: float,
     return LoopGain(k, "found", list(runs), x_ref)
 
 
-RUNS_AWAY_RUNS = 12
-"""The search lowers k by ``k_factor`` (1.5) a run: twelve runs that none decays span a
-factor of 130 in k (more than any plant's first guess misses by), so no gain is too high;
-the output runs away (or is not a number) whatever the gain."""
-
-
-def _runs_away(st: TuningSettings, runs: list[Run], k: float, unit: str) -> None:
-    """Raise where every run of the search so far is NaN (past ``backoffs`` of them, as the
-    searches for an ultimate point do) or none decays (past ``RUNS_AWAY_RUNS``): the search
-    would lower k to its last run and then blame the gain."""
+def _not_a_number_yet(st: TuningSettings, runs: list[Run], k: float, unit: str) -> None:
+    """Raise where every run of the search so far is NaN, past ``backoffs`` of them as the
+    searches for an ultimate point do: the search would lower k to its last run and then
+    blame the gain."""
     if len(runs) > st.backoffs:
         not_a_number("loop gain k", "k", k, unit, runs)
-    if len(runs) >= RUNS_AWAY_RUNS and not any(r.response.decays for r in runs):
-        first = runs[0].experiment.controller.Kp
-        raise CannotFinish(f"loop gain k: the P loop does not decay at any gain from k = "
-                           f"{first:.4g} down to {k:.4g} {unit} ({len(runs)} runs, the last "
-                           f"{runs[-1].response.verdict}): the output runs away whatever the "
-                           "gain; check the input's sign (a drive that moves the other way "
-                           "turns the loop's feedback positive) and that the output is the "
-                           "position the input moves")
 
 
 def _nonlinear(session: Session, st: TuningSettings, found: LoopGain,
