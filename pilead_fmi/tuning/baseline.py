@@ -11,7 +11,7 @@ from ..session import Run, Session
 from .results import Ultimate
 from .runs import PRESS, SETTLE_2, gain_unit, run_once
 from .settings import WARNING, TuningSettings
-from .ultimate import NO_LAG, ultimate_search
+from .ultimate import NO_LAG, SampledOnly, ultimate_search
 
 PID_FILTER_NYQUIST = 0.4
 """The PID's Butterworth may sit at most at this fraction of the loop's Nyquist frequency
@@ -51,7 +51,7 @@ one-tick delay goes unstable at Kp = 2/(K dt), at the Nyquist frequency itself, 
 plant with a lag of its own (tau) oscillates near 1/sqrt(tau dt), far below it."""
 
 
-def _sampled_kp(unit: str):
+def _sampled_kp(unit: str) -> SampledOnly:
     def why(kp: float, omega: float, dt: float) -> str | None:
         if omega < SAMPLED_NYQUIST * math.pi / dt:
             return None
