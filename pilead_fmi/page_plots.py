@@ -138,27 +138,88 @@ def _disturbance_plot(data: Mapping[str, Any],
         "legend": {"orientation": "h", "y": -0.18}}}
 
 
+DECAYING = ("none", "decaying", "hunting", "saturated")
+"""The verdicts of a run step 2 reads M(Kp) from, where a result older than ``used`` has
+only the verdict and ``settled`` (a saturated limit cycle then counts among them)."""
+
+
+def _used(r: Mapping[str, Any]) -> bool:
+    """Whether step 2 read this run of the scan (:func:`pilead_fmi.step_figures.m_branches`)."""
+    if "used" in r:
+        return bool(r["used"])
+    return bool(r.get("settled")) and r.get("verdict") in DECAYING
+
+
 def _overshoot_plot(data: Mapping[str, Any]) -> dict[str, Any] | None:
-    scan = sorted(data.get("kp_scan") or [], key=lambda r: r["Kp"])
+    """Fig. 7 to hover: M(Kp)'s two branches, the runs left out, the band, the target, where
+    M crosses it on the high-gain branch (eq. 3.3a), and the chosen Kp's measured M."""
+    from .step_figures import crossing, split_branches
+
+    scan = data.get("kp_scan") or []
     if not scan:
         return None
     U, Y = units_of(data.get("plant"))
-    lo, hi = (data.get("settings") or {}).get("overshoot_band") or (30.0, 40.0)
-    text = [f"experiment {r['index']}: {r['verdict']}, settled {num(r['settled'])}"
-            for r in scan]
-    series = [{"x": [r["Kp"] for r in scan], "y": [r["M"] for r in scan], "text": text,
-               "type": "scatter", "mode": "lines+markers", "name": "M(Kp)",
-               "hovertemplate": "Kp %{x:.4g}<br>M %{y:.3g} %<br>%{text}<extra></extra>"}]
-    shapes = [{"type": "rect", "xref": "paper", "yref": "y", "x0": 0, "x1": 1, "y0": lo,
-               "y1": hi, "fillcolor": "rgba(0,128,0,0.15)", "line": {"width": 0},
-               "layer": "below"}]
-    if data.get("Kp") is not None:
-        shapes.append({"type": "line", "yref": "paper", "y0": 0, "y1": 1, "x0": data["Kp"],
-                       "x1": data["Kp"], "line": {"color": "red", "dash": "dash"}})
+    st = data.get("settings") or {}
+    lo, hi = st.get("overshoot_band") or (30.0, 40.0)
+    target = st.get("overshoot_target", 35.0)
+    about = {(r["Kp"], r["M"]): f"experiment {r['index']}: {r['verdict']}, settled "
+                                 f"{num(r['settled'])}" for r in scan}
+    hover = "Kp %{x:.4g}<br>M %{y:.3g} %<br>%{text}<extra>%{fullData.name}</extra>"
+    colour = COLOURS.get("PI", "#1f77b4")
+
+    def points(pts: Sequence[tuple[float, float]], name: str, **style: Any) -> dict[str, Any]:
+        return {"x": [p[0] for p in pts], "y": [p[1] for p in pts], "name": name,
+                "text": [about.get(p, "") for p in pts], "hovertemplate": hover,
+                "type": "scatter", **style}
+
+    low, high = split_branches([(r["Kp"], r["M"]) for r in scan
+                                if _used(r) and r["M"] is not None])
+    series = []
+    if len(low) > 1:
+        series.append(points(low, "M(Kp), low-gain branch", mode="lines+markers",
+                             line={"color": colour, "dash": "dash"},
+                             marker={"color": "white", "line": {"color": colour, "width": 1}}))
+    if high:
+        series.append(points(high, "M(Kp), high-gain branch (chosen on)", mode="lines+markers",
+                             line={"color": colour}, marker={"color": colour}))
+    left = [(r["Kp"], r["M"]) for r in scan if not _used(r) and r["M"] is not None]
+    if left:
+        series.append(points(left, "did not settle (left out)", mode="markers",
+                             marker={"color": "gray", "symbol": "x", "size": 8}))
+    kps = [r["Kp"] for r in scan]
+    x0, x1 = min(kps) / 1.05, max(kps) * 1.05
+    series.append({"x": [x0, x1, x1, x0, x0], "y": [lo, lo, hi, hi, lo], "type": "scatter",
+                   "mode": "lines", "fill": "toself", "fillcolor": "rgba(0,128,0,0.15)",
+                   "line": {"width": 0}, "hoverinfo": "skip",
+                   "name": f"M band [{lo:g}, {hi:g}] %"})
+    series.append({"x": [x0, x1], "y": [target, target], "type": "scatter", "mode": "lines",
+                   "line": {"color": "green", "width": 1}, "hoverinfo": "skip",
+                   "name": f"target M = {target:g} %"})
+    cross = crossing([p[0] for p in high], [p[1] for p in high], target)
+    if cross is not None:
+        series.append({"x": [cross], "y": [target], "type": "scatter", "mode": "markers",
+                       "marker": {"color": "black", "symbol": "x-thin", "size": 14,
+                                  "line": {"width": 2}},
+                       "name": f"M crosses {target:g} % at Kp = {cross:.4g}",
+                       "hovertemplate": "M crosses the target at Kp %{x:.4g}<extra></extra>"})
+    if data.get("Kp") is not None and data.get("M") is not None:
+        series.append({"x": [data["Kp"]], "y": [data["M"]], "type": "scatter",
+                       "mode": "markers", "marker": {"color": "rgba(0,0,0,0)", "size": 14,
+                                                     "line": {"color": "red", "width": 1.5}},
+                       "name": f"chosen Kp = {data['Kp']:.4g}: measured M = {data['M']:.1f} %",
+                       "hovertemplate": "chosen Kp %{x:.4g}<br>measured M %{y:.3g} %"
+                                        "<extra></extra>"})
+    # the scan's start, Kp_bar (the runs in the order run)
+    shapes = [{"type": "line", "yref": "paper", "y0": 0, "y1": 1, "x0": kps[0], "x1": kps[0],
+               "line": {"color": "gray", "dash": "dot", "width": 1}}]
+    xaxis: dict[str, Any] = {"title": {"text": f"Kp [{U}/{Y}]"}}
+    if max(kps) > 4 * min(kps):
+        xaxis["type"] = "log"  # a full scan spans a decade and more (as Fig. 7)
     return {"data": series, "layout": {
-        "title": {"text": f"Overshoot M over Kp (Fig. 7; band {lo:g}-{hi:g} %, red: the chosen "
-                          "Kp)"}, "height": 420,
-        "xaxis": {"title": {"text": f"Kp [{U}/{Y}]"}}, "yaxis": {"title": {"text": "M [%]"}}}}
+        "title": {"text": f"Overshoot M over Kp (Fig. 7; dotted: Kp_bar = {kps[0]:.4g}, the "
+                          "scan's start)"}, "height": 460, "xaxis": xaxis,
+        "yaxis": {"title": {"text": "M [%]"}}, "shapes": shapes,
+        "legend": {"orientation": "h", "y": -0.2}}}
 
 
 def _bode_plot(data: Mapping[str, Any]) -> dict[str, Any] | None:

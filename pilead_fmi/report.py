@@ -79,7 +79,9 @@ def _gain_json(result: TuningResult) -> dict[str, Any]:
         return {}
     g = result.gain
     return {"kp_scan": [{"Kp": kp, "M": r.response.overshoot, "verdict": r.response.verdict,
-                         "settled": r.response.settling_time_5 is not None, "index": r.index}
+                         "settled": r.response.settling_time_5 is not None, "index": r.index,
+                         # what step 2 reads M(Kp) from (Fig. 7's branches; the rest: x)
+                         "used": r.response.decays and r.response.settling_time_5 is not None}
                         for kp, r in g.points],
             "Kp": g.Kp, "M": g.M, "zeta": g.zeta, "phi_m_deg": g.phi_m_deg,
             "phi_m_note": "the paper's estimate from M by eqs. (3.4)-(3.5)",

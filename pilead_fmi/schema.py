@@ -88,7 +88,7 @@ PREDICTED = {"stable": B, "winding": N, "pm_deg": N, "gm_db": N, "ms": N, "delay
 PILEAD_SCHEMA: dict[str, Any] = {
     "ti_search": [{"omega_pi": N, "Ti": N, **_RUN}], "omega_pi_bar": N, "omega_gc_bar": N,
     "ti_backoffs": N, "Ti": N,
-    "kp_scan": [{"Kp": N, "M": N, "verdict": S, "settled": B, "index": N}],
+    "kp_scan": [{"Kp": N, "M": N, "verdict": S, "settled": B, "index": N, "used": B}],
     "Kp": N, "M": N, "zeta": N, "phi_m_deg": N, "phi_m_note": S, "gain_note": S,
     "lead": {"tau": N, "alpha": N, "K_L": N},
     "lead_noise": {"u_noise_PI": N, "u_noise_PI_Lead": N, "ratio": N},

@@ -76,8 +76,15 @@ def m_branches(points: list[tuple[float, Run]]
     """Step 2's M(Kp) as its two branches, each sorted by Kp: the low-gain one (M falling as
     Kp rises, up to M's minimum) and the high-gain one (from the minimum on, where the gain is
     chosen, eq. 3.3a). Only the runs that settled, as step 2 reads them."""
-    pts = sorted((kp, r.response.overshoot) for kp, r in points
-                 if r.response.decays and r.response.settling_time_5 is not None)
+    return split_branches([(kp, r.response.overshoot) for kp, r in points
+                           if r.response.decays and r.response.settling_time_5 is not None])
+
+
+def split_branches(pts: list[tuple[float, float]]
+                   ) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
+    """Settled (Kp, M) points as M(Kp)'s two branches, sorted by Kp and split at M's minimum,
+    which both hold (:func:`m_branches`; report.html's M(Kp) reads them from the JSON)."""
+    pts = sorted(pts)
     if not pts:
         return [], []
     i = min(range(len(pts)), key=lambda j: pts[j][1])
@@ -113,7 +120,7 @@ def fig7(result: TuningResult, units: Mapping[str, str] | None = None) -> Any:
     ax.axhline(target, color="g", lw=0.9, label=f"target M = {target:g} %")
     kp0 = gain.points[0][0]
     ax.axvline(kp0, color="gray", ls=":", label=f"Kp_bar = {kp0:.4g} (the scan's start)")
-    cross = _crossing([p[0] for p in high], [p[1] for p in high], target)
+    cross = crossing([p[0] for p in high], [p[1] for p in high], target)
     if cross is not None:
         ax.plot([cross], [target], "kx", ms=10, mew=2,
                 label=f"M crosses {target:g} % at Kp = {cross:.4g}")
@@ -146,7 +153,7 @@ def _named(name: str, run: Any) -> str:
     return f"{name} ({v}: unstable)" if v in UNSTABLE_RUNS else name
 
 
-def _crossing(x: list[float], y: list[float], level: float) -> float | None:
+def crossing(x: list[float], y: list[float], level: float) -> float | None:
     """The first x at which the polyline (x, y) crosses ``level`` (linear between points)."""
     for (x0, y0), (x1, y1) in zip(zip(x, y, strict=True), zip(x[1:], y[1:], strict=True),
                                   strict=False):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from pilead_fmi import api, cli, page
+from pilead_fmi import api, cli, figures, page, page_plots
 from pilead_fmi.figures import FIGURES
 from pilead_fmi.paper import REPORTED
 from pilead_fmi.tuning import TuningSettings
@@ -89,6 +89,15 @@ def test_the_report_loads_in_chromium_with_its_plots_and_tables(session, tmp_pat
     points = len(session.result["kp_scan"]) + sum(
         len(m["points"]) for m in session.result["robustness"].values())
     assert got.count('class="point"') >= points
+    # M(Kp) as Fig. 7: its high-gain branch, the band, the target, the crossing, the chosen Kp
+    legend = set(re.findall(r'class="legendtext"[^>]*>([^<]*)<', got))
+    st = session.result["settings"]
+    lo, hi = st["overshoot_band"]
+    for name in ("M(Kp), high-gain branch (chosen on)", f"M band [{lo:g}, {hi:g}] %",
+                 f"target M = {st['overshoot_target']:g} %"):
+        assert page.esc(name) in legend, (name, legend)
+    for head in ("M crosses ", f"chosen Kp = {session.result['Kp']:.4g}: measured M = "):
+        assert any(n.startswith(head) for n in legend), (head, legend)
 
 
 def test_without_plotly_the_figures_are_the_page(session):
@@ -134,3 +143,67 @@ def test_report_command_refuses_what_is_not_a_session(tmp_path, capsys):
     (tmp_path / "result.json").write_text("[1, 2]")
     assert cli.main(["report", str(tmp_path)]) == 2
     assert "not a pilead-fmi result JSON" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def full_scan(tmp_path_factory, actuator):
+    """Step 2 scanning down past M's minimum (both branches of M(Kp)), no margins, no log."""
+    out = api.run_session(command="pilead", log="off", plots=False, progress=False,
+                          html=False, log_dir=tmp_path_factory.mktemp("full"),
+                          settings=TuningSettings(robustness="off", kp_scan="full",
+                                                  kp_range=(0.5, 2.0)))
+    return out
+
+
+def _m_plot(data):
+    (spec,) = [p for p in page_plots.plots(data, []) if "Fig. 7" in p["layout"]["title"]["text"]]
+    return {s["name"]: s for s in spec["data"]}, spec["layout"]
+
+
+def _xy(trace):
+    return list(zip(trace["x"], trace["y"], strict=True))
+
+
+def test_the_interactive_m_of_kp_is_fig7(full_scan):
+    data, gain = full_scan.result, full_scan.tuning.gain
+    traces, layout = _m_plot(data)
+    ax = figures.fig7(full_scan.tuning, {"input": "V", "output": "m"}).axes[0]
+    fig = {line.get_label(): line for line in ax.get_lines()}
+    low, high = figures.m_branches(gain.points)
+    # the same two branches as Fig. 7, each point hovering its Kp and M
+    assert _xy(traces["M(Kp), low-gain branch"]) == low and len(low) >= 2
+    assert _xy(traces["M(Kp), high-gain branch (chosen on)"]) == high and len(high) >= 2
+    for name in ("M(Kp), low-gain branch", "M(Kp), high-gain branch (chosen on)"):
+        assert "Kp %{x" in traces[name]["hovertemplate"]
+        assert "M %{y" in traces[name]["hovertemplate"]
+        assert all(t.startswith("experiment ") for t in traces[name]["text"])
+    st = full_scan.tuning.settings
+    band = traces[f"M band [{st.overshoot_band[0]:g}, {st.overshoot_band[1]:g}] %"]
+    assert set(band["y"]) == set(st.overshoot_band) and band["fill"] == "toself"
+    assert set(traces[f"target M = {st.overshoot_target:g} %"]["y"]) == {st.overshoot_target}
+    # the crossing and the chosen Kp's measured M: where Fig. 7 marks them
+    (cross,) = [n for n in traces if n.startswith("M crosses")]
+    assert cross in fig
+    assert traces[cross]["x"] == pytest.approx(list(fig[cross].get_xdata()))
+    (chosen,) = [n for n in traces if n.startswith("chosen Kp")]
+    assert chosen in fig and _xy(traces[chosen]) == [(gain.Kp, gain.M)]
+    assert layout["xaxis"].get("type", "linear") == ax.get_xscale()
+    assert "did not settle (left out)" not in traces  # every run of this scan settled
+
+
+def test_m_of_kp_marks_the_runs_step_2_left_out(full_scan):
+    data = full_scan.result
+    scan = sorted(data["kp_scan"], key=lambda r: r["Kp"])
+    out = scan[len(scan) // 2]
+    # a run step 2 did not read (as a limit cycle within the 5 % band would be); and an older
+    # result without `used`, whose run did not settle
+    newer = [dict(r, used=r is not out) for r in scan]
+    older = [{k: v for k, v in dict(r, settled=r is not out).items() if k != "used"}
+             for r in scan]
+    for rows in (newer, older):
+        traces, _ = _m_plot(dict(data, kp_scan=rows))
+        assert _xy(traces["did not settle (left out)"]) == [(out["Kp"], out["M"])]
+        drawn = _xy(traces["M(Kp), high-gain branch (chosen on)"]) + _xy(
+            traces.get("M(Kp), low-gain branch", {"x": [], "y": []}))
+        assert (out["Kp"], out["M"]) not in drawn
+        assert len(set(drawn)) == len(scan) - 1
