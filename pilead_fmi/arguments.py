@@ -273,7 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and compare its output with the log.")
     r.add_argument("log_file", metavar="LOG.mcap")
     r.add_argument("--against", dest="fmu", metavar="FMU",
-                   help="check this plant FMU against the log")
+                   help="check this plant FMU (or a built-in plant by name: "
+                   "vcm_actuator, linear_servo) against the log")
     r.add_argument("--input", help="input of the --against FMU (default: the log's)")
     r.add_argument("--output", help="output of the --against FMU (default: the log's)")
     r.add_argument("--disturbance", help="disturbance input of the --against FMU")

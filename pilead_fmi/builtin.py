@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 
 from .errors import InputError
 
-__all__ = ["MODELS", "PROFILES", "Profile", "profile"]
+__all__ = ["MODELS", "PROFILES", "Profile", "fmu_or_builtin", "profile"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,3 +59,13 @@ def profile(model: str) -> Profile:
     except KeyError:
         raise InputError(f"unknown built-in plant {model!r}: use one of "
                          f"{', '.join(MODELS)}") from None
+
+
+def fmu_or_builtin(name: str) -> str:
+    """An FMU's path, or a built-in plant's name (its FMI 2.0 FMU, built where needed): what
+    ``inspect`` and ``replay --against`` take. A file of that name wins over the built-in."""
+    if name in MODELS and not os.path.exists(name):
+        from .build import build_fmu
+
+        return str(build_fmu(name, 2).path)
+    return name

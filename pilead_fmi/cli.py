@@ -213,13 +213,9 @@ def _variables_table(vs: Sequence[Any], title: str, arrays: bool) -> str:
 
 def _fmu_or_builtin(name: str) -> str:
     """An FMU's path, or a built-in plant's name (its FMI 2.0 FMU, built where needed)."""
-    from .builtin import MODELS
+    from .builtin import fmu_or_builtin
 
-    if name in MODELS and not os.path.exists(name):
-        from .build import build_fmu
-
-        return str(build_fmu(name, 2).path)
-    return name
+    return fmu_or_builtin(name)
 
 
 def cmd_build(args: argparse.Namespace) -> int:

@@ -72,7 +72,7 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     log : SessionLog
         A session log with ticks (``--log full``), from :func:`pilead_fmi.record.read_session`.
     fmu : str or Path
-        The model to check.
+        The model to check: an FMU's path or a built-in plant's name (``vcm_actuator``).
     input, output, disturbance : str, optional
         Its variables (default: the names the log's plant had).
     params : mapping, optional
@@ -84,9 +84,11 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
         The report's JSON: per experiment ``rms_error`` and ``peak_error`` of (FMU output -
         recorded y_measured) in the output's unit, and both over all experiments.
     """
+    from .builtin import fmu_or_builtin
     from .plant import Plant, inspect_fmu
     from .schema import clean
 
+    fmu = fmu_or_builtin(str(fmu))  # a built-in plant by name, as inspect takes it
     if not log.has_ticks:
         raise InputError(f"{log.path.name} holds no ticks (recorded with --log summary): "
                          "checking a model needs a log recorded with --log full")
@@ -165,8 +167,10 @@ def model_fit_contained(log: SessionLog, fmu: str | Path, *,
                         fmu_timeout: float | None = None, **kwargs: Any) -> dict[str, Any]:
     """:func:`model_fit` in a supervised child process: a crash or hang of the FMU is one
     error (PlantFailed), not the end of this process."""
+    from .builtin import fmu_or_builtin
     from .plant_process import FMU_TIMEOUT, PlantProcess
 
+    fmu = fmu_or_builtin(str(fmu))  # built here, not in the child: its name names the child
     with PlantProcess(Path(fmu).name, fmu_timeout or FMU_TIMEOUT) as proc:
         return proc.model_fit(str(log.path), str(fmu), **kwargs)
 

@@ -21,6 +21,7 @@ from mcap.writer import Writer
 from mcap_ros1.decoder import DecoderFactory
 
 from pilead_fmi import api, cli
+from pilead_fmi.cache import sha256_file
 from pilead_fmi.control import Controller
 from pilead_fmi.errors import CannotFinish, InputError
 from pilead_fmi.loop import DERIVED, Experiment, Pulse, Trace
@@ -460,6 +461,21 @@ def test_against_the_builtin_fmu_reproduces_its_log(small, fmus, tmp_path, capsy
         assert r["rms_error"] <= 1e-12 and r["peak_error"] <= 1e-12
     assert data["seed_parameter"] == "noise_seed" and data["disturbance"] == "F_d"
     assert "rms_error" in out and "peak_error" in out
+
+
+def test_against_a_builtin_plant_by_name(small, actuator, tmp_path, capsys, monkeypatch):
+    """``--against vcm_actuator`` takes the built-in plant by name, as ``inspect`` does: its
+    FMI 2.0 FMU, which reproduces the log it recorded."""
+    monkeypatch.chdir(tmp_path)  # no file of that name here: the name is the built-in's
+    code, out, err = run_cli(capsys, "replay", small.coherent, "--against", "vcm_actuator",
+                             "--json", "against.json")
+    assert code == 0, err
+    data = json.loads((tmp_path / "against.json").read_text())
+    assert data["sha256"] == sha256_file(actuator) and data["fmu"] == actuator.name
+    assert [r["index"] for r in data["experiments"]] == [0, 1, 2]
+    assert data["rms_error"] <= 1e-12 and "rms_error" in out
+    code, _, err = run_cli(capsys, "replay", small.coherent, "--against", "vcm_actuatr")
+    assert code == 2 and "vcm_actuatr not found" in one_line(err)
 
 
 @pytest.mark.slow
