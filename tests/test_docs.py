@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import doctest
 import importlib
+import json
 import re
 import shlex
+import shutil
 from pathlib import Path
 
 import pytest
@@ -102,3 +104,52 @@ def test_docs_python_blocks_run(page, session_log, tmp_path, monkeypatch, capsys
     for i, code in enumerate(python_blocks(page.read_text())):
         exec(compile(code, f"docs/{page.name}, python block {i + 1}", "exec"), namespace)
     assert capsys.readouterr().out.strip()
+
+
+OWN_FMU = ROOT / "docs" / "own-fmu.md"
+GUID = re.compile(r"[0-9a-f]{8}(-[0-9a-f]{4}){3}-[0-9a-f]{12}")
+"""pythonfmu gives the FMU a new GUID at each export."""
+
+
+def text_blocks(markdown: str) -> list[str]:
+    return [b.strip() for b in re.findall(r"^```text\n(.*?)^```", markdown, flags=re.S | re.M)]
+
+
+def test_own_fmu_walk_through_prints_what_the_page_shows(dc_servo, tmp_path, monkeypatch,
+                                                         capsys):
+    """docs/own-fmu.md's commands as written on the vendor's servo (exported as the page
+    exports it): inspect's listing, the two refusals, Section 2's table and the comparison
+    that follows the half-radian tuning step (read from `zn` with the same wiring: the same
+    loop gain, no step 1 or 2; the whole tune's plant-time table is not rerun here)."""
+    from pilead_fmi.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(dc_servo, tmp_path / "DCServo.fmu")
+    page = OWN_FMU.read_text()
+    listing, refused, follows, loop_gain, raised, _plant_time = text_blocks(page)
+    tune = command_lines(page)[0]
+    assert tune[:3] == ["tune", "--fmu", "DCServo.fmu"] and "motor.J=4.2e-5" in tune
+
+    assert main(["inspect", "DCServo.fmu"]) == 0
+    shown = {GUID.sub("GUID", ln.rstrip()) for ln in capsys.readouterr().out.splitlines()}
+    for line in listing.splitlines():
+        if line != "...":
+            assert GUID.sub("GUID", line) in shown, line
+
+    def error(argv: list[str]) -> str:
+        code = main([*argv, "--log", "off", "--no-plots", "--no-report", "--quiet",
+                     "--log-dir", str(tmp_path)])
+        err = capsys.readouterr().err.splitlines()
+        assert code in (2, 3)
+        (line,) = [ln for ln in err if ln.startswith("pilead-fmi tune: error")]
+        return line
+
+    assert error([a.replace("motor.J=4.2e-5", "motor.J=1") for a in tune]) == refused
+    assert error([*tune, "--param", "encoder.counts=1001"]) == raised
+
+    code = main(["zn", *tune[1:], "--robustness", "off", "--log", "off", "--no-plots",
+                 "--no-report", "--quiet", "--log-dir", str(tmp_path), "--json", "zn.json"])
+    assert code == 0
+    assert loop_gain in capsys.readouterr().out
+    decisions = json.loads((tmp_path / "zn.json").read_text())["decisions"]
+    assert follows.removeprefix("- ") in decisions
