@@ -219,7 +219,7 @@ def _overshoot_plot(data: Mapping[str, Any]) -> dict[str, Any] | None:
         "title": {"text": f"Overshoot M over Kp (Fig. 7; dotted: Kp_bar = {kps[0]:.4g}, the "
                           "scan's start)"}, "height": 460, "xaxis": xaxis,
         "yaxis": {"title": {"text": "M [%]"}}, "shapes": shapes,
-        "legend": {"orientation": "h", "y": -0.2}}}
+        "legend": {"orientation": "h", "y": -0.28}}}
 
 
 def _bode_plot(data: Mapping[str, Any]) -> dict[str, Any] | None:
