@@ -400,3 +400,11 @@ def _build_description(name: str, token: str, c_files: list[str]) -> ET.Element:
     ET.SubElement(files, "PreprocessorDefinition", name="MODEL_TOKEN", value=f'"{token}"')
     ET.SubElement(config, "Library", name="m")
     return root
+
+
+def fmu_or_builtin(name: str) -> str:
+    """An FMU's path, or a built-in plant's name (its FMI 2.0 FMU, built where needed): what
+    ``inspect`` and ``replay --against`` take. A file of that name wins over the built-in."""
+    if name in MODELS and not os.path.exists(name):
+        return str(build_fmu(name, 2).path)
+    return name

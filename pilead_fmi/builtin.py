@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 
 from .errors import InputError
 
-__all__ = ["MODELS", "PROFILES", "Profile", "fmu_or_builtin", "profile"]
+__all__ = ["MODELS", "PROFILES", "Profile", "profile"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,12 +59,3 @@ def profile(model: str) -> Profile:
         raise InputError(f"unknown built-in plant {model!r}: use one of "
                          f"{', '.join(MODELS)}") from None
 
-
-def fmu_or_builtin(name: str) -> str:
-    """An FMU's path, or a built-in plant's name (its FMI 2.0 FMU, built where needed): what
-    ``inspect`` and ``replay --against`` take. A file of that name wins over the built-in."""
-    if name in MODELS and not os.path.exists(name):
-        from .build import build_fmu
-
-        return str(build_fmu(name, 2).path)
-    return name

@@ -213,7 +213,7 @@ def _variables_table(vs: Sequence[Any], title: str, arrays: bool) -> str:
 
 def _fmu_or_builtin(name: str) -> str:
     """An FMU's path, or a built-in plant's name (its FMI 2.0 FMU, built where needed)."""
-    from .builtin import fmu_or_builtin
+    from .build import fmu_or_builtin
 
     return fmu_or_builtin(name)
 

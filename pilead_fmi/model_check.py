@@ -84,7 +84,7 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
         The report's JSON: per experiment ``rms_error`` and ``peak_error`` of (FMU output -
         recorded y_measured) in the output's unit, and both over all experiments.
     """
-    from .builtin import fmu_or_builtin
+    from .build import fmu_or_builtin
     from .plant import Plant, inspect_fmu
     from .schema import clean
 
@@ -167,7 +167,7 @@ def model_fit_contained(log: SessionLog, fmu: str | Path, *,
                         fmu_timeout: float | None = None, **kwargs: Any) -> dict[str, Any]:
     """:func:`model_fit` in a supervised child process: a crash or hang of the FMU is one
     error (PlantFailed), not the end of this process."""
-    from .builtin import fmu_or_builtin
+    from .build import fmu_or_builtin
     from .plant_process import FMU_TIMEOUT, PlantProcess
 
     fmu = fmu_or_builtin(str(fmu))  # built here, not in the child: its name names the child

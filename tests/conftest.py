@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -17,6 +18,11 @@ DEAD_TIME_LAG = TESTS / "models" / "dead_time_lag"
 CLIPPING = TESTS / "models" / "clipping_drive"
 RESONANT = TESTS / "models" / "resonant_servo"
 VENDOR = TESTS / "vendor"
+
+# A run started in the background of a non-interactive shell ignores SIGINT, and so would
+# every command the tests start (an ignored signal is inherited): the Ctrl-C tests need it.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # One FMU cache for the whole session, shared with the child processes the tests start,
 # so that every FMU is compiled once and nothing lands in the user's cache.
