@@ -83,7 +83,8 @@ def measure(plant: dict[str, Any]) -> dict[str, Any]:
     spec = PlantSpec(model="linear_servo", u_range=plant["u_range"],
                      params={"gain": K, "lag": T, "dead_time": tau,
                              "noise_amplitude": plant["noise"]})
-    st = TuningSettings(seed=int(plant["plant"]), robustness="off")
+    st = TuningSettings(seed=int(plant["plant"]), robustness="off",
+                        relay=plant.get("relay", "on"))
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory() as logs:
         try:
@@ -196,11 +197,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--u-range", type=_pair, default=U_RANGE, metavar="LO,HI",
                    help="the drive's range the tool is told, V (default -10,10)")
+    p.add_argument("--relay", choices=("on", "off"), default="on",
+                   help="the relay's seed of the searches (default on; docs/relay-seed.md)")
     p.add_argument("--json", metavar="PATH", help="also write every row as JSON")
     args = p.parse_args(argv)
     if args.plants < 1 or args.jobs < 1:
         p.error("--plants and --jobs must be at least 1")
-    plants = [{**p, "u_range": args.u_range} for p in draw(args.plants, args.seed)]
+    plants = [{**p, "u_range": args.u_range, "relay": args.relay}
+              for p in draw(args.plants, args.seed)]
     t0 = time.monotonic()
     with concurrent.futures.ProcessPoolExecutor(args.jobs) as pool:
         rows = list(pool.map(measure, plants))

@@ -202,6 +202,10 @@ def _tuning_options(p: argparse.ArgumentParser, steps: bool = True) -> None:
                         "45 deg from the relay's point), simc, amigo, fr (a closed-loop "
                         "frequency-response PI for 60 deg), a method's own name (relay-tl), "
                         "or all; see docs/methods.md")
+    g.add_argument("--relay", choices=("on", "off"),
+                   help="on (default, where the input's range is known): a short relay "
+                        "experiment seeds the searches' first runs (see docs/relay-seed.md); "
+                        "off: their fixed starts")
     g.add_argument("--robustness", choices=("full", "quick", "off"),
                    help="measure pm, gm, Ms and the delay margin of every final loop with a "
                         "multisine at the plant input: full (default, about 30 s of plant "
@@ -402,7 +406,7 @@ def _export_parser(sub: Any) -> None:
 TUNING_OPTIONS = ("kp0", "ti0", "ti_factor", "kp_factor", "kp_range", "kp_scan", "x_ref",
                   "zn_x_ref", "compare_steps", "compare_x_ref", "seed", "disturbance_force",
                   "robustness", "baselines", "overshoot_target", "overshoot_band", "alpha",
-                  "lead_decades", "pid_filter_hz")
+                  "lead_decades", "pid_filter_hz", "relay")
 """The TuningSettings fields that are options of tune and zn (dest = field)."""
 
 

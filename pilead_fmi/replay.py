@@ -143,6 +143,7 @@ def replay(log: SessionLog, *, permanent_band: tuple[float, float] | None = None
         overrides["permanent_band"] = tuple(permanent_band)
     options = {k: v for k, v in recorded.items() if k != "analysis"}
     options.setdefault("robustness", "off")  # a log from before the robustness experiment
+    options.setdefault("relay", "off")  # ... and from before the relay's seed
     an = {**dict(recorded.get("analysis") or {}), **overrides}
     settings = api.settings_from(options, an)
     setup = log.setup()

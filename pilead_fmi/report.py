@@ -140,9 +140,27 @@ def _verdicts_json(result: TuningResult) -> dict[str, Any]:
     return out
 
 
+def _relay_json(result: TuningResult) -> dict[str, Any]:
+    """The relay that seeded the searches (docs/relay-seed.md), where it did."""
+    return {"relay": relay_json(result)} if result.relay_seed is not None else {}
+
+
+def relay_json(result: TuningResult) -> dict[str, Any]:
+    """The relay that seeded the searches (docs/relay-seed.md): its amplitude d, hysteresis
+    h, Ku, Tu and plant seconds, and where each search started from it; ``role`` "seed"
+    says it only seeded them (the procedure decided as before)."""
+    relay = result.relay_seed
+    out = {"role": "seed", **relay.to_json()}
+    out["seeds"] = [{"Ku": s.Ku, "omega": s.omega, "inv_ti": s.inv_ti, "omega_pi": s.omega_pi,
+                     "step1_start": s.step1_start(), "zn_start": s.zn_start()}
+                    for s in result.seeds]
+    return out
+
+
 def _bench_json(result: TuningResult) -> dict[str, Any]:
-    """The tuning methods' bench (``--baselines``), where it ran."""
-    if not (result.baselines or result.relay is not None):
+    """The tuning methods' bench (``--baselines``), where it ran (the seeding relay alone
+    is no bench)."""
+    if not result.baselines:
         return {}
     from .tuning.methods import bench_json, bench_rows
 
@@ -197,7 +215,7 @@ def guards_json(result: TuningResult) -> dict[str, Any]:
 
 
 RESULT_PARTS = (_loop_gain_json, _ti_json, _gain_json, _lead_json, guards_json, _zn_json,
-                _comparison_json, _verdicts_json, _bench_json)
+                _comparison_json, _verdicts_json, _relay_json, _bench_json)
 """The parts of :func:`result_json` from the result, in the order the JSON holds them."""
 
 

@@ -81,6 +81,10 @@ COMMON_SCHEMA: dict[str, Any] = {
     "verdicts": {n: {"verdict": S, "why": S} for n in ("PI", "PI-Lead", "PID")},
     "recommended": {"controller": S, "why": S},
     "robustness_status": {n: {"status": S, "reason": S} for n in ("PI", "PI-Lead", "PID")},
+    "relay": {**{k: N for k in ("Ku", "Tu", "omega", "a", "d", "h", "sigma", "phi_deg",
+                               "plant_seconds")}, "experiments": [N], "role": S,
+              "seeds": [{k: N for k in ("Ku", "omega", "inv_ti", "omega_pi", "step1_start",
+                                        "zn_start")}]},
 }
 PREDICTED = {"stable": B, "winding": N, "pm_deg": N, "gm_db": N, "ms": N, "delay_margin_s": N,
              "omega_c": N}

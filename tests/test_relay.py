@@ -124,3 +124,51 @@ def test_relay_settings_are_checked():
         RelaySettings(periods=1)
     with pytest.raises(InputError, match="amplitude_fraction"):
         dataclasses.replace(RelaySettings(), amplitude_fraction=1.5)
+
+
+def test_the_relay_seeds_tune_and_replay_reproduces_it(fmus, tmp_path):
+    """The relay at the session's start seeds the first runs of step 1 and of the ZN search
+    (it only seeds them: the searches bracket and refine as before); result.json records it;
+    the session replays from its log to the same result. ``relay = off`` keeps the fixed
+    starts and records no relay."""
+    from pilead_fmi import api
+    from pilead_fmi.record import read_session
+    from pilead_fmi.replay import replay
+    from pilead_fmi.report import NON_REPRODUCIBLE
+    from pilead_fmi.tuning.settings import TuningSettings
+
+    spec = servo(0.07, 0.016, 0.012, 2e-6)
+    st = TuningSettings(kp0=300.0, robustness="off", disturbance_force=0.0)
+    out = api.tune(spec, st, log="full", log_dir=tmp_path, session_id="seeded", plots=False,
+                   progress=False)
+    res = out.result
+    relay = res["relay"]
+    assert relay["role"] == "seed"
+    assert relay["d"] > 0 and relay["h"] > 0 and relay["Ku"] > 0 and relay["Tu"] > 0
+    assert relay["plant_seconds"] == pytest.approx(
+        sum(r["ran"] for r in res["runs"] if r["index"] in relay["experiments"]))
+    runs = res["runs"]
+    assert [r["step"] for r in runs[:len(relay["experiments"])]] == \
+        ["relay (noise)"] + ["relay"] * (len(relay["experiments"]) - 1)
+    step1 = next(r for r in runs if r["step"].startswith("step 1"))
+    zn = next(r for r in runs if r["step"].startswith("Ziegler-Nichols"))
+    seed1, seed_zn = relay["seeds"]
+    assert 1 / step1["controller"]["Ti"] == pytest.approx(seed1["step1_start"])
+    assert zn["controller"]["Kp"] == pytest.approx(seed_zn["zn_start"])
+    # The seed lies near, below, the ultimate points the searches then found themselves.
+    assert 0.6 < seed1["step1_start"] / res["omega_pi_bar"] < 1.0
+    assert 0.6 < seed_zn["zn_start"] / res["zn"]["Ku"] < 1.0
+
+    again = replay(read_session(tmp_path / "seeded" / "session.mcap"), log_level="off",
+                   plots=False, progress=False).result
+    want = {k: v for k, v in res.items() if k not in NON_REPRODUCIBLE}
+    assert {k: v for k, v in again.items() if k not in NON_REPRODUCIBLE} == want
+
+    off = api.tune(spec, dataclasses.replace(st, relay="off"), log="off", plots=False,
+                   progress=False).result
+    assert "relay" not in off
+    first = next(r for r in off["runs"] if r["step"].startswith("step 1"))
+    assert first["controller"]["Ti"] == pytest.approx(st.ti0)
+    # The seed moves the answers by no more than the searches' own precision.
+    assert off["Ti"] == pytest.approx(res["Ti"], rel=0.01)
+    assert off["zn"]["Ku"] == pytest.approx(res["zn"]["Ku"], rel=0.01)

@@ -76,8 +76,11 @@ def test_result_json_has_the_documented_fields(paper_session):
                                                       "recovery_time", "iae"}
     # The Lead raises the high-frequency gain tenfold, and with it the noise on u.
     assert 5 < r["lead_noise"]["ratio"] < 20
-    # Table 1 goes down in Ti from 0.1 s and stops at the first non-decaying run.
-    assert r["ti_search"][0]["Ti"] == 0.1
+    # Table 1 goes down in Ti from where the relay's seed placed it (0.1 s without it).
+    seeds = r["relay"]["seeds"]
+    assert r["relay"]["role"] == "seed"
+    assert r["ti_search"][0]["Ti"] == pytest.approx(1 / seeds[0]["step1_start"])
+    assert r["ti_search"][0]["Ti"] < 0.1
     names = {p.name for p in paper_session.files}
     assert {"fig6_ti_search.png", "fig7_overshoot.png", "fig8_steps.png",
             "fig9_disturbance.png", "fig10_pid.png", "fig11_margins.png",

@@ -10,6 +10,7 @@ from ..loop import Pulse
 from ..session import Run, Session
 from .results import Ultimate
 from .runs import PRESS, SETTLE_2, gain_unit, run_once
+from .seed import SEED_FRACTION, Seed
 from .settings import WARNING, TuningSettings
 from .ultimate import NO_LAG, SampledOnly, ultimate_search
 
@@ -19,16 +20,23 @@ PID_FILTER_NYQUIST = 0.4
 
 
 def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
-                    omega: float | None, drive_limits: bool = False
-                    ) -> tuple[Ultimate, Controller]:
+                    omega: float | None, drive_limits: bool = False,
+                    seed: Seed | None = None) -> tuple[Ultimate, Controller]:
     """The baseline (Section 4): raise a P gain to the ultimate Ku, read Tu; PID with
     Kp = 0.6 Ku, Ti = 0.5 Tu, Td = 0.125 Tu and a Butterworth F(s), eq. (4.3). No
-    anti-windup, as in the paper: the derivative kick saturates the amplifier."""
-    session.note(f"Ziegler-Nichols: P control from Kp = {kp0:g} up")
+    anti-windup, as in the paper: the derivative kick saturates the amplifier. ``seed``
+    (the relay's, :mod:`.seed`) places the first gain near the relay's Ku where that lies
+    above ``kp0``; the search still brackets and refines Ku itself."""
+    start, backoff = kp0, 2.0
+    if seed is not None and seed.zn_start() > kp0:
+        start, omega, backoff = seed.zn_start(), seed.omega, SEED_FRACTION ** -2
+    session.note(f"Ziegler-Nichols: P control from Kp = {start:.4g} up"
+                 + (" (the relay's seed)" if start != kp0 else ""))
     unit = gain_unit(session)
-    ult = ultimate_search(session, st, kp0, st.zn_factor, Controller.p, st.zn_step,
+    ult = ultimate_search(session, st, start, st.zn_factor, Controller.p, st.zn_step,
                           "Ziegler-Nichols", "Kp", unit, first_omega=omega,
-                          drive_limits=drive_limits, sampled=_sampled_kp(unit))
+                          drive_limits=drive_limits, sampled=_sampled_kp(unit),
+                          backoff=backoff)
     Tu = 2 * math.pi / ult.omega
     filter_hz = st.pid_filter_hz
     dt = ult.runs[-1].trace.dt

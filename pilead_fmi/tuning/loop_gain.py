@@ -13,7 +13,7 @@ from .runs import SETTLE, gain_unit, not_a_number, run_lengthened
 from .settings import WARNING, TuningSettings
 
 
-def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
+def loop_gain(session: Session, st: TuningSettings, ku: float | None = None) -> LoopGain:
     """Section 2's loop gain k = Kp_bar, from which steps 1 and 2 and the ZN search start.
 
     Given (``kp0``, or the plant's own where ``kp0`` is None), or found: P control from
@@ -39,6 +39,10 @@ def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
       ends the search: k has reached the P loop's ultimate gain, whatever the overshoot
       said, and is taken ``k_ultimate_ratio`` below that run's gain (a gain margin of
       20 log10 3 = 9.5 dB at the default).
+
+    ``ku``, the relay's ultimate gain where it seeded the session (:mod:`.seed`), bounds the
+    search: it starts no higher than ``ku / k_ultimate_ratio`` and raises k no further than
+    ``ku`` until a run there has decayed (the overshoot rule still decides k).
     """
     setup = session.setup
     given = _given_gain(setup, st)
@@ -49,13 +53,17 @@ def loop_gain(session: Session, st: TuningSettings) -> LoopGain:
     span = setup.u_range[1] - setup.u_range[0]
     step = abs(st.x_ref - setup.x0)
     k = st.k_start * span / step
+    if ku is not None and k > ku / st.k_ultimate_ratio:
+        k = ku / st.k_ultimate_ratio
+        session.note(f"loop gain k: the relay's Ku = {ku:.4g} {gain_unit(session)} bounds the "
+                     f"search: it starts at Ku / {st.k_ultimate_ratio:g}")
     session.note(f"loop gain k (Section 2): P control from k = {k:.4g} (the step error asks for "
                  f"{100 * st.k_start:g} % of the input's range) until the overshoot is "
                  f"{st.k_overshoot:g} %")
     runs: list[Run] = []
     x_ref = st.x_ref
     for _ in range(st.k_step_halvings + 1):
-        found = _search(session, st, k, x_ref, runs)
+        found = _search(session, st, k, x_ref, runs, ku)
         if found.reason is not None:  # the ultimate gain ended it: no linearity to check
             return found
         why = _nonlinear(session, st, found, runs)
@@ -88,7 +96,7 @@ def _saturated(run: Run, st: TuningSettings) -> bool:
 
 
 def _search(session: Session, st: TuningSettings, k: float, x_ref: float,
-            runs: list[Run]) -> LoopGain:
+            runs: list[Run], ku: float | None = None) -> LoopGain:
     """The search for k on the step to ``x_ref`` (halved where the declared range saturates),
     from ``k``; ``runs`` collects every run."""
     setup = session.setup
@@ -133,7 +141,8 @@ def _search(session: Session, st: TuningSettings, k: float, x_ref: float,
         run = trial(k)
         if below(run):
             while below(run) and halvings == before:
-                k *= st.k_factor
+                # No run past the relay's Ku until one at it has decayed.
+                k = k * st.k_factor if ku is None or k >= ku else min(k * st.k_factor, ku)
                 run = trial(k)
         else:
             while not below(run) and halvings == before:

@@ -74,7 +74,11 @@ def bench(session: Session, st: TuningSettings, result: TuningResult) -> None:
         out["zn"] = paper_entries(result)["zn"]
     relay: RelayResult | None = None
     relay_error: str | None = None
-    if any(m in RELAY_METHODS for m in methods):
+    if result.relay is not None:  # the seeding relay of the session's start
+        relay = result.relay
+    elif result.relay_error is not None:  # ... which found no limit cycle: no second try
+        relay_error = result.relay_error
+    elif any(m in RELAY_METHODS for m in methods):
         try:
             relay = relay_experiment(session, relay_x_ref(session, st))
             result.relay = relay

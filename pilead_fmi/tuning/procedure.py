@@ -20,6 +20,7 @@ from .margins import loop_robustness, robustness
 from .methods import bench
 from .results import PARTS, TuningResult
 from .runs import SETTLE, SETTLE_2, gain_unit, run_lengthened, run_once
+from .seed import Seed, seed_from_relay, seed_relay
 from .settings import WARNING, TuningSettings
 from .steps import BandUnreachable, gain, integrator_time, lead
 from .verdicts import judge, recommend
@@ -35,7 +36,8 @@ def pilead(session: Session, st: TuningSettings, result: TuningResult, kp0: floa
     found = result.loop_gain is not None and result.loop_gain.source == "found"
     for attempt in range(st.k_retries + 1):
         result.ti_search, result.Ti = integrator_time(
-            session, st, k, _too_high(session, k, found), drive_limits(result))
+            session, st, k, _too_high(session, k, found), drive_limits(result),
+            _seed(session, result, k))
         try:
             result.gain = gain(session, st, k, result.Ti, result.ti_search.omega)
             break
@@ -79,6 +81,21 @@ def drive_limits(result: TuningResult) -> bool:
     smaller step (:func:`~.ultimate.ultimate_search`)."""
     lg = result.loop_gain
     return lg is not None and lg.x_ref is not None and lg.x_ref != result.settings.x_ref
+
+
+def _seed(session: Session, result: TuningResult, k: float | None) -> Seed | None:
+    """The relay's seed for step 1 at the loop gain ``k`` and for the ZN search (None where
+    the relay did not run); noted where it is made."""
+    relay = result.relay_seed
+    if relay is None:
+        return None
+    seed = seed_from_relay(relay.Ku, relay.omega, relay.phi, k)
+    result.seeds.append(seed)
+    return seed
+
+
+def _relay_ku(result: TuningResult) -> float | None:
+    return result.relay_seed.Ku if result.relay_seed is not None else None
 
 
 def _dt(session: Session) -> float:
@@ -172,7 +189,8 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
     then ends with CannotFinish naming the parts that did not finish."""
     check(session, st)
     result = result if result is not None else TuningResult(st)
-    result.loop_gain = loop_gain(session, st)
+    seed_relay(session, st, result)
+    result.loop_gain = loop_gain(session, st, _relay_ku(result))
     kp0 = result.loop_gain.value
     # The tuning step the loop gain search sized (where the drive limited the user's).
     st = tuning_settings(st, result.loop_gain)
@@ -184,7 +202,8 @@ def tune(session: Session, st: TuningSettings, zn: bool = True,
 
         def zn_part() -> None:
             result.zn, result.pid = ziegler_nichols(session, st, kp0, omega,
-                                                    drive_limits(result))
+                                                    drive_limits(result),
+                                                    _seed(session, result, None))
 
         _part(session, result, "zn", zn_part)
     if result.pi is not None or result.pid is not None:
@@ -260,12 +279,14 @@ def zn_only(session: Session, st: TuningSettings,
     """The baseline alone (``pilead-fmi zn``), with its step response."""
     check(session, st, press=False)
     result = result if result is not None else TuningResult(st)
-    result.loop_gain = loop_gain(session, st)
+    seed_relay(session, st, result)
+    result.loop_gain = loop_gain(session, st, _relay_ku(result))
     st = tuning_settings(st, result.loop_gain)
 
     def zn_part() -> None:
         result.zn, result.pid = ziegler_nichols(session, st, result.loop_gain.value, None,
-                                                drive_limits(result))
+                                                drive_limits(result),
+                                                _seed(session, result, None))
 
     if _part(session, result, "zn", zn_part):
         _part(session, result, "comparison", lambda: _compare_what_is_there(session, st, result))

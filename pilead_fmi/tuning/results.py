@@ -138,6 +138,12 @@ class TuningResult:
     """The :class:`~pilead_fmi.tuning.verdicts.Recommendation` (``tune`` only)."""
     relay: Any = None
     """The relay experiment's :class:`~pilead_fmi.relay.RelayResult`, where it ran."""
+    relay_seed: Any = None
+    """The same relay where it seeded the searches (``relay = on``), else None."""
+    relay_error: str | None = None
+    """Why the seeding relay gave no seed, where it ran and could not finish."""
+    seeds: list[Any] = dataclasses.field(default_factory=list)
+    """The :class:`~pilead_fmi.tuning.seed.Seed` of each seeded search, in order."""
     baselines: dict[str, Baseline] = dataclasses.field(default_factory=dict)
     """The bench's methods beside ZN (``--baselines``), by name."""
 

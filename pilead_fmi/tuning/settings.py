@@ -126,6 +126,11 @@ class TuningSettings:
         The tuning methods run beside the paper's (:mod:`pilead_fmi.tuning.methods`): any of
         ``zn``, ``relay``, ``simc``, ``amigo``, ``fr``, a method's own name (``relay-tl``),
         or ``all``. Default ``zn``, the paper's baseline.
+    relay : {"on", "off"}
+        ``on`` (default): where the input's range is known, a short relay experiment at the
+        start of the session seeds the searches (:mod:`pilead_fmi.tuning.seed`): the first
+        1/Ti of step 1 and the first gain of the ZN search near their ultimate points; the
+        procedure decides as before. ``off`` keeps the searches' fixed starts.
     relay_pm_deg, fr_pm_deg : float
         The phase margin the relay's PI and the frequency-response autotuner's PI are
         designed for, deg (45: Astrom and Hagglund's usual specification; 60: MATLAB's
@@ -193,6 +198,7 @@ class TuningSettings:
     pid_filter_hz: float = 1000.0
     robustness: RobustnessMode = "full"
     baselines: tuple[str, ...] = ("zn",)
+    relay: str = "on"
     relay_pm_deg: float = 45.0
     fr_pm_deg: float = 60.0
     seed: int = 0
@@ -320,6 +326,7 @@ is known to be a positive number."""
 
 _CHECKS: tuple[Check, ...] = (
     # The shapes first: the rules below read the elements.
+    Check("relay", lambda v, s: v in ("on", "off"), "must be on or off (got {v!r})"),
     Check("kp_range", _numbers(2), "must be two finite numbers (got {v!r})"),
     Check("overshoot_band", _numbers(2), "must be two finite numbers (got {v!r})"),
     Check("compare_steps", _numbers(None), "must be one or more finite numbers (got {v!r})"),

@@ -10,22 +10,31 @@ from ..errors import CannotFinish
 from ..session import Run, Session
 from .results import GainScan, Ultimate
 from .runs import SETTLE, run_lengthened
+from .seed import STEP1_FRACTION, Seed
 from .settings import WARNING, TuningSettings
 from .ultimate import NO_LAG, ultimate_search
 
 
 def integrator_time(session: Session, st: TuningSettings, kp0: float,
                     too_high: str | None = None,
-                    drive_limits: bool = False) -> tuple[Ultimate, float]:
+                    drive_limits: bool = False,
+                    seed: Seed | None = None) -> tuple[Ultimate, float]:
     """Step 1 (Section 3.1, Table 1): lower Ti at Kp = Kp_bar until the output oscillates
     permanently; Ti = 10 / max(omega_gc_bar, omega_pi_bar), eq. (3.2). ``too_high`` is the
     remedy named where even the backed-off Ti does not decay; ``drive_limits`` as in
-    :func:`~.ultimate.ultimate_search`."""
-    session.note(f"step 1, integrator time: PI with Kp = {kp0:g}, Ti from {st.ti0:g} s down")
+    :func:`~.ultimate.ultimate_search`. ``seed`` (the relay's, :mod:`.seed`) places the
+    first Ti near the ultimate point it predicts, where that lies below ``ti0``; the search
+    brackets and refines it as from ``ti0``."""
+    start, omega, backoff = 1.0 / st.ti0, 1.0 / st.ti0, 2.0
+    first = seed.step1_start() if seed is not None else None
+    if first is not None and first > start:
+        start, omega, backoff = first, seed.omega_pi, STEP1_FRACTION ** -2
+    session.note(f"step 1, integrator time: PI with Kp = {kp0:g}, Ti from {1 / start:.4g} s "
+                 "down" + (" (the relay's seed)" if start != 1.0 / st.ti0 else ""))
     ult = ultimate_search(
-        session, st, 1.0 / st.ti0, st.ti_factor, lambda w: Controller.pi(kp0, 1.0 / w),
-        st.x_ref, "step 1", "1/Ti", "rad/s", first_omega=1.0 / st.ti0, too_high=too_high,
-        drive_limits=drive_limits, sampled=_sampled_ti)
+        session, st, start, st.ti_factor, lambda w: Controller.pi(kp0, 1.0 / w),
+        st.x_ref, "step 1", "1/Ti", "rad/s", first_omega=omega, too_high=too_high,
+        drive_limits=drive_limits, sampled=_sampled_ti, backoff=backoff)
     Ti = 10.0 / max(ult.omega, ult.value)
     session.note(f"step 1: Ti = 10 / max({ult.omega:.4g}, {ult.value:.4g}) = {Ti:.4g} s, eq. (3.2)")
     return ult, Ti

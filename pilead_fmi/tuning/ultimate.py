@@ -97,10 +97,10 @@ def _crossing(runs: list[tuple[float, Run]], lo: float, hi: float,
             abs(g - 1.0) <= tol
         return _usable(r) and not held
 
-    below = sorted((v, r) for v, r in runs if v <= lo and usable(r)
-                   and not unstable(r, analysis, runs, v, limited))
-    above = sorted((v, r) for v, r in runs if v >= hi and usable(r)
-                   and unstable(r, analysis, runs, v, limited))
+    below = sorted(((v, r) for v, r in runs if v <= lo and usable(r)
+                    and not unstable(r, analysis, runs, v, limited)), key=lambda p: p[0])
+    above = sorted(((v, r) for v, r in runs if v >= hi and usable(r)
+                    and unstable(r, analysis, runs, v, limited)), key=lambda p: p[0])
     pair = None
     if below and above:
         pair = below[-1], above[0]
@@ -213,13 +213,15 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
                     make: Callable[[float], Controller], x_ref: float, label: str,
                     name: str, unit: str, first_omega: float | None,
                     too_high: str | None = None, drive_limits: bool = False,
-                    sampled: SampledOnly | None = None) -> Ultimate:
+                    sampled: SampledOnly | None = None,
+                    backoff: float = 2.0) -> Ultimate:
     """Raise a parameter by ``factor`` from ``start`` until the run stops decaying, then
     refine to ``st.refine`` where the fitted growth per cycle crosses 1.
 
     ``make`` builds the controller for a value; larger values are less stable.
     ``too_high`` is the remedy named where the first runs do not decay even after backing
-    off (default: a lower --kp0).
+    off (default: a lower --kp0). ``backoff`` divides the value where a first run does not
+    decay (a seeded start, near the point, backs off less than a blind one).
 
     A reading the drive shaped (``saturated`` by its envelope; where ``drive_limits``, also a
     limit cycle beyond the drive's range or a windup swing) is not the ultimate point: it is
@@ -310,8 +312,9 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             raise CannotFinish(f"{label}: the loop does not decay even at {name} = {value:.4g} "
                                f"{unit} after backing off {backed_off} times: {hint}")
         backed_off += 1
-        value /= 2.0
-        session.note(f"{label}: the first run at {name} = {2 * value:.4g} {unit} does not decay "
+        value /= backoff
+        session.note(f"{label}: the first run at {name} = {backoff * value:.4g} {unit} does "
+                     "not decay "
                      f"({run.response.verdict}); backing off to {value:.4g} {unit}", WARNING)
         run = trial(value, f"{label}", st.coarse_periods)
     lo: tuple[float, Run] = (value, run)
