@@ -49,6 +49,10 @@ RISE_WAIT = 5.0
 its step (a first peak comes within a few), where it does not settle in its band (friction
 stops a P loop short of it)."""
 
+QUIET_HALF_PERIODS = 2.0
+"""An oscillation has died out only when no turning point came for at least this many of
+its own half periods (one whole period), however short the quiet of the expected one."""
+
 OVERSHOOT_AGREES = 0.01
 """Two looks at a settled step agree on its overshoot within this many percentage points."""
 
@@ -74,7 +78,8 @@ class Stop:
     hold, hold_ratio : ``"settle"`` and ``"press"``: the output stays in the band at least
         max(``hold``, ``hold_ratio`` x the settling or recovery time) s before the run ends.
     quiet : ``"oscillation"``: an oscillation of too few cycles for a fit has died out when
-        no new turning point came for this long, s (a few of its expected periods).
+        no new turning point came for this long, s (a few of its expected periods), and
+        for ``QUIET_HALF_PERIODS`` of its own half periods.
     discard, min_periods, mode : ``"multisine"``: the periods left out as the transient,
         the fewest averaged before the first look, and the robustness design's name
         (:data:`pilead_fmi.robustness.MODES`).
@@ -188,11 +193,24 @@ class Decider:
                     self.stop.omega_tolerance, self.stop.growth_tolerance * _distance(r.growth))
         if r.verdict not in ("none", "decaying"):
             return False
-        quiet = t_end - self.changed >= self.stop.quiet
+        quiet = t_end - self.changed >= max(self.stop.quiet, QUIET_HALF_PERIODS *
+                                            self._half_period(r))
         if r.cycles == 0:  # no turning point yet: the step settled, or rose long enough ago
             return _held(r.settling_time_5, t_end, self.stop) or quiet and \
                 r.rise_time is not None and t_end >= RISE_WAIT * r.rise_time
         return quiet
+
+    def _half_period(self, r: Response) -> float:
+        """The run's own half period so far, s: the mean time between its turning points,
+        or, before the second, the time from the step to the first peak where the step
+        overshoots past the hysteresis (a turning point the cycle count does not show yet);
+        0 where there is none. A drive that saturates slews: its loop swings slower than
+        the oscillation the search expects, and its quiet is counted in its own periods."""
+        if r.cycles > 0 and r.omega_osc > 0:
+            return math.pi / r.omega_osc
+        if r.peak_time is not None and r.overshoot > 100 * self.analysis.hysteresis_fraction:
+            return r.peak_time
+        return 0.0
 
     def _period_ends(self, n: int) -> list[int]:
         ex = self.excitation

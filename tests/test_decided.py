@@ -16,6 +16,7 @@ from pilead_fmi.control import Controller
 from pilead_fmi.loop import Envelope, Experiment, Pulse, Wiring, simulate
 from pilead_fmi.plant import Plant
 from pilead_fmi.runners import open_plant
+from pilead_fmi.session import seed_for
 from pilead_fmi.tuning.runs import PRESS, SETTLE, SETTLE_2, oscillation_stop
 from pilead_fmi.wiring import PlantSpec
 
@@ -120,3 +121,22 @@ def test_a_replay_cuts_where_the_live_run_stopped():
             for name in live.channels:
                 assert np.array_equal(live.channels[name], again.channels[name],
                                       equal_nan=True), name
+
+
+def test_a_saturating_loop_that_swings_slower_than_expected_is_not_read_as_died_out():
+    """The batch example's lightest axis (m = 0.35 kg, sensor noise): P control near Ku on
+    a 9 mm step saturates the drive, which slews, and the loop swings at half the frequency
+    the relay expected. One expected period without a turning point after the first peak is
+    no proof the oscillation died out: the cut run reads as the whole run does (it was read
+    'none' at 0.22 s, and the ZN search then raised Kp a thousandfold)."""
+    analysis = AnalysisSettings()
+    runner, setup = open_plant(PlantSpec(params={"m": 0.35}))
+    with runner.plant:
+        for kp in (1100.0, 1320.0):
+            exp = Experiment(Controller.p(kp), 0.009, 0.563, x0=setup.x0, u_ff=setup.u_ff,
+                             stop=oscillation_stop(73.46))
+            full = runner.run(exp, 19, seed_for(2, 19))
+            cut = decided.cut(full, exp, analysis, setup.u_range, exp.ticks())
+            a, b = analyze(full, analysis, setup.u_range), analyze(cut, analysis, setup.u_range)
+            assert a.verdict == "decaying" and a.cycles >= 3, (kp, a)
+            assert (b.verdict, b.cycles) == (a.verdict, a.cycles), (kp, b)

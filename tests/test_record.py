@@ -355,7 +355,9 @@ def test_ctrl_c_finishes_the_file(tmp_path, actuator):
     assert not log.truncated
     assert [e.index for e in log.experiments] == [0, 1, 2]
     assert log.result["completed"] is False and log.result["error"] == "KeyboardInterrupt"
-    assert log.notes and log.notes[0][1].startswith("step 1")
+    # the notes up to the interruption: the seeding relay's first, then step 1's start
+    said = [n for _, n in log.notes]
+    assert said and said[0].startswith("relay") and any(n.startswith("step 1") for n in said)
 
 
 # -- replay --------------------------------------------------------------------------------------
@@ -386,13 +388,20 @@ def test_replay_with_another_band(live, tmp_path, capsys):
     """Another permanent band reads the same experiments differently; where it would need an
     experiment that never ran, replay says which and stops (exit 3)."""
     want = json.loads((live.folder / "live.json").read_text())
-    code, _, err = run_cli(capsys, "replay", live.path, "--permanent-band", "0.5,2",
-                           "--json", tmp_path / "wide.json", "--log-dir", tmp_path,
+    # A band whose upper end lies below the growth of step 1's permanent run past growth 1
+    # reads that run as diverging: past the point either way, so no other run is asked for.
+    past = [r["growth"] for r in want["ti_search"] if r["verdict"] == "permanent"
+            and r["growth"] > 1.0]
+    assert past, want["ti_search"]
+    hi = 0.5 * (1.0 + min(past))
+    code, _, err = run_cli(capsys, "replay", live.path, "--permanent-band", f"0.95,{hi!r}",
+                           "--json", tmp_path / "narrow.json", "--log-dir", tmp_path,
                            "--no-plots", "--log", "off")
     assert code == 0, err
-    wide = json.loads((tmp_path / "wide.json").read_text())
-    assert [r["verdict"] for r in wide["ti_search"]] != [r["verdict"] for r in want["ti_search"]]
-    assert wide["settings"]["analysis"]["permanent_band"] == [0.5, 2.0]
+    narrow = json.loads((tmp_path / "narrow.json").read_text())
+    assert [r["verdict"] for r in narrow["ti_search"]] != \
+        [r["verdict"] for r in want["ti_search"]]
+    assert narrow["settings"]["analysis"]["permanent_band"] == [0.95, hi]
     code, _, err = run_cli(capsys, "replay", live.path, "--permanent-band", "1,1",
                            "--log-dir", tmp_path, "--no-plots", "--log", "off")
     assert code == 3

@@ -27,8 +27,9 @@ def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
     anti-windup, as in the paper: the derivative kick saturates the amplifier. ``seed``
     (the relay's, :mod:`.seed`) places the first gain near the relay's Ku where that lies
     above ``kp0``; the search still brackets and refines Ku itself."""
-    start, backoff = kp0, 2.0
+    start, backoff, blind = kp0, 2.0, None
     if seed is not None and seed.zn_start() > kp0:
+        blind = (kp0, omega)
         start, omega, backoff = seed.zn_start(), seed.omega, SEED_FRACTION ** -2
     session.note(f"Ziegler-Nichols: P control from Kp = {start:.4g} up"
                  + (" (the relay's seed)" if start != kp0 else ""))
@@ -36,7 +37,7 @@ def ziegler_nichols(session: Session, st: TuningSettings, kp0: float,
     ult = ultimate_search(session, st, start, st.zn_factor, Controller.p, st.zn_step,
                           "Ziegler-Nichols", "Kp", unit, first_omega=omega,
                           drive_limits=drive_limits, sampled=_sampled_kp(unit),
-                          backoff=backoff)
+                          backoff=backoff, blind=blind)
     Tu = 2 * math.pi / ult.omega
     filter_hz = st.pid_filter_hz
     dt = ult.runs[-1].trace.dt

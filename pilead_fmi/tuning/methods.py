@@ -37,6 +37,7 @@ from .baseline import PID_FILTER_NYQUIST, press_time
 from .margins import loop_robustness
 from .results import Baseline, TuningResult
 from .runs import gain_unit, run_once
+from .seed import relay_x_ref
 from .settings import WARNING, TuningSettings
 from .verdicts import judge
 
@@ -45,18 +46,7 @@ __all__ = ["RELAY_METHODS", "bench", "evaluate", "relay_x_ref"]
 RELAY_METHODS = ("relay-zn", "relay-tl", "relay-pm", "simc", "amigo")
 """The methods the relay experiment feeds (it runs once for all of them)."""
 
-RELAY_STEP_FRACTION = 0.25
-"""The relay oscillates around x0 + this fraction of the step to ``x_ref``: near the rest
-position, so that its transient is short (the axis need not travel far at the relay's
-amplitude before the limit cycle starts), and far enough that the step switches it on."""
-
 QUICK = "quick"
-
-
-def relay_x_ref(session: Session, st: TuningSettings) -> float:
-    """Where the relay oscillates: a quarter of the way from the rest position to x_ref."""
-    x0 = session.setup.x0
-    return x0 + RELAY_STEP_FRACTION * (st.x_ref - x0)
 
 
 def bench(session: Session, st: TuningSettings, result: TuningResult) -> None:

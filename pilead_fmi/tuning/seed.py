@@ -25,8 +25,14 @@ if TYPE_CHECKING:
     from .results import TuningResult
     from .settings import TuningSettings
 
-__all__ = ["SEED_FRACTION", "STEP1_FRACTION", "Seed", "pi_ultimate", "seed_from_relay",
-           "seed_relay"]
+__all__ = ["RELAY_STEP_FRACTION", "SEED_FRACTION", "STEP1_FRACTION", "Seed", "pi_ultimate",
+           "relay_x_ref", "seed_from_relay", "seed_relay"]
+
+RELAY_STEP_FRACTION = 0.25
+"""The relay oscillates around x0 + this fraction of the step to ``x_ref``: near the rest
+position, so that its transient is short (the axis need not travel far at the relay's
+amplitude before the limit cycle starts), and far enough that the step switches it on.
+The seeding relay and the bench's relay methods (:mod:`.methods`) share it."""
 
 SEED_FRACTION = 0.8
 """The first run of the ZN search (in Kp) aims this fraction of the relay's Ku: the
@@ -94,13 +100,17 @@ def seed_from_relay(Ku: float, omega: float, phi: float, k: float | None) -> See
     return Seed(Ku, omega, *(point if point is not None else (None, None)))
 
 
+def relay_x_ref(session: Session, st: TuningSettings) -> float:
+    """Where the relay oscillates: a quarter of the way from the rest position to x_ref."""
+    x0 = session.setup.x0
+    return x0 + RELAY_STEP_FRACTION * (st.x_ref - x0)
+
+
 def seed_relay(session: Session, st: TuningSettings, result: TuningResult) -> None:
     """The relay experiment at the start of the session, where ``st.relay`` is on and the
     input's range is known (its amplitude comes from it), into ``result.relay`` (the bench's
     relay methods share it) and ``result.relay_seed``; a relay that finds no limit cycle is
     noted, and the searches start as with ``relay = off``."""
-    from .methods import relay_x_ref  # the bench's relay, at the same reference
-
     if st.relay == "off" or session.setup.u_range is None:
         return
     try:

@@ -213,15 +213,19 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
                     make: Callable[[float], Controller], x_ref: float, label: str,
                     name: str, unit: str, first_omega: float | None,
                     too_high: str | None = None, drive_limits: bool = False,
-                    sampled: SampledOnly | None = None,
-                    backoff: float = 2.0) -> Ultimate:
+                    sampled: SampledOnly | None = None, backoff: float = 2.0,
+                    blind: tuple[float, float | None] | None = None) -> Ultimate:
     """Raise a parameter by ``factor`` from ``start`` until the run stops decaying, then
     refine to ``st.refine`` where the fitted growth per cycle crosses 1.
 
     ``make`` builds the controller for a value; larger values are less stable.
     ``too_high`` is the remedy named where the first runs do not decay even after backing
     off (default: a lower --kp0). ``backoff`` divides the value where a first run does not
-    decay (a seeded start, near the point, backs off less than a blind one).
+    decay (a seeded start, near the point, backs off less than a blind one). ``blind``, with
+    a seeded ``start``: the search's own start and the frequency it expects there. Where the
+    seeded start backed off once still does not decay, the seed was not near the point (a
+    relay that oscillated at a resonance the loop does not reach): the search goes on from
+    ``blind``, backing off by half from there ``st.backoffs`` times as from any start.
 
     A reading the drive shaped (``saturated`` by its envelope; where ``drive_limits``, also a
     limit cycle beyond the drive's range or a windup swing) is not the ultimate point: it is
@@ -301,11 +305,26 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             omega = max(r.omega_osc, omega or 0.0)
         return run
 
+    def limited() -> bool:
+        # The search met the drive's limit cycle, unless a reading on half the step showed
+        # the loop linear there: then a growth near 1 is the linear loop's own.
+        return bool(halvings) and not linear
+
     value = start
     backed_off = 0
+    allowed = st.backoffs  # the back-offs still allowed, counted from the blind start
     run = trial(value, f"{label}", st.coarse_periods)
     while not run.response.decays:
-        if backed_off >= st.backoffs:
+        if blind is not None and backed_off >= 1 and blind[0] < value:
+            session.note(f"{label}: the relay's seed lies past the ultimate point (the run at "
+                         f"{name} = {value:.4g} {unit} does not decay either): the search "
+                         f"starts from {blind[0]:.4g} {unit}, as without it", WARNING)
+            (value, omega), backoff, blind = blind, 2.0, None
+            backed_off += 1
+            allowed = backed_off + st.backoffs
+            run = trial(value, f"{label}", st.coarse_periods)
+            continue
+        if backed_off >= allowed:
             not_a_number(label, name, value, unit, [r for _, r in runs])
             hint = too_high or ("the loop gain is too high for this plant; give a lower "
                                 "--kp0 (or --kp0 auto)")
@@ -321,7 +340,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     hi: tuple[float, Run] | None = None
     analysis = session.analysis
     while True:
-        aim, done = _next_value(runs, lo, hi, st, factor, analysis, bool(halvings))
+        aim, done = _next_value(runs, lo, hi, st, factor, analysis, limited())
         if done:
             break
         if len(runs) >= st.max_runs:
@@ -333,7 +352,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             raise CannotFinish(f"{label}: refinement took more than {st.max_runs} runs")
         run = trial(aim, label if hi is None else f"{label} (refine)",
                     st.coarse_periods if hi is None else None)
-        if not unstable(run, analysis, runs, aim, bool(halvings)):
+        if not unstable(run, analysis, runs, aim, limited()):
             if run.response.verdict == "permanent" and hi is None:
                 session.note(f"{label}: {name} = {aim:.4g} {unit} oscillates permanently but "
                              f"still decays slowly (growth {run.response.growth:.3f}); one step "
@@ -353,7 +372,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             # tells: a limit cycle stays at 1, a linear loop grows clearly; and the
             # refinement then reads every run between by the same light.
             further = trial(aim * factor, label, st.coarse_periods)
-            if not unstable(run, analysis, runs, aim, bool(halvings)):
+            if not unstable(run, analysis, runs, aim, limited()):
                 lo, hi = (aim, run), (aim * factor, further)
         if first:
             session.note(f"{label}: first non-decaying run at {name} = {hi[0]:.4g} {unit} "
@@ -364,7 +383,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
                      f"the run at "
                      f"{name} = {lo[0]:.4g} {unit}, by the growth of the runs below it")
     top = hi[0] if hi is not None else lo[0] * (1 + st.refine)
-    value, omega_bar = _crossing(runs, lo[0], top, analysis, bool(halvings))
+    value, omega_bar = _crossing(runs, lo[0], top, analysis, limited())
     if sampled is not None:
         # The fastest oscillation at or past the point: where only the sampling makes the
         # loop oscillate, it is near the Nyquist rate, beyond what the analysis reads.
