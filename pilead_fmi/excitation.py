@@ -74,6 +74,10 @@ class RobustnessSettings:
         steps over it: a gain margin 3.7 dB off); the band between its neighbours is measured
         again in a second run, every harmonic of a period whose harmonics lie
         ``refine_spacing`` of the peak apart, over ``refine_periods`` periods.
+    refine_sigmas : the peak's excess over ``refine_ratio`` x its neighbours' mean must
+        exceed this many standard deviations of that excess (the points' noise and
+        distortion): at an SNR of 20 a point of a smooth |L| stands 10 % above its
+        neighbours' mean one time in a few dozen, and the second run then finds no peak.
     distortion_note : a median nonlinear distortion above this fraction of |S| between half
         the crossover and twice the phase crossing is reported: the margins are then those of
         the plant's best linear approximation at this excitation, and change with its
@@ -103,6 +107,7 @@ class RobustnessSettings:
     refine_ratio: float = 1.1
     refine_spacing: float = 0.01
     refine_periods: int = 3
+    refine_sigmas: float = 2.0
 
     def __post_init__(self) -> None:
         if self.periods < 2:

@@ -447,13 +447,14 @@ def sharp_peaks(response: FrequencyResponse, settings: RobustnessSettings
                 ) -> list[tuple[float, float]]:
     """Bands around the sharp peaks of |L| that the grid may step over: a used point whose
     |L| exceeds both its used neighbours', and their mean by more than ``refine_ratio`` (a
-    lightly damped resonance: a loop without one has |L| falling all the way up), spans
-    from the neighbour below to the neighbour above.
+    lightly damped resonance: a loop without one has |L| falling all the way up) and by
+    more than ``refine_sigmas`` standard deviations of that excess (noise is no peak),
+    spans from the neighbour below to the neighbour above.
 
     Parameters
     ----------
     response : the coarse run's frequency response.
-    settings : ``refine_ratio``.
+    settings : ``refine_ratio``, ``refine_sigmas``.
 
     Returns
     -------
@@ -463,9 +464,14 @@ def sharp_peaks(response: FrequencyResponse, settings: RobustnessSettings
     w = response.omega[u]
     bands: list[tuple[float, float]] = []
     mag = np.abs(response.L[u])
+    # |dL| = |dS| / |S|^2: the standard deviation of |L| at each point
+    sd = response.sd[u] / np.abs(response.S[u]) ** 2
+    half = 0.5 * settings.refine_ratio
     for k in range(1, len(u) - 1):
-        if mag[k] > mag[k - 1] and mag[k] > mag[k + 1] and \
-                mag[k] > settings.refine_ratio * 0.5 * (mag[k - 1] + mag[k + 1]):
+        excess = mag[k] - half * (mag[k - 1] + mag[k + 1])
+        spread = math.sqrt(sd[k] ** 2 + half ** 2 * (sd[k - 1] ** 2 + sd[k + 1] ** 2))
+        if mag[k] > mag[k - 1] and mag[k] > mag[k + 1] and excess > 0 and \
+                excess > settings.refine_sigmas * spread:
             bands.append((float(w[k - 1]), float(w[k + 1])))
     merged: list[tuple[float, float]] = []
     for lo, hi in sorted(bands):

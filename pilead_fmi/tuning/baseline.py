@@ -3,10 +3,12 @@ of the controllers."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Sequence
 
 from ..control import Controller
-from ..loop import Pulse
+from ..loop import Experiment, Pulse
 from ..session import Run, Session
 from .results import Ultimate
 from .runs import PRESS, SETTLE_2, gain_unit, run_once
@@ -72,18 +74,18 @@ def _sampled_kp(unit: str) -> SampledOnly:
 
 
 def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Controller | None,
-            pid: Controller | None) -> list[tuple[str, Run]]:
+            pid: Controller | None, done: Sequence[Run] = ()) -> list[tuple[str, Run]]:
     """Section 4: PI against PI-Lead at each step (Fig. 8) and under the disturbance (Fig. 9),
     PI-Lead against ZN-PID (Fig. 10); the PI alone where no PI-Lead is to be run (its guard
-    found none that keeps the bounds)."""
+    found none that keeps the bounds). A step run already in ``done`` (the PI's step that
+    its robustness was designed from: the same experiment) is taken, not run again."""
     out: list[tuple[str, Run]] = []
     pair = [(n, c) for n, c in (("PI", pi), ("PI-Lead", pi_lead)) if c is not None]
     session.note("comparison: PI against PI-Lead, then ZN-PID" if pi_lead is not None else
                  "comparison: the PI (no PI-Lead to run), then ZN-PID")
     for x in st.compare_steps:
         for name, c in pair:
-            out.append((name, run_once(session, c, x, st.step_duration, "comparison",
-                                       stop=SETTLE_2)))
+            out.append((name, _step(session, st, c, x, done)))
     setup = session.setup
     force = st.disturbance_force
     if force is None and setup.weight is not None:
@@ -112,6 +114,22 @@ def compare(session: Session, st: TuningSettings, pi: Controller, pi_lead: Contr
         out.append(("PID", run_once(session, pid, st.compare_x_ref, st.step_duration,
                                     "comparison", stop=SETTLE_2)))
     return out
+
+
+def _step(session: Session, st: TuningSettings, c: Controller, x_ref: float,
+          done: Sequence[Run]) -> Run:
+    """The comparison's step of ``c`` to ``x_ref``: a run of ``done`` that is that very
+    experiment (but for its label), else a new run."""
+    setup = session.setup
+    want = Experiment(c, x_ref, st.step_duration, x0=setup.x0, u_ff=setup.u_ff,
+                      step="comparison", stop=SETTLE_2)
+    same = next((r for r in done if dataclasses.replace(r.experiment, step="comparison")
+                 == want), None)
+    if same is not None:
+        session.note(f"comparison: the step of run {same.index} ({same.experiment.step}) is "
+                     "this one: taken, not run again")
+        return same
+    return run_once(session, c, x_ref, st.step_duration, "comparison", stop=SETTLE_2)
 
 
 PRESS_MARGIN = 0.2

@@ -259,7 +259,8 @@ def _bench(session: Session, st: TuningSettings, result: TuningResult) -> None:
 
 def _compare_what_is_there(session: Session, st: TuningSettings, result: TuningResult) -> None:
     if result.pi is not None:
-        result.evaluation = compare(session, st, result.pi, result.pi_lead, result.pid)
+        done = [r.step for r in result.robustness.values()]  # the PI's, measured before
+        result.evaluation = compare(session, st, result.pi, result.pi_lead, result.pid, done)
         return
     if "pilead" in result.parts:  # it ran (tune) and did not finish
         session.note("comparison: the ZN-PID alone (the PI-Lead steps did not finish)", WARNING)
