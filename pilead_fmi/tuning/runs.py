@@ -74,7 +74,7 @@ def run_lengthened(session: Session, st: TuningSettings, controller: Controller,
         run = session.run(exp)
         r = run.response
         why = None
-        if r.needs_longer:
+        if r.needs_longer and not _far_from_one(r, session, stop):
             why = "ended while still oscillating"
         elif r.note and not lengthened_for_frequency and r.verdict != "aborted":
             why, lengthened_for_frequency = "read two frequencies", True
@@ -86,6 +86,17 @@ def run_lengthened(session: Session, st: TuningSettings, controller: Controller,
             return run
         duration = min(2 * duration, st.max_duration)
         session.note(f"run {run.index} {why}: repeating it for {duration:g} s")
+
+
+def _far_from_one(r, session: Session, stop: Stop | None) -> bool:
+    """A run of the searches whose growth per cycle, fitted on ``min_fit_cycles`` cycles,
+    lies outside the permanent band squared: which side of growth 1 it lies on, and
+    roughly how far, is all the search takes from it (the runs near growth 1 are read on
+    their own, longer runs); a run twice as long would tell no more."""
+    if stop is None or stop.kind != "oscillation" or r.growth is None or r.growth <= 0:
+        return False
+    lo, hi = session.analysis.permanent_band
+    return r.cycles >= session.analysis.min_fit_cycles and not lo ** 2 <= r.growth <= hi ** 2
 
 
 def gain_unit(session: Session) -> str:

@@ -44,11 +44,15 @@ def unstable(run: Run, analysis: AnalysisSettings,
     where u shows nothing of it (a drive that clips inside its declared range).
     """
     r = run.response
+    # A windup swing (no limit cycle) whose oscillation dies out is not past the point,
+    # though a run ended once its growth was known has not yet settled.
+    dying = r.verdict == "saturated" and not r.limit_cycle and r.growth is not None and \
+        r.growth < analysis.permanent_band[0]
     if r.verdict in ("diverging", "aborted") or (r.verdict == "saturated"
-                                                 and not r.settled_saturated):
+                                                 and not r.settled_saturated and not dying):
         # saturated: where the search could not make the reading linear on a smaller step
         # (ultimate_search), the drive's limit cycle is taken as past the point; a windup
-        # swing the step settled from is not.
+        # swing the step settled from (or dies out) is not.
         return True
     if r.verdict != "permanent" or r.growth is None:
         return False
@@ -182,6 +186,10 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
     near = st.refine / NEAR_FRACTION
     if hi is None:
         guess = _secant(below[-2], below[-1]) if len(below) >= 2 else None
+        if guess is not None and guess <= lo[0] and below[-1][0] < lo[0]:
+            # The secant of runs below lo puts the crossing where lo's run decayed (whose
+            # own growth it could not use: a windup swing): it says nothing; a factor step.
+            return lo[0] * factor, False
         if guess is None:
             # A run with no turning point at all says the point lies far: two steps at once.
             quiet = lo[1].response.cycles == 0 and lo[1].response.verdict == "none"
