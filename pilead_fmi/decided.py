@@ -35,6 +35,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from .analysis import AnalysisSettings, Response, analyze
 from .errors import InputError
 
@@ -48,6 +50,10 @@ RISE_WAIT = 5.0
 """A run with no turning point is decided no sooner than this many of its rise times after
 its step (a first peak comes within a few), where it does not settle in its band (friction
 stops a P loop short of it)."""
+
+REST_DRIFT = 0.001
+"""A step stopped short of its band is at rest when its output moved less than this
+fraction of the step between the two halves of its last hold (friction's stick)."""
 
 QUIET_HALF_PERIODS = 2.0
 """An oscillation has died out only when no turning point came for at least this many of
@@ -80,6 +86,8 @@ class Stop:
     quiet : ``"oscillation"``: an oscillation of too few cycles for a fit has died out when
         no new turning point came for this long, s (a few of its expected periods), and
         for ``QUIET_HALF_PERIODS`` of its own half periods.
+    rest : ``"settle"``: a step that stopped short of its band and no longer moves is
+        decided too (:meth:`Decider._at_rest`; the loop gain's P steps on friction).
     discard, min_periods, mode : ``"multisine"``: the periods left out as the transient,
         the fewest averaged before the first look, and the robustness design's name
         (:data:`pilead_fmi.robustness.MODES`).
@@ -100,6 +108,7 @@ class Stop:
     discard: int = 0
     min_periods: int = 3
     mode: str = "full"
+    rest: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -166,8 +175,10 @@ class Decider:
                 else r.settling_time_5
             # the overshoot as before (to a hundredth of a point: the low-pass of a longer
             # run moves it by 1e-11, which must not decide)
-            return _held(settled, t_end, self.stop) and r.cycles == before.cycles and \
+            agrees = r.cycles == before.cycles and \
                 abs(r.overshoot - before.overshoot) <= OVERSHOOT_AGREES
+            return agrees and (_held(settled, t_end, self.stop) or (
+                settled is None and self.stop.rest and self._at_rest(trace, r, t_end)))
         # press: recovered after the release, and held there
         d = r.disturbance or {}
         p = trace.experiment.disturbance
@@ -199,6 +210,23 @@ class Decider:
             return _held(r.settling_time_5, t_end, self.stop) or quiet and \
                 r.rise_time is not None and t_end >= RISE_WAIT * r.rise_time
         return quiet
+
+    def _at_rest(self, trace: Any, r: Response, t_end: float) -> bool:
+        """A step that stopped short of its band (friction holds a P loop there) and has not
+        moved since: over the last max(hold, hold_ratio x t_end) s the means of the two
+        halves of the output agree within ``REST_DRIFT`` of the step, no sooner than
+        ``RISE_WAIT`` rise times after the step and with no oscillation."""
+        if r.cycles or r.rise_time is None or t_end < RISE_WAIT * r.rise_time:
+            return False
+        window = max(self.stop.hold, self.stop.hold_ratio * t_end)
+        if window >= t_end:
+            return False
+        n = int(round(window / trace.dt))
+        y = np.asarray(trace.y_measured[trace.n - n:trace.n], dtype=float)
+        step = abs(trace.experiment.x_ref - trace.experiment.x0)
+        half = len(y) // 2
+        return bool(step > 0 and half and abs(y[half:].mean() - y[:half].mean())
+                    <= REST_DRIFT * step)
 
     def _half_period(self, r: Response) -> float:
         """The run's own half period so far, s: the mean time between its turning points,

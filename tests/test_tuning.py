@@ -320,5 +320,8 @@ def test_loop_gain_found_on_the_actuator(tmp_path):
                    plots=False, progress=False)
     r = out.result
     assert r["kp_bar_source"] == "found" and within(r["Kp_bar"], 300, 0.20)
-    assert len(r["k_search"]) >= 3 and r["k_search"][0]["Kp"] < r["Kp_bar"]
+    # k is interpolated between P steps on either side of it (wherever the search started:
+    # the relay's Ku / 3 on this plant, above k)
+    kps = [row["Kp"] for row in r["k_search"]]
+    assert len(kps) >= 2 and min(kps) < r["Kp_bar"] < max(kps)
     assert [row for row in comparison(r) if "outside" in row[3]] == []

@@ -9,7 +9,7 @@ from ..control import Controller
 from ..errors import CannotFinish, InputError
 from ..session import PlantSetup, Run, Session
 from .results import LoopGain
-from .runs import SETTLE, gain_unit, not_a_number, run_lengthened
+from .runs import SETTLE_REST, gain_unit, not_a_number, run_lengthened
 from .settings import WARNING, TuningSettings
 
 
@@ -53,9 +53,12 @@ def loop_gain(session: Session, st: TuningSettings, ku: float | None = None) -> 
     span = setup.u_range[1] - setup.u_range[0]
     step = abs(st.x_ref - setup.x0)
     k = st.k_start * span / step
-    if ku is not None and k > ku / st.k_ultimate_ratio:
+    if ku is not None:
+        # The relay says where the P loop's ultimate gain lies: k starts at the gain margin
+        # the search would end at from there, not far below it (a P step at a low gain on
+        # friction creeps for seconds before it comes to rest).
         k = ku / st.k_ultimate_ratio
-        session.note(f"loop gain k: the relay's Ku = {ku:.4g} {gain_unit(session)} bounds the "
+        session.note(f"loop gain k: the relay's Ku = {ku:.4g} {gain_unit(session)} places the "
                      f"search: it starts at Ku / {st.k_ultimate_ratio:g}")
     session.note(f"loop gain k (Section 2): P control from k = {k:.4g} (the step error asks for "
                  f"{100 * st.k_start:g} % of the input's range) until the overshoot is "
@@ -113,7 +116,7 @@ def _search(session: Session, st: TuningSettings, k: float, x_ref: float,
                                    f"in {len(runs)} runs (last k = {k:.4g} {unit}); give "
                                    "--kp0 K")
             run = run_lengthened(session, st, Controller.p(k), x_ref, st.step_duration,
-                                 "loop gain", settle=True, stop=SETTLE)
+                                 "loop gain", settle=True, stop=SETTLE_REST)
             runs.append(run)
             _not_a_number_yet(st, runs, k, unit)
             if not _saturated(run, st) or halvings >= st.k_step_halvings:
@@ -201,10 +204,10 @@ def _nonlinear(session: Session, st: TuningSettings, found: LoopGain,
     if full is None:
         full = run_lengthened(session, st, Controller.p(found.value), found.x_ref,
                               st.step_duration, "loop gain (linearity)", settle=True,
-                              stop=SETTLE)
+                              stop=SETTLE_REST)
         runs.append(full)
     half = run_lengthened(session, st, Controller.p(found.value), halved(setup.x0, found.x_ref),
-                          st.step_duration, "loop gain (linearity)", settle=True, stop=SETTLE)
+                          st.step_duration, "loop gain (linearity)", settle=True, stop=SETTLE_REST)
     runs.append(half)
     t_full, t_half = full.response.rise_time, half.response.rise_time
     if not (t_full and t_half) or not half.response.decays:

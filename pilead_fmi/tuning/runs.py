@@ -51,6 +51,10 @@ def oscillation_stop(omega: float | None) -> Stop:
 SETTLE = Stop("settle", band=0.05)
 """A step run of the searches (the loop gain k, step 2): settled in the 5 % band, held."""
 
+SETTLE_REST = Stop("settle", band=0.05, rest=True)
+"""A P step of the loop gain k's search: settled in the 5 % band, or at rest short of it
+(friction stops a P loop there, and its overshoot is read past where it stopped)."""
+
 SETTLE_2 = Stop("settle", band=0.02)
 """A step run of the comparison: settled in the 2 % band (its settling time is reported)."""
 
@@ -80,7 +84,8 @@ def run_lengthened(session: Session, st: TuningSettings, controller: Controller,
             why, lengthened_for_frequency = "read two frequencies", True
             if run.trace.decided:
                 stop = None
-        elif settle and r.decays and r.settling_time_5 is None and r.verdict != "hunting":
+        elif settle and r.decays and r.settling_time_5 is None and r.verdict != "hunting" \
+                and not run.trace.decided:  # decided at rest short of the band: friction
             why = "ended before its step response settled"
         if why is None or duration >= st.max_duration:
             return run
