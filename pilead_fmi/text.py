@@ -103,7 +103,8 @@ def _ti_text(data: dict[str, Any], U: str, Y: str) -> list[str]:
     """Table 1: step 1, the integrator time (eq. 3.2)."""
     if "ti_search" not in data:
         return []
-    rows = [(r["omega_pi"], r["omega_osc"] if r["verdict"] != "none" else None,
+    # An aborted run (ended once decided) read no oscillation either: '-', not 0.
+    rows = [(r["omega_pi"], r["omega_osc"] if r["verdict"] != "none" and r["omega_osc"] else None,
              r["verdict"], r["growth"]) for r in data["ti_search"]]
     return [table(("omega_pi [rad/s]", "omega_osc [rad/s]", "verdict", "growth/cycle"),
                   rows, "Table 1: step 1, integrator time (Kp = Kp_bar; '-': no "
