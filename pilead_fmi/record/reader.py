@@ -437,6 +437,21 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
 
 
 def _session_log(scan: _Scan, truncated: bool) -> SessionLog:
+    fields, payload_names = _payload_fields(scan)
+    stored = [fields.get(n, n) for n in payload_names]
+    if any(isinstance(m.get("derived"), list) and m["derived"] for m in scan.committed):
+        stored += [c for c in CHANNELS if c not in stored]  # rebuilt from the experiment
+    experiments = [_recorded(scan, msg, fields, payload_names) for msg in scan.committed]
+    levels = {v: k for k, v in LOG_LEVELS.items()}
+    notes = [(levels.get(m.get("level"), logging.NOTSET), str(m.get("message", "")))
+             for m in scan.logs if isinstance(m, dict)]
+    return SessionLog(scan.path, scan.metadata, experiments, notes, _attached_result(scan),
+                      truncated, _ordered(stored))
+
+
+def _payload_fields(scan: _Scan) -> tuple[dict[str, str], list[str]]:
+    """The payload's column names (the tick channel's first) and the trace channel each
+    stands for, from the channels' ``fields`` metadata."""
     fields: dict[str, str] = {}
     payload_names: list[str] = []
     for cid in sorted(scan.payloads, key=lambda c: c != scan.tick_channel):
@@ -448,55 +463,54 @@ def _session_log(scan: _Scan, truncated: bool) -> SessionLog:
             if n not in INDEX_FIELDS and n not in payload_names:
                 payload_names.append(n)
                 fields.setdefault(n, mapping.get(n, n) if isinstance(mapping, dict) else n)
-    stored = [fields.get(n, n) for n in payload_names]
-    if any(isinstance(m.get("derived"), list) and m["derived"] for m in scan.committed):
-        stored += [c for c in CHANNELS if c not in stored]  # rebuilt from the experiment
-    channel_names = _ordered(stored)
-    experiments = []
-    for msg in scan.committed:
-        index = msg["index"]
-        exp = None
-        if isinstance(msg.get("experiment"), dict):
-            try:
-                exp = Experiment.from_json(msg["experiment"])
-            except (InputError, KeyError, TypeError):
-                exp = None
-        trace = None
-        cols = scan.traces.get(index)
-        if cols is not None:
-            dt = float(msg.get("dt") or DT)
-            ch = {fields.get(n, n): cols[n] for n in payload_names if n in cols}
-            rebuilt = msg.get("derived")
-            if isinstance(rebuilt, list) and rebuilt and exp is not None and \
-                    "y_measured" in ch:
-                # What the recorder left out because it follows from the experiment: the
-                # loop's own function makes it again, bit for bit (checked when written).
-                with np.errstate(invalid="ignore"):  # a NaN or inf y makes a NaN e, as live
-                    want = derived(exp, dt, ch["y_measured"])
-                ch.update({c: want[c] for c in rebuilt if c in want and len(want[c]) ==
-                           len(cols["tick"])})
-            ch = {c: ch[c] for c in _ordered(list(ch))}
-            ch = _complete_channels(ch, cols["tick"], dt)
-            trace = Trace(experiment=exp if exp is not None else _placeholder(ch), dt=dt,
-                          channels=ch, aborted=msg.get("aborted"), index=index,
-                          seed=msg.get("seed"), extras=tuple(msg.get("extras") or ()),
-                          decided=bool(msg.get("decided")))
-        ticks = msg.get("ticks")
-        experiments.append(RecordedExperiment(
-            index=index, experiment=exp, seed=msg.get("seed"), response=msg.get("response"),
-            aborted=msg.get("aborted"), ticks=int(ticks) if isinstance(ticks, int) else
-            (trace.n if trace is not None else 0), trace=trace, message=msg))
-    levels = {v: k for k, v in LOG_LEVELS.items()}
-    notes = [(levels.get(m.get("level"), logging.NOTSET), str(m.get("message", "")))
-             for m in scan.logs if isinstance(m, dict)]
-    result = None
-    if RESULT_ATTACHMENT in scan.attachments:
+    return fields, payload_names
+
+
+def _recorded(scan: _Scan, msg: dict[str, Any], fields: dict[str, str],
+              payload_names: list[str]) -> RecordedExperiment:
+    """One committed experiment: its specification, and its trace where ticks were stored."""
+    index = msg["index"]
+    exp = None
+    if isinstance(msg.get("experiment"), dict):
         try:
-            result = json.loads(scan.attachments[RESULT_ATTACHMENT])
-        except json.JSONDecodeError:
-            result = None
-    return SessionLog(scan.path, scan.metadata, experiments, notes, result, truncated,
-                      channel_names)
+            exp = Experiment.from_json(msg["experiment"])
+        except (InputError, KeyError, TypeError):
+            exp = None
+    cols = scan.traces.get(index)
+    trace = None if cols is None else _trace(msg, exp, cols, fields, payload_names)
+    ticks = msg.get("ticks")
+    return RecordedExperiment(
+        index=index, experiment=exp, seed=msg.get("seed"), response=msg.get("response"),
+        aborted=msg.get("aborted"), ticks=int(ticks) if isinstance(ticks, int) else
+        (trace.n if trace is not None else 0), trace=trace, message=msg)
+
+
+def _trace(msg: dict[str, Any], exp: Experiment | None, cols: dict[str, np.ndarray],
+           fields: dict[str, str], payload_names: list[str]) -> Trace:
+    dt = float(msg.get("dt") or DT)
+    ch = {fields.get(n, n): cols[n] for n in payload_names if n in cols}
+    rebuilt = msg.get("derived")
+    if isinstance(rebuilt, list) and rebuilt and exp is not None and "y_measured" in ch:
+        # What the recorder left out because it follows from the experiment: the loop's own
+        # function makes it again, bit for bit (checked when written).
+        with np.errstate(invalid="ignore"):  # a NaN or inf y makes a NaN e, as live
+            want = derived(exp, dt, ch["y_measured"])
+        ch.update({c: want[c] for c in rebuilt if c in want and len(want[c]) ==
+                   len(cols["tick"])})
+    ch = {c: ch[c] for c in _ordered(list(ch))}
+    ch = _complete_channels(ch, cols["tick"], dt)
+    return Trace(experiment=exp if exp is not None else _placeholder(ch), dt=dt, channels=ch,
+                 aborted=msg.get("aborted"), index=msg["index"], seed=msg.get("seed"),
+                 extras=tuple(msg.get("extras") or ()), decided=bool(msg.get("decided")))
+
+
+def _attached_result(scan: _Scan) -> dict[str, Any] | None:
+    if RESULT_ATTACHMENT not in scan.attachments:
+        return None
+    try:
+        return json.loads(scan.attachments[RESULT_ATTACHMENT])
+    except json.JSONDecodeError:
+        return None
 
 
 def _ordered(names: list[str]) -> tuple[str, ...]:

@@ -386,12 +386,23 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             session.note(f"{label}: first non-decaying run at {name} = {hi[0]:.4g} {unit} "
                          f"({hi[1].response.verdict}); refining between {lo[0]:.4g} and "
                          f"{hi[0]:.4g}")
+    return _concluded(session, st, runs, lo, hi, limited(), sampled, backed_off, label, name,
+                      unit)
+
+
+def _concluded(session: Session, st: TuningSettings, runs: list[tuple[float, Run]],
+               lo: tuple[float, Run], hi: tuple[float, Run] | None, limited: bool,
+               sampled: SampledOnly | None, backed_off: int, label: str, name: str,
+               unit: str) -> Ultimate:
+    """The ultimate point read from the bracket [lo, hi] of a finished search, or why there
+    is none to read."""
+    analysis = session.analysis
     if hi is None:
         session.note(f"{label}: growth 1 lies within {100 * st.refine / NEAR_FRACTION:.2g} % of "
                      f"the run at "
                      f"{name} = {lo[0]:.4g} {unit}, by the growth of the runs below it")
     top = hi[0] if hi is not None else lo[0] * (1 + st.refine)
-    value, omega_bar = _crossing(runs, lo[0], top, analysis, limited())
+    value, omega_bar = _crossing(runs, lo[0], top, analysis, limited)
     if sampled is not None:
         # The fastest oscillation at or past the point: where only the sampling makes the
         # loop oscillate, it is near the Nyquist rate, beyond what the analysis reads.
