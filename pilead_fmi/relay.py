@@ -214,6 +214,9 @@ def relay_experiment(session: Session, x_ref: float,
                                   step=f"{label} (noise)"))
     runs.append(rest)
     sigma = noise_sigma(rest.trace.y_measured) if rest.trace.n else 0.0
+    if rest.trace.aborted or not math.isfinite(sigma):  # a NaN output: no h to set
+        raise CannotFinish(f"{label}: the run at rest, {rest.index}, reads no sensor noise "
+                           f"({rest.trace.aborted or 'its output is not finite'})")
     h = settings.hysteresis_sigmas * sigma
     unit = setup.units.get("output", "m")
     session.note(f"{label}: sensor noise sigma = {sigma:.3g} {unit}: hysteresis h = {h:.3g} "
