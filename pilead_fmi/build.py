@@ -408,3 +408,26 @@ def fmu_or_builtin(name: str) -> str:
     if name in MODELS and not os.path.exists(name):
         return str(build_fmu(name, 2).path)
     return name
+
+
+def shared_library(folder_name: str, stem: str, source: str, what: str,
+                   opt: str = "-O2") -> Path:
+    """A small C ``source`` of the package's own (the exit guard, the FMU log callback)
+    compiled once per source into the cache as a shared library; InputError naming ``what``
+    where it does not compile."""
+    folder = cache_root() / folder_name
+    path = folder / f"{stem}-{digest((), source)[:16]}.so"
+    if path.is_file():
+        return path
+    with locked(folder / ".lock"):
+        if not path.is_file():
+            with tempfile.TemporaryDirectory(dir=folder) as tmp:
+                src = Path(tmp) / f"{stem}.c"
+                src.write_text(source)
+                out = Path(tmp) / path.name
+                done = subprocess.run([*compiler(), "-shared", "-fPIC", opt, "-o", str(out),
+                                       str(src)], capture_output=True, text=True)
+                if done.returncode != 0:
+                    raise InputError(f"{what} did not compile: {done.stderr.strip()[:200]}")
+                os.replace(out, path)
+    return path

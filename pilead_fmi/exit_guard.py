@@ -15,13 +15,8 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import logging
-import os
-import subprocess
-import tempfile
 from collections.abc import Iterator
-from pathlib import Path
 
-from .cache import cache_root, digest, locked
 from .errors import CANNOT_FINISH, InputError
 
 __all__ = ["guarding"]
@@ -64,24 +59,9 @@ def _library() -> ctypes.CDLL:
     """The guard's shared library, compiled once per source into the cache."""
     if _LIB:
         return _LIB[0]
-    from .build import compiler
+    from .build import shared_library
 
-    folder = cache_root() / "guard"
-    path = folder / f"exit_guard-{digest((), SOURCE)[:16]}.so"
-    if not path.is_file():
-        with locked(folder / ".lock"):
-            if not path.is_file():
-                with tempfile.TemporaryDirectory(dir=folder) as tmp:
-                    src = Path(tmp) / "guard.c"
-                    src.write_text(SOURCE)
-                    out = Path(tmp) / path.name
-                    done = subprocess.run([*compiler(), "-shared", "-fPIC", "-O1", "-o",
-                                           str(out), str(src)], capture_output=True,
-                                          text=True)
-                    if done.returncode != 0:
-                        raise InputError(f"the exit guard did not compile: "
-                                         f"{done.stderr.strip()[:200]}")
-                    os.replace(out, path)
+    path = shared_library("guard", "exit_guard", SOURCE, "the exit guard", opt="-O1")
     lib = ctypes.CDLL(str(path))
     lib.pilead_guard_arm.argtypes = [ctypes.c_char_p]
     lib.pilead_guard_arm.restype = ctypes.c_int

@@ -15,12 +15,8 @@ from __future__ import annotations
 
 import ctypes
 import logging
-import os
-import subprocess
-import tempfile
 from pathlib import Path
 
-from .cache import cache_root, digest, locked
 from .errors import InputError
 
 __all__ = ["KEEP", "NativeLog", "native_log"]
@@ -113,25 +109,9 @@ def _library() -> ctypes.CDLL | None:
 
 
 def _compiled() -> Path:
-    from .build import compiler
+    from .build import shared_library
 
-    folder = cache_root() / "fmu-log"
-    path = folder / f"fmu_log-{digest((), SOURCE)[:16]}.so"
-    if path.is_file():
-        return path
-    with locked(folder / ".lock"):
-        if not path.is_file():
-            with tempfile.TemporaryDirectory(dir=folder) as tmp:
-                src = Path(tmp) / "fmu_log.c"
-                src.write_text(SOURCE)
-                out = Path(tmp) / path.name
-                done = subprocess.run([*compiler(), "-shared", "-fPIC", "-O2", "-o", str(out),
-                                       str(src)], capture_output=True, text=True)
-                if done.returncode != 0:
-                    raise InputError(f"the FMU log callback did not compile: "
-                                     f"{done.stderr.strip()[:200]}")
-                os.replace(out, path)
-    return path
+    return shared_library("fmu-log", "fmu_log", SOURCE, "the FMU log callback")
 
 
 class NativeLog:
