@@ -134,6 +134,14 @@ def export_vendor(module: str, name: str) -> Path:
     return fmu
 
 
+@pytest.fixture(scope="session")
+def format1_log(tmp_path_factory) -> Path:
+    """A session log of format 1 (every channel in /ticks), made once per test session."""
+    from logfiles import write_format1
+
+    return write_format1(tmp_path_factory.mktemp("format1") / "format1.mcap")
+
+
 SCHEMA = TESTS.parent / "docs" / "result.schema.json"
 
 

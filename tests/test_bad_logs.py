@@ -4,7 +4,6 @@ bound. The bad logs are made in the test from a real one, with the mcap library.
 
 from __future__ import annotations
 
-import json
 import os
 import struct
 import subprocess
@@ -13,13 +12,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
-from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
+from logfiles import rewrite
 
 from pilead_fmi.errors import InputError
-from pilead_fmi.record import parse_ros1_schema, read_session
+from pilead_fmi.record import read_session
 
 
 @pytest.fixture(scope="module")
@@ -57,46 +54,6 @@ def _servo_log(tmp_path_factory, level: str) -> Path:
     return path
 
 
-def rewrite(src: Path, dst: Path, *, metadata: Callable[[dict], dict] | None = None,
-            message: Callable[[dict], dict] | None = None,
-            tick: Callable[[Any], None] | None = None) -> Path:
-    """``src`` written again with its pilead-fmi metadata (decoded JSON values), its
-    /experiments messages and its /ticks and /derived (a numpy record, edited in place)
-    passed through the given edits; every chunk gets its valid CRC."""
-    with open(src, "rb") as f, open(dst, "wb") as g:
-        r = make_reader(f)
-        summary = r.get_summary()
-        w = Writer(g, compression=CompressionType.ZSTD)
-        w.start()
-        sids = {i: w.register_schema(s.name, s.encoding, s.data)
-                for i, s in summary.schemas.items()}
-        cids = {i: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id],
-                                      c.metadata) for i, c in summary.channels.items()}
-        for schema, channel, msg in r.iter_messages(log_time_order=False):
-            data = msg.data
-            if channel.topic == "/experiments" and message:
-                data = json.dumps(message(json.loads(data))).encode()
-            if channel.topic in ("/ticks", "/derived") and tick:
-                row = np.frombuffer(data, parse_ros1_schema(schema.data.decode())).copy()
-                tick(row[0])
-                data = row.tobytes()
-            w.add_message(cids[channel.id], msg.log_time, data, msg.publish_time)
-        for md in r.iter_metadata():
-            values = dict(md.metadata)
-            if metadata and md.name == "pilead-fmi":
-                keys = set(json.loads(values.get("json_keys", "[]")))
-                decoded = {k: json.loads(v) if k in keys else v for k, v in values.items()
-                           if k != "json_keys"}
-                decoded = metadata(decoded)
-                values = {k: v if isinstance(v, str) else json.dumps(v)
-                          for k, v in decoded.items()}
-                values["json_keys"] = json.dumps([k for k, v in decoded.items()
-                                                  if not isinstance(v, str)])
-            w.add_metadata(md.name, values)
-        for a in r.iter_attachments():
-            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-        w.finish()
-    return dst
 
 
 def replay(path: Path, *args: str) -> tuple[int, str]:
@@ -281,8 +238,6 @@ INCOHERENT = {  # id: (which experiment, the edit, the channel named in format 1
     "r-doubled": (2, _set(r=lambda r: r["r"] * 2, e=lambda r: r["r"] - r["y_measured"]),
                   "'s r at tick", "'s r at tick"),
 }
-FORMAT1 = Path(__file__).parent / "logs" / "format1.mcap"
-"""A log written by format 1 (every channel in /ticks; see tests/test_record.py)."""
 
 
 def _refused(bad: Path, experiment: int, needle: str) -> None:
@@ -303,12 +258,12 @@ def test_a_log_that_does_not_hold_together_is_refused(real_log, tmp_path, case):
 
 
 @pytest.mark.parametrize("case", list(INCOHERENT))
-def test_a_format_1_log_that_does_not_hold_together_is_refused(tmp_path, case):
+def test_a_format_1_log_that_does_not_hold_together_is_refused(tmp_path, case, format1_log):
     """The same edits of a format-1 log, whose ticks hold t, r, e and d too (it has two
     experiments: the edits of the third go to the second)."""
     experiment, edit, needle, _ = INCOHERENT[case]
     experiment = min(experiment, 1)
-    _refused(rewrite(FORMAT1, tmp_path / "bad.mcap", tick=_in(experiment, edit)), experiment,
+    _refused(rewrite(format1_log, tmp_path / "bad.mcap", tick=_in(experiment, edit)), experiment,
              needle)
 
 

@@ -13,6 +13,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from logfiles import format1_session
 from mcap.data_stream import ReadDataStream
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Chunk
@@ -634,28 +635,7 @@ def test_a_failing_disk_surfaces_as_cannot_finish(tmp_path, small):
 
 # -- what is stored: format 2 leaves out what follows from the experiment ---------------------
 
-FORMAT1 = Path(__file__).parent / "logs" / "format1.mcap"
 
-
-def _format1_session(path: Path, level: str = "full") -> list[Run]:
-    """The session of tests/logs/format1.mcap, written by the format-1 recorder (pilead-fmi
-    0.x at commit 8dcbb02, before format 2) with exactly these calls: two short runs on the
-    built-in actuator, the second with a disturbance pulse."""
-    runner, setup = open_plant()
-    meta = api.metadata(api.PlantSpec(), setup, TuningSettings(), "tune", level,
-                        "2026-01-01T00:00:00+00:00")
-    rec = SessionRecorder(path, level, meta)
-    s = Session(runner, setup, recorders=[rec])
-    x0, ff = setup.x0, setup.u_ff
-    s.note("format 1")
-    s.run(Experiment(Controller.pi(300, 0.05), 0.009, 0.06, x0=x0, u_ff=ff, step="a",
-                     step_time=0.01))
-    s.note("a warning", logging.WARNING)
-    s.run(Experiment(Controller.pi(300, 0.05), 0.009, 0.06, x0=x0, u_ff=ff, step="b",
-                     step_time=0.01, disturbance=Pulse(0.02, 0.01, 0.005, -1.0)))
-    runner.close()
-    rec.close({"completed": True})
-    return s.runs
 
 
 def _tick_topics(path: Path) -> dict[str, tuple[int, set[str]]]:
@@ -671,15 +651,15 @@ def _tick_topics(path: Path) -> dict[str, tuple[int, set[str]]]:
     return out
 
 
-def test_a_format_1_log_reads_as_the_same_runs_do_now(tmp_path, fmus, capsys):
+def test_a_format_1_log_reads_as_the_same_runs_do_now(tmp_path, fmus, capsys, format1_log):
     """A log of the previous format (every channel in every tick) still reads, bit for bit
     the traces the same runs give today, holds together and replays --against its FMU."""
     from pilead_fmi.record.coherence import check_coherent
 
-    old = read_session(FORMAT1)
+    old = read_session(format1_log)
     assert old.metadata["format_version"] == 1
-    assert _tick_topics(FORMAT1)[TICK_TOPIC][1] >= set(DERIVED)
-    runs = _format1_session(tmp_path / "now.mcap")
+    assert _tick_topics(format1_log)[TICK_TOPIC][1] >= set(DERIVED)
+    runs = format1_session(tmp_path / "now.mcap")
     now = read_session(tmp_path / "now.mcap")
     assert now.metadata["format_version"] == 2
     assert old.channels == now.channels == tuple(runs[0].trace.channels)
@@ -688,7 +668,7 @@ def test_a_format_1_log_reads_as_the_same_runs_do_now(tmp_path, fmus, capsys):
         same_trace(b.trace, run.trace)
         assert "derived" not in a.message and b.message["derived"] == list(LEFT_OUT)
     check_coherent(old)
-    code, _, err = run_cli(capsys, "replay", FORMAT1, "--against", fmus[("vcm_actuator", 2)],
+    code, _, err = run_cli(capsys, "replay", format1_log, "--against", fmus[("vcm_actuator", 2)],
                            "--json", tmp_path / "against.json")
     assert code == 0, err
     rows = json.loads((tmp_path / "against.json").read_text())["experiments"]
@@ -700,8 +680,8 @@ def test_only_what_cannot_be_derived_is_stored(tmp_path, small):
     nothing compressed, stay for Foxglove); a viewer log's hold them too; the traces read
     back are the same."""
     full, viewer = tmp_path / "full.mcap", tmp_path / "viewer.mcap"
-    runs = _format1_session(full)
-    _format1_session(viewer, "viewer")
+    runs = format1_session(full)
+    format1_session(viewer, "viewer")
     n = sum(r.trace.n for r in runs)
     topics = _tick_topics(full)
     assert set(topics) == {TICK_TOPIC} and topics[TICK_TOPIC][0] == n
