@@ -124,19 +124,30 @@ def dask_cluster(tmp_path_factory):
             log.close()
 
 
+MASSES = "params.m = [0.35, 0.49, 0.65, 0.8]"
+"""The example's mass axis; the one-slot and Dask runs take its heaviest mass alone."""
+
+
 @pytest.fixture(scope="module")
 def example_runs(small_example, dask_cluster, tmp_path_factory):
-    """The small example with --jobs 1, --jobs 2 and on the Dask cluster: {name: out dir}."""
+    """The small example with --jobs 2, and its two scenarios of the heaviest mass (whose
+    [[include]] adds a criterion) with --jobs 1 and on the Dask cluster: {name: out dir}.
+    A scenario's result is a function of the matrix and its seed alone, so two of the eight
+    show whether one slot, two slots and Dask agree; all eight would triple the cost."""
     base = tmp_path_factory.mktemp("runs")
     step_summary = base / "step_summary.md"
     step_summary.write_text("earlier step\n")
-    runs = {"jobs1": ("--jobs", "1"), "jobs2": ("--jobs", "2"),
-            "dask": ("--scheduler", dask_cluster)}
+    text = small_example.read_text()
+    assert MASSES in text, "the example's mass axis changed: update MASSES"
+    heaviest = base / "heaviest.toml"
+    heaviest.write_text(text.replace(MASSES, "params.m = [0.8]"))
+    runs = {"jobs2": (small_example, "--jobs", "2"), "jobs1": (heaviest, "--jobs", "1"),
+            "dask": (heaviest, "--scheduler", dask_cluster)}
     out = {}
-    for name, args in runs.items():
+    for name, (matrix_file, *args) in runs.items():
         folder = base / name
         extra = {"GITHUB_STEP_SUMMARY": str(step_summary)} if name == "jobs2" else {}
-        done = pilead("batch", str(small_example), *args, "--out", str(folder), "--log",
+        done = pilead("batch", str(matrix_file), *args, "--out", str(folder), "--log",
                       "summary", **extra)
         assert done.returncode == 0, done.stderr
         out[name] = folder
@@ -144,11 +155,18 @@ def example_runs(small_example, dask_cluster, tmp_path_factory):
     return out
 
 
-def _comparable(out: Path) -> tuple[list[dict], dict[str, dict]]:
-    """A batch's scenario summaries and result JSONs without what differs run to run."""
+ORDER_FIELDS = ("index", "folder", "result_json", "log_file", "stderr_log")
+"""Fields of a scenario summary that follow from its place in the matrix (the heaviest mass
+alone is scenario 0 there, 6 in the whole example)."""
+
+
+def _comparable(out: Path) -> tuple[dict[str, dict], dict[str, dict]]:
+    """A batch's scenario summaries and result JSONs by id, without what differs run to
+    run or with the scenario's place in its matrix."""
     data = summary(out)
-    scen = [{k: v for k, v in s.items() if k not in scenario.VARYING_FIELDS}
-            for s in data["scenarios"]]
+    scen = {s["id"]: {k: v for k, v in s.items()
+                      if k not in scenario.VARYING_FIELDS + ORDER_FIELDS}
+            for s in data["scenarios"]}
     results = {}
     for s in data["scenarios"]:
         r = json.loads((out / s["result_json"]).read_text())
@@ -162,13 +180,16 @@ def test_example_same_results_on_one_slot_two_slots_and_dask(example_runs):
     scen1, res1 = _comparable(example_runs["jobs1"])
     scen2, res2 = _comparable(example_runs["jobs2"])
     scen3, res3 = _comparable(example_runs["dask"])
-    assert len(scen1) == 8
-    assert all(s["status"] == "pass" for s in scen1), [s["reason"] for s in scen1]
-    assert scen1 == scen2 == scen3
-    assert res1 == res2 == res3
+    assert len(scen2) == 8 and sorted(scen1) == sorted(scen3) == ["m=0.8,seed=1", "m=0.8,seed=2"]
+    assert all(s["status"] == "pass" for s in scen2.values()), [s["reason"] for s in
+                                                                 scen2.values()]
+    assert scen1 == scen3 == {k: scen2[k] for k in scen1}
+    assert res1 == res3 == {k: res2[k] for k in res1}
+    assert scen1["m=0.8,seed=1"]["criteria"][-1]["criterion"] == "Kp < 450"  # the include's
     # the noise seed is the scenario's: seeds 1 and 2 of one mass differ, the masses too
-    assert res1["m=0.49,seed=1"]["Kp"] != res1["m=0.49,seed=2"]["Kp"]
-    assert res1["m=0.35,seed=1"]["Ti"] != res1["m=0.8,seed=1"]["Ti"]
+    assert res2["m=0.49,seed=1"]["Kp"] != res2["m=0.49,seed=2"]["Kp"]
+    assert res1["m=0.8,seed=1"]["Kp"] != res1["m=0.8,seed=2"]["Kp"]
+    assert res2["m=0.35,seed=1"]["Ti"] != res2["m=0.8,seed=1"]["Ti"]
     d = summary(example_runs["dask"])
     assert d["executor"].startswith("Dask tcp://") and d["exit_code"] == 0
     # on Dask the slots live in the worker's process, not in the batch command's
@@ -205,7 +226,7 @@ def test_a_finished_scenario_whose_summary_was_lost_is_judged_from_its_result(
         example_runs, small_example):
     """A Dask scheduler that died took the summaries of scenarios that had finished: their
     result.json is complete, and they are judged from it, not reported as crashed."""
-    out = example_runs["jobs1"]
+    out = example_runs["jobs2"]
     spec = matrix.load(small_example, out=out).scenarios[0]
     kept = next(s for s in summary(out)["scenarios"] if s["id"] == spec.id)
     lost = scenario.error_summary(spec, "crash", "the connection to the Dask scheduler was "
