@@ -82,14 +82,17 @@ def _tuning_settings(args: argparse.Namespace, config: Any = None) -> Any:
 
 
 def _plant_spec(args: argparse.Namespace, config: Any = None) -> Any:
-    from .wiring import PlantSpec
+    from .wiring import PlantSpec, fmu_exists
 
     given = _given(args, [f.name for f in dataclasses.fields(PlantSpec)])
     plant = dict(config.plant) if config else {}
     if "fmu" in given or "model" in given:  # the command line's plant replaces the file's
         plant.pop("fmu", None)
         plant.pop("model", None)
-    return PlantSpec(**{**plant, **given})
+    plant = {**plant, **given}
+    if plant.get("fmu"):
+        fmu_exists(plant["fmu"])
+    return PlantSpec(**plant)
 
 
 def _not_a_session_note(record: logging.LogRecord) -> bool:

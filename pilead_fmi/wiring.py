@@ -31,7 +31,8 @@ from .errors import InputError
 if TYPE_CHECKING:
     from .plant import FmuInfo, Variable
 
-__all__ = ["DEFAULT_UNITS", "PlantSpec", "Roles", "check_wiring", "input_range", "units"]
+__all__ = ["DEFAULT_UNITS", "PlantSpec", "Roles", "check_wiring", "fmu_exists", "input_range",
+           "units"]
 
 DT = 1e-4
 """The loop's tick unless a user asks for another (the paper's 10 kHz board)."""
@@ -92,6 +93,18 @@ the parameter's declared range must take them all."""
 WIRED = ("input", "output", "disturbance", "true_output", "contact", "seed_param", "record")
 """The fields that name FMU variables: a built-in plant brings its own."""
 
+
+def fmu_exists(fmu: str | os.PathLike) -> None:
+    """Refuse an FMU file that is not there, naming it before the wiring it would need (the
+    command line checks it first); the name of a built-in plant given as a file points to
+    ``--model``. A spec read back from a log may name an FMU that has moved: not checked."""
+    if os.path.exists(fmu):
+        return
+    name = os.path.basename(os.fspath(fmu)).removesuffix(".fmu")
+    if name in builtin.MODELS:
+        raise InputError(f"no file {os.fspath(fmu)!r}; {name} is a built-in plant: give "
+                         f"--model {name} (a path ending in .fmu for an FMU file)", "fmu")
+    raise InputError(f"FMU {os.fspath(fmu)} not found: check the path", "fmu")
 
 @dataclasses.dataclass(frozen=True)
 class PlantSpec:

@@ -120,6 +120,21 @@ def test_an_output_folder_that_is_a_file_is_refused_before_anything_runs(tmp_pat
     assert taken.read_text() == "{}" and not list(tmp_path.glob("*/"))
 
 
+
+def test_a_missing_fmu_is_named_before_its_wiring(tmp_path, capsys):
+    """An FMU path that is not there is the first thing wrong, whatever else is missing; a
+    built-in plant's name given as a file points to --model."""
+    cases = ((["--fmu", str(tmp_path / "drive.fmu")],
+              f"--fmu: FMU {tmp_path / 'drive.fmu'} not found: check the path"),
+             (["--fmu", "vcm_actuator"],
+              "--fmu: no file 'vcm_actuator'; vcm_actuator is a built-in plant: give "
+              "--model vcm_actuator (a path ending in .fmu for an FMU file)"))
+    for argv, line in cases:
+        code = main(["tune", *argv, "--log-dir", str(tmp_path / "logs")])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and err == [f"pilead-fmi tune: error: {line}"], err
+    assert not (tmp_path / "logs").exists()
+
 @pytest.mark.slow
 def test_a_result_json_that_cannot_be_written_keeps_the_session(tmp_path, capsys):
     """The --json file passed the check before the session, and the disk is full when it is
