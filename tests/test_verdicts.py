@@ -166,3 +166,27 @@ def test_faults_name_each_bound():
     said = faults(v, 1e-4)
     assert [s.split()[0] for s in said] == ["phase", "gain", "Ms", "delay"]
     assert faults(MarginValues(45.0, 9.0, 1.6, 0.01, 30.0, 200.0, 40.0, ()), 1e-4) == []
+
+
+
+@pytest.mark.slow
+def test_a_press_past_the_drive_is_named_as_the_press(tmp_path, capsys):
+    """A press that pushes the axis into its end stop says so, not that the controller
+    destabilises the plant: its steps stayed stable, and the force may be past what the
+    drive holds (the built-in actuator, 1e5 N)."""
+    out = tmp_path / "r.json"
+    code = main(["tune", "--disturbance-force", "-1e5", "--log", "off", "--no-plots",
+                 "--quiet", "--robustness", "off", "--log-dir", str(tmp_path), "--json",
+                 str(out)])
+    r = json.loads(out.read_text())
+    capsys.readouterr()
+    for name in ("PI", "PI-Lead"):
+        v = r["verdicts"][name]
+        assert v["verdict"] == "unstable", v
+        assert v["why"].startswith("it does not hold the press: 1 of its runs did not stay")
+        assert "hit an end stop" in v["why"] and "under the press of -1e+05 N" in v["why"]
+        runs = [e for e in r["evaluation"] if e["controller"] == name]
+        assert [e["verdict"] for e in runs if e["disturbance"]] == ["aborted"]
+        assert all(e["verdict"] != "aborted" for e in runs if not e["disturbance"])
+    assert r["recommended"]["controller"] != "PI-Lead" and code == (
+        0 if r["recommended"]["controller"] else NOT_OK)

@@ -124,6 +124,15 @@ def _unstable_why(bad: Sequence[Run], units: Mapping[str, str]) -> str:
             f"|u| up to {resp.u_peak:.3g} {U}")
 
 
+def _under_press(r: Run, units: Mapping[str, str]) -> str:
+    """Where only the press stopped a controller's runs: the force may be the drive's limit,
+    not the loop's (a press past what the drive holds stops any controller)."""
+    F = units.get("disturbance", "N")
+    return (f"under the press of {r.experiment.disturbance.amplitude:.4g} {F} (its steps "
+            "stayed stable; a press past what the drive can hold stops any controller: a "
+            "smaller --disturbance-force tests the loop)")
+
+
 def judge(runs: Sequence[Run], margins: MarginValues | None, dt: float, *,
           asked: bool, unmeasured: str | None = None, predicted: Any = None,
           units: Mapping[str, str] | None = None) -> Verdict:
@@ -151,6 +160,10 @@ def judge(runs: Sequence[Run], margins: MarginValues | None, dt: float, *,
     # did not is a limit cycle on the axis.
     bad = [r for r in runs if r.response.verdict in UNSTABLE_RUNS or (
         r.response.verdict == "saturated" and not r.response.settled_saturated)]
+    if bad and all(r.experiment.disturbance is not None and r.response.verdict == "aborted"
+                   for r in bad):
+        return Verdict("unstable", f"it does not hold the press: {_unstable_why(bad, units)}, "
+                       f"{_under_press(bad[0], units)}")
     if bad:
         return Verdict("unstable", f"it destabilises this plant: {_unstable_why(bad, units)}")
     unsettled = [r for r in runs if r.response.settling_time_2 is None
