@@ -332,6 +332,7 @@ min_duration = 0.4
 max_duration = 3.0
 step_duration = 0.6
 refine = 0.05
+robustness = "off"
 
 [matrix]
 case = [
