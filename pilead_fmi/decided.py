@@ -20,8 +20,9 @@ when what the analysis reads has stopped changing: the same verdict at two looks
   5 % band) and stayed there ``hold`` s, at least ``hold_ratio`` of the settling time;
 - ``"press"`` (the disturbance runs): recovered in the 2 % band after the release, held so;
 - ``"multisine"`` (the robustness runs): looked at after whole periods of the excitation,
-  from ``min_periods`` averaged on; decided when the margins from one period fewer agree
-  with them within their standard deviation (pm, gm, Ms, delay margin, omega_c).
+  from ``min_periods`` averaged on (at least 2: the spread across periods is the noise);
+  decided when the margins from one period fewer (at two, of the first period alone)
+  agree with them within their standard deviation (pm, gm, Ms, delay margin, omega_c).
 
 A run whose reading is never decided runs to its planned length, as before. Everything
 here is a pure function of the trace and settings: a replayed log is cut at the very same
@@ -244,7 +245,7 @@ class Decider:
         ex = self.excitation
         if ex is None:
             return []
-        first = ex.start + (self.stop.discard + self.stop.min_periods) * ex.period
+        first = ex.start + (self.stop.discard + max(self.stop.min_periods, 2)) * ex.period
         return list(range(first, n, ex.period))
 
     def _margins_agree(self, trace: Any) -> bool:
@@ -256,12 +257,20 @@ class Decider:
             return False
         periods = (trace.n - ex.start) // ex.period - self.stop.discard
         try:
-            now, fewer = (rb.estimate(trace.u, ex, self.stop.discard, trace.dt, settings, p)
-                          for p in (periods, periods - 1))
+            now = rb.estimate(trace.u, ex, self.stop.discard, trace.dt, settings, periods)
+            if periods - 1 >= 2:
+                fewer = rb.estimate(trace.u, ex, self.stop.discard, trace.dt, settings,
+                                    periods - 1).values
+            else:
+                # One period has no spread to read a noise level from: its margins at the
+                # points the two periods' reading uses.
+                used = now.response.used
+                fewer = rb.margins(now.response.omega[used], rb.mean_sensitivity(
+                    trace.u, ex, self.stop.discard, 1)[used])
         except CannotFinish:
             return False
         for key in ("pm_deg", "gm_db", "ms", "delay_margin", "omega_c"):
-            a, b, sd = getattr(now.values, key), getattr(fewer.values, key), now.sd.get(key)
+            a, b, sd = getattr(now.values, key), getattr(fewer, key), now.sd.get(key)
             if (a is None) != (b is None):
                 return False
             if a is not None and (sd is None or abs(a - b) > sd):

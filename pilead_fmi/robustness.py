@@ -48,8 +48,8 @@ from .spline import Spline
 __all__ = ["MODES", "Amplitude", "FrequencyResponse", "MarginValues", "Margins", "Multisine",
            "RobustnessSettings", "amplitude", "crossover_estimate", "design",
            "discarded_periods", "estimate", "frequency_response", "from_response", "margins",
-           "merge", "random_phases", "refined_design", "rest", "sharp_peaks", "tone_grid",
-           "uncertainty", "wrap_deg"]
+           "mean_sensitivity", "merge", "random_phases", "refined_design", "rest",
+           "sharp_peaks", "tone_grid", "uncertainty", "wrap_deg"]
 
 
 # -- the reading ---------------------------------------------------------------------------
@@ -175,6 +175,34 @@ def frequency_response(u: np.ndarray, excitation: Multisine, discard: int, perio
     snr = np.abs(L) / np.maximum(se_L, np.where(tiny > 0, tiny, 1e-300))
     used = snr >= settings.min_snr
     return FrequencyResponse(excitation.omegas(dt), S, se, sd_nl, coherence, snr, used)
+
+
+def mean_sensitivity(u: np.ndarray, excitation: Multisine, discard: int, periods: int
+                     ) -> np.ndarray:
+    """S = U / W at the tones, averaged over ``periods`` whole periods after ``discard``
+    (one period will do: no spread across periods is read). What the early end of a
+    robustness run compares its reading with after two periods (:mod:`pilead_fmi.decided`):
+    the margins of the first period alone, where one period fewer cannot give a noise level.
+
+    Parameters
+    ----------
+    u : the recorded plant input, one sample a tick from the run's start.
+    excitation : the multisine the run added to u.
+    discard, periods : periods left out as the transient, and periods averaged after them.
+
+    Returns
+    -------
+    S at the tones; CannotFinish where u is too short or not finite there.
+    """
+    N, h = excitation.period, np.asarray(excitation.harmonics)
+    a = excitation.start + discard * N
+    b = a + periods * N
+    u = np.asarray(u, dtype=np.float64)
+    if len(u) < b or not np.all(np.isfinite(u[a:b])):
+        raise CannotFinish(f"robustness: the run holds {len(u)} ticks, the reading needs "
+                           f"{b} finite ones")
+    W = np.fft.rfft(excitation.one_period())[h]
+    return (np.fft.rfft(u[a:b].reshape(periods, N), axis=1)[:, h] / W).mean(axis=0)
 
 
 @dataclasses.dataclass(frozen=True)

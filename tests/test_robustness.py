@@ -478,3 +478,48 @@ def test_robustness_off_and_bad_values(tmp_path, capsys):
     assert done.value.code == 2 and len(err) == 1 and "--robustness" in err[0]
     with pytest.raises(InputError, match="robustness: must be one of full, quick, off"):
         TuningSettings(robustness="slow")
+
+
+# -- the robustness run ends when its margins are decided ------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("noise", [1e-5, 1e-4], ids=["quiet", "noisy"])
+def test_a_robustness_run_cut_where_it_was_decided_reads_as_the_whole_run(noise):
+    """The PI's robustness run on the linear core, recorded at its planned length and cut
+    where its Stop decides: the margins of the cut run lie within their standard deviations
+    of the whole run's and within the tolerances of the exact ones. A quiet loop is decided
+    at the first look, two periods after the transient (one less than before: the margins of
+    the first period alone agree); a noisier one may need more, never fewer."""
+    from pilead_fmi import decided
+    from pilead_fmi.session import seed_for
+
+    K, T, tau = CORE
+    runner, setup = open_plant(PlantSpec(model="linear_servo", params={
+        "gain": K, "lag": T, "dead_time": tau, "noise_amplitude": noise}))
+    with runner.plant:
+        s = Session(runner, setup)
+        r = loop_robustness(s, TuningSettings(), FULL, "PI", PI)
+        exp, live = r.run.experiment, r.run.trace
+        # the same noise draw as the live run, at its planned length
+        whole = runner.run(dataclasses.replace(exp, stop=None), r.run.index,
+                           seed_for(s.seed, r.run.index))
+    N, discard = exp.excitation.period, exp.stop.discard
+    assert exp.stop.kind == "multisine" and exp.stop.min_periods == 2
+    assert not whole.decided and whole.n == exp.ticks()
+    cut = decided.cut(whole, exp, s.analysis, s.setup.u_range, exp.ticks())
+    assert cut.n == live.n  # a replay cuts where the live run stopped
+    periods = (cut.n - exp.excitation.start) // N - discard
+    assert 2 <= periods <= FULL.periods
+    if noise == 1e-5:
+        assert cut.decided and periods == 2
+        assert cut.n == exp.excitation.start + (discard + 2) * N  # plant seconds from the count
+    a = rb.estimate(whole.u, exp.excitation, discard, DT, FULL)
+    b = rb.estimate(cut.u, exp.excitation, discard, DT, FULL, periods)
+    exact = exact_margins(PI, K, T, tau)
+    for key in ("pm_deg", "gm_db", "ms", "delay_margin"):
+        va, vb = getattr(a.values, key), getattr(b.values, key)
+        assert abs(va - vb) <= a.sd[key] + b.sd[key], key
+    assert abs(b.values.pm_deg - exact["pm_deg"]) <= TOLERANCE["pm_deg"]
+    assert abs(b.values.gm_db - exact["gm_db"]) <= TOLERANCE["gm_db"]
+    assert abs(b.values.ms / exact["ms"] - 1) <= RELATIVE["ms"]

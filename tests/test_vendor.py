@@ -10,6 +10,7 @@ own C models).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -367,3 +368,32 @@ def test_a_short_fast_ringing_reads_the_same_with_sensor_noise(ringing_axis):
     assert noisy.verdict == "decaying", noisy
     assert abs(noisy.overshoot - clean.overshoot) < 2.0, (noisy.overshoot, clean.overshoot)
     assert noisy.overshoot_final > 80  # the loop-gain search sees a P loop far past 10 %
+
+
+@pytest.mark.slow
+def test_the_relays_start_of_the_loop_gain_search_costs_no_more_runs(servo):
+    """k lies at Ku / 15 on this servo (its lag dominates): a search from Ku / 3 stepped
+    down five times. From the geometric mean of Ku / 3 and the unseeded start it takes no
+    more P runs than the unseeded search, and finds the same k within 2 %."""
+    from pilead_fmi.session import Session
+    from pilead_fmi.tuning.loop_gain import loop_gain, seeded_start
+    from pilead_fmi.tuning.results import TuningResult
+    from pilead_fmi.tuning.seed import seed_relay
+
+    st = dataclasses.replace(SHORT, kp0="auto", relay="on")
+    found = {}
+    for relay in ("on", "off"):
+        s = Session(servo, servo.setup)
+        result = TuningResult(st)
+        if relay == "on":
+            seed_relay(s, st, result)
+            assert result.relay_seed is not None
+        ku = result.relay_seed.Ku if result.relay_seed is not None else None
+        lg = loop_gain(s, st, ku)
+        found[relay] = (lg.value, sum(r.experiment.step == "loop gain" for r in s.runs), ku)
+    (k_on, n_on, ku), (k_off, n_off, _) = found["on"], found["off"]
+    assert k_on < ku / 3 / 1.5 ** 3  # far below Ku / 3: where the old start paid
+    assert n_on <= n_off and k_on == pytest.approx(k_off, rel=0.02)
+    unseeded = SHORT.k_start * 48.0 / X_REF
+    assert seeded_start(ku, unseeded, st) == pytest.approx(math.sqrt(ku / 3 * unseeded))
+    assert seeded_start(ku, ku, st) == ku / 3  # never above Ku / 3

@@ -41,8 +41,9 @@ def loop_gain(session: Session, st: TuningSettings, ku: float | None = None) -> 
       20 log10 3 = 9.5 dB at the default).
 
     ``ku``, the relay's ultimate gain where it seeded the session (:mod:`.seed`), bounds the
-    search: it starts no higher than ``ku / k_ultimate_ratio`` and raises k no further than
-    ``ku`` until a run there has decayed (the overshoot rule still decides k).
+    search: it starts no higher than ``ku / k_ultimate_ratio`` (:func:`seeded_start`) and
+    raises k no further than ``ku`` until a run there has decayed (the overshoot rule
+    still decides k).
     """
     setup = session.setup
     given = _given_gain(setup, st)
@@ -54,12 +55,13 @@ def loop_gain(session: Session, st: TuningSettings, ku: float | None = None) -> 
     step = abs(st.x_ref - setup.x0)
     k = st.k_start * span / step
     if ku is not None:
-        # The relay says where the P loop's ultimate gain lies: k starts at the gain margin
-        # the search would end at from there, not far below it (a P step at a low gain on
-        # friction creeps for seconds before it comes to rest).
-        k = ku / st.k_ultimate_ratio
+        k0, k = k, seeded_start(ku, k, st)
         session.note(f"loop gain k: the relay's Ku = {ku:.4g} {gain_unit(session)} places the "
-                     f"search: it starts at Ku / {st.k_ultimate_ratio:g}")
+                     f"search: it starts at {k:.4g} {gain_unit(session)}, " + (
+                         f"Ku / {st.k_ultimate_ratio:g}" if k0 >= k else
+                         f"between Ku / {st.k_ultimate_ratio:g} = "
+                         f"{ku / st.k_ultimate_ratio:.4g} and the unseeded start {k0:.4g} "
+                         "(their geometric mean)"))
     session.note(f"loop gain k (Section 2): P control from k = {k:.4g} (the step error asks for "
                  f"{100 * st.k_start:g} % of the input's range) until the overshoot is "
                  f"{st.k_overshoot:g} %")
@@ -81,6 +83,21 @@ def loop_gain(session: Session, st: TuningSettings, ku: float | None = None) -> 
                        f"{_unit(session)} after halving it {st.k_step_halvings} times: give a "
                        f"smaller step (--x-ref nearer the rest position {setup.x0:g} "
                        f"{_unit(session)}) or the loop gain (--kp0 K)")
+
+
+def seeded_start(ku: float, unseeded: float, st: TuningSettings) -> float:
+    """The loop gain search's first gain where the relay measured the P loop's ultimate
+    gain Ku: where the P step overshoots ``k_overshoot`` (10 %) lies at about
+    Ku / ``k_ultimate_ratio`` on an integrator with dead time (a phase margin of 60 deg at
+    a third of the ultimate frequency), and any distance below it where a lag dominates
+    (an integrator with lag T and a small delay tau: k / Ku ~ 0.7 tau / T); one point of
+    the Nyquist curve does not say which. Ku / ``k_ultimate_ratio`` where the unseeded start
+    (the step error asks ``k_start`` of the input's range, the low end) lies above it; else
+    their geometric mean, from which either end is half as many ``k_factor`` steps away (the
+    DC servo of docs/own-fmu.md: k = Ku / 15, five steps below Ku / 3, one above the
+    unseeded start, and one below the mean)."""
+    top = ku / st.k_ultimate_ratio
+    return top if unseeded >= top else math.sqrt(top * unseeded)
 
 
 def _unit(session: Session) -> str:

@@ -20,9 +20,13 @@ from .results import Robustness, TuningResult
 from .runs import SETTLE_2, run_once
 from .settings import WARNING, TuningSettings
 
-MIN_PERIODS = 3
+MIN_PERIODS = 2
 """A robustness run is looked at from this many periods averaged on (at most the design's):
-it ends once the margins from one period fewer agree within their standard deviation."""
+it ends once the margins from one period fewer agree within their standard deviation (at
+two, those of the first period alone). Two is the fewest that read a noise level; on the
+built-in actuator the margins of two periods lie within 0.05 deg, 0.02 dB and 0.003 in Ms
+of three's (their standard deviations: about 1 deg, 0.3-0.8 dB, 0.03-0.08), and where a
+plant's noise moves them more, the run goes on."""
 
 
 def robustness(session: Session, st: TuningSettings, result: TuningResult) -> None:
