@@ -78,6 +78,14 @@ class RobustnessSettings:
         exceed this many standard deviations of that excess (the points' noise and
         distortion): at an SNR of 20 a point of a smooth |L| stands 10 % above its
         neighbours' mean one time in a few dozen, and the second run then finds no peak.
+    refine_floor : a peak whose neighbours both have |L| at least this is left to the
+        coarse grid: from neighbour to neighbour |S| <= 1 / (|L| - 1) = 0.5 there, below
+        any Ms, and |L| crosses neither 1 (a gain crossover) nor the negative real axis
+        inside the unit circle (a gain margin), so no margin lies in the band. Far below
+        the crossover, where |L| is tens, a plant's distortion (a drive that slews,
+        friction) makes such zig-zag peaks, and their second run, every harmonic 1 %
+        apart, costs 30 s periods (the lead-screw axis's ZN-PID: 120 s of plant time for
+        margins that did not move).
     distortion_note : a median nonlinear distortion above this fraction of |S| between half
         the crossover and twice the phase crossing is reported: the margins are then those of
         the plant's best linear approximation at this excitation, and change with its
@@ -108,6 +116,7 @@ class RobustnessSettings:
     refine_spacing: float = 0.01
     refine_periods: int = 3
     refine_sigmas: float = 2.0
+    refine_floor: float = 3.0
 
     def __post_init__(self) -> None:
         if self.periods < 2:

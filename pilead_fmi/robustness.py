@@ -477,12 +477,13 @@ def sharp_peaks(response: FrequencyResponse, settings: RobustnessSettings
     |L| exceeds both its used neighbours', and their mean by more than ``refine_ratio`` (a
     lightly damped resonance: a loop without one has |L| falling all the way up) and by
     more than ``refine_sigmas`` standard deviations of that excess (noise is no peak),
-    spans from the neighbour below to the neighbour above.
+    spans from the neighbour below to the neighbour above; where both neighbours' |L| is
+    at least ``refine_floor``, no margin lies in the band, and it is left out.
 
     Parameters
     ----------
     response : the coarse run's frequency response.
-    settings : ``refine_ratio``, ``refine_sigmas``.
+    settings : ``refine_ratio``, ``refine_sigmas``, ``refine_floor``.
 
     Returns
     -------
@@ -499,7 +500,8 @@ def sharp_peaks(response: FrequencyResponse, settings: RobustnessSettings
         excess = mag[k] - half * (mag[k - 1] + mag[k + 1])
         spread = math.sqrt(sd[k] ** 2 + half ** 2 * (sd[k - 1] ** 2 + sd[k + 1] ** 2))
         if mag[k] > mag[k - 1] and mag[k] > mag[k + 1] and excess > 0 and \
-                excess > settings.refine_sigmas * spread:
+                excess > settings.refine_sigmas * spread and \
+                min(mag[k - 1], mag[k + 1]) < settings.refine_floor:
             bands.append((float(w[k - 1]), float(w[k + 1])))
     merged: list[tuple[float, float]] = []
     for lo, hi in sorted(bands):

@@ -523,3 +523,22 @@ def test_a_robustness_run_cut_where_it_was_decided_reads_as_the_whole_run(noise)
     assert abs(b.values.pm_deg - exact["pm_deg"]) <= TOLERANCE["pm_deg"]
     assert abs(b.values.gm_db - exact["gm_db"]) <= TOLERANCE["gm_db"]
     assert abs(b.values.ms / exact["ms"] - 1) <= RELATIVE["ms"]
+
+
+@pytest.mark.parametrize("level,refined", [(10.0, False), (0.5, True)])
+def test_a_peak_where_l_is_large_all_around_is_left_to_the_coarse_grid(level, refined):
+    """A sharp peak of |L| (half again above its neighbours, well above the noise) gets a
+    second, denser run where it can move a margin; where |L| is at least refine_floor at
+    both neighbours (tens, far below the crossover, where a slewing drive's distortion
+    zig-zags) |S| stays under 0.5 there and no crossing lies in the band: no second run."""
+    omega = np.geomspace(1.0, 100.0, 41)
+    n = len(omega)
+    L = np.full(n, level * np.exp(-2j))  # flat at -115 deg, with a peak at point 20
+    L[20] *= 1.5
+    S = 1.0 / (1.0 + L)
+    fr = rb.FrequencyResponse(omega, S, 1e-4 * np.abs(S), np.zeros(n), np.ones(n),
+                              np.full(n, 1e3), np.ones(n, dtype=bool))
+    bands = rb.sharp_peaks(fr, FULL)
+    assert bool(bands) is refined
+    if refined:
+        assert bands == [(float(omega[19]), float(omega[21]))]
