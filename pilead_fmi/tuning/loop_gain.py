@@ -62,9 +62,9 @@ def loop_gain(session: Session, st: TuningSettings, ku: float | None = None) -> 
                          f"between Ku / {st.k_ultimate_ratio:g} = "
                          f"{ku / st.k_ultimate_ratio:.4g} and the unseeded start {k0:.4g} "
                          "(their geometric mean)"))
-    session.note(f"loop gain k (Section 2): P control from k = {k:.4g} (the step error asks for "
-                 f"{100 * st.k_start:g} % of the input's range) until the overshoot is "
-                 f"{st.k_overshoot:g} %")
+    session.note(f"loop gain k (Section 2): P control from k = {k:.4g}" + (
+        "" if ku is not None else f" (the step error asks for {100 * st.k_start:g} % of the "
+        "input's range)") + f" until the overshoot is {st.k_overshoot:g} %")
     runs: list[Run] = []
     x_ref = st.x_ref
     for _ in range(st.k_step_halvings + 1):
@@ -95,7 +95,9 @@ def seeded_start(ku: float, unseeded: float, st: TuningSettings) -> float:
     (the step error asks ``k_start`` of the input's range, the low end) lies above it; else
     their geometric mean, from which either end is half as many ``k_factor`` steps away (the
     DC servo of docs/own-fmu.md: k = Ku / 15, five steps below Ku / 3, one above the
-    unseeded start, and one below the mean)."""
+    unseeded start, and one below the mean). Never lower than the unseeded start: a P step
+    at a low gain on friction creeps before it comes to rest (the P steps are decided at
+    rest, :data:`~.runs.SETTLE_REST`)."""
     top = ku / st.k_ultimate_ratio
     return top if unseeded >= top else math.sqrt(top * unseeded)
 
