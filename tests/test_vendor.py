@@ -257,12 +257,14 @@ def test_tune_finds_the_loop_gain_from_the_declared_range_in_declared_units(dc_s
     r = out.result
     assert r["completed"] and r["kp_bar_source"] == "found", r.get("error")
     assert r["plant"]["u_range"] == [-24.0, 24.0] and r["plant"]["units"] == UNITS
-    # the relay's amplitude is its fraction of the declared +-24 V, and k starts at a third
-    # of the relay's Ku (with --relay off: where the whole step error asks for 5 % of it) ...
+    # the relay's amplitude is its fraction of the declared +-24 V, and k starts between a
+    # third of the relay's Ku and where the whole step error asks for 5 % of it (with
+    # --relay off: there), at their geometric mean ...
     from pilead_fmi.relay import RelaySettings
 
     assert r["relay"]["d"] == pytest.approx(RelaySettings().amplitude_fraction * 24)
-    assert r["k_search"][0]["Kp"] == pytest.approx(r["relay"]["Ku"] / 3)
+    unseeded = SHORT.k_start * 48.0 / X_REF
+    assert r["k_search"][0]["Kp"] == pytest.approx(math.sqrt(r["relay"]["Ku"] / 3 * unseeded))
     # ... and stands where the P step overshoots by 10 %, between two runs that straddle it
     ms = sorted((p["Kp"], p["M"]) for p in r["k_search"])
     assert any(m1 < 10 < m2 and k1 < r["Kp_bar"] < k2
