@@ -125,15 +125,8 @@ def frequency_response(u: np.ndarray, excitation: Multisine, discard: int, perio
     -------
     The :class:`FrequencyResponse` at the tones; CannotFinish where u is too short.
     """
-    N, h = excitation.period, np.asarray(excitation.harmonics)
-    a = excitation.start + discard * N
-    b = a + periods * N
-    u = np.asarray(u, dtype=np.float64)
-    if len(u) < b or not np.all(np.isfinite(u[a:b])):
-        raise CannotFinish(f"robustness: the run holds {len(u)} ticks, the reading needs "
-                           f"{b} finite ones")
-    W = np.fft.rfft(excitation.one_period())[h]
-    Uall = np.fft.rfft(u[a:b].reshape(periods, N), axis=1)
+    h = np.asarray(excitation.harmonics)
+    Uall, W = _period_spectra(u, excitation, discard, periods)
     U = Uall[:, h]
     Sp = U / W
     S = Sp.mean(axis=0)
@@ -194,6 +187,15 @@ def mean_sensitivity(u: np.ndarray, excitation: Multisine, discard: int, periods
     -------
     S at the tones; CannotFinish where u is too short or not finite there.
     """
+    Uall, W = _period_spectra(u, excitation, discard, periods)
+    return (Uall[:, excitation.harmonics] / W).mean(axis=0)
+
+
+def _period_spectra(u: np.ndarray, excitation: Multisine, discard: int, periods: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The spectrum of u period by period after ``discard`` periods (one row a period, every
+    bin), and the excitation's W at its tones; CannotFinish where u is too short or not
+    finite there."""
     N, h = excitation.period, np.asarray(excitation.harmonics)
     a = excitation.start + discard * N
     b = a + periods * N
@@ -202,7 +204,7 @@ def mean_sensitivity(u: np.ndarray, excitation: Multisine, discard: int, periods
         raise CannotFinish(f"robustness: the run holds {len(u)} ticks, the reading needs "
                            f"{b} finite ones")
     W = np.fft.rfft(excitation.one_period())[h]
-    return (np.fft.rfft(u[a:b].reshape(periods, N), axis=1)[:, h] / W).mean(axis=0)
+    return np.fft.rfft(u[a:b].reshape(periods, N), axis=1), W
 
 
 @dataclasses.dataclass(frozen=True)
