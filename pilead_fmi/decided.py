@@ -78,8 +78,12 @@ class Stop:
         g = 1, where omega_gc_bar and Tu are read.
     near, near_cycles : ``"oscillation"``: a run whose |ln g| is at most ``near`` (growth
         within 3 % of 1: the runs the ultimate point is read from) is decided after
-        ``near_cycles`` cycles at the earliest: the step's transient biases the frequency of
-        fewer (by 0.1 % at six to ten on a linear plant with dead time).
+        ``near_cycles`` cycles at the earliest, or once the cycles its growth and frequency
+        are fitted on span ``near_ticks`` ticks (None: ``near_cycles`` always, as in logs
+        recorded before it). The frequency is the mean period of the fitted turning
+        points, each read to the tick: on a loop that oscillates in a few hundred ticks,
+        fewer cycles miss by 0.1 % (Tu of a fast P loop), while on one whose period is
+        thousands of ticks the first cycles the fit takes already read it within 0.02 %.
     band : ``"settle"``: the settling band that must be reached, 0.02 or 0.05 (the
         analysis's ``settle_bands``).
     hold, hold_ratio : ``"settle"`` and ``"press"``: the output stays in the band at least
@@ -102,6 +106,7 @@ class Stop:
     omega_tolerance: float = 0.0001
     near: float = 0.03
     near_cycles: float = 12.0
+    near_ticks: float | None = None
     band: float = 0.02
     hold: float = 0.2
     hold_ratio: float = 0.5
@@ -120,6 +125,9 @@ class Stop:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InputError(f"must be a number of at least 0 (got {v!r})", name)
+        v = self.near_ticks
+        if v is not None and not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise InputError(f"must be a positive number or None (got {v!r})", "near_ticks")
         if self.confirm <= 0:
             raise InputError(f"must be positive (got {self.confirm!r})", "confirm")
 
@@ -170,7 +178,7 @@ class Decider:
         if before is None or r.needs_longer or before.verdict != r.verdict:
             return False
         if self.stop.kind == "oscillation" or not r.decays:
-            return self._oscillation(r, t_end)
+            return self._oscillation(r, t_end, trace.dt)
         if self.stop.kind == "settle":
             settled = r.settling_time_2 if self.stop.band <= self.analysis.settle_bands[0] \
                 else r.settling_time_5
@@ -187,7 +195,7 @@ class Decider:
         return rec is not None and p is not None and \
             _held(rec, t_end + self.step_time - p.end, self.stop)
 
-    def _oscillation(self, r: Response, t_end: float) -> bool:
+    def _oscillation(self, r: Response, t_end: float, dt: float) -> bool:
         """The growth per cycle, fitted on enough cycles, agrees with its fit a cycle before
         to the precision the search needs; or, fitted on too few, the oscillation has died
         out (no new turning point for ``quiet`` s; with none at all, the step settled in the
@@ -195,7 +203,8 @@ class Decider:
         oscillation expected at a resonance is no time for the step itself)."""
         s = self.analysis
         if r.cycles >= s.skip_cycles + s.min_fit_cycles and r.growth is not None:
-            if _distance(r.growth) <= self.stop.near and r.cycles < self.stop.near_cycles:
+            if _distance(r.growth) <= self.stop.near and r.cycles < self.stop.near_cycles \
+                    and not self._fit_spans(r, dt):
                 return False  # near growth 1 the frequency is read: more cycles than a fit's
             a = self.by_cycles.get(r.cycles - 1)
             return a is not None and a.verdict == r.verdict and \
@@ -211,6 +220,16 @@ class Decider:
             return _held(r.settling_time_5, t_end, self.stop) or quiet and \
                 r.rise_time is not None and t_end >= RISE_WAIT * r.rise_time
         return quiet
+
+    def _fit_spans(self, r: Response, dt: float) -> bool:
+        """Whether the cycles the growth and frequency are fitted on (the later
+        ``late_fraction`` of those after the ``skip_cycles``, ``min_fit_cycles`` at least:
+        :func:`~pilead_fmi.analysis.oscillation`) span the stop's ``near_ticks``."""
+        s = self.analysis
+        if self.stop.near_ticks is None or not r.omega_osc > 0:
+            return False
+        fitted = max(s.min_fit_cycles, s.late_fraction * (r.cycles - s.skip_cycles))
+        return fitted * 2 * math.pi / (r.omega_osc * dt) >= self.stop.near_ticks
 
     def _at_rest(self, trace: Any, r: Response, t_end: float) -> bool:
         """A step that stopped short of its band (friction holds a P loop there) and has not

@@ -216,7 +216,8 @@ EXPERIMENT_SPEC = {
     "excitation": {"kind": S, "start": INT, "period": INT, "harmonics": [INT], "amplitude": N,
                    "phases": [N]},
     "stop": {"kind": S, "min_time": N, "confirm": N, "growth_tolerance": N, "growth_floor": N,
-             "omega_tolerance": N, "near": N, "near_cycles": N, "band": N, "hold": N,
+             "omega_tolerance": N, "near": N, "near_cycles": N, "near_ticks": N,
+             "band": N, "hold": N,
              "hold_ratio": N, "quiet": N,
              "discard": INT, "min_periods": INT, "mode": S},
 }

@@ -30,6 +30,13 @@ came for this many periods of the expected oscillation (:class:`~pilead_fmi.deci
 QUIET_DEFAULT = 0.5
 """The same, s, where no oscillation is expected yet (the first run of ``zn`` alone)."""
 
+NEAR_TICKS = 5000.0
+"""A run of the searches near growth 1 is decided once the cycles it is fitted on span this
+many ticks (:class:`~pilead_fmi.decided.Stop`'s ``near_ticks``): its turning points, each
+read to the tick, then give the frequency within 1 / 5000 = 0.02 %, a fifth of the 0.1 %
+the ultimate points are read to. A loop that oscillates in 1250 ticks or more is decided
+as soon as its growth is (four cycles fitted); one under 910 ticks still runs its twelve."""
+
 LOOKS_PER_PERIOD = 4.0
 """A run of the searches is looked at this many times a period of the expected oscillation
 (every 50 ms at most): a run ends at most a quarter period after its reading is decided."""
@@ -45,7 +52,7 @@ def oscillation_stop(omega: float | None) -> Stop:
     # At most one look a 0.1 ms: an oscillation near the Nyquist rate of a 10 kHz loop
     # (a period of 0.2 ms) rounded its look to 0 s, which the Stop refuses.
     return Stop("oscillation", min_time=quiet, confirm=max(round(confirm, 4), 1e-4),
-                quiet=max(round(quiet, 4), 1e-4))
+                quiet=max(round(quiet, 4), 1e-4), near_ticks=NEAR_TICKS)
 
 
 SETTLE = Stop("settle", band=0.05)
