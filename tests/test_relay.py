@@ -172,3 +172,45 @@ def test_the_relay_seeds_tune_and_replay_reproduces_it(fmus, tmp_path):
     # The seed moves the answers by no more than the searches' own precision.
     assert off["Ti"] == pytest.approx(res["Ti"], rel=0.01)
     assert off["zn"]["Ku"] == pytest.approx(res["zn"]["Ku"], rel=0.01)
+
+
+# Plant 0 of examples/linear_family.py (seed 8): a lag-dominated servo, T / tau 2.5, at the
+# loop gain k the procedure finds on it. The relay's IPD model puts step 1's ultimate 1/Ti
+# a third too high there: the seeded first run diverges, and the search backs off.
+LAG_DOMINATED = (0.0725, 0.0437, 0.0176, 145.25)
+
+
+def test_a_seeded_step_1_keeps_the_run_it_backed_off_from(fmus):
+    """Where the seeded first run of step 1 grows, the search backs off along its growth to
+    just below the point and keeps that first run as the bracket's upper end: it refines
+    between the two (three runs in all, none below the back-off) instead of walking up again
+    from below, and reads the exact sampled loop's ultimate point within 0.1 %. Its runs
+    near growth 1 oscillate in thousands of ticks and end once their growth is fitted, well
+    before twelve cycles (``near_ticks``)."""
+    from pilead_fmi.tuning import integrator_time
+    from pilead_fmi.tuning.seed import seed_from_relay
+    from pilead_fmi.tuning.settings import TuningSettings
+
+    K, T, tau, k = LAG_DOMINATED
+    st = TuningSettings(kp0=k, robustness="off")
+    runner, setup = open_plant(servo(K, T, tau), references=[st.x_ref])
+    with runner.plant:
+        session = Session(runner, setup, seed=0)
+        relay = relay_experiment(session, setup.x0 + 0.25 * (st.x_ref - setup.x0))
+        seed = seed_from_relay(relay.Ku, relay.omega, relay.phi, k)
+        ult, _ = integrator_time(session, st, k, seed=seed)
+    w_true, osc_true = gt.ultimate(lambda w: Controller.pi(k, 1 / w), 1.0, 1e4, K, T, tau)
+    assert ult.value == pytest.approx(w_true, rel=0.001)
+    assert ult.omega == pytest.approx(osc_true, rel=0.001)
+    values = [1 / r.experiment.controller.Ti for r in ult.runs]
+    assert values[0] == pytest.approx(seed.step1_start()) and values[0] > w_true
+    assert ult.runs[0].response.growth > 1  # the seeded first run grew
+    assert values[1] < w_true  # backed off to below the point, not by a fixed factor
+    assert values[1] > w_true / STEP1_BACKOFF
+    assert min(values[1:]) == values[1] and len(ult.runs) <= 4
+    near = [r for r in ult.runs if abs(np.log(r.response.growth)) <= 0.03]
+    assert near and all(r.trace.decided and r.response.cycles < 12 for r in near)
+
+
+STEP1_BACKOFF = 0.8 ** -2
+"""The fixed back-off of a seeded step 1 before it backed off along the growth."""

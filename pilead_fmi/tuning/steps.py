@@ -12,7 +12,7 @@ from .results import GainScan, Ultimate
 from .runs import SETTLE, run_lengthened
 from .seed import STEP1_FRACTION, Seed
 from .settings import WARNING, TuningSettings
-from .ultimate import NO_LAG, ultimate_search
+from .ultimate import NO_LAG, SLOPE_LEAST, ultimate_search
 
 
 def integrator_time(session: Session, st: TuningSettings, kp0: float,
@@ -35,7 +35,8 @@ def integrator_time(session: Session, st: TuningSettings, kp0: float,
         session, st, start, st.ti_factor, lambda w: Controller.pi(kp0, 1.0 / w),
         st.x_ref, "step 1", "1/Ti", "rad/s", first_omega=omega, too_high=too_high,
         drive_limits=drive_limits, sampled=_sampled_ti, backoff=backoff,
-        blind=(1.0 / st.ti0, 1.0 / st.ti0) if start != 1.0 / st.ti0 else None)
+        blind=(1.0 / st.ti0, 1.0 / st.ti0) if start != 1.0 / st.ti0 else None,
+        slope=SLOPE_LEAST if start != 1.0 / st.ti0 else None)
     Ti = 10.0 / max(ult.omega, ult.value)
     session.note(f"step 1: Ti = 10 / max({ult.omega:.4g}, {ult.value:.4g}) = {Ti:.4g} s, eq. (3.2)")
     return ult, Ti

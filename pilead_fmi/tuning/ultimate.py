@@ -135,9 +135,14 @@ SECANT_REACH = 3
 ``factor`` steps at once (a curved log growth overshoots from far), and at most twice the
 spacing of the two runs it comes from (at least one ``factor`` step)."""
 
-NEAR_FRACTION = 4.0
+NEAR_FRACTION = 2.0
 """A search ends where a run lies within ``refine`` / this of the crossing its neighbours'
-secant predicts (the crossing is then interpolated from there)."""
+secant predicts (the crossing is then interpolated from there). That run reads growth
+within a per cent or so of 1, finely (:class:`~pilead_fmi.decided.Stop`'s ``near``), and
+the interpolation from it to the bracket's other end weighs that end by a few per cent:
+on the linear family the ultimate points read within 0.02 % of the exact loop's at a
+half per cent as at a quarter, one run fewer where the regula falsi lands just outside
+a quarter (plant 5: step 1 in three runs, not four)."""
 
 SECANT_SPAN = 50.0
 """The secant is used at most this many times the spacing of its two runs away from them."""
@@ -145,6 +150,15 @@ SECANT_SPAN = 50.0
 SAFEGUARD = 0.1
 """Inside a bracket the secant's value keeps this fraction of its width (in log value) from
 either end; beyond, the bracket is bisected."""
+
+
+SLOPE_LEAST = 1.2
+"""d ln g / d ln(1/Ti) past step 1's ultimate point, below any seen: the growth per cycle
+g rises with 1/Ti with slopes of 1.4 to 2.3 in log-log on the linear family's plants (T /
+tau 0.3 to 12), the least far past the point. A seeded first run that grows backs off
+along it (``slope`` of :func:`ultimate_search`), to below the point and near it (a smaller
+slope backs off further), where a back-off by a fixed factor lands far below it (a third
+on plant 0) or, from a run far past it, past it again and leaves the seed (plant 6)."""
 
 
 def _usable(run: Run) -> bool:
@@ -211,10 +225,29 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
     if guess is not None and any(abs(math.log(guess / v)) <= near for v, _ in ends):
         return guess, True
     width = math.log(hi[0] / lo[0])
-    if guess is None or not SAFEGUARD * width <= math.log(guess / lo[0]) <= \
-            (1 - SAFEGUARD) * width:
+    if guess is None or not 0 < math.log(guess / lo[0]) < width:
+        return math.sqrt(lo[0] * hi[0]), False
+    x = math.log(guess / lo[0])
+    if not SAFEGUARD * width <= x <= (1 - SAFEGUARD) * width and \
+            not _near_one(lo if x < 0.5 * width else hi):
         return math.sqrt(lo[0] * hi[0]), False
     return guess, False
+
+
+NEAR_ONE = 0.03
+"""|ln g| of a run near growth 1 (as :class:`~pilead_fmi.decided.Stop`'s ``near``): a
+bracket's regula falsi that lands next to such an end is run as it is, not bisected."""
+
+
+def _near_one(end: tuple[float, Run]) -> bool:
+    """A bracket's end whose run reads a growth within ``NEAR_ONE`` of 1 in ln g. The
+    safeguard bisects where the regula falsi lands next to an end, since from an end far
+    from growth 1 a curved log growth keeps it landing there, on that side; from an end
+    this near the crossing, within a per cent or two of it, the interpolation is all but
+    exact (plant 2 of the linear family: 64.9 rad/s at growth 0.985 and a divergence at 101
+    put the crossing at 65.6, the true 65.5; the bisection ran 81 rad/s)."""
+    r = end[1].response
+    return _usable(end[1]) and abs(math.log(r.growth)) <= NEAR_ONE
 
 
 def ultimate_search(session: Session, st: TuningSettings, start: float, factor: float,
@@ -222,7 +255,8 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
                     name: str, unit: str, first_omega: float | None,
                     too_high: str | None = None, drive_limits: bool = False,
                     sampled: SampledOnly | None = None, backoff: float = 2.0,
-                    blind: tuple[float, float | None] | None = None) -> Ultimate:
+                    blind: tuple[float, float | None] | None = None,
+                    slope: float | None = None) -> Ultimate:
     """Raise a parameter by ``factor`` from ``start`` until the run stops decaying, then
     refine to ``st.refine`` where the fitted growth per cycle crosses 1.
 
@@ -246,6 +280,14 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     ``sampled`` tells an ultimate point that only the loop's sampling makes (a plant with no
     lag of its own): given the value, the frequency of the oscillation and the tick, the
     reason why, raised in place of the reading however the runs read.
+
+    ``slope`` (step 1 seeded by the relay, :data:`SLOPE_LEAST`): a seeded run that grows
+    backs off along this d ln g / d ln value from its growth (by ``backoff`` at most), and
+    a seeded run that backed off and still grows, but less, backs off again so (the point
+    lies just below it, not far: no blind start). Past the back-off, the seeded runs that
+    did not decay keep the bracket's upper end, and a seeded run that oscillates
+    permanently while decaying (growth under 1) is its lower end. These only place runs;
+    the search brackets and refines as ever.
     """
     runs: list[tuple[float, Run]] = []
     omega = first_omega
@@ -322,8 +364,29 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
     backed_off = 0
     allowed = st.backoffs  # the back-offs still allowed, counted from the blind start
     run = trial(value, f"{label}", st.coarse_periods)
-    while not run.response.decays:
-        if blind is not None and backed_off >= 1 and blind[0] < value:
+
+    def backs_off(run: Run) -> bool:
+        # A seeded run that oscillates permanently but still decays (growth under 1, read
+        # on the loop's own cycles) lies below the point, next to it: the bracket's lower
+        # end, not a reason to back off further (or to leave the seed for the blind start).
+        r = run.response
+        below = blind is not None and r.verdict == "permanent" and not r.limit_cycle and \
+            r.growth is not None and not unstable(run, session.analysis, runs, value,
+                                                  limited())
+        return not r.decays and not below
+
+    def approaching() -> bool:
+        # The seeded runs' growth falls toward 1 as the search backs off: the point lies
+        # just below, not far (a relay that met a resonance the loop does not reach).
+        if slope is None or len(runs) < 2 or not (_usable(runs[-1][1]) and
+                                                  _usable(runs[-2][1])):
+            return False
+        g, before = runs[-1][1].response.growth, runs[-2][1].response.growth
+        return runs[-1][0] < runs[-2][0] and 1 < g < before
+
+    while backs_off(run):
+        if blind is not None and backed_off >= 1 and blind[0] < value and \
+                not approaching():
             session.note(f"{label}: the relay's seed lies past the ultimate point (the run at "
                          f"{name} = {value:.4g} {unit} does not decay either): the search "
                          f"starts from {blind[0]:.4g} {unit}, as without it", WARNING)
@@ -339,14 +402,31 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
             raise CannotFinish(f"{label}: the loop does not decay even at {name} = {value:.4g} "
                                f"{unit} after backing off {backed_off} times: {hint}")
         backed_off += 1
-        value /= backoff
-        session.note(f"{label}: the first run at {name} = {backoff * value:.4g} {unit} does "
+        by = backoff
+        r = run.response
+        if slope is not None and blind is not None and _usable(run) and r.growth > 1:
+            # The growth says how far past the point the run lies: back off along the least
+            # slope (to below the point), by the search's precision at least.
+            by = min(max(math.exp(math.log(r.growth) / slope), 1 + st.refine), backoff)
+        value /= by
+        session.note(f"{label}: the run at {name} = {by * value:.4g} {unit} does "
                      "not decay "
                      f"({run.response.verdict}); backing off to {value:.4g} {unit}", WARNING)
         run = trial(value, f"{label}", st.coarse_periods)
     lo: tuple[float, Run] = (value, run)
     hi: tuple[float, Run] | None = None
     analysis = session.analysis
+    if blind is not None and backed_off:
+        # The seeded runs the search backed off from lie past the point: the lowest of
+        # them is the bracket's upper end already, and the regula falsi from it and lo
+        # lands near the crossing (rather than walking up again from below by factors).
+        past = [(v, r) for v, r in runs if v > value and unstable(r, analysis, runs, v,
+                                                                   limited())]
+        if past:
+            hi = min(past, key=lambda p: p[0])
+            session.note(f"{label}: the seeded run at {name} = {hi[0]:.4g} {unit} did not "
+                         f"decay ({hi[1].response.verdict}): refining between {lo[0]:.4g} "
+                         f"and {hi[0]:.4g}")
     while True:
         aim, done = _next_value(runs, lo, hi, st, factor, analysis, limited())
         if done:
