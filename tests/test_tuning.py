@@ -169,6 +169,19 @@ def test_the_figure_process_draws_from_thinned_traces(paper_session):
 LINEAR = [(0.07, 0.016, 0.012, 300.0), (0.04, 0.01, 0.02, 400.0)]
 
 
+def test_step_2_scans_down_only_where_the_choice_is_open(paper_session):
+    """On the actuator Kp_bar's own PI step lies below the band and the scan up brackets the
+    target: the scan down would end at its first run, which no choice takes; it is not run."""
+    r = paper_session.result
+    st = paper_session.tuning.settings
+    runs = [x for x in r["runs"] if x["step"] == "step 2"]
+    first = next(x for x in runs if x["controller"]["Kp"] == pytest.approx(r["Kp_bar"]))
+    assert first["overshoot"] < st.overshoot_band[0]
+    assert min(x["controller"]["Kp"] for x in runs) == pytest.approx(r["Kp_bar"])
+    assert any("no scan down" in d for d in r["decisions"])
+    assert 30 <= r["M"] <= 40
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("K,T,tau,kp0", LINEAR)
 def test_ground_truth_on_the_linear_servo(K, T, tau, kp0):
@@ -324,4 +337,11 @@ def test_loop_gain_found_on_the_actuator(tmp_path):
     # the relay's Ku / 3 on this plant, above k)
     kps = [row["Kp"] for row in r["k_search"]]
     assert len(kps) >= 2 and min(kps) < r["Kp_bar"] < max(kps)
+    # The linearity check takes the search's own P step at the least gain above k and runs
+    # only its half step (a drive that limits k's step limits that one's more).
+    steps = [x for x in r["runs"] if x["step"].startswith("loop gain")]
+    (half,) = [x for x in steps if x["step"] == "loop gain (linearity)"]
+    full = [x for x in steps if x["step"] == "loop gain" and x["x_ref"] > half["x_ref"]]
+    above = min(x["controller"]["Kp"] for x in full if x["controller"]["Kp"] > r["Kp_bar"])
+    assert half["controller"]["Kp"] == above
     assert [row for row in comparison(r) if "outside" in row[3]] == []

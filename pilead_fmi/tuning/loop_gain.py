@@ -218,21 +218,26 @@ def _nonlinear(session: Session, st: TuningSettings, found: LoopGain,
     same loop on half the step rises faster by more than ``k_linearity``, as a drive that
     clips or slews makes it (friction does the opposite: a smaller step is slower)."""
     setup = session.setup
-    full = next((r for r in reversed(runs) if r.experiment.x_ref == found.x_ref
-                 and r.experiment.controller.Kp == found.value), None)
+    # The P step of the search at the least gain from k up (the bracket's upper end): a
+    # drive that clips or slews at k does so at a higher gain too, which commands more
+    # input on the same step; so its half step tells as much as a new pair at k would.
+    above = [r for r in runs if r.experiment.x_ref == found.x_ref and r.experiment.controller.Kp
+             >= found.value and r.response.decays and not _saturated(r, st)]
+    full = min(above, key=lambda r: r.experiment.controller.Kp, default=None)
     if full is None:
         full = run_lengthened(session, st, Controller.p(found.value), found.x_ref,
                               st.step_duration, "loop gain (linearity)", settle=True,
                               stop=SETTLE_REST)
         runs.append(full)
-    half = run_lengthened(session, st, Controller.p(found.value), halved(setup.x0, found.x_ref),
+    kp = full.experiment.controller.Kp
+    half = run_lengthened(session, st, Controller.p(kp), halved(setup.x0, found.x_ref),
                           st.step_duration, "loop gain (linearity)", settle=True, stop=SETTLE_REST)
     runs.append(half)
     t_full, t_half = full.response.rise_time, half.response.rise_time
     if not (t_full and t_half) or not half.response.decays:
         return None
     if t_full > (1 + st.k_linearity) * t_half:
-        return (f"the P loop at k = {found.value:.4g} {gain_unit(session)} rises in "
+        return (f"the P loop at k = {kp:.4g} {gain_unit(session)} rises in "
                 f"{t_full:.3g} s on the step to {found.x_ref:.4g} {_unit(session)}, in "
                 f"{t_half:.3g} s on half of it (a linear loop's rise time does not depend on "
                 "the step)")

@@ -103,7 +103,13 @@ def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
             kp = step
 
     scan(+1)
-    scan(-1)
+    if st.kp_scan == "auto" and _u_established(points, st):
+        # Kp_bar's own step already lies below the band and the scan up bracketed the
+        # target: the scan down would stop at its first run, which the choice never takes.
+        session.note(f"step 2: M(Kp) is known enough at Kp = {kp0:.4g}; no scan down "
+                     "(--kp-scan full scans all of Fig. 7)")
+    else:
+        scan(-1)
     chosen, note = _choose_gain(points, st)
     if chosen is None:
         table = ", ".join(f"{kp:.4g}: {r.response.overshoot:.1f} % {r.response.verdict}"
