@@ -386,7 +386,7 @@ def ultimate_search(session: Session, st: TuningSettings, start: float, factor: 
 
     while backs_off(run):
         if blind is not None and backed_off >= 1 and blind[0] < value and \
-                not approaching():
+                (not approaching() or backed_off >= allowed):
             session.note(f"{label}: the relay's seed lies past the ultimate point (the run at "
                          f"{name} = {value:.4g} {unit} does not decay either): the search "
                          f"starts from {blind[0]:.4g} {unit}, as without it", WARNING)
