@@ -89,9 +89,7 @@ def model_fit(log: SessionLog, fmu: str | Path, *, input: str | None = None,
     from .schema import clean
 
     fmu = fmu_or_builtin(str(fmu))  # a built-in plant by name, as inspect takes it
-    if not log.has_ticks:
-        raise InputError(f"{log.path.name} holds no ticks (recorded with --log summary): "
-                         "checking a model needs a log recorded with --log full")
+    _needs_ticks(log)
     info = inspect_fmu(fmu)
     spec = _against_spec(log, info, input, output, disturbance, params or {})
     inp, out, dist, seed_param = spec.input, spec.output, spec.disturbance, spec.seed_param
@@ -153,6 +151,12 @@ def _status(code: int) -> str:
     return f"status {code} ({STATUS[code]})" if 0 <= code < len(STATUS) else f"status {code}"
 
 
+def _needs_ticks(log: SessionLog) -> None:
+    if not log.has_ticks:
+        raise InputError(f"{log.path.name} holds no ticks (recorded with --log summary): "
+                         "checking a model needs a log recorded with --log full")
+
+
 def _tick(log: SessionLog) -> float:
     """The tick the log's u(t) was applied at: the model is stepped at the same one."""
     ticks = {rec.trace.dt for rec in log.experiments if rec.trace is not None}
@@ -171,6 +175,7 @@ def model_fit_contained(log: SessionLog, fmu: str | Path, *,
     from .plant_process import FMU_TIMEOUT, PlantProcess
 
     fmu = fmu_or_builtin(str(fmu))  # built here, not in the child: its name names the child
+    _needs_ticks(log)  # a log that cannot be checked starts no process
     with PlantProcess(Path(fmu).name, fmu_timeout or FMU_TIMEOUT) as proc:
         return proc.model_fit(str(log.path), str(fmu), **kwargs)
 

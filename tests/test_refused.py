@@ -57,6 +57,7 @@ ABSURD = [
     ("pid_filter_hz", 1e12, "must be at most 500000 Hz, the Nyquist frequency"),
     ("disturbance_ramp", -1.0, "must be a time from 0 to 600 s"),
     ("disturbance_start", 1e300, "must be a time from 0 to 600 s"),
+    ("disturbance_force", -1e308, "must be at most 1e+12 in magnitude, in the disturbance"),
 ]
 
 

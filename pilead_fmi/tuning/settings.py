@@ -19,6 +19,9 @@ WARNING = logging.WARNING
 MAX_TI = 1000.0
 """The largest first integrator time, s: a PI whose integrator acts over hours is a P."""
 
+MAX_FORCE = 1e12
+"""The largest press, in the disturbance input's unit: a MN even in uN."""
+
 
 @dataclasses.dataclass(frozen=True)
 class TuningSettings:
@@ -385,6 +388,11 @@ _CHECKS: tuple[Check, ...] = (
           "must not exceed max_duration ({s.max_duration:g} s)"),
     Check("disturbance_force", lambda v, _: v is None or number(v),
           "must be a finite number (got {v})"),
+    # A force of 1e308 overflows the plant's arithmetic; past MAX_FORCE it is no press an
+    # axis meets, and a whole tune ran before its press said so.
+    Check("disturbance_force", lambda v, _: v is None or abs(v) <= MAX_FORCE,
+          f"must be at most {MAX_FORCE:g} in magnitude, in the disturbance input's unit "
+          "(got {v:g})"),
     Check("disturbance_duration", _press_fits,
           "must leave room for the press: disturbance_start + 2 disturbance_ramp + "
           "disturbance_hold is not less"),
