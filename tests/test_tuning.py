@@ -19,6 +19,7 @@ from pilead_fmi.paper import comparison
 from pilead_fmi.runners import open_plant
 from pilead_fmi.session import Session
 from pilead_fmi.tuning import TuningSettings, gain, integrator_time, lead, ziegler_nichols
+from pilead_fmi.tuning.loop_gain import loop_gain
 from pilead_fmi.wiring import PlantSpec
 
 
@@ -180,6 +181,28 @@ def test_step_2_scans_down_only_where_the_choice_is_open(paper_session):
     assert min(x["controller"]["Kp"] for x in runs) == pytest.approx(r["Kp_bar"])
     assert any("no scan down" in d for d in r["decisions"])
     assert 30 <= r["M"] <= 40
+
+
+def test_step_2_aims_its_first_step_from_the_loop_gain_search():
+    """Where the loop gain k was found, the slope of the P steps' overshoot places step 2's
+    first step up from Kp_bar: the scan brackets the target in fewer runs, to the same Kp
+    (within the band's interpolation), with no marginal note."""
+    spec = PlantSpec(model="linear_servo", u_range=(-10.0, 10.0),
+                     params={"gain": 0.139, "lag": 0.00544, "dead_time": 0.0056})
+    runner, setup = open_plant(spec)
+    with runner.plant:
+        s = Session(runner, setup)
+        st = TuningSettings(kp0="auto", relay="off")
+        lg = loop_gain(s, st)
+        assert lg.source == "found" and lg.slope is not None and lg.slope > 0
+        ti, Ti = integrator_time(s, st, lg.value)
+        blind = gain(s, st, lg.value, Ti, ti.omega)
+        aimed = gain(s, st, lg.value, Ti, ti.omega, lg.slope)
+    assert within(aimed.Kp, blind.Kp, 0.01) and 30 <= aimed.M <= 40
+    assert len(aimed.points) < len(blind.points)
+    first_up = sorted(kp for kp, _ in aimed.points)[1]
+    assert first_up > lg.value * st.kp_factor * (1 + 1e-9)
+    assert aimed.note is None
 
 
 @pytest.mark.slow

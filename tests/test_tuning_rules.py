@@ -16,7 +16,7 @@ import pytest
 from pilead_fmi.analysis import AnalysisSettings, Response
 from pilead_fmi.session import Run
 from pilead_fmi.tuning import TuningSettings
-from pilead_fmi.tuning.steps import _bracket, _choose_gain, _u_established
+from pilead_fmi.tuning.steps import _aimed, _bracket, _choose_gain, _u_established
 from pilead_fmi.tuning.ultimate import _crossing, unstable
 
 ANALYSIS = AnalysisSettings()
@@ -79,6 +79,26 @@ def test_choose_gain_leaves_out_a_run_that_did_not_settle():
 def test_choose_gain_warns_where_the_choice_is_the_scans_highest_gain():
     kp, note = _choose_gain(scan((300, 20.0), (400, 30.0), (500, 35.0)), SETTINGS)
     assert kp == 500.0 and "highest gain of the scan" in note
+
+
+def test_choose_gain_bracketed_from_below_the_band_is_no_edge():
+    # Kp_bar's run below the band and one aimed past the target: the crossing lies on the
+    # rising branch between them, not at an edge of the scan.
+    assert _choose_gain(scan((300, 24.0), (450, 36.0)), SETTINGS) == (437.5, None)
+    # From a lowest run inside the band, the branch it lies on is unknown: noted.
+    kp, note = _choose_gain(scan((300, 32.0), (400, 36.0)), SETTINGS)
+    assert kp == 375.0 and "lowest gain of the scan" in note
+
+
+def test_the_first_step_up_aims_past_the_target_by_the_slope():
+    f = SETTINGS.kp_factor
+    # M 24 % rising 40 points per unit of ln Kp reaches 37.5 % (halfway from 35 to 40) at
+    # exp(13.5 / 40) = 1.40 times the gain.
+    assert _aimed(100.0, 24.0, 40.0, SETTINGS, 0.5) == pytest.approx(100 * math.exp(13.5 / 40))
+    assert _aimed(100.0, 24.0, 10.0, SETTINGS, 0.5) == pytest.approx(100 * f ** 3)  # reach
+    assert _aimed(100.0, 34.0, 400.0, SETTINGS, 0.5) == pytest.approx(100 * f)  # one step
+    assert _aimed(100.0, 36.0, 40.0, SETTINGS) is None  # past the target already
+    assert _aimed(100.0, 24.0, 0.0, SETTINGS) is None
 
 
 def test_choose_gain_finds_nothing_without_a_run_in_the_band():

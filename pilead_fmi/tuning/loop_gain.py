@@ -194,14 +194,29 @@ def _search(session: Session, st: TuningSettings, k: float, x_ref: float,
                            f"position {setup.x0:g} {_unit(session)}) or the loop gain (--kp0 K)")
     (k1, r1), (k2, r2) = lo, hi
     m1, m2 = r1.response.overshoot_final, r2.response.overshoot_final
+    slope = None
     if m2 > m1:
         f = min(max((target - m1) / (m2 - m1), 0.0), 1.0)
         k = math.exp(math.log(k1) + f * (math.log(k2) - math.log(k1)))
+        slope = _slope(r1, r2, st)
     else:
         k = k1
     session.note(f"loop gain k: P overshoot {m1:.1f} % at {k1:.4g}, {m2:.1f} % at {k2:.4g} "
                  f"{unit}: k = Kp_bar = {k:.4g} {unit}")
-    return LoopGain(k, "found", list(runs), x_ref)
+    return LoopGain(k, "found", list(runs), x_ref, slope=slope)
+
+
+def _slope(r1: Run, r2: Run, st: TuningSettings) -> float | None:
+    """dM / d ln k between the bracket's P steps, M the overshoot past the reference as step
+    2 reads it (the PI's integral brings its step there); None where the lower step
+    overshoots less than a quarter of ``k_overshoot``: M(k) rises from a floor of 0 (a
+    damped loop does not overshoot), and a chord from near it says little of the slope
+    above, nor does a pair of steps that friction stopped short (M does not rise)."""
+    m1, m2 = r1.response.overshoot, r2.response.overshoot
+    k1, k2 = r1.experiment.controller.Kp, r2.experiment.controller.Kp
+    if m1 < 0.25 * st.k_overshoot or m2 <= m1 or k2 <= k1:
+        return None
+    return (m2 - m1) / math.log(k2 / k1)
 
 
 def _not_a_number_yet(st: TuningSettings, runs: list[Run], k: float, unit: str) -> None:

@@ -39,7 +39,8 @@ def pilead(session: Session, st: TuningSettings, result: TuningResult, kp0: floa
             session, st, k, _too_high(session, k, found), drive_limits(result),
             _seed(session, result, k))
         try:
-            result.gain = gain(session, st, k, result.Ti, result.ti_search.omega)
+            result.gain = gain(session, st, k, result.Ti, result.ti_search.omega,
+                               result.loop_gain.slope if result.loop_gain else None)
             break
         except BandUnreachable as exc:
             if attempt == st.k_retries:

@@ -36,6 +36,11 @@ class LoopGain:
     reason: str | None = None
     """Why k was taken below the ultimate gain, where a sustained oscillation ended the
     search (None: the overshoot rule found it)."""
+    slope: float | None = None
+    """dM / d ln k of the P steps that bracketed ``k_overshoot`` (percentage points of
+    overshoot past the reference per unit of ln k; None where k was given, the ultimate
+    gain ended the search, or the steps do not tell it, :func:`~.loop_gain._slope`): it
+    places step 2's first step up (:func:`~.steps.gain`)."""
 
 
 @dataclasses.dataclass

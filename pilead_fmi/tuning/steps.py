@@ -65,9 +65,16 @@ class BandUnreachable(CannotFinish):
 
 
 def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
-         omega: float | None) -> GainScan:
+         omega: float | None, slope: float | None = None) -> GainScan:
     """Step 2 (Section 3.2, Fig. 7): scan Kp up, then down, from Kp_bar; choose on the
-    high-gain branch where the interpolated M(Kp) crosses the target (eq. 3.3a)."""
+    high-gain branch where the interpolated M(Kp) crosses the target (eq. 3.3a).
+
+    ``slope``, dM / d ln k of the loop gain search's P steps (:class:`~.results.LoopGain`),
+    places the first step up from Kp_bar's own run toward the target, as the scan's later
+    steps are placed by the slope of its own last two runs (:func:`_toward_target`): with Ti
+    a decade below the crossover the PI's M(Kp) rises about as the P loop's M(k) did, and the
+    scan brackets the target a run sooner. Only where the runs go: the choice is still
+    interpolated between measured runs and confirmed."""
     band_lo, band_hi = st.overshoot_band
     lo_lim, hi_lim = kp0 * st.kp_range[0], kp0 * st.kp_range[1]
     # A step of the tuned-for loop: it settles well within step_duration (a run that does
@@ -99,6 +106,9 @@ def gain(session: Session, st: TuningSettings, kp0: float, Ti: float,
             step = kp * st.kp_factor if direction > 0 else kp / st.kp_factor
             if direction > 0 and st.kp_scan == "auto" and previous is not None:
                 step = _toward_target(points[-2], points[-1], st) or step
+            elif direction > 0 and st.kp_scan == "auto" and slope is not None and \
+                    _candidate(run):
+                step = _aimed(kp, r.overshoot, slope, st, FIRST_AIM) or step
             previous = r.overshoot
             kp = step
 
@@ -155,6 +165,12 @@ CONFIRM_RETRIES = 2
 TARGET_REACH = 3
 """The scan up steps at most this many ``kp_factor`` steps at once towards the target."""
 
+FIRST_AIM = 0.5
+"""The first step up, placed by the P steps' slope (not by the scan's own runs), aims this
+far from the target to the band's top: the PI's slope near the target is 0.8 to 1.06 times
+the P steps' on the linear family, and aiming halfway to 40 % still brackets 35 % from
+24 % where the slope is a fifth too steep (a quarter: the scan's own secant)."""
+
 
 def _toward_target(a: tuple[float, Run], b: tuple[float, Run],
                    st: TuningSettings) -> float | None:
@@ -163,12 +179,22 @@ def _toward_target(a: tuple[float, Run], b: tuple[float, Run],
     most ``TARGET_REACH`` ``kp_factor`` steps on; None where M does not rise there."""
     (k1, r1), (k2, r2) = a, b
     m1, m2 = r1.response.overshoot, r2.response.overshoot
-    if not (_candidate(r1) and _candidate(r2)) or m2 <= m1 or m2 >= st.overshoot_target:
+    if not (_candidate(r1) and _candidate(r2)) or m2 <= m1:
         return None
-    aim = st.overshoot_target + 0.25 * (st.overshoot_band[1] - st.overshoot_target)
-    f = (aim - m1) / (m2 - m1)
-    kp = math.exp(math.log(k1) + f * (math.log(k2) - math.log(k1)))
-    return min(max(kp, k2 * st.kp_factor), k2 * st.kp_factor ** TARGET_REACH)
+    return _aimed(k2, m2, (m2 - m1) / math.log(k2 / k1), st)
+
+
+def _aimed(kp: float, m: float, slope: float, st: TuningSettings,
+           past: float = 0.25) -> float | None:
+    """The gain where M, rising by ``slope`` per unit of ln Kp from ``m`` at ``kp``, reaches
+    ``past`` of the way from the target to the band's top (a little past the target, so
+    that one run brackets it), at least one and at most ``TARGET_REACH`` ``kp_factor``
+    steps on; None where M does not rise or is past it."""
+    if not slope > 0 or m >= st.overshoot_target:
+        return None
+    aim = st.overshoot_target + past * (st.overshoot_band[1] - st.overshoot_target)
+    step = math.exp((aim - m) / slope)
+    return kp * min(max(step, st.kp_factor), st.kp_factor ** TARGET_REACH)
 
 
 def _candidate(run: Run) -> bool:
@@ -222,8 +248,11 @@ def _choose_gain(points: list[tuple[float, Run]],
         note = (f"M never crosses {target:g} % on the high-gain branch; Kp = {chosen:.4g} is the "
                 f"scanned gain nearest to it (M = {m:.1f} %)")
     if chosen <= scanned[0] * (1 + 1e-9) or chosen >= scanned[-1] * (1 - 1e-9) or \
-            i_min == 0 and chosen <= cands[1][0]:
-        # At the scan's highest gain on a branch that only rises, the band lies higher.
+            i_min == 0 and chosen <= cands[1][0] and (
+                note is not None or cands[0][1] >= st.overshoot_band[0]):
+        # At the scan's highest gain on a branch that only rises, the band lies higher; at
+        # its lowest, a lowest run inside the band may lie on the low-gain branch (a target
+        # bracketed from a run below the band lies on the rising one, as _u_established says).
         edge = "highest" if chosen >= scanned[-1] * (1 - 1e-9) > scanned[0] else "lowest"
         note = "; ".join(filter(None, [note, f"the chosen Kp = {chosen:.4g} lies at the {edge} "
                                              "gain of the scan: the band may lie beyond it"]))
