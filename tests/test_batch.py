@@ -544,8 +544,11 @@ def test_a_stopped_dask_batch_counts_what_finished(dask_cluster, tmp_path):
     result: the scenario running on the worker went on after the reports. Now the worker's
     busy slot is stopped too, and the reports count exactly what the folders hold."""
     path = tmp_path / "m.toml"
+    # Each scenario's session lasts a few seconds (its robustness run is most of it), so
+    # that one is caught inside it: with robustness off, the zn of a faster search ended
+    # within the 0.5 s the test waits for, and the batch finished before its SIGTERM.
     path.write_text('[scenario]\nprocedure = "zn"\nfmu = "linear_servo"\nlog = "summary"\n'
-                    '[scenario.settings]\nkp0 = 300\nrobustness = "off"\n'
+                    '[scenario.settings]\nkp0 = 300\nrobustness = "quick"\n'
                     "[matrix]\nseed = [1, 2, 3, 4, 5, 6]\n")
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "pilead_fmi.cli", "batch", str(path),
