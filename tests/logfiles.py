@@ -37,12 +37,15 @@ def rewrite(src: Path, dst: Path, *, metadata: Callable[[dict], dict] | None = N
                 for i, s in summary.schemas.items()}
         cids = {i: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id],
                                       c.metadata) for i, c in summary.channels.items()}
+        dtypes: dict[int, np.dtype] = {}  # a schema parsed once, not once a tick
         for schema, channel, msg in r.iter_messages(log_time_order=False):
             data = msg.data
             if channel.topic == "/experiments" and message:
                 data = json.dumps(message(json.loads(data))).encode()
             if channel.topic in ("/ticks", "/derived") and tick:
-                row = np.frombuffer(data, parse_ros1_schema(schema.data.decode())).copy()
+                if schema.id not in dtypes:
+                    dtypes[schema.id] = parse_ros1_schema(schema.data.decode())
+                row = np.frombuffer(data, dtypes[schema.id]).copy()
                 tick(row[0])
                 data = row.tobytes()
             w.add_message(cids[channel.id], msg.log_time, data, msg.publish_time)

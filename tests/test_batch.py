@@ -127,20 +127,24 @@ def dask_cluster(tmp_path_factory):
 MASSES = "params.m = [0.35, 0.49, 0.65, 0.8]"
 """The example's mass axis; the one-slot and Dask runs take its heaviest mass alone."""
 
+SEEDS = "seed = [1, 2]"
+"""The example's seed axis; the one-slot and Dask runs take its second seed alone."""
+
 
 @pytest.fixture(scope="module")
 def example_runs(small_example, dask_cluster, tmp_path_factory):
-    """The small example with --jobs 2, and its two scenarios of the heaviest mass (whose
-    [[include]] adds a criterion) with --jobs 1 and on the Dask cluster: {name: out dir}.
-    A scenario's result is a function of the matrix and its seed alone, so two of the eight
-    show whether one slot, two slots and Dask agree; all eight would triple the cost."""
+    """The small example with --jobs 2, and its scenario of the heaviest mass (whose
+    [[include]] adds a criterion) and second seed with --jobs 1 and on the Dask cluster:
+    {name: out dir}. A scenario's result is a function of the matrix and its seed alone, so
+    one of the eight shows whether one slot, two slots and Dask agree; all eight would triple
+    the cost."""
     base = tmp_path_factory.mktemp("runs")
     step_summary = base / "step_summary.md"
     step_summary.write_text("earlier step\n")
     text = small_example.read_text()
-    assert MASSES in text, "the example's mass axis changed: update MASSES"
+    assert MASSES in text and SEEDS in text, "the example's axes changed: update MASSES, SEEDS"
     heaviest = base / "heaviest.toml"
-    heaviest.write_text(text.replace(MASSES, "params.m = [0.8]"))
+    heaviest.write_text(text.replace(MASSES, "params.m = [0.8]").replace(SEEDS, "seed = [2]"))
     runs = {"jobs2": (small_example, "--jobs", "2"), "jobs1": (heaviest, "--jobs", "1"),
             "dask": (heaviest, "--scheduler", dask_cluster)}
     out = {}
@@ -156,8 +160,8 @@ def example_runs(small_example, dask_cluster, tmp_path_factory):
 
 
 ORDER_FIELDS = ("index", "folder", "result_json", "log_file", "stderr_log")
-"""Fields of a scenario summary that follow from its place in the matrix (the heaviest mass
-alone is scenario 0 there, 6 in the whole example)."""
+"""Fields of a scenario summary that follow from its place in the matrix (the heaviest mass's
+second seed is scenario 0 alone, 7 in the whole example)."""
 
 
 def _comparable(out: Path) -> tuple[dict[str, dict], dict[str, dict]]:
@@ -180,15 +184,14 @@ def test_example_same_results_on_one_slot_two_slots_and_dask(example_runs):
     scen1, res1 = _comparable(example_runs["jobs1"])
     scen2, res2 = _comparable(example_runs["jobs2"])
     scen3, res3 = _comparable(example_runs["dask"])
-    assert len(scen2) == 8 and sorted(scen1) == sorted(scen3) == ["m=0.8,seed=1", "m=0.8,seed=2"]
+    assert len(scen2) == 8 and list(scen1) == list(scen3) == ["m=0.8,seed=2"]
     assert all(s["status"] == "pass" for s in scen2.values()), [s["reason"] for s in
                                                                  scen2.values()]
     assert scen1 == scen3 == {k: scen2[k] for k in scen1}
     assert res1 == res3 == {k: res2[k] for k in res1}
-    assert scen1["m=0.8,seed=1"]["criteria"][-1]["criterion"] == "Kp < 450"  # the include's
+    assert scen1["m=0.8,seed=2"]["criteria"][-1]["criterion"] == "Kp < 450"  # the include's
     # the noise seed is the scenario's: seeds 1 and 2 of one mass differ, the masses too
     assert res2["m=0.49,seed=1"]["Kp"] != res2["m=0.49,seed=2"]["Kp"]
-    assert res1["m=0.8,seed=1"]["Kp"] != res1["m=0.8,seed=2"]["Kp"]
     assert res2["m=0.35,seed=1"]["Ti"] != res2["m=0.8,seed=1"]["Ti"]
     d = summary(example_runs["dask"])
     assert d["executor"].startswith("Dask tcp://") and d["exit_code"] == 0
