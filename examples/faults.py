@@ -413,10 +413,13 @@ def tampered_log(src: Path, dst: Path, edit) -> None:
                 for i, s in summary.schemas.items()}
         cids = {i: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id],
                                       c.metadata) for i, c in summary.channels.items()}
+        dtypes: dict[int, np.dtype] = {}  # a schema parsed once, not once a tick
         for schema, channel, msg in r.iter_messages(log_time_order=False):
             data = msg.data
             if channel.topic == "/ticks":
-                row = np.frombuffer(data, parse_ros1_schema(schema.data.decode())).copy()
+                if schema.id not in dtypes:
+                    dtypes[schema.id] = parse_ros1_schema(schema.data.decode())
+                row = np.frombuffer(data, dtypes[schema.id]).copy()
                 if row[0]["experiment"] == 0:
                     edit(row[0])
                 data = row.tobytes()

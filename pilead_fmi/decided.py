@@ -41,7 +41,7 @@ import numpy as np
 from .analysis import AnalysisSettings, Response, analyze
 from .errors import InputError
 
-__all__ = ["KINDS", "Decider", "Stop", "cut", "decider"]
+__all__ = ["KINDS", "NEAR", "Decider", "Stop", "cut", "decider"]
 
 KINDS = ("oscillation", "settle", "press", "multisine")
 """What a run is for, and so what decides its reading (see the module's text)."""
@@ -62,6 +62,11 @@ its own half periods (one whole period), however short the quiet of the expected
 
 OVERSHOOT_AGREES = 0.01
 """Two looks at a settled step agree on its overshoot within this many percentage points."""
+
+
+NEAR = 0.03
+"""|ln g| of a run near growth 1 (growth within 3 % of it): the runs an ultimate point is
+read from (:class:`Stop`'s ``near``; the searches' bracket, :mod:`pilead_fmi.tuning.ultimate`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,7 +109,7 @@ class Stop:
     growth_tolerance: float = 0.1
     growth_floor: float = 0.001
     omega_tolerance: float = 0.0001
-    near: float = 0.03
+    near: float = NEAR
     near_cycles: float = 12.0
     near_ticks: float | None = None
     band: float = 0.02

@@ -29,14 +29,15 @@ def integrator_time(session: Session, st: TuningSettings, kp0: float,
     first = seed.step1_start() if seed is not None else None
     if first is not None and first > start:
         start, omega, backoff = first, seed.omega_pi, STEP1_FRACTION ** -2
+    seeded = start != 1.0 / st.ti0
     session.note(f"step 1, integrator time: PI with Kp = {kp0:g}, Ti from {1 / start:.4g} s "
-                 "down" + (" (the relay's seed)" if start != 1.0 / st.ti0 else ""))
+                 "down" + (" (the relay's seed)" if seeded else ""))
     ult = ultimate_search(
         session, st, start, st.ti_factor, lambda w: Controller.pi(kp0, 1.0 / w),
         st.x_ref, "step 1", "1/Ti", "rad/s", first_omega=omega, too_high=too_high,
         drive_limits=drive_limits, sampled=_sampled_ti, backoff=backoff,
-        blind=(1.0 / st.ti0, 1.0 / st.ti0) if start != 1.0 / st.ti0 else None,
-        slope=SLOPE_LEAST if start != 1.0 / st.ti0 else None)
+        blind=(1.0 / st.ti0, 1.0 / st.ti0) if seeded else None,
+        slope=SLOPE_LEAST if seeded else None)
     Ti = 10.0 / max(ult.omega, ult.value)
     session.note(f"step 1: Ti = 10 / max({ult.omega:.4g}, {ult.value:.4g}) = {Ti:.4g} s, eq. (3.2)")
     return ult, Ti

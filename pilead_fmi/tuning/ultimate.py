@@ -9,6 +9,7 @@ from collections.abc import Callable, Sequence
 
 from ..analysis import AnalysisSettings
 from ..control import Controller
+from ..decided import NEAR
 from ..errors import CannotFinish
 from ..session import Run, Session
 from .loop_gain import halved
@@ -234,8 +235,8 @@ def _next_value(runs: list[tuple[float, Run]], lo: tuple[float, Run],
     return guess, False
 
 
-NEAR_ONE = 0.03
-"""|ln g| of a run near growth 1 (as :class:`~pilead_fmi.decided.Stop`'s ``near``): a
+NEAR_ONE = NEAR
+"""|ln g| of a run near growth 1 (:data:`pilead_fmi.decided.NEAR`, the Stop's ``near``): a
 bracket's regula falsi that lands next to such an end is run as it is, not bisected."""
 
 
